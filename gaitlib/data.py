@@ -1,0 +1,136 @@
+"""Reader for Embry et al.'s ``InclineExperiment.mat`` (MATLAB v7.3, i.e. HDF5)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .config import Task, task_key
+
+N_PHASE = 150
+SYNTHETIC_ATTR = "gaitlib_synthetic"  # set on the root of files written by gaitlib.synth
+NON_TRIAL_ENTRIES = {"subjectdetails"}
+
+_TRIAL_RE = re.compile(r"^s(?P<speed>\d+(?:x\d+)?)(?P<dir>[di])(?P<incline>\d+(?:x\d+)?)$")
+
+
+class DataFileError(ValueError):
+    """The data file is missing, unreadable or malformed; the message names file and key."""
+
+
+def parse_trial_name(name: str) -> Task:
+    """'s0x8d7x5' -> (0.8, -7.5): speed in m/s, incline in degrees (d = decline)."""
+    match = _TRIAL_RE.match(name)
+    if not match:
+        raise ValueError(f"trial name {name!r} does not parse as s<speed>(d|i)<incline>, "
+                         "e.g. 's0x8d10' or 's1i7x5'")
+    speed = float(match["speed"].replace("x", "."))
+    incline = float(match["incline"].replace("x", "."))
+    return task_key(speed, -incline if match["dir"] == "d" else incline)
+
+
+def trial_name(speed: float, incline: float) -> str:
+    """(0.8, -7.5) -> 's0x8d7x5', the inverse of parse_trial_name."""
+    def fmt(value: float) -> str:
+        return f"{abs(value):g}".replace(".", "x")
+    return f"s{fmt(speed)}{'d' if incline < 0 else 'i'}{fmt(incline)}"
+
+
+@dataclass
+class GaitData:
+    """Strides kept after ``stepsout``: strides[(subject, speed, incline)][joint] is (n, 150)."""
+
+    source: str
+    side: str
+    synthetic: bool
+    strides: dict[tuple[str, float, float], dict[str, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def subjects(self) -> list[str]:
+        return sorted({key[0] for key in self.strides})
+
+    @property
+    def tasks(self) -> list[Task]:
+        return sorted({(key[1], key[2]) for key in self.strides})
+
+
+def _is_matlab_empty(dataset: h5py.Dataset) -> bool:
+    return bool(np.any(dataset.attrs.get("MATLAB_empty", 0)))
+
+
+def _oriented_strides(dataset: h5py.Dataset, where: str) -> np.ndarray:
+    """A (strides, 150) float array, whichever way MATLAB's column-major write left it."""
+    values = np.asarray(dataset[()], dtype=float)
+    if values.ndim != 2 or N_PHASE not in values.shape:
+        raise DataFileError(f"{where}: expected strides x {N_PHASE} samples, got shape {values.shape}")
+    # MATLAB's strides x 150 matrix reads back as 150 x strides: axis 0 is the phase
+    # axis whenever it has length 150 (also in the ambiguous 150 x 150 case).
+    if values.shape[0] == N_PHASE:
+        values = values.T
+    n_nan = int(np.isnan(values).sum())
+    if n_nan:
+        rows = sorted(set(np.argwhere(np.isnan(values))[:, 0] + 1))
+        raise DataFileError(f"{where}: {n_nan} NaN values, in strides {rows[:20]} "
+                            f"(1-based{', first 20' if len(rows) > 20 else ''})")
+    return values
+
+
+def _stepsout(trial: h5py.Group, side: str, n_strides: int, where: str) -> np.ndarray:
+    """0-based indices of the strides the lab marked as bad (MATLAB stores them 1-based)."""
+    key = f"stepsout/{side}"
+    if key not in trial:
+        return np.array([], dtype=int)
+    dataset = trial[key]
+    if _is_matlab_empty(dataset):
+        return np.array([], dtype=int)
+    values = np.asarray(dataset[()], dtype=float).ravel()
+    if values.size and (np.any(values != np.round(values)) or values.min() < 1 or values.max() > n_strides):
+        raise DataFileError(f"{where}/{key}: stride indices {values.tolist()} are not 1-based "
+                            f"indices of the {n_strides} strides")
+    return np.unique(values.astype(int) - 1)
+
+
+def load_incline_experiment(path: Path | str, side: str = "right",
+                            joints: tuple[str, ...] = ("hip", "knee", "ankle")) -> GaitData:
+    """Read every subject's and trial's sagittal joint angles, dropping ``stepsout`` strides."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: data file not found (the real file is InclineExperiment.mat "
+                            "from IEEE DataPort, DOI 10.21227/gk32-e868)")
+    if not h5py.is_hdf5(path):
+        raise DataFileError(f"{path}: not an HDF5 file; a MATLAB v7.3 .mat file is expected "
+                            "(re-save older .mat files in MATLAB with save(..., '-v7.3'))")
+    gait = None
+    with h5py.File(path, "r") as handle:
+        if "Gaitcycle" not in handle:
+            raise DataFileError(f"{path}: no group 'Gaitcycle' at the top level "
+                                f"(found: {', '.join(sorted(handle.keys())) or 'nothing'})")
+        gait = GaitData(source=str(path), side=side,
+                        synthetic=bool(handle.attrs.get(SYNTHETIC_ATTR, False)))
+        for subject, subject_group in sorted(handle["Gaitcycle"].items()):
+            if not isinstance(subject_group, h5py.Group):
+                continue
+            for name, trial in sorted(subject_group.items()):
+                if name in NON_TRIAL_ENTRIES or not isinstance(trial, h5py.Group):
+                    continue
+                where = f"{path}: Gaitcycle/{subject}/{name}"
+                try:
+                    speed, incline = parse_trial_name(name)
+                except ValueError as err:
+                    raise DataFileError(f"{where}: {err}") from err
+                angles: dict[str, np.ndarray] = {}
+                for joint in joints:
+                    key = f"kinematics/jointangles/{side}/{joint}/x"
+                    if key not in trial:
+                        raise DataFileError(f"{where}: missing key {key}")
+                    values = _oriented_strides(trial[key], f"{where}/{key}")
+                    dropped = _stepsout(trial, side, len(values), where)
+                    angles[joint] = np.delete(values, dropped, axis=0)
+                gait.strides[(subject, speed, incline)] = angles
+    if not gait.strides:
+        raise DataFileError(f"{path}: Gaitcycle holds no trials")
+    return gait

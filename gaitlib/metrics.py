@@ -1,0 +1,52 @@
+"""The paper's error statistics: per-task g (eq. 13) and its summaries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .config import Task
+from .preprocess import Targets, split_of
+
+ERROR_COLUMNS = ["speed", "incline", "split", "joint", "g"]
+PREDICTION_COLUMNS = ["speed", "incline", "phase", "joint", "pred"]
+
+
+def g_per_task(targets: Targets, predictions: np.ndarray) -> np.ndarray:
+    """g_j = max_i |mean - pred| / SE, for (tasks, phase, joints) predictions -> (tasks, joints)."""
+    return np.max(np.abs(targets.mean - predictions) / targets.se, axis=1)
+
+
+def errors_frame(targets: Targets, predictions: np.ndarray, train_tasks: list[Task]) -> pd.DataFrame:
+    """errors.csv: one row per task and joint, with its split in this case."""
+    g = g_per_task(targets, predictions)
+    rows = [{"speed": s, "incline": i, "split": split_of((s, i), train_tasks), "joint": joint, "g": g[t, j]}
+            for t, (s, i) in enumerate(targets.tasks) for j, joint in enumerate(targets.joints)]
+    return pd.DataFrame(rows, columns=ERROR_COLUMNS)
+
+
+def predictions_frame(targets: Targets, predictions: np.ndarray) -> pd.DataFrame:
+    """predictions.csv in the targets' row order: speed, incline, phase, joint, pred."""
+    frame = targets.to_frame()[["speed", "incline", "phase", "joint"]]
+    return frame.assign(pred=np.asarray(predictions, dtype=float).ravel())
+
+
+def predictions_array(frame: pd.DataFrame, targets: Targets) -> np.ndarray:
+    """predictions.csv back to a (tasks, phase, joints) array aligned with the targets."""
+    n_phase = targets.mean.shape[1]
+    keyed = frame.assign(phase=np.rint(frame["phase"] * (n_phase - 1)).astype(int)).set_index(
+        ["speed", "incline", "phase", "joint"])["pred"]
+    wanted = targets.to_frame()
+    index = pd.MultiIndex.from_arrays([wanted["speed"], wanted["incline"],
+                                       np.rint(wanted["phase"] * (n_phase - 1)).astype(int), wanted["joint"]])
+    values = keyed.reindex(index)
+    if values.isna().any():
+        raise ValueError(f"predictions lack {int(values.isna().sum())} of the targets' {len(index)} rows")
+    return values.to_numpy().reshape(targets.mean.shape)
+
+
+def summary(errors: pd.DataFrame) -> pd.DataFrame:
+    """Mean and max of g over train and over test tasks, per joint (the paper's T5/T6 rows)."""
+    stats = errors.groupby(["joint", "split"], sort=False)["g"].agg(["mean", "max"]).unstack("split")
+    stats.columns = [f"{stat}_{split}" for stat, split in stats.columns]
+    return stats.reset_index()
