@@ -1,0 +1,107 @@
+"""Where runs write (STUDY.md section 11), and writing so that a failed run loses nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from .config import Study, case_number
+from .preprocess import Targets
+
+
+def data_dir(output_dir: Path | str) -> Path:
+    return Path(output_dir) / "data"
+
+
+def run_dir(output_dir: Path | str, case: int | str, model: str, loss: str) -> Path:
+    return Path(output_dir) / "runs" / f"case{case_number(case)}" / f"{model}-{loss}"
+
+
+def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
+    return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
+
+
+class Staging:
+    """A scratch folder beside ``final`` that replaces it only on ``commit()``.
+
+    Use as ``with Staging(final) as tmp: ...`` and write into ``tmp``; an
+    exception inside the block deletes the scratch folder and leaves ``final`` as it was.
+    """
+
+    def __init__(self, final: Path | str):
+        self.final = Path(final)
+        self.path = self.final.with_name(f".{self.final.name}.tmp-{uuid.uuid4().hex[:8]}")
+
+    def __enter__(self) -> Path:
+        self.path.mkdir(parents=True)
+        return self.path
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+            return
+        self.commit()
+
+    def commit(self) -> None:
+        if not self.path.exists():
+            return
+        old = self.final.with_name(f".{self.final.name}.old-{uuid.uuid4().hex[:8]}")
+        if self.final.exists():
+            os.replace(self.final, old)
+        os.replace(self.path, self.final)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_atomic(path: Path | str, write) -> Path:
+    """Call ``write(tmp_path)``, then move the file into place; a failure leaves ``path`` untouched."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_csv(frame: pd.DataFrame, path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: frame.to_csv(tmp, index=False))
+
+
+def write_figure(figure, path: Path | str, dpi: int = 110) -> Path:
+    return write_atomic(path, lambda tmp: figure.savefig(tmp, dpi=dpi, bbox_inches="tight"))
+
+
+def write_yaml(content: dict[str, Any], path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(yaml.safe_dump(content, sort_keys=False)))
+
+
+def write_json(content: dict[str, Any], path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(content, indent=2)))
+
+
+def read_source(output_dir: Path | str) -> dict[str, Any]:
+    """data/source.json: where the targets came from, and whether they are synthetic."""
+    path = data_dir(output_dir) / "source.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found; run notebooks/01_preprocess.ipynb "
+                                f"with output_dir={str(output_dir)!r} first")
+    return json.loads(path.read_text())
+
+
+def load_targets(output_dir: Path | str, study: Study) -> Targets:
+    """The preprocessed targets a run trains and is scored on (data/targets.csv)."""
+    path = data_dir(output_dir) / "targets.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found; run notebooks/01_preprocess.ipynb "
+                                f"with output_dir={str(output_dir)!r} first")
+    source = read_source(output_dir)
+    return Targets.from_frame(pd.read_csv(path), study.joints, synthetic=bool(source.get("synthetic")))
