@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
-import matplotlib
+from pathlib import Path
 
-
-
+# No backend is forced here: in a notebook the inline backend must stay; scripts and
+# tests without a display get Agg from matplotlib's own fallback (or MPLBACKEND).
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import seaborn as sns
 
+from .config import Study, load_study, task_key
 from .preprocess import Targets
 
 UNITS = {"hip": "hip flexion (deg)", "knee": "knee flexion (deg)", "ankle": "ankle dorsiflexion (deg)"}
+LABELS = {"dnn": "DNN", "lstm": "LSTM", "gru": "GRU", "bilstm": "BiLSTM", "bigru": "BiGRU",
+          "lstm_gru": "LSTM+GRU", "bilstm_bigru": "BiLSTM+BiGRU", "basis": "Basis", "fsm": "FSM",
+          "interp": "Interpolation"}
+FIGURE_IDS = {1: "F3", 2: "F4"}  # prediction figures per case, as the paper numbers them
+
+
+def label(name: str) -> str:
+    """A model's or baseline's display name (DNN, LSTM+GRU, ...)."""
+    return LABELS.get(name, name)
 
 
 def synthetic_label(title: str, synthetic: bool) -> str:
@@ -83,3 +93,109 @@ def g_heatmap_figure(errors: pd.DataFrame, title: str, split: str | None = None)
     fig.suptitle(f"{title} (white boxes: test tasks)")
     fig.tight_layout()
     return fig
+
+
+def _at_task(frame: pd.DataFrame, task: tuple[float, float]) -> pd.DataFrame:
+    keys = [task_key(s, i) for s, i in zip(frame["speed"], frame["incline"])]
+    return frame[np.array([k == task_key(*task) for k in keys], dtype=bool)]
+
+
+def predictions_figure(targets: Targets, predictions: dict[str, pd.DataFrame], title: str,
+                       task: tuple[float, float] = (1.0, 0.0), baselines: tuple[str, ...] = ()) -> plt.Figure:
+    """F3/F4: each model's predictions.csv at one task against the data mean +/- SE, one panel per joint."""
+    row = targets.index(task)
+    phase = targets.phase * 100
+    fig, axes = plt.subplots(1, len(targets.joints), figsize=(5 * len(targets.joints), 4), sharex=True)
+    colours = sns.color_palette("tab10", n_colors=max(len(predictions), 1))
+    for j, (ax, joint) in enumerate(zip(np.atleast_1d(axes), targets.joints)):
+        mean, se = targets.mean[row, :, j], targets.se[row, :, j]
+        ax.fill_between(phase, mean - se, mean + se, color="0.75", label="data mean +/- SE")
+        ax.plot(phase, mean, color="black", lw=2, label="data mean")
+        for colour, (name, frame) in zip(colours, predictions.items()):
+            rows = _at_task(frame, task)
+            rows = rows[rows["joint"] == joint].sort_values("phase")
+            ax.plot(rows["phase"] * 100, rows["pred"], color=colour, lw=1.2, label=label(name),
+                    ls="--" if name in baselines else "-")
+        ax.set(title=joint, xlabel="gait phase (% of stride)", ylabel=UNITS.get(joint, f"{joint} (deg)"))
+    handles, names = np.atleast_1d(axes)[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 6), fontsize="small",
+               bbox_to_anchor=(0.5, -0.02))
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return fig
+
+
+def wireframe_figure(surfaces: dict[str, pd.DataFrame], joints: tuple[str, ...], title: str,
+                     count: int = 30) -> plt.Figure:
+    """F5/F6: each model's surface.csv (phase x incline at 1.0 m/s) as wireframes, one row per model, one column per joint."""
+    fig = plt.figure(figsize=(4.6 * len(joints), 3.8 * len(surfaces)))
+    for r, (name, surface) in enumerate(surfaces.items()):
+        for j, joint in enumerate(joints):
+            ax = fig.add_subplot(len(surfaces), len(joints), r * len(joints) + j + 1, projection="3d")
+            grid = surface[surface["joint"] == joint].pivot_table(index="incline", columns="phase", values="pred")
+            phase, incline = np.meshgrid(grid.columns.to_numpy() * 100, grid.index.to_numpy())
+            # rcount/ccount thin the 150 x 150 mesh to a readable wireframe; the data are not resampled.
+            ax.plot_wireframe(phase, incline, grid.to_numpy(), rcount=count, ccount=count, lw=0.5,
+                              color=sns.color_palette("tab10")[j % 10])
+            ax.set(title=f"{label(name)}: {joint}", xlabel="gait phase (%)", ylabel="incline (deg)",
+                   zlabel=UNITS.get(joint, f"{joint} (deg)"))
+            ax.view_init(elev=25, azim=-60)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _read_each(runs: pd.DataFrame, filename: str) -> dict[str, pd.DataFrame]:
+    """{model or baseline: its CSV} for the runs that have the file."""
+    return {row.model: pd.read_csv(Path(row.path) / filename) for row in runs.itertuples()
+            if (Path(row.path) / filename).is_file()}
+
+
+def write_figures(output_dir: Path | str, study: Study | None = None) -> list[Path]:
+    """F2 (only if absent), F3/F4, F5/F6 and test-g heat maps per model, as PNGs in <output_dir>/figures/."""
+    from . import tables  # here, not at the top: tables imports this module
+    from .runs import load_targets, write_figure
+
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    folder = output_dir / "figures"
+    synthetic = tables.is_synthetic(output_dir)
+    written: list[Path] = []
+
+    def save(fig: plt.Figure, name: str) -> None:
+        written.append(write_figure(fig, folder / name))
+        plt.close(fig)
+
+    targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
+    if targets is not None and not (folder / "F2_mean_se.png").is_file():
+        # F2 belongs to the preprocessing notebook; drawn here only so the report is never without it.
+        save(mean_se_figure(targets), "F2_mean_se.png")
+    runs = tables.find_runs(output_dir)
+    paper = runs[(runs["kind"] == "baseline") | (runs["loss"] == tables.PROPOSED)]
+    order = tables.model_order(study)
+    paper = paper.assign(rank=paper["model"].map(lambda m: order.index(m) if m in order else len(order)))
+    errors = tables.collect_errors(output_dir, study)
+    combined = set(study.ensembles)
+    for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
+        where = f"Case {case}, {tables.LEVEL_TASK[0]:g} m/s"
+        predictions = _read_each(rows, "predictions.csv")
+        if targets is not None and predictions:
+            fid = FIGURE_IDS.get(case, "F3")
+            title = synthetic_label(f"{fid}: predictions vs data mean +/- SE, {where}, "
+                                    f"{tables.LEVEL_TASK[1]:g} deg", synthetic)
+            save(predictions_figure(targets, predictions, title, tables.LEVEL_TASK, tables.BASELINES),
+                 f"{fid}_predictions_case{case}.png")
+        surfaces = _read_each(rows[rows["kind"] == "model"], "surface.csv")
+        for fid, names, what in (("F5", [m for m in surfaces if m not in combined], "single models"),
+                                 ("F6", [m for m in surfaces if m in combined], "combined models")):
+            if names:
+                title = synthetic_label(f"{fid}: predicted surfaces over phase x incline, {what}, {where}",
+                                        synthetic)
+                save(wireframe_figure({m: surfaces[m] for m in names}, study.joints, title),
+                     f"{fid}_wireframes_case{case}.png")
+        for row in rows.itertuples():
+            mine = errors[(errors["case"] == case) & (errors["model"] == row.model) & (errors["loss"] == row.loss)]
+            if len(mine):
+                title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case}", synthetic)
+                save(g_heatmap_figure(mine, title, split="test"), f"heatmap_test_g_case{case}_{row.model}.png")
+    return written

@@ -1,0 +1,67 @@
+"""The seven gait models of STUDY.md section 4, in Keras 3."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import keras
+from keras import layers
+
+RECURRENT = {"lstm": layers.LSTM, "gru": layers.GRU, "bilstm": layers.LSTM, "bigru": layers.GRU}
+SINGLE_MODELS = ("dnn", "lstm", "gru", "bilstm", "bigru")
+ENSEMBLES = {"lstm_gru": ("lstm", "gru"), "bilstm_bigru": ("bilstm", "bigru")}
+MODEL_NAMES = SINGLE_MODELS + tuple(ENSEMBLES)
+
+
+def check_model_name(name: str) -> str:
+    if name not in MODEL_NAMES:
+        raise ValueError(f"unknown model {name!r}; valid models: {', '.join(MODEL_NAMES)}")
+    return name
+
+
+def build_model(name: str, hidden: tuple[int, ...] = (128, 512, 16), n_inputs: int = 3,
+                n_outputs: int = 3, unroll: bool = False) -> keras.Model:
+    """One trainable model: (batch, 3) normalised inputs -> (batch, 3) angles in degrees.
+
+    Recurrent models reshape the input to (batch, 1, 3), one time step, as the paper does.
+    ``unroll`` only changes how Keras executes that single step, not the model's maths.
+    """
+    check_model_name(name)
+    if name in ENSEMBLES:
+        raise ValueError(f"{name!r} is an ensemble of {ENSEMBLES[name]}: build its members and "
+                         "combine them with ensemble_model()")
+    inputs = keras.Input(shape=(n_inputs,), name="phase_incline_speed")
+    x = inputs
+    if name == "dnn":
+        for units in hidden:
+            x = layers.Dense(units, activation="relu")(x)
+    else:
+        x = layers.Reshape((1, n_inputs))(x)
+        for k, units in enumerate(hidden):
+            last = k == len(hidden) - 1
+            cell = RECURRENT[name](units, activation="relu", return_sequences=not last, unroll=unroll)
+            x = layers.Bidirectional(cell)(x) if name.startswith("bi") else cell(x)
+    outputs = layers.Dense(n_outputs, activation="linear", name="angles")(x)
+    return keras.Model(inputs, outputs, name=name)
+
+
+def ensemble_model(name: str, members: list[keras.Model]) -> keras.Model:
+    """The average of trained members' predictions, as one saveable model (no new training)."""
+    check_model_name(name)
+    inputs = keras.Input(shape=members[0].input_shape[1:], name="phase_incline_speed")
+    outputs = layers.Average(name="angles")([member(inputs) for member in members])
+    return keras.Model(inputs, outputs, name=name)
+
+
+def save_model(model: keras.Model, path: Path | str) -> Path:
+    path = Path(path)
+    model.save(path)
+    return path
+
+
+def load_model(path: Path | str) -> keras.Model:
+    """Load a saved model without its training loss (custom losses are not needed to predict)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: saved model not found")
+    return keras.models.load_model(path, compile=False)

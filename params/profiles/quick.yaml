@@ -1,0 +1,13 @@
+# The default main job: the whole study on 2 CPU cores in about 20 minutes.
+# Larger batches and fewer epochs than the paper; see the README for what it reaches.
+epochs: 150
+learning_rate: 0.003
+batch_size: 32
+fast: true
+tune: false
+validation_tasks: 2
+search:
+  max_trials: 5
+  epochs: [50, 200]
+  learning_rate: [0.0003, 0.01]
+  batch_size: [10, 32, 64]

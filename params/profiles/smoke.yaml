@@ -1,0 +1,12 @@
+# Seconds per model: for tests only. The errors mean nothing.
+epochs: 2
+learning_rate: 0.01
+batch_size: 64
+fast: true              # the fast training path (gaitlib.fastfit); false: Keras' plain model.fit
+tune: false             # true: KerasTuner's Bayesian search picks epochs, learning rate, batch size first
+validation_tasks: 2     # training tasks held back from fitting to score the search (never test tasks)
+search:
+  max_trials: 2
+  epochs: [1, 2]                  # [low, high], integers
+  learning_rate: [0.001, 0.01]    # [low, high], sampled log-uniformly
+  batch_size: [32, 64]            # choices

@@ -1,0 +1,228 @@
+"""Tests of the baselines: basis model, FSM, linear interpolation, their run folders and notebook."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gaitlib import baselines
+from gaitlib.config import load_case, load_study
+from gaitlib.metrics import g_per_task
+from gaitlib.preprocess import Targets, normalise
+from gaitlib.runs import baseline_dir
+from gaitlib.synth import mean_curve
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK = ROOT / "notebooks" / "03_baselines.ipynb"
+SMALL_BASIS = {"basis": {"fourier_order": 3, "speed_degree": 1, "incline_degree": 3}}
+
+
+@pytest.fixture(scope="module")
+def study():
+    return load_study()
+
+
+@pytest.fixture(scope="module")
+def train(study):
+    return load_case(1, study)
+
+
+def make_targets(study, mean: np.ndarray, se: np.ndarray | float = 1.0, synthetic: bool = True) -> Targets:
+    """Targets over the study's 27 tasks from a (27, 150, joints) mean."""
+    se = np.broadcast_to(np.asarray(se, float), mean.shape).copy()
+    n_subjects = np.full((len(study.tasks), len(study.joints)), 10)
+    return Targets(study.tasks, tuple(study.joints), np.asarray(mean, float), se, n_subjects, synthetic)
+
+
+def task_grids(study, n_phase: int = 150):
+    """(phase, speed, incline) broadcast to (27, 150)."""
+    speed, incline = np.array(study.tasks).T
+    phase = np.arange(n_phase) / (n_phase - 1)
+    return np.broadcast_arrays(phase[None, :], speed[:, None], incline[:, None])
+
+
+def basis_span_targets(study, orders: dict, seed: int = 0) -> tuple[Targets, np.ndarray]:
+    """Targets whose mean is exactly design @ coef for the given orders, with random positive SE."""
+    rng = np.random.default_rng(seed)
+    phase, speed, incline = task_grids(study)
+    design = baselines.basis_design(phase, normalise(speed, "speed", study), normalise(incline, "incline", study),
+                                    **orders)
+    coef = rng.normal(0, 5, size=(design.shape[1], len(study.joints)))
+    mean = (design @ coef).reshape(len(study.tasks), 150, -1)
+    se = rng.uniform(0.5, 2.0, size=mean.shape)
+    return make_targets(study, mean, se), coef
+
+
+def smooth_targets(study) -> Targets:
+    """Means varying linearly with speed and incline (and smoothly in phase), SE 1."""
+    phase, speed, incline = task_grids(study)
+    wave = np.sin(2 * np.pi * phase)
+    mean = np.stack([10 * wave + 30 * speed + 1.5 * incline,
+                     20 * np.cos(2 * np.pi * phase) - 10 * speed + 0.8 * incline,
+                     5 * wave * speed + 0.5 * incline], axis=-1)
+    return make_targets(study, mean)
+
+
+def test_basis_design_shape_and_order():
+    design = baselines.basis_design(np.array([0.25]), np.array([0.3]), np.array([0.6]), 2, 1, 2)
+    assert design.shape == (1, 5 * 2 * 3)
+    # column (f * 2 + s) * 3 + i: f = 2 is sin(2 pi phase) = 1 at phase 0.25; s = 1: 0.3; i = 2: 0.6^2
+    assert design[0, (2 * 2 + 1) * 3 + 2] == pytest.approx(1.0 * 0.3 * 0.36)
+    # Bernstein polynomials are a partition of unity, so the constant Fourier term's block sums to 1
+    assert design[0, :6].sum() == pytest.approx(1.0)
+
+
+def test_basis_recovers_its_own_coefficients(study):
+    orders = {"fourier_order": 3, "speed_degree": 2, "incline_degree": 3}
+    targets, coef = basis_span_targets(study, orders)
+    model = baselines.BasisModel(**orders).fit(targets, study.tasks, study)
+    assert model.coef.shape == (model.n_features, 3)
+    np.testing.assert_allclose(model.coef, coef, atol=1e-8, rtol=0)
+
+
+def test_basis_fits_its_span_on_held_back_tasks(study, train):
+    targets, _ = basis_span_targets(study, SMALL_BASIS["basis"], seed=1)
+    model = baselines.fit_baseline("basis", targets, train, study, SMALL_BASIS)
+    test = [t for t in study.tasks if t not in train]
+    held_back = targets.select(test)
+    assert g_per_task(held_back, baselines.predict_targets(model, held_back)).max() < 1e-6
+
+
+@pytest.mark.parametrize("name", ["fsm", "interp"])
+def test_fsm_and_interp_reproduce_training_tasks(study, train, name):
+    targets = make_targets(study, mean=np.random.default_rng(2).normal(size=(27, 150, 3)))
+    model = baselines.fit_baseline(name, targets, train, study)
+    rows = [targets.index(t) for t in train]
+    np.testing.assert_array_equal(baselines.predict_targets(model, targets)[rows], targets.mean[rows])
+
+
+@pytest.mark.parametrize("name", baselines.BASELINE_NAMES)
+def test_periodic_in_phase(study, train, name):
+    targets = smooth_targets(study)
+    model = baselines.fit_baseline(name, targets, train, study, SMALL_BASIS)
+    phase = np.array([0.0013, 0.25, 0.5071, 0.9])  # off the 150-point grid
+    incline, speed = np.array([-3.0, 0.0, 2.5, 9.0]), np.array([0.9, 1.0, 1.2, 0.8])
+    here = model.predict(phase, incline, speed)
+    np.testing.assert_allclose(model.predict(phase + 1, incline, speed), here, atol=1e-9)
+    np.testing.assert_allclose(model.predict(phase - 1, incline, speed), here, atol=1e-9)
+    if name == "basis":  # a Fourier series: heel strike at phase 0 and 1 coincide
+        np.testing.assert_allclose(model.predict(0.0, incline, speed), model.predict(1.0, incline, speed),
+                                   atol=1e-9)
+
+
+def test_off_grid_phase_interpolates_between_samples(study, train):
+    targets = make_targets(study, mean=np.random.default_rng(3).normal(size=(27, 150, 3)))
+    model = baselines.fit_baseline("fsm", targets, train, study)
+    row = targets.index(train[0])
+    midway = model.predict(np.array([0.5 / 149]), train[0][1], train[0][0])[0]
+    np.testing.assert_allclose(midway, targets.mean[row, :2].mean(axis=0))
+
+
+def test_fsm_is_worse_than_basis_and_interp_on_smooth_data(study, train):
+    targets = smooth_targets(study)
+    test = targets.select([t for t in study.tasks if t not in train])
+    g = {name: g_per_task(test, baselines.predict_targets(
+        baselines.fit_baseline(name, targets, train, study, SMALL_BASIS), test)).mean()
+         for name in baselines.BASELINE_NAMES}
+    assert g["fsm"] > 10 * max(g["basis"], g["interp"]), g
+
+
+def test_fsm_tie_break_and_interp_fallback(study, train):
+    targets = smooth_targets(study)
+    fsm = baselines.fit_baseline("fsm", targets, train, study)
+    # 1.0 m/s, 0 deg is equally far from -2.5 and +2.5 deg: the lower incline wins, in any listing order
+    assert np.array_equal(fsm.task_curves(np.array([1.0]), np.array([0.0]))[0],
+                          targets.mean[targets.index((1.0, -2.5))])
+    reversed_fsm = baselines.fit_baseline("fsm", targets, train[::-1], study)
+    assert np.array_equal(reversed_fsm.task_curves(np.array([1.0]), np.array([0.0])),
+                          fsm.task_curves(np.array([1.0]), np.array([0.0])))
+    interp = baselines.fit_baseline("interp", targets, train, study)
+    # inside the hull: the midpoint of the two nearest trained tasks (exact for linear data)
+    np.testing.assert_allclose(interp.task_curves(np.array([1.0]), np.array([0.0]))[0],
+                               targets.mean[targets.index((1.0, 0.0))], atol=1e-9)
+    # 1.4 m/s is outside the trained speeds: nearest trained task, no extrapolation
+    np.testing.assert_array_equal(interp.task_curves(np.array([1.4]), np.array([5.0]))[0],
+                                  targets.mean[targets.index((1.2, 5.0))])
+
+
+def test_unknown_baseline_lists_valid_names(study, train, tmp_path):
+    targets = smooth_targets(study)
+    with pytest.raises(ValueError, match="valid names: basis, fsm, interp"):
+        baselines.fit_baseline("spline", targets, train, study)
+    with pytest.raises(ValueError, match="valid names"):
+        baselines.run_baselines(tmp_path, 1, study, names=["basis", "spline"], targets=targets)
+    assert not (tmp_path / "baselines").exists()  # checked before anything is written
+
+
+def test_run_baselines_writes_folders(study, tmp_path):
+    targets = smooth_targets(study)
+    errors = baselines.run_baselines(tmp_path, 1, study, params=SMALL_BASIS, targets=targets)
+    assert set(errors) == set(baselines.BASELINE_NAMES)
+    for name in baselines.BASELINE_NAMES:
+        folder = baseline_dir(tmp_path, 1, name)
+        surface = pd.read_csv(folder / "surface.csv")
+        assert list(surface.columns) == ["phase", "incline", "joint", "pred"]
+        assert len(surface) == 150 * 150 * 3
+        assert surface["phase"].nunique() == 150 and surface["incline"].nunique() == 150
+        assert list(pd.read_csv(folder / "predictions.csv").columns) == ["speed", "incline", "phase", "joint",
+                                                                         "pred"]
+    assert sorted(p.name for p in (tmp_path / "baselines" / "case1").iterdir()) == sorted(baselines.BASELINE_NAMES)
+
+
+def test_failed_baseline_leaves_no_folder(study, tmp_path, monkeypatch):
+    def broken(model, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(baselines, "surface_frame", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        baselines.run_baselines(tmp_path, 1, study, names=["fsm"], targets=smooth_targets(study))
+    assert list((tmp_path / "baselines" / "case1").iterdir()) == []
+
+
+def test_cross_validation_table(study, train):
+    targets, _ = basis_span_targets(study, {"fourier_order": 2, "speed_degree": 1, "incline_degree": 1}, seed=4)
+    table = baselines.cross_validate_basis(targets, train, study,
+                                           {"fourier_order": [1, 2], "speed_degree": [1], "incline_degree": [1]})
+    assert len(table) == 2
+    best = table.iloc[0]
+    assert best["fourier_order"] == 2 and best["g_mean"] < 1e-6  # the true orders win
+    assert table.iloc[1]["g_mean"] > 1
+
+
+def test_params_file_is_valid(study):
+    params = baselines.load_baseline_params(study)
+    grid = baselines.default_cv_grid(params)
+    for key, value in params["basis"].items():
+        assert value in grid[key]
+
+
+def test_notebook_runs(study, train, tmp_path):
+    papermill = pytest.importorskip("papermill")
+    phase, speed, incline = task_grids(study)
+    mean = np.stack([np.stack([mean_curve(joint, s, i, phase[0]) for s, i in study.tasks])
+                     for joint in study.joints], axis=-1)
+    targets = make_targets(study, mean, se=1.5)
+    (tmp_path / "data").mkdir()
+    targets.to_frame().to_csv(tmp_path / "data" / "targets.csv", index=False)
+    (tmp_path / "data" / "source.json").write_text(json.dumps({"synthetic": True, "data_path": ""}))
+    papermill.execute_notebook(str(NOTEBOOK), str(tmp_path / "03_baselines.ipynb"),
+                               kernel_name=os.environ.get("GAITLIB_KERNEL", "python3"),
+                               parameters=dict(output_dir=str(tmp_path), case=1), progress_bar=False)
+    truth = pd.read_csv(tmp_path / "data" / "targets.csv")  # parsed as the notebook parsed it
+    for name in baselines.BASELINE_NAMES:
+        folder = baseline_dir(tmp_path, 1, name)
+        errors = pd.read_csv(folder / "errors.csv")
+        assert len(errors) == 27 * 3
+        counts = errors.groupby(["joint", "split"]).size().unstack()
+        assert (counts["train"] == 14).all() and (counts["test"] == 13).all()
+        merged = truth.merge(pd.read_csv(folder / "predictions.csv"), on=["speed", "incline", "phase", "joint"])
+        assert len(merged) == len(truth)
+        merged["ratio"] = (merged["mean"] - merged["pred"]).abs() / merged["se"]
+        recomputed = merged.groupby(["speed", "incline", "joint"])["ratio"].max().rename("expected")
+        check = errors.join(recomputed, on=["speed", "incline", "joint"])
+        np.testing.assert_allclose(check["g"], check["expected"], rtol=1e-9, atol=1e-9)
