@@ -73,7 +73,7 @@ def _oriented_strides(dataset: h5py.Dataset, where: str) -> np.ndarray:
         values = values.T
     n_nan = int(np.isnan(values).sum())
     if n_nan:
-        rows = sorted(set(np.argwhere(np.isnan(values))[:, 0] + 1))
+        rows = sorted({int(r) + 1 for r in np.argwhere(np.isnan(values))[:, 0]})
         raise DataFileError(f"{where}: {n_nan} NaN values, in strides {rows[:20]} "
                             f"(1-based{', first 20' if len(rows) > 20 else ''})")
     return values

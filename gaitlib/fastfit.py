@@ -248,14 +248,14 @@ class _Trainer:
     def __init__(self, model: keras.Model, loss_fn, learning_rate: float, batch_size: int,
                  use_plan: bool = True, jit_compile: bool = True):
         self.model, self.loss_fn, self.batch_size = model, loss_fn, int(batch_size)
-        self.plan = None
+        self.plan, self.reason = None, "generic path (asked for)"
         if use_plan:
             try:
                 self.plan = build_plan(model)
             except NotImplementedError as err:
                 self.reason = f"generic path ({err})"
         if self.plan is not None:
-            self.values = [tf.Variable(p.initial(), trainable=False) for p in self.plan.params]
+            self.values = [tf.Variable(p.initial(), trainable=True) for p in self.plan.params]
             self.reason = "packed plan"
         else:
             self.values = list(model.trainable_variables)
@@ -369,13 +369,16 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     history: dict[str, list[float]] = {"loss": []}
     if val is not None:
         history["val_loss"] = []
+    seconds: list[float] = []
     start = time.perf_counter()
     try:
         for epoch in range(epochs):
+            began = time.perf_counter()
             order = tf.constant(rng.permutation(len(x)).astype("int32"))
             history["loss"].append(float(trainer.epoch_fn(xt, yt, order)))
             if val is not None:
                 history["val_loss"].append(float(trainer.eval_fn(*val)))
+            seconds.append(time.perf_counter() - began)
             done = epoch + 1
             if verbose and (done % every == 0 or done == epochs or done == 1):
                 _log_line(label, done, epochs, {k: v[-1] for k, v in history.items()}, start)
@@ -383,6 +386,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
         trainer.write_back()  # the model holds what was trained, even after an interruption
     frame = pd.DataFrame(history)
     frame.insert(0, "epoch", np.arange(1, len(frame) + 1))
+    frame.attrs.update(epoch_seconds=seconds, path=trainer.reason)  # the first epoch includes compiling
     return frame
 
 

@@ -1,0 +1,75 @@
+"""Shared fixtures: a small HDF5 file in the real layout with known values, and a study-wide synthetic run."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+os.environ.setdefault("GAITLIB_KERNEL", "gaitlib")
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+REPO = Path(__file__).resolve().parent.parent
+KERNEL = os.environ["GAITLIB_KERNEL"]
+
+
+def write_matlab(group: h5py.Group, name: str, strides_by_samples: np.ndarray, transpose: bool = True):
+    """Write strides x 150 as MATLAB v7.3 would: transposed on disk unless told otherwise."""
+    data = np.asarray(strides_by_samples, dtype=float)
+    group.create_dataset(name, data=data.T if transpose else data)
+
+
+def write_empty(group: h5py.Group, name: str):
+    dataset = group.create_dataset(name, data=np.array([1, 0], dtype=np.uint64))
+    dataset.attrs["MATLAB_empty"] = np.uint8(1)
+
+
+def make_small_file(path: Path, subjects: dict[str, dict[str, dict]], joints=("hip", "knee", "ankle"),
+                    side="right", transpose=True) -> Path:
+    """subjects[subject][trial] = {'strides': {joint: (n, 150) array}, 'stepsout': list | None | 'empty'}."""
+    with h5py.File(path, "w") as handle:
+        handle.create_group("Continuous")
+        root = handle.create_group("Gaitcycle")
+        for subject, trials in subjects.items():
+            group = root.create_group(subject)
+            group.create_dataset("subjectdetails", data=np.zeros((3, 1)))
+            for trial, content in trials.items():
+                tg = group.create_group(trial)
+                for joint in joints:
+                    write_matlab(tg, f"kinematics/jointangles/{side}/{joint}/x", content["strides"][joint], transpose)
+                stepsout = content.get("stepsout")
+                if stepsout == "empty":
+                    write_empty(tg, f"stepsout/{side}")
+                elif stepsout is not None:
+                    tg.create_dataset(f"stepsout/{side}", data=np.array(stepsout, dtype=float)[:, None])
+    return path
+
+
+@pytest.fixture(scope="session")
+def study():
+    from gaitlib.config import load_study
+
+    return load_study()
+
+
+@pytest.fixture(scope="session")
+def synthetic_outputs(tmp_path_factory, study):
+    """One preprocessing run on the synthetic stand-in, shared by tests that only read it."""
+    from gaitlib.experiment import preprocess
+
+    output_dir = tmp_path_factory.mktemp("synthetic")
+    result = preprocess("", output_dir, study.seed, study)
+    return output_dir, result
+
+
+@pytest.fixture
+def outputs_copy(synthetic_outputs, tmp_path):
+    """A private copy of the preprocessed output folder, for tests that write runs into it."""
+    source, _ = synthetic_outputs
+    target = tmp_path / "outputs"
+    shutil.copytree(source / "data", target / "data", ignore=shutil.ignore_patterns("*.mat"))
+    return target

@@ -1,0 +1,320 @@
+"""Tables, claims, figures and reports on a fake output folder whose errors are known by construction."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from gaitlib import claims, plots, report, tables
+from gaitlib.config import load_case, load_study
+from gaitlib.metrics import errors_frame, predictions_frame
+from gaitlib.preprocess import Targets
+from gaitlib.synth import mean_curve
+
+REPO = Path(__file__).resolve().parent.parent
+SE = 1.5
+# Offset (deg) of each prediction from the data mean on test tasks (half of it on train tasks), Case 1.
+# Built so that claims 1, 2, 3 and 5 hold and claim 4 fails (DNN-proposed only 3 % better than MAE).
+OFFSETS = {"dnn": 3.0, "lstm": 1.8, "gru": 1.9, "bilstm": 2.4, "bigru": 2.2, "lstm_gru": 1.5,
+           "bilstm_bigru": 2.0, "basis": 4.0, "fsm": 5.0, "interp": 4.5}
+DNN_LOSSES = {"mae": 3.1, "mse": 4.5}
+CASE_SCALE = {1: 1.0, 2: 0.8}  # Case 2 errors lower
+JOINT_SCALE = {"hip": 1.0, "knee": 1.2, "ankle": 0.8}
+
+
+@pytest.fixture(scope="module")
+def study():
+    return load_study()
+
+
+def fake_targets(study) -> Targets:
+    phase = np.arange(study.n_phase) / (study.n_phase - 1)
+    mean = np.array([[mean_curve(j, s, i, phase) for j in study.joints] for s, i in study.tasks]).transpose(0, 2, 1)
+    n = np.full((len(study.tasks), len(study.joints)), 10)
+    return Targets(list(study.tasks), tuple(study.joints), mean, np.full_like(mean, SE), n, synthetic=True)
+
+
+def task_factor(study, task) -> float:
+    """Varies g from task to task (the same for every model, so model ratios stay exact)."""
+    s, i = study.task_index(task)
+    return 1 + 0.05 * s + 0.02 * i
+
+
+def offsets(study, targets: Targets, train: list, base: float) -> np.ndarray:
+    train = set(train)
+    out = np.empty_like(targets.mean)
+    for t, task in enumerate(targets.tasks):
+        for j, joint in enumerate(targets.joints):
+            split_scale = 0.5 if task in train else 1.0
+            out[t, :, j] = base * split_scale * task_factor(study, task) * JOINT_SCALE[joint]
+    # A bump in mid-stance: g is the max, so the curve need not be a constant shift.
+    return out * (0.6 + 0.4 * np.sin(np.pi * targets.phase))[None, :, None]
+
+
+def tiny_notebook(path: Path, text: str, executed: bool = True) -> None:
+    cell = nbformat.v4.new_code_cell(f"print({text!r})")
+    if executed:
+        cell.execution_count = 1
+        cell.outputs = [nbformat.v4.new_output("stream", name="stdout", text=f"NOTEBOOK-OUTPUT {text}\n")]
+    nb = nbformat.v4.new_notebook(cells=[cell], metadata={"kernelspec": {"name": "python3",
+                                                                         "display_name": "Python 3"}})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, path)
+
+
+def write_run(folder: Path, study, targets: Targets, case: int, base: float, surface_mean: pd.DataFrame | None,
+              notebook: str | None) -> None:
+    train = load_case(case, study)
+    pred = targets.mean + offsets(study, targets, train, base)
+    folder.mkdir(parents=True, exist_ok=True)
+    errors_frame(targets, pred, train).to_csv(folder / "errors.csv", index=False)
+    predictions_frame(targets, pred).to_csv(folder / "predictions.csv", index=False, float_format="%.4f")
+    if surface_mean is not None:
+        # 150 x 150 x 3 rows: written only where a figure reads it (models, proposed loss), to keep the test quick.
+        surface = surface_mean.assign(pred=surface_mean["mean"] + base).drop(columns="mean")
+        surface.to_csv(folder / "surface.csv", index=False, float_format="%.4f")
+    if notebook:
+        pd.DataFrame({"epoch": [1, 2], "loss": [2.0, 1.0]}).to_csv(folder / "history.csv", index=False)
+        (folder / "params.yaml").write_text(yaml.safe_dump({"case": case}))
+        tiny_notebook(folder / notebook, folder.name)
+
+
+def make_output(root: Path, study, models: dict[int, list[tuple[str, str]]], baselines: dict[int, list[str]],
+                notebooks: bool = True) -> Path:
+    """A fake output folder: models[case] = [(model, loss)], baselines[case] = [name]."""
+    targets = fake_targets(study)
+    (root / "data").mkdir(parents=True)
+    targets.to_frame().to_csv(root / "data" / "targets.csv", index=False)
+    (root / "data" / "source.json").write_text(json.dumps({"synthetic": True, "data_path": ""}))
+    phase = np.arange(150) / 149
+    inclines = np.linspace(-10, 10, 150)
+    surface_mean = pd.DataFrame([{"phase": p, "incline": i, "joint": j, "mean": m}
+                                 for j in study.joints for i in inclines
+                                 for p, m in zip(phase, mean_curve(j, 1.0, i, phase))])
+    for case, runs in models.items():
+        for model, loss in runs:
+            base = (OFFSETS[model] if loss == "proposed" else DNN_LOSSES[loss]) * CASE_SCALE[case]
+            write_run(root / "runs" / f"case{case}" / f"{model}-{loss}", study, targets, case, base,
+                      surface_mean if loss == "proposed" else None, "02_train.ipynb" if notebooks else None)
+    for case, names in baselines.items():
+        for name in names:
+            write_run(root / "baselines" / f"case{case}" / name, study, targets, case,
+                      OFFSETS[name] * CASE_SCALE[case], None, None)
+        if notebooks:
+            tiny_notebook(root / "baselines" / f"case{case}" / "03_baselines.ipynb", f"baselines case{case}")
+    if notebooks:
+        tiny_notebook(root / "data" / "01_preprocess.ipynb", "preprocess")
+    return root
+
+
+FULL_RUNS = [(m, "proposed") for m in OFFSETS if m not in tables.BASELINES] + [("dnn", "mae"), ("dnn", "mse")]
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory, study) -> Path:
+    root = make_output(tmp_path_factory.mktemp("full") / "outputs", study, {1: FULL_RUNS, 2: FULL_RUNS},
+                       {1: list(tables.BASELINES), 2: list(tables.BASELINES)})
+    # Leftovers that must be ignored: a Staging scratch folder, an unexecuted notebook, a checkpoint.
+    scratch = root / "runs" / "case1" / ".dnn-proposed.tmp-1234abcd"
+    shutil.copytree(root / "runs" / "case1" / "dnn-proposed", scratch)
+    (scratch / "errors.csv").write_text("speed,incline,split,joint,g\n1.0,0.0,test,hip,999\n")
+    tiny_notebook(root / "tables" / "04_report.ipynb", "report", executed=False)
+    tiny_notebook(root / "data" / ".ipynb_checkpoints" / "01_preprocess-checkpoint.ipynb", "checkpoint")
+    return root
+
+
+@pytest.fixture(scope="module")
+def reduced(tmp_path_factory, study) -> Path:
+    """Only DNN, LSTM and GRU on Case 1, no baselines, no notebooks."""
+    return make_output(tmp_path_factory.mktemp("reduced") / "outputs", study,
+                       {1: [("dnn", "proposed"), ("lstm", "proposed"), ("gru", "proposed")]}, {}, notebooks=False)
+
+
+def raw_errors(root: Path) -> dict[tuple[int, str, str], pd.DataFrame]:
+    """The errors.csv files read directly, keyed (case, model, loss): the test's own path to the numbers."""
+    out = {}
+    for path in (root / "runs").glob("case*/*/errors.csv"):
+        if not path.parent.name.startswith("."):
+            model, loss = path.parent.name.rsplit("-", 1)
+            out[(int(path.parent.parent.name[4:]), model, loss)] = pd.read_csv(path)
+    for path in (root / "baselines").glob("case*/*/errors.csv"):
+        out[(int(path.parent.parent.name[4:]), path.parent.name, "")] = pd.read_csv(path)
+    return out
+
+
+def stat(frame: pd.DataFrame, joint: str, split: str, how) -> float:
+    values = [r.g for r in frame.itertuples() if r.joint == joint and r.split == split]
+    return float(how(values))
+
+
+def test_collect_errors(full, study):
+    errors = tables.collect_errors(full, study)
+    assert list(errors.columns) == ["case", "model", "loss", "kind", "speed", "incline", "split", "joint", "g"]
+    runs = errors.groupby(["case", "model", "loss", "kind"]).size()
+    assert len(runs) == 2 * (9 + 3) and (runs == 27 * 3).all()
+    assert set(errors.loc[errors["kind"] == "baseline", "model"]) == set(tables.BASELINES)
+    assert (errors.loc[errors["kind"] == "baseline", "loss"] == "").all()
+    assert errors["g"].max() < 999  # the scratch folder was skipped
+    assert tables.missing_runs(full, study) == []
+
+
+def test_g_tables_match_errors_files(full, study):
+    raw = raw_errors(full)
+    tables.write_tables(full, study)
+    for case, name in ((1, "T3_g_case1"), (2, "T4_g_case2")):
+        wide = pd.read_csv(full / "tables" / f"{name}.csv")
+        assert len(wide) == 27
+        expected_columns = {f"{m}/{j}" for m in OFFSETS for j in study.joints}
+        assert expected_columns <= set(wide.columns)
+        for (c, model, loss), frame in raw.items():
+            if c != case or loss not in ("proposed", ""):
+                continue
+            for r in frame.itertuples():
+                row = wide[(wide["speed"] == r.speed) & (wide["incline"] == r.incline)]
+                assert row["split"].item() == r.split
+                assert row[f"{model}/{r.joint}"].item() == pytest.approx(r.g)
+        assert (wide["split"] == "test").sum() == {1: 13, 2: 11}[case]
+        html = (full / "tables" / f"{name}.html").read_text()
+        assert "font-weight: bold" in html and "SYNTHETIC DATA" in html
+        assert "SYNTHETIC DATA" in (full / "tables" / f"{name}.md").read_text()
+
+
+def test_summary_tables_match_errors_files(full, study):
+    raw = raw_errors(full)
+    tables.write_tables(full, study)
+    for case, name in ((1, "T5_summary_case1"), (2, "T6_summary_case2")):
+        summary = pd.read_csv(full / "tables" / f"{name}.csv", keep_default_na=False)
+        assert set(summary["model"]) == set(OFFSETS)
+        assert len(summary) == len(OFFSETS) * 3
+        for r in summary.itertuples():
+            frame = raw[(case, r.model, "" if r.kind == "baseline" else "proposed")]
+            assert r.mean_train == pytest.approx(stat(frame, r.joint, "train", np.mean))
+            assert r.max_train == pytest.approx(stat(frame, r.joint, "train", np.max))
+            assert r.mean_test == pytest.approx(stat(frame, r.joint, "test", np.mean))
+            assert r.max_test == pytest.approx(stat(frame, r.joint, "test", np.max))
+        assert "SYNTHETIC DATA" in (full / "tables" / f"{name}.md").read_text()
+
+
+def test_level_walking_and_loss_ablation(full, study):
+    raw = raw_errors(full)
+    tables.write_tables(full, study)
+    level = pd.read_csv(full / "tables" / "T7_level_walking.csv", keep_default_na=False)
+    assert set(level["model"]) == set(OFFSETS) and len(level) == len(OFFSETS) * 3
+    for r in level.itertuples():
+        for case in (1, 2):
+            frame = raw[(case, r.model, "" if r.kind == "baseline" else "proposed")]
+            g = [x.g for x in frame.itertuples() if x.speed == 1.0 and x.incline == 0.0 and x.joint == r.joint]
+            assert getattr(r, f"g_case{case}") == pytest.approx(g[0])
+            assert getattr(r, f"split_case{case}") == "test"
+    ablation = pd.read_csv(full / "tables" / "T8_loss_ablation.csv")
+    assert len(ablation) == 2 * 3 * 3 and set(ablation["model"]) == {"dnn"}
+    for r in ablation.itertuples():
+        frame = raw[(r.case, "dnn", r.loss)]
+        assert r.mean_test == pytest.approx(stat(frame, r.joint, "test", np.mean))
+        assert r.max_train == pytest.approx(stat(frame, r.joint, "train", np.max))
+
+
+def test_claims_verdicts_by_construction(full, study):
+    frame = claims.write_claims(full, study).set_index("id")
+    assert frame.loc[1, "verdict"] == "holds"          # LSTM 40 %, GRU 37 % below DNN
+    assert frame.loc[2, "verdict"] == "holds"          # LSTM+GRU has the smallest offset
+    assert frame.loc[3, "verdict"] == "holds"          # 47 % and 58 % below basis and FSM
+    assert frame.loc[4, "verdict"] == "does not hold"  # only 3 % better than MAE
+    assert frame.loc[5, "verdict"] == "holds"          # Case 2 offsets are 0.8 x Case 1
+    assert (frame["missing"] == "").all()
+    # The numbers: E = mean of test g over joints, recomputed here from the raw files.
+    raw = raw_errors(full)
+    e = {key: np.mean([stat(f, j, "test", np.mean) for j in study.joints]) for key, f in raw.items()}
+    reduction = 1 - e[(1, "lstm", "proposed")] / e[(1, "dnn", "proposed")]
+    assert reduction == pytest.approx(0.4)
+    assert f"reduction {100 * reduction:.1f}%" in frame.loc[1, "numbers"]
+    r_mae = 1 - e[(2, "dnn", "proposed")] / e[(2, "dnn", "mae")]
+    assert f"reduction {100 * r_mae:.1f}%" in frame.loc[4, "numbers"]
+    written = pd.read_csv(full / "tables" / "claims.csv")
+    assert list(written["verdict"]) == list(frame["verdict"])
+    assert "SYNTHETIC DATA" in (full / "tables" / "claims.md").read_text()
+
+
+def test_claims_flip_when_truth_changes(full, study):
+    """Make LSTM+GRU worse than LSTM and claim 2 must fail; the other verdicts stay."""
+    errors = tables.collect_errors(full, study)
+    worse = errors["model"] == "lstm_gru"
+    errors.loc[worse, "g"] = errors.loc[worse, "g"] * 2
+    verdicts = claims.check_claims(errors, study).set_index("id")["verdict"]
+    assert verdicts[2] == "does not hold" and verdicts[1] == "holds" and verdicts[4] == "does not hold"
+
+
+def test_missing_runs_give_not_run(reduced, study):
+    missing = tables.missing_runs(reduced, study)
+    assert "runs/case1/lstm_gru-proposed" in missing and "baselines/case2/fsm" in missing
+    assert "runs/case1/dnn-proposed" not in missing
+    frame = claims.write_claims(reduced, study).set_index("id")
+    assert frame.loc[1, "verdict"] == "holds"
+    assert (frame.loc[[2, 3, 4, 5], "verdict"] == "not run").all()
+    assert "runs/case2/gru-proposed" in frame.loc[1, "missing"]
+    written = tables.write_tables(reduced, study)
+    assert all(p.is_file() for p in written)
+    assert "No runs found" in (reduced / "tables" / "T6_summary_case2.md").read_text()
+    assert pd.read_csv(reduced / "tables" / "T8_loss_ablation.csv")["loss"].tolist() == ["proposed"] * 3
+
+
+@pytest.fixture(scope="module")
+def figures(full, study) -> list[Path]:
+    return plots.write_figures(full, study)
+
+
+def test_figures_exist(full, figures):
+    names = {p.name for p in figures}
+    expected = {"F2_mean_se.png", "F3_predictions_case1.png", "F4_predictions_case2.png",
+                "F5_wireframes_case1.png", "F5_wireframes_case2.png", "F6_wireframes_case1.png",
+                "F6_wireframes_case2.png"}
+    expected |= {f"heatmap_test_g_case{c}_{m}.png" for c in (1, 2) for m in OFFSETS}
+    assert expected == names
+    assert all((full / "figures" / n).stat().st_size > 5000 for n in names)
+
+
+def test_build_reports(full, figures):
+    index = report.build_reports(full)
+    assert index == full / "reports" / "index.html"
+    page = index.read_text()
+    assert "<title>SYNTHETIC DATA" in page and "class='banner'" in page
+    assert page.count("data:image/png;base64,") >= 7
+    expected = ({"data.html", "baselines-case1.html", "baselines-case2.html"}
+                | {f"runs-case{c}-{m}-{l}.html" for c in (1, 2) for m, l in FULL_RUNS})
+    for name in expected:
+        assert f"href='{name}'" in page
+        rendered = (full / "reports" / name).read_text()
+        assert "NOTEBOOK-OUTPUT" in rendered and "print(" not in rendered  # outputs kept, code hidden
+    assert {p.name for p in (full / "reports").glob("*.html")} == expected | {"index.html"}
+    assert "tables/04_report.ipynb: not executed" in page
+    assert "does not hold" in page and "T8" in page
+
+
+def test_report_notebook_runs_with_papermill(reduced, study):
+    papermill = pytest.importorskip("papermill")
+    out = reduced / "tables" / "04_report.ipynb"
+    papermill.execute_notebook(str(REPO / "notebooks" / "04_report.ipynb"), str(out),
+                               parameters={"output_dir": str(reduced)}, cwd=str(REPO),
+                               kernel_name=os.environ.get("GAITLIB_KERNEL", "python3"), progress_bar=False)
+    assert (reduced / "tables" / "claims.csv").is_file()
+    assert (reduced / "figures" / "F3_predictions_case1.png").is_file()
+    assert (reduced / "figures" / "F5_wireframes_case1.png").is_file()
+    executed = nbformat.read(out, as_version=4)
+    assert any(o.get("data", {}).get("image/png") for c in executed.cells for o in c.get("outputs", []))
+    index = report.build_reports(reduced, study)
+    assert "href='tables.html'" in index.read_text()
+
+
+def test_committed_notebook_is_clean():
+    nb = nbformat.read(REPO / "notebooks" / "04_report.ipynb", as_version=4)
+    assert nb.metadata.kernelspec.name == "python3"
+    assert any("parameters" in c.metadata.get("tags", []) for c in nb.cells)
+    assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
