@@ -81,7 +81,7 @@ def _verdict(checks: list[bool]) -> str:
 def _claim(number: int, claim: str, rule: str, lines: list[str], checks: list[bool], missing: list[str]) -> dict:
     return {"id": number, "claim": claim, "statistic": STATISTIC, "rule": rule,
             "numbers": "; ".join(lines) if lines else "-", "verdict": _verdict(checks),
-            "missing": ", ".join(missing) if missing else ""}
+            "missing": ", ".join(dict.fromkeys(missing))}
 
 
 def _need(case: int, model: str, loss: str, kind: str = "model") -> str:
@@ -207,6 +207,6 @@ def write_claims(output_dir: Path | str, study: Study | None = None) -> pd.DataF
     write_csv(frame, folder / "claims.csv")
     text = caption("Claims check (STUDY.md section 10)", is_synthetic(output_dir),
                    f"Statistic: {STATISTIC}")
-    body = frame.to_markdown(index=False)
+    body = frame.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once
     write_atomic(folder / "claims.md", lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
     return frame

@@ -96,8 +96,9 @@ def g_heatmap_figure(errors: pd.DataFrame, title: str, split: str | None = None)
 
 
 def _at_task(frame: pd.DataFrame, task: tuple[float, float]) -> pd.DataFrame:
-    keys = [task_key(s, i) for s, i in zip(frame["speed"], frame["incline"])]
-    return frame[np.array([k == task_key(*task) for k in keys], dtype=bool)]
+    speed, incline = task_key(*task)
+    # isclose, not ==: a CSV round trip may leave 1.0000000001.
+    return frame[np.isclose(frame["speed"], speed) & np.isclose(frame["incline"], incline)]
 
 
 def predictions_figure(targets: Targets, predictions: dict[str, pd.DataFrame], title: str,
@@ -141,7 +142,7 @@ def wireframe_figure(surfaces: dict[str, pd.DataFrame], joints: tuple[str, ...],
                    zlabel=UNITS.get(joint, f"{joint} (deg)"))
             ax.view_init(elev=25, azim=-60)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / fig.get_figheight()))  # leave the suptitle its own band
     return fig
 
 
@@ -151,8 +152,9 @@ def _read_each(runs: pd.DataFrame, filename: str) -> dict[str, pd.DataFrame]:
             if (Path(row.path) / filename).is_file()}
 
 
-def write_figures(output_dir: Path | str, study: Study | None = None) -> list[Path]:
-    """F2 (only if absent), F3/F4, F5/F6 and test-g heat maps per model, as PNGs in <output_dir>/figures/."""
+def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True) -> list[Path]:
+    """F2 (only if absent), F3/F4, F5/F6 and (unless heatmaps=False: they are the slow part) test-g heat maps
+    per model and baseline, as PNGs in <output_dir>/figures/."""
     from . import tables  # here, not at the top: tables imports this module
     from .runs import load_targets, write_figure
 
@@ -177,7 +179,7 @@ def write_figures(output_dir: Path | str, study: Study | None = None) -> list[Pa
     errors = tables.collect_errors(output_dir, study)
     combined = set(study.ensembles)
     for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
-        where = f"Case {case}, {tables.LEVEL_TASK[0]:g} m/s"
+        where = f"Case {case}, {tables.LEVEL_TASK[0]:.1f} m/s"
         predictions = _read_each(rows, "predictions.csv")
         if targets is not None and predictions:
             fid = FIGURE_IDS.get(case, "F3")
@@ -193,7 +195,7 @@ def write_figures(output_dir: Path | str, study: Study | None = None) -> list[Pa
                                         synthetic)
                 save(wireframe_figure({m: surfaces[m] for m in names}, study.joints, title),
                      f"{fid}_wireframes_case{case}.png")
-        for row in rows.itertuples():
+        for row in rows.itertuples() if heatmaps else []:
             mine = errors[(errors["case"] == case) & (errors["model"] == row.model) & (errors["loss"] == row.loss)]
             if len(mine):
                 title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case}", synthetic)

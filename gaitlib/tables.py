@@ -228,7 +228,9 @@ def styled_g_table(wide: pd.DataFrame, text: str) -> "pd.io.formats.style.Styler
         return ["font-weight: bold" if row.name[2] == "test" else ""] * len(row)
 
     return (wide.style.apply(bold_test, axis=1).format(precision=2, na_rep="-")
-            .set_caption(text + " (bold: test tasks)"))
+            .set_caption(text + " (bold: test tasks)")
+            .set_table_styles([{"selector": "td, th", "props": "padding: 2px 6px; border: 1px solid #ccc;"},
+                               {"selector": "", "props": "border-collapse: collapse;"}]))
 
 
 def _write_table(frame: pd.DataFrame, folder: Path, name: str, text: str) -> list[Path]:
@@ -254,7 +256,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None) -> list[Pat
         name = f"{g_id}_g_case{case}"
         written += _write_table(flat_columns(wide), folder, name, text)
         written.append(write_csv(tidy, folder / f"{name}_tidy.csv"))
-        html = styled_g_table(wide, text).to_html()
+        html = styled_g_table(wide, text).to_html(doctype_html=True)
         written.append(write_atomic(folder / f"{name}.html", lambda tmp: Path(tmp).write_text(html)))
         text = caption(f"{summary_id}: summary statistic (mean, max of g over train / test tasks), Case {case}",
                        synthetic, note)

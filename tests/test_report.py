@@ -268,7 +268,8 @@ def test_missing_runs_give_not_run(reduced, study):
 
 @pytest.fixture(scope="module")
 def figures(full, study) -> list[Path]:
-    return plots.write_figures(full, study)
+    # Heat maps (seaborn redraws the figure per panel: seconds each) are checked on the reduced folder instead.
+    return plots.write_figures(full, study, heatmaps=False)
 
 
 def test_figures_exist(full, figures):
@@ -276,7 +277,6 @@ def test_figures_exist(full, figures):
     expected = {"F2_mean_se.png", "F3_predictions_case1.png", "F4_predictions_case2.png",
                 "F5_wireframes_case1.png", "F5_wireframes_case2.png", "F6_wireframes_case1.png",
                 "F6_wireframes_case2.png"}
-    expected |= {f"heatmap_test_g_case{c}_{m}.png" for c in (1, 2) for m in OFFSETS}
     assert expected == names
     assert all((full / "figures" / n).stat().st_size > 5000 for n in names)
 
@@ -307,6 +307,9 @@ def test_report_notebook_runs_with_papermill(reduced, study):
     assert (reduced / "tables" / "claims.csv").is_file()
     assert (reduced / "figures" / "F3_predictions_case1.png").is_file()
     assert (reduced / "figures" / "F5_wireframes_case1.png").is_file()
+    assert {p.name for p in (reduced / "figures").glob("heatmap_*.png")} == {
+        f"heatmap_test_g_case1_{m}.png" for m in ("dnn", "lstm", "gru")}
+    assert not list((reduced / "figures").glob("F6_*.png"))  # no combined model was run
     executed = nbformat.read(out, as_version=4)
     assert any(o.get("data", {}).get("image/png") for c in executed.cells for o in c.get("outputs", []))
     index = report.build_reports(reduced, study)
