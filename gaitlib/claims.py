@@ -36,7 +36,7 @@ import pandas as pd
 
 from .config import Study, load_study
 from .runs import write_atomic, write_csv
-from .tables import (BASELINES, PROPOSED, collect_errors, is_synthetic, loss_ablation_table, run_label,
+from .tables import (PROPOSED, collect_errors, is_synthetic, loss_ablation_table, run_label,
                      summary_table, caption)
 
 HOLDS, FAILS, NOT_RUN = "holds", "does not hold", "not run"

@@ -117,14 +117,17 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
     parts += [f"<li><a href='{html.escape(name)}'>{html.escape(str(nb))}</a></li>" for nb, name in rendered.items()]
     parts += [f"<li>{html.escape(str(nb))}: not rendered ({html.escape(why)})</li>" for nb, why in failed.items()]
     parts += [f"<li>{html.escape(str(nb))}: not executed, skipped</li>" for nb in skipped]
+    if not (rendered or failed or skipped):
+        parts.append("<li>No notebooks found.</li>")
     parts.append("</ul>")
     if missing:
         parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no errors.csv; "
                      "the tables and claims below use what exists.</p><ul>")
         parts += [f"<li><code>{html.escape(m)}</code></li>" for m in missing]
         parts.append("</ul>")
-    parts.append(f"<h2>Claims check</h2><p>{html.escape(claims.STATISTIC)}.</p>")
-    parts.append(_frame_html(claims.check_claims(errors, study), "Claims (STUDY.md section 10)"))
+    parts.append(f"<h2>Claims check</h2><p>Statistic: {html.escape(claims.STATISTIC)}. The rules are documented in gaitlib/claims.py.</p>")
+    parts.append(_frame_html(claims.check_claims(errors, study).drop(columns="statistic"),
+                             "Claims (STUDY.md section 10)"))
     parts.append("<h2>Summary statistics</h2>")
     for case in sorted(set(tables.expected_runs(study)["case"]) | set(errors["case"])):
         g_id, summary_id = tables.TABLE_IDS.get(case, ("Tg", "Tsummary"))

@@ -1,0 +1,306 @@
+"""A NumPy-only gait controller: evaluate an exported gait model without TensorFlow or Keras.
+
+This file imports only NumPy and the standard library, so a robot controller can vendor it
+as it is. ``gaitlib.export`` writes the ``.npz`` files it reads (one file per model: weights,
+normalisation ranges, joint names, architecture)::
+
+    from gaitlib import controller
+    gait = controller.load("outputs/controllers/case1/lstm_gru.npz")
+    gait(0.5, 0.0, 1.0)                        # (3,): hip, knee, ankle in degrees
+    gait(np.linspace(0, 1, 150), 2.5, 1.1)     # (150, 3)
+    gait(0.5, 12.0, 1.0, clamp=True)           # clamps incline to the trained range
+
+Inputs: phase in [0, 1], incline in degrees, speed in m/s, scalars or arrays that broadcast.
+Inputs outside the trained ranges (those stored in the file) raise ``ValueError`` naming the
+input, unless the evaluator is loaded or called with ``clamp=True``; NaN always raises (there
+is nothing sensible to clamp it to).
+
+The recurrent models see one time step from a zero state, as they were trained, so each LSTM
+layer is ``h = o * act(i * act(x Kc + bc))`` with ``i, o = sigmoid(x K + b)`` (Keras gate order
+i, f, c, o; the forget gate and the recurrent kernel multiply the zero state and drop out),
+and each GRU layer (Keras 3, ``reset_after=True``, gate order z, r, h, input and recurrent
+bias) is ``h = (1 - z) * act(x Kh + bh + r * rbh)`` with ``z, r = sigmoid(x K + b + rb)``.
+A bidirectional layer is the same computation with the backward weights, concatenated after
+the forward output; here both directions share one matrix product. Evaluation is in float64.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "gaitlib-controller"
+VERSION = 1
+INPUT_NAMES = ("phase", "incline_deg", "speed_mps")
+
+
+def _sigmoid(z, out=None):
+    """Logistic function via tanh: no overflow for any z, same values as 1 / (1 + exp(-z))."""
+    out = np.multiply(z, 0.5, out=out)
+    np.tanh(out, out=out)
+    out *= 0.5
+    out += 0.5
+    return out
+
+
+def _relu(z, out=None):
+    return np.maximum(z, 0.0, out=out)
+
+
+def _tanh(z, out=None):
+    return np.tanh(z, out=out)
+
+
+def _linear(z, out=None):
+    if out is None:
+        return z
+    out[...] = z
+    return out
+
+
+ACTIVATIONS = {"relu": _relu, "sigmoid": _sigmoid, "tanh": _tanh, "linear": _linear}
+
+
+def _activation(name: str):
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation {name!r} is not supported by the controller "
+                         f"(supported: {', '.join(ACTIVATIONS)})")
+    return ACTIVATIONS[name]
+
+
+class _Dense:
+    def __init__(self, kernel, bias, activation):
+        self.kernel, self.bias = kernel, bias
+        self.act = _activation(activation)
+        self.units = kernel.shape[1]
+
+    def __call__(self, x):
+        z = x @ self.kernel
+        z += self.bias
+        return self.act(z, out=z)
+
+
+class _LSTM:
+    """Columns [i | o | c], each block forward units then backward units (if bidirectional)."""
+
+    def __init__(self, directions, activation, recurrent_activation):
+        kernels, biases = [], []
+        for gate in (0, 3, 2):  # Keras order i, f, c, o: take i, o, c
+            for d in directions:
+                u = d["kernel"].shape[1] // 4
+                kernels.append(d["kernel"][:, gate * u:(gate + 1) * u])
+                biases.append(d["bias"][gate * u:(gate + 1) * u])
+        self.kernel = np.ascontiguousarray(np.concatenate(kernels, axis=1))
+        self.bias = np.concatenate(biases)
+        self.units = self.kernel.shape[1] // 3
+        self.act, self.ract = _activation(activation), _activation(recurrent_activation)
+
+    def __call__(self, x):
+        u = self.units
+        z = x @ self.kernel
+        z += self.bias
+        gates = self.ract(z[:, :2 * u], out=z[:, :2 * u])  # i, o
+        c = self.act(z[:, 2 * u:], out=z[:, 2 * u:])
+        c *= gates[:, :u]                                   # c = i * act(x Kc + bc) (c0 = 0)
+        h = self.act(c, out=c)
+        h *= gates[:, u:]                                   # h = o * act(c)
+        return h
+
+
+class _GRU:
+    """Columns [z | r | h], each block forward then backward units; recurrent bias folded in."""
+
+    def __init__(self, directions, activation, recurrent_activation, reset_after):
+        kernels, biases, rec_h = [], [], []
+        for gate in (0, 1, 2):
+            for d in directions:
+                u = d["kernel"].shape[1] // 3
+                cols = slice(gate * u, (gate + 1) * u)
+                kernels.append(d["kernel"][:, cols])
+                bias = np.asarray(d["bias"])
+                if reset_after:  # (2, 3u): input bias, recurrent bias
+                    b = bias[0, cols] + (bias[1, cols] if gate < 2 else 0.0)
+                    if gate == 2:
+                        rec_h.append(bias[1, cols])
+                else:
+                    b = bias[cols]
+                    if gate == 2:
+                        rec_h.append(np.zeros(u))  # h0 = 0: r * h0 contributes nothing
+                biases.append(b)
+        self.kernel = np.ascontiguousarray(np.concatenate(kernels, axis=1))
+        self.bias = np.concatenate(biases)
+        self.rec_h = np.concatenate(rec_h)
+        self.units = self.kernel.shape[1] // 3
+        self.act, self.ract = _activation(activation), _activation(recurrent_activation)
+
+    def __call__(self, x):
+        u = self.units
+        z = x @ self.kernel
+        z += self.bias
+        gates = self.ract(z[:, :2 * u], out=z[:, :2 * u])  # z, r
+        hh = z[:, 2 * u:]
+        r = gates[:, u:]
+        r *= self.rec_h
+        hh += r
+        hh = self.act(hh, out=hh)                           # act(x Kh + bh + r * rbh)
+        update = gates[:, :u]
+        np.subtract(1.0, update, out=update)
+        hh *= update                                        # (1 - z) * hh (+ z * h0, h0 = 0)
+        return hh
+
+
+def _build_layer(spec, arrays):
+    kind = spec["type"]
+    directions = [{name: arrays[key].astype(np.float64) for name, key in d.items()}
+                  for d in spec["directions"]] if "directions" in spec else None
+    if kind == "dense":
+        return _Dense(arrays[spec["kernel"]].astype(np.float64), arrays[spec["bias"]].astype(np.float64),
+                      spec["activation"])
+    if kind == "lstm":
+        return _LSTM(directions, spec["activation"], spec["recurrent_activation"])
+    if kind == "gru":
+        return _GRU(directions, spec["activation"], spec["recurrent_activation"], spec["reset_after"])
+    raise ValueError(f"layer type {kind!r} is not supported by the controller")
+
+
+class _Basis:
+    """Embry et al.'s basis model: Fourier(phase) x Bernstein(speed) x Bernstein(incline) @ coef."""
+
+    def __init__(self, spec, arrays):
+        self.order = int(spec["fourier_order"])
+        self.speed_degree, self.incline_degree = int(spec["speed_degree"]), int(spec["incline_degree"])
+        self.coef = arrays[spec["coef"]].astype(np.float64)
+        self.k = 2 * np.pi * np.arange(1, self.order + 1)
+        self.speed_binom = np.array([math.comb(self.speed_degree, k) for k in range(self.speed_degree + 1)], float)
+        self.incline_binom = np.array([math.comb(self.incline_degree, k)
+                                       for k in range(self.incline_degree + 1)], float)
+
+    @staticmethod
+    def _bernstein(x, degree, binom):
+        k = np.arange(degree + 1)
+        return binom * x[:, None] ** k * (1 - x[:, None]) ** (degree - k)
+
+    def __call__(self, x):
+        phase, incline, speed = x[:, 0], x[:, 1], x[:, 2]
+        angle = phase[:, None] * self.k
+        fourier = np.empty((len(x), 2 * self.order + 1))
+        fourier[:, 0] = 1.0
+        fourier[:, 1::2] = np.cos(angle)
+        fourier[:, 2::2] = np.sin(angle)
+        b_speed = self._bernstein(speed, self.speed_degree, self.speed_binom)
+        b_incline = self._bernstein(incline, self.incline_degree, self.incline_binom)
+        rows = fourier[:, :, None, None] * b_speed[:, None, :, None] * b_incline[:, None, None, :]
+        return rows.reshape(len(x), -1) @ self.coef
+
+
+class Controller:
+    """``controller(phase, incline_deg, speed_mps)`` -> joint angles (..., 3) in degrees."""
+
+    def __init__(self, spec: dict, arrays, clamp: bool = False, source: str = ""):
+        if spec.get("format") != FORMAT or int(spec.get("version", 0)) > VERSION:
+            raise ValueError(f"{source}: not a {FORMAT} file of version <= {VERSION} "
+                             f"(format {spec.get('format')!r}, version {spec.get('version')!r})")
+        self.spec, self.clamp, self.source = spec, bool(clamp), source
+        self.name, self.kind = spec["model"], spec["kind"]
+        self.joints = tuple(spec["joints"])
+        ranges = spec["ranges"]
+        self.ranges = {name: (float(ranges[key][0]), float(ranges[key][1]))
+                       for name, key in zip(INPUT_NAMES, ("phase", "incline", "speed"))}
+        (self._p_lo, self._p_hi), (self._i_lo, self._i_hi), (self._s_lo, self._s_hi) = self.ranges.values()
+        self._i_scale = 1.0 / (self._i_hi - self._i_lo)
+        self._s_scale = 1.0 / (self._s_hi - self._s_lo)
+        if self.kind == "basis":
+            self.members = [[_Basis(spec["basis"], arrays)]]
+        elif self.kind == "keras":
+            self.members = [[_build_layer(layer, arrays) for layer in member["layers"]]
+                            for member in spec["members"]]
+        else:
+            raise ValueError(f"{source}: unknown model kind {self.kind!r}")
+        self._weight = 1.0 / len(self.members)
+        self._x1 = np.empty((1, 3))
+
+    def __repr__(self) -> str:
+        return (f"Controller({self.name!r}, joints={self.joints}, incline {self.ranges['incline_deg']} deg, "
+                f"speed {self.ranges['speed_mps']} m/s, clamp={self.clamp})")
+
+    # -- evaluation
+
+    def predict_normalised(self, x) -> np.ndarray:
+        """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1])."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+        out = None
+        for layers in self.members:
+            h = x
+            for layer in layers:
+                h = layer(h)
+            out = h if out is None else out + h
+        if len(self.members) > 1:
+            out = out * self._weight
+        return out
+
+    def _reject(self, name, value, lo, hi):
+        unit = {"phase": "", "incline_deg": " deg", "speed_mps": " m/s"}[name]
+        raise ValueError(f"{self.source or 'controller'}: {name} = {value!r} is outside the trained range "
+                         f"[{lo:g}, {hi:g}]{unit}; pass clamp=True to clamp it to the range")
+
+    def _scalar(self, value, name, lo, hi, clamp):
+        if value != value:
+            raise ValueError(f"{self.source or 'controller'}: {name} is NaN")
+        if value < lo or value > hi:
+            if not clamp:
+                self._reject(name, value, lo, hi)
+            value = lo if value < lo else hi
+        return value
+
+    def _array(self, value, name, lo, hi, clamp):
+        if np.isnan(value).any():
+            raise ValueError(f"{self.source or 'controller'}: {name} contains NaN "
+                             f"(at flat index {int(np.flatnonzero(np.isnan(value))[0])})")
+        if value.size and (value.min() < lo or value.max() > hi):
+            if not clamp:
+                bad = value[(value < lo) | (value > hi)].ravel()[0]
+                self._reject(name, float(bad), lo, hi)
+            value = np.clip(value, lo, hi)
+        return value
+
+    def __call__(self, phase, incline_deg, speed_mps, clamp: bool | None = None) -> np.ndarray:
+        clamp = self.clamp if clamp is None else clamp
+        if type(phase) in (float, int) and type(incline_deg) in (float, int) and type(speed_mps) in (float, int):
+            p = self._scalar(float(phase), "phase", self._p_lo, self._p_hi, clamp)
+            i = self._scalar(float(incline_deg), "incline_deg", self._i_lo, self._i_hi, clamp)
+            s = self._scalar(float(speed_mps), "speed_mps", self._s_lo, self._s_hi, clamp)
+            x = self._x1
+            x[0, 0], x[0, 1], x[0, 2] = p, (i - self._i_lo) * self._i_scale, (s - self._s_lo) * self._s_scale
+            return self.predict_normalised(x)[0]
+        p, i, s = np.broadcast_arrays(np.asarray(phase, np.float64), np.asarray(incline_deg, np.float64),
+                                      np.asarray(speed_mps, np.float64))
+        shape = p.shape
+        p = self._array(p, "phase", self._p_lo, self._p_hi, clamp)
+        i = self._array(i, "incline_deg", self._i_lo, self._i_hi, clamp)
+        s = self._array(s, "speed_mps", self._s_lo, self._s_hi, clamp)
+        x = np.empty(shape + (3,))
+        x[..., 0] = p
+        x[..., 1] = (i - self._i_lo) * self._i_scale
+        x[..., 2] = (s - self._s_lo) * self._s_scale
+        return self.predict_normalised(x.reshape(-1, 3)).reshape(shape + (len(self.joints),))
+
+
+def read(path: Path | str) -> tuple[dict, dict]:
+    """The architecture spec and the arrays of an exported controller file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: controller file not found")
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {key: npz[key] for key in npz.files}
+    if "spec" not in arrays:
+        raise ValueError(f"{path}: not a {FORMAT} file (no 'spec' entry)")
+    return json.loads(str(arrays.pop("spec"))), arrays
+
+
+def load(path: Path | str, clamp: bool = False) -> Controller:
+    """The evaluator of an exported model: ``load(path)(phase, incline_deg, speed_mps)``."""
+    spec, arrays = read(path)
+    return Controller(spec, arrays, clamp=clamp, source=str(path))

@@ -1,0 +1,120 @@
+"""Notebooks 01 and 02 executed end to end by papermill, and their outputs checked."""
+
+import numpy as np
+import pandas as pd
+import papermill
+import pytest
+
+from conftest import KERNEL, REPO
+
+
+def execute(name, output, **parameters):
+    output.parent.mkdir(parents=True, exist_ok=True)
+    return papermill.execute_notebook(str(REPO / "notebooks" / name), str(output), parameters=parameters,
+                                      kernel_name=KERNEL, progress_bar=False, cwd=str(REPO))
+
+
+def test_preprocess_notebook_writes_targets_and_figures(tmp_path):
+    execute("01_preprocess.ipynb", tmp_path / "logs" / "01.ipynb", output_dir=str(tmp_path))
+    targets = pd.read_csv(tmp_path / "data" / "targets.csv")
+    assert list(targets.columns) == ["speed", "incline", "phase", "joint", "mean", "se", "n_subjects"]
+    assert len(targets) == 27 * 150 * 3
+    assert targets["se"].gt(0).all() and targets["n_subjects"].between(2, 10).all()
+    assert targets.groupby(["speed", "incline"]).ngroups == 27
+    for figure in ("F2_mean_se.png", "tasks_overview.png"):
+        assert (tmp_path / "figures" / figure).stat().st_size > 10_000
+
+
+def test_failed_preprocessing_keeps_good_outputs(tmp_path, synthetic_outputs):
+    import shutil
+
+    source, _ = synthetic_outputs
+    shutil.copytree(source / "data", tmp_path / "data", ignore=shutil.ignore_patterns("*.mat"))
+    before = (tmp_path / "data" / "targets.csv").read_bytes()
+    with pytest.raises(papermill.PapermillExecutionError, match="data file not found"):
+        execute("01_preprocess.ipynb", tmp_path / "logs" / "01.ipynb", output_dir=str(tmp_path),
+                data_path=str(tmp_path / "missing.mat"))
+    assert (tmp_path / "data" / "targets.csv").read_bytes() == before
+
+
+def check_run(folder, targets, case_tasks):
+    predictions = pd.read_csv(folder / "predictions.csv")
+    errors = pd.read_csv(folder / "errors.csv")
+    assert list(predictions.columns) == ["speed", "incline", "phase", "joint", "pred"]
+    assert list(errors.columns) == ["speed", "incline", "split", "joint", "g"]
+    assert len(predictions) == 27 * 150 * 3 and len(errors) == 27 * 3
+    train = errors[errors["split"] == "train"]
+    assert set(zip(train["speed"], train["incline"])) == set(case_tasks)
+    assert errors["split"].value_counts().to_dict() == {"test": 13 * 3, "train": 14 * 3}
+    merged = targets.merge(predictions, on=["speed", "incline", "phase", "joint"])
+    assert len(merged) == len(targets)
+    merged["ratio"] = (merged["mean"] - merged["pred"]).abs() / merged["se"]
+    recomputed = merged.groupby(["speed", "incline", "joint"])["ratio"].max()
+    got = errors.set_index(["speed", "incline", "joint"])["g"]
+    np.testing.assert_allclose(got.sort_index(), recomputed.sort_index(), rtol=1e-9)
+    assert (folder / "model.keras").is_file() and (folder / "params.yaml").is_file()
+    assert len(pd.read_csv(folder / "surface.csv")) == 150 * 150 * 3
+
+
+def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
+    from gaitlib.config import load_case
+
+    targets = pd.read_csv(outputs_copy / "data" / "targets.csv")
+    case_tasks = load_case(1, study)
+    for model, loss in [("dnn", "proposed"), ("dnn", "mae"), ("dnn", "mse"), ("lstm_gru", "proposed")]:
+        execute("02_train.ipynb", outputs_copy / "logs" / f"{model}-{loss}.ipynb", output_dir=str(outputs_copy),
+                case=1, model=model, loss=loss, profile="smoke", seed=7)
+        folder = outputs_copy / "runs" / "case1" / f"{model}-{loss}"
+        check_run(folder, targets, case_tasks)
+    history = pd.read_csv(outputs_copy / "runs" / "case1" / "dnn-proposed" / "history.csv")
+    assert list(history["epoch"]) == [1, 2]
+    # The ensemble trained its missing members, and predicts their mean.
+    member = {m: pd.read_csv(outputs_copy / "runs" / "case1" / f"{m}-proposed" / "predictions.csv")["pred"]
+              for m in ("lstm", "gru", "lstm_gru")}
+    np.testing.assert_allclose(member["lstm_gru"], (member["lstm"] + member["gru"]) / 2, atol=1e-4)
+
+
+def test_same_seed_same_errors(outputs_copy):
+    runs = []
+    for attempt in range(2):
+        execute("02_train.ipynb", outputs_copy / "logs" / f"r{attempt}.ipynb", output_dir=str(outputs_copy),
+                case=2, model="dnn", loss="proposed", profile="smoke", seed=5)
+        runs.append((outputs_copy / "runs" / "case2" / "dnn-proposed" / "errors.csv").read_text())
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("parameters, message", [
+    (dict(model="cnn"), "valid models: dnn, lstm"),
+    (dict(loss="huber"), "valid losses: proposed, mae, mse"),
+    (dict(case=7), "known cases: case1, case2"),
+    (dict(profile="fastest"), "known profiles: paper, quick, smoke"),
+    (dict(seed=0), "seed=0"),
+])
+def test_bad_names_fail_clearly_and_keep_outputs(outputs_copy, parameters, message):
+    from gaitlib.experiment import train_run
+
+    folder = outputs_copy / "runs" / "case1" / "dnn-proposed"
+    folder.mkdir(parents=True)
+    (folder / "errors.csv").write_text("good")
+    settings = {"model": "dnn", "profile": "smoke", "output_dir": outputs_copy, **parameters}
+    with pytest.raises(ValueError, match=message):
+        train_run(**settings)
+    assert (folder / "errors.csv").read_text() == "good"
+    assert [p.name for p in folder.parent.iterdir()] == ["dnn-proposed"]  # no scratch folder left
+
+
+def test_case_naming_a_task_the_data_lack(outputs_copy, study):
+    from gaitlib.experiment import train_run
+
+    targets = pd.read_csv(outputs_copy / "data" / "targets.csv")
+    targets[~((targets["speed"] == 0.8) & (targets["incline"] == -10))].to_csv(
+        outputs_copy / "data" / "targets.csv", index=False)
+    with pytest.raises(ValueError, match=r"case1\.yaml: names tasks \[\[0\.8, -10\.0\]\] that the data lack"):
+        train_run(output_dir=outputs_copy, model="dnn", profile="smoke")
+    assert not (outputs_copy / "runs").exists()
+
+
+def test_bad_name_through_papermill(outputs_copy):
+    with pytest.raises(papermill.PapermillExecutionError, match="valid models: dnn, lstm"):
+        execute("02_train.ipynb", outputs_copy / "logs" / "bad.ipynb", output_dir=str(outputs_copy),
+                model="cnn", profile="smoke")
