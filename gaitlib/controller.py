@@ -21,7 +21,13 @@ i, f, c, o; the forget gate and the recurrent kernel multiply the zero state and
 and each GRU layer (Keras 3, ``reset_after=True``, gate order z, r, h, input and recurrent
 bias) is ``h = (1 - z) * act(x Kh + bh + r * rbh)`` with ``z, r = sigmoid(x K + b + rb)``.
 A bidirectional layer is the same computation with the backward weights, concatenated after
-the forward output; here both directions share one matrix product. Evaluation is in float64.
+the forward output; here both directions share one matrix product.
+
+Speed (one query is what a controller asks for): each layer is one matrix product of
+``[x, 1]`` (bias as the kernel's last row) into a preallocated buffer plus a few in-place
+operations; sigmoid(z) = (1 + tanh(z / 2)) / 2 with the exact power-of-two rescalings folded
+into the weights at load time. Evaluation is in float32 by default (as trained; float64 on
+request), the basis model always in float64.
 """
 
 from __future__ import annotations
@@ -73,14 +79,15 @@ def _activation(name: str):
 
 class _Dense:
     def __init__(self, kernel, bias, activation):
-        self.kernel, self.bias = kernel, bias
+        self.kernel, self.bias = np.ascontiguousarray(kernel), bias
+        self.linear = activation == "linear"
         self.act = _activation(activation)
         self.units = kernel.shape[1]
 
     def __call__(self, x):
         z = x @ self.kernel
         z += self.bias
-        return self.act(z, out=z)
+        return z if self.linear else self.act(z, out=z)
 
 
 class _LSTM:
@@ -97,6 +104,8 @@ class _LSTM:
         self.bias = np.concatenate(biases)
         self.units = self.kernel.shape[1] // 3
         self.act, self.ract = _activation(activation), _activation(recurrent_activation)
+        # relu(c) = c when c = i * relu(.) >= 0 (i = sigmoid >= 0): one operation fewer, same values
+        self.skip_output_act = activation == "relu" and recurrent_activation == "sigmoid"
 
     def __call__(self, x):
         u = self.units
@@ -105,7 +114,7 @@ class _LSTM:
         gates = self.ract(z[:, :2 * u], out=z[:, :2 * u])  # i, o
         c = self.act(z[:, 2 * u:], out=z[:, 2 * u:])
         c *= gates[:, :u]                                   # c = i * act(x Kc + bc) (c0 = 0)
-        h = self.act(c, out=c)
+        h = c if self.skip_output_act else self.act(c, out=c)
         h *= gates[:, u:]                                   # h = o * act(c)
         return h
 
@@ -152,18 +161,164 @@ class _GRU:
         return hh
 
 
-def _build_layer(spec, arrays):
+def _build_layer(spec, arrays, dtype):
     kind = spec["type"]
-    directions = [{name: arrays[key].astype(np.float64) for name, key in d.items()}
+    directions = [{name: arrays[key].astype(dtype) for name, key in d.items()}
                   for d in spec["directions"]] if "directions" in spec else None
     if kind == "dense":
-        return _Dense(arrays[spec["kernel"]].astype(np.float64), arrays[spec["bias"]].astype(np.float64),
+        return _Dense(arrays[spec["kernel"]].astype(dtype), arrays[spec["bias"]].astype(dtype),
                       spec["activation"])
     if kind == "lstm":
         return _LSTM(directions, spec["activation"], spec["recurrent_activation"])
     if kind == "gru":
         return _GRU(directions, spec["activation"], spec["recurrent_activation"], spec["reset_after"])
     raise ValueError(f"layer type {kind!r} is not supported by the controller")
+
+
+class _Stage:
+    """One layer of the fast engine: ``matmul([x, 1], K)`` then a few in-place operations.
+
+    Exact rescalings by powers of two are folded into the weights at load time: the logistic
+    gates are computed as ``sigmoid(z) = (1 + tanh(z / 2)) / 2`` with the halving in the
+    kernel, and a layer's output is stored scaled by ``carry`` (4 for LSTM, 2 for GRU), which
+    the next layer's kernel rows undo. The bias is the kernel's last row (input column of ones).
+    """
+
+    def __init__(self, kind, kernel, bias, units, activation="relu", rec_h=None):
+        self.kind, self.units, self.activation = kind, units, activation
+        self.kernel = np.ascontiguousarray(np.vstack([kernel, bias[None, :]]))
+        self.rec_h = rec_h
+        self.carry = {"dense": 1.0, "lstm": 4.0, "gru": 2.0}[kind]
+
+    def scale_inputs(self, factor):
+        self.kernel[:-1] *= factor
+
+    def __call__(self, x, z, dest):
+        np.matmul(x, self.kernel, out=z)
+        u = self.units
+        if self.kind == "dense":
+            if self.activation == "relu":
+                np.maximum(z, 0.0, out=dest)
+            elif self.activation == "linear":
+                if dest is not z:
+                    np.copyto(dest, z)
+            elif dest is not z:
+                np.copyto(dest, ACTIVATIONS[self.activation](z, out=z))
+            else:
+                ACTIVATIONS[self.activation](z, out=z)
+        elif self.kind == "lstm":
+            g = z[:, :2 * u]
+            np.tanh(g, out=g)
+            g += 1.0                               # 2 i, 2 o
+            c = z[:, 2 * u:]
+            np.maximum(c, 0.0, out=c)
+            c *= g[:, :u]                          # 2 c = 2 i relu(x Kc + bc)
+            np.multiply(c, g[:, u:], out=dest)     # 4 h = 2 o * 2 c  (relu(c) = c as c >= 0)
+        else:
+            g = z[:, :2 * u]
+            np.tanh(g, out=g)                      # tanh(a_z / 2), tanh(a_r / 2)
+            t_r = g[:, u:]
+            t_r *= self.rec_h                      # (r - 1/2) rbh
+            hh = z[:, 2 * u:]
+            hh += t_r                              # a_h + r rbh (the rbh / 2 is in the bias)
+            np.maximum(hh, 0.0, out=hh)
+            t_z = g[:, :u]
+            np.subtract(1.0, t_z, out=t_z)         # 2 (1 - z)
+            np.multiply(hh, t_z, out=dest)         # 2 h
+
+
+def _fast_stages(layers_spec, arrays, dtype, weight):
+    """The fast engine's stages of one member, or None if a layer needs the generic path."""
+    stages = []
+    for spec in layers_spec:
+        kind = spec["type"]
+        if kind == "dense":
+            if spec["activation"] not in ACTIVATIONS:
+                return None
+            stages.append(_Stage("dense", arrays[spec["kernel"]].astype(np.float64),
+                                 arrays[spec["bias"]].astype(np.float64), spec["units"], spec["activation"]))
+            continue
+        if kind not in ("lstm", "gru") or spec["activation"] != "relu" or spec["recurrent_activation"] != "sigmoid":
+            return None
+        kernels, biases, rec_h = [], [], []
+        n_gates = 4 if kind == "lstm" else 3
+        order = (0, 3, 2) if kind == "lstm" else (0, 1, 2)  # LSTM: i, o, c of i, f, c, o
+        for position, gate in enumerate(order):
+            for d in spec["directions"]:
+                kernel = arrays[d["kernel"]].astype(np.float64)
+                bias = np.asarray(arrays[d["bias"]], np.float64)
+                u = kernel.shape[1] // n_gates
+                cols = slice(gate * u, (gate + 1) * u)
+                if kind == "lstm":
+                    b = bias[cols]
+                elif spec.get("reset_after", True) and bias.ndim == 2:
+                    b = bias[0, cols] + (bias[1, cols] if gate < 2 else 0.5 * bias[1, cols])
+                    if gate == 2:
+                        rec_h.append(0.5 * bias[1, cols])
+                else:
+                    b = bias[cols]
+                    if gate == 2:
+                        rec_h.append(np.zeros(u))
+                half = 0.5 if position < 2 else 1.0   # logistic gates get z / 2
+                kernels.append(kernel[:, cols] * half)
+                biases.append(b * half)
+        units = kernels[0].shape[1] * len(spec["directions"])
+        stages.append(_Stage(kind, np.concatenate(kernels, axis=1), np.concatenate(biases), units,
+                             rec_h=np.concatenate(rec_h) if rec_h else None))
+    for previous, stage in zip(stages, stages[1:]):
+        stage.scale_inputs(1.0 / previous.carry)
+    last = stages[-1]
+    if last.kind != "dense" or last.activation != "linear":
+        return None
+    last.kernel *= weight  # the ensemble mean's 1 / n_members (exact for 1/2)
+    for stage in stages:
+        stage.kernel = stage.kernel.astype(dtype)
+        if stage.rec_h is not None:
+            stage.rec_h = stage.rec_h.astype(dtype)
+    return stages
+
+
+class _Engine:
+    """Preallocated buffers per batch size; evaluates all members into one output buffer."""
+
+    def __init__(self, members, dtype, n_out):
+        self.members, self.dtype, self.n_out = members, dtype, n_out
+        self.buffers = {}
+
+    def buffers_for(self, n):
+        buffers = self.buffers.get(n)
+        if buffers is None:
+            if len(self.buffers) >= 8:
+                self.buffers.clear()
+            x = np.ones((n, 4), self.dtype)
+            plans = []
+            for stages in self.members:
+                plan, inp = [], x
+                for k, stage in enumerate(stages):
+                    z = np.empty((n, stage.kernel.shape[1]), self.dtype)
+                    if k == len(stages) - 1:
+                        dest = z                     # linear output: the matmul result itself
+                    else:
+                        nxt = np.ones((n, stage.units + 1), self.dtype)
+                        dest = nxt[:, :stage.units]
+                    plan.append((stage, inp, z, dest))
+                    inp = nxt if k < len(stages) - 1 else None
+                plans.append(plan)
+            total = plans[0][-1][3] if len(plans) == 1 else np.empty((n, self.n_out), self.dtype)
+            buffers = self.buffers[n] = (x, plans, total)
+        return buffers
+
+    def run(self, buffers):
+        x, plans, total = buffers
+        for m, plan in enumerate(plans):
+            for stage, inp, z, dest in plan:
+                stage(inp, z, dest)
+            if len(plans) > 1:
+                if m == 0:
+                    np.copyto(total, plan[-1][3])
+                else:
+                    total += plan[-1][3]
+        return total
 
 
 class _Basis:
@@ -199,11 +354,13 @@ class _Basis:
 class Controller:
     """``controller(phase, incline_deg, speed_mps)`` -> joint angles (..., 3) in degrees."""
 
-    def __init__(self, spec: dict, arrays, clamp: bool = False, source: str = ""):
+    def __init__(self, spec: dict, arrays, clamp: bool = False, source: str = "", dtype=np.float32,
+                 fast: bool = True):
         if spec.get("format") != FORMAT or int(spec.get("version", 0)) > VERSION:
             raise ValueError(f"{source}: not a {FORMAT} file of version <= {VERSION} "
                              f"(format {spec.get('format')!r}, version {spec.get('version')!r})")
         self.spec, self.clamp, self.source = spec, bool(clamp), source
+        self.dtype = np.dtype(np.float64 if spec.get("kind") == "basis" else dtype)  # basis: float64 always
         self.name, self.kind = spec["model"], spec["kind"]
         self.joints = tuple(spec["joints"])
         ranges = spec["ranges"]
@@ -215,12 +372,17 @@ class Controller:
         if self.kind == "basis":
             self.members = [[_Basis(spec["basis"], arrays)]]
         elif self.kind == "keras":
-            self.members = [[_build_layer(layer, arrays) for layer in member["layers"]]
+            self.members = [[_build_layer(layer, arrays, self.dtype) for layer in member["layers"]]
                             for member in spec["members"]]
         else:
             raise ValueError(f"{source}: unknown model kind {self.kind!r}")
         self._weight = 1.0 / len(self.members)
-        self._x1 = np.empty((1, 3))
+        self.engine = None
+        if self.kind == "keras" and fast:
+            stages = [_fast_stages(member["layers"], arrays, self.dtype, self._weight) for member in spec["members"]]
+            if all(s is not None for s in stages):
+                self.engine = _Engine(stages, self.dtype, len(self.joints))
+                self._one = self.engine.buffers_for(1)
 
     def __repr__(self) -> str:
         return (f"Controller({self.name!r}, joints={self.joints}, incline {self.ranges['incline_deg']} deg, "
@@ -230,7 +392,11 @@ class Controller:
 
     def predict_normalised(self, x) -> np.ndarray:
         """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1])."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+        x = np.asarray(x, dtype=self.dtype).reshape(-1, 3)
+        if self.engine is not None:
+            buffers = self.engine.buffers_for(len(x))
+            buffers[0][:, :3] = x
+            return self.engine.run(buffers).copy()
         out = None
         for layers in self.members:
             h = x
@@ -272,16 +438,19 @@ class Controller:
             p = self._scalar(float(phase), "phase", self._p_lo, self._p_hi, clamp)
             i = self._scalar(float(incline_deg), "incline_deg", self._i_lo, self._i_hi, clamp)
             s = self._scalar(float(speed_mps), "speed_mps", self._s_lo, self._s_hi, clamp)
-            x = self._x1
-            x[0, 0], x[0, 1], x[0, 2] = p, (i - self._i_lo) * self._i_scale, (s - self._s_lo) * self._s_scale
-            return self.predict_normalised(x)[0]
+            i, s = (i - self._i_lo) * self._i_scale, (s - self._s_lo) * self._s_scale
+            if self.engine is not None:
+                x = self._one[0]
+                x[0, 0], x[0, 1], x[0, 2] = p, i, s
+                return self.engine.run(self._one)[0].copy()
+            return self.predict_normalised(np.array([[p, i, s]]))[0]
         p, i, s = np.broadcast_arrays(np.asarray(phase, np.float64), np.asarray(incline_deg, np.float64),
                                       np.asarray(speed_mps, np.float64))
         shape = p.shape
         p = self._array(p, "phase", self._p_lo, self._p_hi, clamp)
         i = self._array(i, "incline_deg", self._i_lo, self._i_hi, clamp)
         s = self._array(s, "speed_mps", self._s_lo, self._s_hi, clamp)
-        x = np.empty(shape + (3,))
+        x = np.empty(shape + (3,), self.dtype)
         x[..., 0] = p
         x[..., 1] = (i - self._i_lo) * self._i_scale
         x[..., 2] = (s - self._s_lo) * self._s_scale
@@ -300,7 +469,13 @@ def read(path: Path | str) -> tuple[dict, dict]:
     return json.loads(str(arrays.pop("spec"))), arrays
 
 
-def load(path: Path | str, clamp: bool = False) -> Controller:
-    """The evaluator of an exported model: ``load(path)(phase, incline_deg, speed_mps)``."""
+def load(path: Path | str, clamp: bool = False, dtype=np.float32, fast: bool = True) -> Controller:
+    """The evaluator of an exported model: ``load(path)(phase, incline_deg, speed_mps)``.
+
+    ``dtype``: float32 (default: the precision the model was trained in; half the memory
+    traffic per query) or float64 (no rounding of its own; both match Keras to ~3e-5 deg, the
+    size of Keras' own float32 rounding). ``fast=False`` uses the plain layer-by-layer
+    evaluation (reference). An evaluator reuses its buffers: use one per thread.
+    """
     spec, arrays = read(path)
-    return Controller(spec, arrays, clamp=clamp, source=str(path))
+    return Controller(spec, arrays, clamp=clamp, source=str(path), dtype=dtype, fast=fast)

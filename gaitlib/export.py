@@ -1,0 +1,190 @@
+"""Export trained gait models to the NumPy-only controller format read by ``gaitlib.controller``.
+
+One ``.npz`` per model, written atomically (a temporary file, then ``os.replace``): the arrays
+``w0``, ``w1``, ... (float32, as trained), ``joints``, ``ranges`` ((3, 2): phase, incline deg,
+speed m/s) and ``spec``, a JSON text with the architecture (model kind, members, per layer its
+type, units, activations, bidirectional flag and which arrays hold its weights). Recurrent
+kernels are left out by default: the models see one time step from a zero state, so they
+multiply zeros (``include_recurrent=True`` stores them anyway, the controller ignores them).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import uuid
+from pathlib import Path
+
+import keras
+import numpy as np
+
+from .config import Study
+from .controller import FORMAT, VERSION, load as load_controller
+
+ONE_STEP_NOTE = ("recurrent layers see one time step from a zero state: the recurrent kernels "
+                 "(and an LSTM's forget gate) multiply zeros and are not needed")
+
+
+def _activation_name(fn) -> str:
+    return getattr(fn, "__name__", str(fn))
+
+
+class _Arrays:
+    def __init__(self):
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def add(self, value) -> str:
+        key = f"w{len(self.arrays)}"
+        self.arrays[key] = np.asarray(keras.ops.convert_to_numpy(value), dtype=np.float32)
+        return key
+
+
+def _recurrent_spec(layer, arrays: _Arrays, include_recurrent: bool) -> dict:
+    cell = layer.cell
+    if getattr(layer, "stateful", False) or getattr(layer, "return_state", False):
+        raise ValueError(f"layer {layer.name}: stateful or return_state recurrent layers are not exportable")
+    entry = {"kernel": arrays.add(cell.kernel)}
+    if cell.use_bias:
+        entry["bias"] = arrays.add(cell.bias)
+    else:
+        n = cell.kernel.shape[1]
+        shape = (2, n) if isinstance(layer, keras.layers.GRU) and cell.reset_after else (n,)
+        entry["bias"] = arrays.add(np.zeros(shape, np.float32))
+    if include_recurrent:
+        entry["recurrent_kernel"] = arrays.add(cell.recurrent_kernel)
+    return entry
+
+
+def _member_spec(model: keras.Model, arrays: _Arrays, include_recurrent: bool) -> dict:
+    layers, one_step, kind = [], False, "dnn"
+    width = int(model.inputs[0].shape[-1])
+    if width != 3:
+        raise ValueError(f"model {model.name}: expected 3 inputs (phase, incline, speed), got {width}")
+    for layer in model.layers:
+        if isinstance(layer, keras.layers.InputLayer):
+            continue
+        if isinstance(layer, keras.layers.Reshape):
+            if tuple(layer.target_shape) != (1, width):
+                raise ValueError(f"layer {layer.name}: only the reshape to one time step (1, {width}) is exportable")
+            one_step = True
+            continue
+        if isinstance(layer, keras.layers.Dense):
+            layers.append({"type": "dense", "units": int(layer.units),
+                           "activation": _activation_name(layer.activation),
+                           "kernel": arrays.add(layer.kernel),
+                           "bias": arrays.add(layer.bias if layer.use_bias else np.zeros(layer.units))})
+            width = int(layer.units)
+            continue
+        bidirectional = isinstance(layer, keras.layers.Bidirectional)
+        rnns = [layer.forward_layer, layer.backward_layer] if bidirectional else [layer]
+        if not all(isinstance(r, (keras.layers.LSTM, keras.layers.GRU)) for r in rnns):
+            raise ValueError(f"layer {layer.name}: {type(layer).__name__} is not exportable "
+                             "(Dense, Reshape, LSTM, GRU, Bidirectional only)")
+        if not one_step:
+            raise ValueError(f"layer {layer.name}: recurrent layer without the one-step reshape")
+        if bidirectional and layer.merge_mode != "concat":
+            raise ValueError(f"layer {layer.name}: Bidirectional merge_mode {layer.merge_mode!r} (only 'concat')")
+        cell = rnns[0].cell
+        rtype = "lstm" if isinstance(rnns[0], keras.layers.LSTM) else "gru"
+        kind = ("bi" if bidirectional else "") + rtype
+        spec = {"type": rtype, "units": int(cell.units), "bidirectional": bidirectional,
+                "activation": _activation_name(cell.activation),
+                "recurrent_activation": _activation_name(cell.recurrent_activation),
+                "directions": [_recurrent_spec(r, arrays, include_recurrent) for r in rnns]}
+        if rtype == "gru":
+            spec["reset_after"] = bool(cell.reset_after)
+        layers.append(spec)
+        width = int(cell.units) * len(rnns)
+    if not layers:
+        raise ValueError(f"model {model.name}: no layers to export")
+    return {"name": model.name, "kind": kind, "layers": layers}
+
+
+def _members(model: keras.Model) -> list[keras.Model]:
+    """The member models of an ensemble (nested Models averaged by an Average layer), or [model]."""
+    nested = [layer for layer in model.layers if isinstance(layer, keras.Model)]
+    if not nested:
+        return [model]
+    others = [layer for layer in model.layers if not isinstance(layer, (keras.Model, keras.layers.InputLayer))]
+    if len(others) != 1 or not isinstance(others[0], keras.layers.Average):
+        raise ValueError(f"model {model.name}: nested models must be combined by exactly one Average layer, "
+                         f"found {[type(o).__name__ for o in others]}")
+    return nested
+
+
+def _ranges(study: Study) -> dict[str, list[float]]:
+    norm = study.normalisation
+    return {"phase": [0.0, 1.0], "incline": [norm["incline"]["low"], norm["incline"]["high"]],
+            "speed": [norm["speed"]["low"], norm["speed"]["high"]]}
+
+
+def _write_npz(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ranges = spec["ranges"]
+    content = dict(arrays, spec=np.array(json.dumps(spec)), joints=np.array(spec["joints"]),
+                   ranges=np.array([ranges["phase"], ranges["incline"], ranges["speed"]], dtype=np.float64))
+    buffer = io.BytesIO()
+    np.savez(buffer, **content)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        with open(tmp, "wb") as handle:
+            handle.write(buffer.getvalue())
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _header(study: Study, name: str, kind: str) -> dict:
+    return {"format": FORMAT, "version": VERSION, "kind": kind, "model": name,
+            "joints": list(study.joints), "ranges": _ranges(study),
+            "units": {"phase": "cycle fraction", "incline": "deg", "speed": "m/s", "angles": "deg"},
+            "inputs": ["phase", "incline", "speed"],
+            "normalisation": "(value - low) / (high - low) for incline and speed; phase as is"}
+
+
+def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
+                      verify: bool = True) -> Path:
+    """Write ``model`` (any of the seven, ensembles included) as one controller ``.npz``.
+
+    With ``verify`` (default) the written file is loaded back and checked against
+    ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).
+    """
+    arrays = _Arrays()
+    members = [_member_spec(m, arrays, include_recurrent) for m in _members(model)]
+    spec = _header(study, model.name, "keras")
+    spec.update(architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
+                members=members, combine="mean", evaluation=ONE_STEP_NOTE,
+                recurrent_kernels_included=bool(include_recurrent))
+    path = _write_npz(path, spec, arrays.arrays)
+    if verify:
+        rng = np.random.default_rng(0)
+        x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
+        theirs = np.asarray(keras.ops.convert_to_numpy(model(x, training=False)), dtype=np.float64)
+        ours = load_controller(path).predict_normalised(x)
+        worst = float(np.max(np.abs(ours - theirs)))
+        if not worst <= 1e-3 * max(1.0, float(np.abs(theirs).max()) / 100):
+            raise ValueError(f"{path}: the exported controller differs from the Keras model by {worst:.3g} deg")
+    return path
+
+
+def export_basis(basis_model, path: Path | str, study: Study) -> Path:
+    """Write a fitted ``baselines.BasisModel`` as a controller ``.npz`` (same evaluator API)."""
+    coef = getattr(basis_model, "coef", None)
+    if coef is None:
+        raise ValueError("basis model is not fitted (no coef)")
+    spec = _header(study, getattr(basis_model, "name", "basis"), "basis")
+    if hasattr(basis_model, "speed_range") and hasattr(basis_model, "incline_range"):
+        spec["ranges"].update(speed=[float(v) for v in basis_model.speed_range],
+                              incline=[float(v) for v in basis_model.incline_range])
+    if hasattr(basis_model, "joints"):
+        spec["joints"] = list(basis_model.joints)
+    spec["basis"] = {"fourier_order": int(basis_model.fourier_order), "speed_degree": int(basis_model.speed_degree),
+                     "incline_degree": int(basis_model.incline_degree), "coef": "coef",
+                     "design": "row-wise Kronecker product fourier(phase) x bernstein(speed) x bernstein(incline), "
+                               "incline index fastest; fourier columns 1, cos(2 pi k phase), sin(2 pi k phase)"}
+    return _write_npz(path, spec, {"coef": np.asarray(coef, dtype=np.float64)})
