@@ -1,6 +1,6 @@
 # The default main job: the whole study on 2 CPU cores in about 20 minutes.
 # Larger batches and fewer epochs than the paper; see the README for what it reaches.
-epochs: 150
+epochs: 300
 learning_rate: 0.003
 batch_size: 32
 fast: true
