@@ -233,4 +233,6 @@ def _write_run(folder, params, study, targets, train_tasks, keras_model, history
         write_csv(errors, tmp / "errors.csv")
         write_csv(surface, tmp / "surface.csv")
         write_yaml(params, tmp / "params.yaml")
+        if params.get("tuned"):
+            write_yaml(params["tuned"], tmp / "best_hyperparameters.yaml")
     return TrainedRun(folder, params, history, predictions, errors, targets)

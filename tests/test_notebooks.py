@@ -118,3 +118,17 @@ def test_bad_name_through_papermill(outputs_copy):
     with pytest.raises(papermill.PapermillExecutionError, match="valid models: dnn, lstm"):
         execute("02_train.ipynb", outputs_copy / "logs" / "bad.ipynb", output_dir=str(outputs_copy),
                 model="cnn", profile="smoke")
+
+
+def test_tuned_run_writes_its_best_values(outputs_copy):
+    import yaml
+
+    from gaitlib.experiment import train_run
+
+    run = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seed=3, overrides={"tune": True})
+    best = yaml.safe_load((run.folder / "best_hyperparameters.yaml").read_text())
+    assert best["trials"] == 2 and 1 <= best["epochs"] <= 2 and best["batch_size"] in (32, 64)
+    assert len(best["validation_tasks"]) == 2
+    assert yaml.safe_load((run.folder / "params.yaml").read_text())["tuned"] == best
+    assert len(run.history) == best["epochs"]  # the final fit used the search's epochs
+    assert list((outputs_copy / "tuning" / "case1").iterdir())[0].name.startswith("dnn-proposed-")
