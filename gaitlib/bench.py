@@ -16,7 +16,11 @@ each model it measures:
   (recurrent kernels and forget gates included). The machine's peak is estimated in the
   same run by timing a 2048 x 2048 float32 matmul with TensorFlow (and NumPy; the larger);
 * latency of one query and of one 150-point stride: Keras ``model(x, training=False)`` on a
-  tf tensor vs the NumPy evaluator of ``gaitlib.controller`` (median and 99th percentile).
+  tf tensor (in this process) vs the NumPy evaluator of ``gaitlib.controller`` (median and
+  99th percentile), timed in a child process that never imports TensorFlow, as a controller
+  runs it, with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, the setting to use in a controller:
+  on a loaded machine several BLAS threads wait for each other for milliseconds), and again
+  with the default BLAS threads (``numpy_*_blas_threads_*`` columns).
 
 Ensembles (lstm_gru, bilstm_bigru) are never trained: their training columns are the sums of
 their members' (seconds, FLOPs) and their paper-profile hours are 0 (counted in the members'
@@ -44,6 +48,7 @@ import numpy as np
 import pandas as pd
 
 PAPER_EPOCHS = 500
+QUICK_SAMPLES = 300
 BATCH_SIZE = 10
 LEARNING_RATE = 1e-2
 CASE_SAMPLES = {1: 14 * 150, 2: 16 * 150}
@@ -56,7 +61,8 @@ COLUMNS = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "p
            "numpy_stride_p99_us", "stride_speedup", "fast_gflops", "fast_gflops_keras_equiv", "peak_gflops",
            "fast_peak_fraction", "train_flops_per_sample", "keras_train_flops_per_sample", "plain_first_epoch_s",
            "fast_first_epoch_s", "plain_loss", "fast_loss", "n_samples_measured", "epochs_measured",
-           "controller_max_abs_diff_deg", "controller_kb"]
+           "controller_max_abs_diff_deg", "controller_kb", "numpy_query_blas_threads_us",
+           "numpy_query_blas_threads_p99_us", "numpy_stride_blas_threads_us", "numpy_stride_blas_threads_p99_us"]
 
 
 def _data(output_dir: Path, quick: bool, study):
@@ -69,7 +75,9 @@ def _data(output_dir: Path, quick: bool, study):
     try:
         from .runs import load_targets
 
-        targets, source = load_targets(output_dir, study), f"{output_dir}/data/targets.csv"
+        targets, source = load_targets(output_dir, study), f"{output_dir}/data/targets.csv (synthetic)"
+        if not targets.synthetic:
+            raise FileNotFoundError("not synthetic")  # the benchmark runs on the synthetic stand-in
     except FileNotFoundError:
         if quick:
             from .synth import mean_curve
@@ -99,8 +107,8 @@ def peak_gflops(repeats: int = 5, n: int = 2048) -> tuple[float, str]:
     a = np.random.default_rng(0).random((n, n), dtype=np.float32)
     ta = tf.constant(a)
     results = {}
-    matmul = tf.function(lambda m: tf.matmul(m, m))
-    for name, run in (("tensorflow", lambda: matmul(ta).numpy()), ("numpy", lambda: a @ a)):
+    matmul = tf.function(tf.matmul, autograph=False)
+    for name, run in (("tensorflow", lambda: matmul(ta, ta).numpy()), ("numpy", lambda: a @ a)):
         run()
         best = min(_timed(run) for _ in range(repeats))
         results[name] = 2 * n ** 3 / best / 1e9
@@ -115,15 +123,70 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def _latencies(fn, calls: int, warmup: int = 5) -> tuple[float, float]:
+def _latencies(fn, calls: int, budget_s: float, warmup: int = 3) -> tuple[float, float]:
+    """Median and 99th percentile (microseconds) of ``calls`` calls, fewer if over ``budget_s``."""
     for _ in range(warmup):
         fn()
-    times = np.empty(calls)
-    for k in range(calls):
+    times = []
+    deadline = time.perf_counter() + budget_s
+    for _ in range(calls):
         start = time.perf_counter()
         fn()
-        times[k] = time.perf_counter() - start
+        end = time.perf_counter()
+        times.append(end - start)
+        if end > deadline and len(times) >= 10:
+            break
+    times = np.array(times)
     return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
+
+
+# The NumPy evaluator is timed in a child process that never imports TensorFlow, as a robot
+# controller would run it: in the parent, TensorFlow's spinning thread pools and the machine's
+# other load make OpenBLAS' threads wait for each other (milliseconds, not microseconds).
+CHILD = r"""
+import json, sys, time
+import numpy as np
+from gaitlib import controller
+assert "tensorflow" not in sys.modules
+jobs = json.loads(sys.argv[1])
+def lat(fn, calls, budget):
+    for _ in range(3):
+        fn()
+    times, deadline = [], time.perf_counter() + budget
+    for _ in range(calls):
+        t0 = time.perf_counter(); fn(); t1 = time.perf_counter()
+        times.append(t1 - t0)
+        if t1 > deadline and len(times) >= 10:
+            break
+    return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
+phase = np.arange(150) / 149
+out = {}
+for name, path in jobs["paths"].items():
+    ev = controller.load(path)
+    q = lat(lambda: ev(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
+    s = lat(lambda: ev(phase, 2.5, 1.1), max(20, jobs["calls"] // 10), jobs["budget"])
+    out[name] = {"query": q, "stride": s, "stride_values": ev(phase, 2.5, 1.1).tolist()}
+print("RESULT " + json.dumps(out))
+"""
+
+
+def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, threads: int | None = None) -> dict:
+    """{model: {'query': (median, p99), 'stride': (median, p99), 'stride_values': ...}} from a TF-free child."""
+    import json
+    import subprocess
+
+    env = dict(os.environ)
+    if threads:
+        for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[key] = str(threads)
+    repo = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
+    args = json.dumps({"paths": {k: str(v) for k, v in paths.items()}, "calls": calls, "budget": budget_s})
+    done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, env=env, timeout=600)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    if done.returncode != 0 or not lines:
+        raise RuntimeError(f"controller latency child failed ({done.returncode}): {done.stderr[-2000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
 
 
 def _plain_epochs(model, x, y, epochs: int) -> tuple[list[float], list[float]]:
@@ -174,27 +237,38 @@ def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -
             "_model": fast_model}
 
 
-def bench_latency(model, study, calls: int, stride_calls: int, workdir: Path) -> dict:
+def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path) -> dict:
+    """Keras latency of one query and one stride, in this process; exports the controller file."""
     import tensorflow as tf
 
-    from . import controller, export
+    from . import export
     from .preprocess import model_inputs
 
     path = export.export_controller(model, workdir / f"{model.name}.npz", study)
-    evaluator = controller.load(path)
     one = tf.constant(model_inputs(0.5, 0.0, 1.0, study).reshape(1, 3).astype("float32"))
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
     stride = tf.constant(model_inputs(phase, 2.5, 1.1, study).astype("float32"))
-    keras_q, keras_q99 = _latencies(lambda: model(one, training=False), calls)
-    keras_s, keras_s99 = _latencies(lambda: model(stride, training=False), max(20, calls // 2))
-    numpy_q, numpy_q99 = _latencies(lambda: evaluator(0.5, 0.0, 1.0), stride_calls)
-    numpy_s, numpy_s99 = _latencies(lambda: evaluator(phase, 2.5, 1.1), max(20, stride_calls // 4))
-    diff = float(np.max(np.abs(evaluator(phase, 2.5, 1.1) - np.asarray(model(stride, training=False)))))
-    return {"keras_query_us": keras_q, "keras_query_p99_us": keras_q99, "numpy_query_us": numpy_q,
-            "numpy_query_p99_us": numpy_q99, "query_speedup": keras_q / numpy_q,
-            "keras_stride_us": keras_s, "keras_stride_p99_us": keras_s99, "numpy_stride_us": numpy_s,
-            "numpy_stride_p99_us": numpy_s99, "stride_speedup": keras_s / numpy_s,
-            "controller_max_abs_diff_deg": diff, "controller_kb": path.stat().st_size / 1024}
+    keras_q, keras_q99 = _latencies(lambda: model(one, training=False), calls, budget_s)
+    keras_s, keras_s99 = _latencies(lambda: model(stride, training=False), calls, budget_s)
+    return {"keras_query_us": keras_q, "keras_query_p99_us": keras_q99, "keras_stride_us": keras_s,
+            "keras_stride_p99_us": keras_s99, "controller_kb": path.stat().st_size / 1024,
+            "_path": path, "_keras_stride": np.asarray(model(stride, training=False), dtype=np.float64)}
+
+
+def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
+    paths = {name: row.pop("_path") for name, row in rows.items()}
+    default = controller_latencies(paths, calls, budget_s)
+    single = controller_latencies(paths, calls, budget_s, threads=1)
+    for name, row in rows.items():
+        s, d = single[name], default[name]
+        row.update(numpy_query_us=s["query"][0], numpy_query_p99_us=s["query"][1],
+                   numpy_stride_us=s["stride"][0], numpy_stride_p99_us=s["stride"][1],
+                   numpy_query_blas_threads_us=d["query"][0], numpy_query_blas_threads_p99_us=d["query"][1],
+                   numpy_stride_blas_threads_us=d["stride"][0], numpy_stride_blas_threads_p99_us=d["stride"][1])
+        row["query_speedup"] = row["keras_query_us"] / row["numpy_query_us"]
+        row["stride_speedup"] = row["keras_stride_us"] / row["numpy_stride_us"]
+        row["controller_max_abs_diff_deg"] = float(np.max(np.abs(np.array(d["stride_values"])
+                                                                  - row.pop("_keras_stride"))))
 
 
 def paper_hours(name: str, s_per_epoch: float) -> float:
@@ -211,11 +285,12 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     study = load_study()
     started = time.perf_counter()
     epochs = epochs or (1 if quick else 3)
-    calls, stride_calls = (100, 1000) if quick else (1000, 20000)
+    keras_calls, keras_budget = (100, 0.5) if quick else (1000, 3.0)
+    numpy_calls, numpy_budget = (3000, 0.3) if quick else (20000, 2.0)
     x, y, source = _data(output_dir, quick, study)
     full = len(x)
     if quick:
-        keep = np.random.default_rng(seed).permutation(len(x))[:700]
+        keep = np.random.default_rng(seed).permutation(len(x))[:QUICK_SAMPLES]
         x, y = x[keep], y[keep]
     peak, peak_note = peak_gflops(3 if quick else 5)
     log(f"peak estimate: {peak_note}")
@@ -229,11 +304,10 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
             log(f"[{time.perf_counter() - started:5.0f} s] {name}: training both ways ...")
             row = bench_training(name, x, y, epochs, seed, full)
             trained[name] = row.pop("_model")
-            row.update(bench_latency(trained[name], study, calls, stride_calls, Path(tmp)))
+            row.update(bench_keras_latency(trained[name], study, keras_calls, keras_budget, Path(tmp)))
             rows[name] = row
             log(f"    plain {row['plain_s_per_epoch']:.2f} s/epoch, fast {row['fast_s_per_epoch']:.3f} s/epoch "
-                f"({row['train_speedup']:.1f}x); query: keras {row['keras_query_us']:.0f} us, numpy "
-                f"{row['numpy_query_us']:.0f} us ({row['query_speedup']:.0f}x)")
+                f"({row['train_speedup']:.1f}x); keras query {row['keras_query_us']:.0f} us")
         for name, members in models.ENSEMBLES.items():
             if name not in models_wanted:
                 continue
@@ -246,8 +320,10 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
                 row[key] = float(sum(p[key] for p in parts))
             row.update(train_speedup=row["plain_s_per_epoch"] / row["fast_s_per_epoch"],
                        n_samples_measured=len(x), epochs_measured=epochs)
-            row.update(bench_latency(ensemble, study, calls, stride_calls, Path(tmp)))
+            row.update(bench_keras_latency(ensemble, study, keras_calls, keras_budget, Path(tmp)))
             rows[name] = row
+        log(f"[{time.perf_counter() - started:5.0f} s] NumPy controller latencies (TF-free child process) ...")
+        add_controller_latencies(rows, numpy_calls, numpy_budget)
     frame = pd.DataFrame([rows[m] for m in models.MODEL_NAMES if m in rows and m in models_wanted])
     per_second = full / frame["fast_s_per_epoch"]
     frame["fast_gflops"] = frame["train_flops_per_sample"] * per_second / 1e9
@@ -315,8 +391,11 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
                          "query_speedup": "{:.0f}x", "keras_stride_us": "{:.0f}", "numpy_stride_us": "{:.0f}",
                          "stride_speedup": "{:.0f}x", "controller_max_abs_diff_deg": "{:.1e}"}),
         "",
-        "Latencies in microseconds, medians (99th percentiles in bench.csv); the NumPy evaluator is "
-        "`gaitlib.controller.load(path)`, float32 by default.",
+        "Latencies in microseconds, medians (99th percentiles in bench.csv). Keras is timed in this process; "
+        "the NumPy evaluator (`gaitlib.controller.load(path)`, float32 by default) in a child process that "
+        "never imports TensorFlow, as a controller would run it, with one BLAS thread (OPENBLAS_NUM_THREADS=1; "
+        "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
+        "machine wait for each other for milliseconds).",
         "",
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))

@@ -3,8 +3,8 @@
 What ``fit_fast`` does, and why the result is the same model as Keras' plain ``fit``:
 
 * The same model, data, loss, Adam (Keras' own update rule and constants, the given learning
-  rate), batch size, epochs and the same number of updates per epoch (a partial last batch
-  included). Only the order of the samples differs (its own seeded per-epoch permutation).
+  rate), batch size, epochs, updates per epoch (a partial last batch included) and, by
+  default, the same batch order as Keras' own ``fit``.
 * A whole epoch runs as one XLA-compiled ``tf.function`` (``jit_compile=True``): a loop over
   the batches, with the data kept on the device as tensors and the batches gathered from a
   per-epoch permutation, so Python, ``tf.data`` and Keras' callbacks run once per epoch, not
@@ -23,8 +23,11 @@ What ``fit_fast`` does, and why the result is the same model as Keras' plain ``f
   recognised plan is also checked against ``model(x)`` before training and falls back on any
   mismatch.
 
-Deterministic for a given seed: the permutations come from a NumPy generator seeded from
-NumPy's global state, which ``training.set_seed`` seeds.
+Batch order: by default exactly the one Keras 3's ``model.fit(shuffle=True)`` uses (in Keras
+3.16 one fixed ``stateless_shuffle`` permutation, reused every epoch), so the two paths make
+the same updates in the same order; ``shuffle="epoch"`` draws a fresh seeded permutation per
+epoch instead. Deterministic either way (``training.set_seed`` seeds NumPy's global
+generator, from which the "epoch" seed is drawn).
 """
 
 from __future__ import annotations
@@ -339,12 +342,16 @@ def _log_line(label, done, epochs, logs, start):
 
 def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning_rate: float,
              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
-             label: str = "", seed: int | None = None, jit_compile: bool = True,
+             label: str = "", shuffle: str = "keras", seed: int | None = None, jit_compile: bool = True,
              use_plan: bool = True) -> pd.DataFrame:
     """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
 
-    ``seed`` (default: drawn from NumPy's global generator, which ``training.set_seed`` seeds)
-    fixes the per-epoch shuffling. ``jit_compile`` and ``use_plan`` exist for benchmarks.
+    ``shuffle``: "keras" (default) uses the very batch order of Keras 3's ``model.fit(...,
+    shuffle=True)`` on arrays, so both paths make the same sequence of updates: Keras 3.16
+    draws ``stateless_shuffle(range(n), seed=[0, 0])`` once and, as its dataset is traced once,
+    reuses it in every epoch, whatever the seed. "epoch" draws a fresh permutation each epoch
+    from ``seed`` (default: from NumPy's global generator, which ``training.set_seed`` seeds);
+    "none" keeps the data order. ``jit_compile`` and ``use_plan`` exist for benchmarks.
     """
     from .training import compile_model
 
@@ -355,9 +362,17 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     y = np.asarray(y, dtype="float32")
     if len(x) != len(y) or len(x) == 0:
         raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same, non-zero number")
+    if shuffle not in ("keras", "epoch", "none"):
+        raise ValueError(f"shuffle={shuffle!r}: expected 'keras', 'epoch' or 'none'")
     if seed is None:
         seed = int(np.random.randint(0, 2**31 - 1))
     rng = np.random.default_rng(seed)
+    fixed_order = None
+    if shuffle == "keras":
+        fixed_order = tf.cast(tf.random.experimental.stateless_shuffle(
+            tf.range(len(x), dtype=tf.int64), seed=tf.constant([0, 0], tf.int32)), tf.int32)
+    elif shuffle == "none":
+        fixed_order = tf.range(len(x), dtype=tf.int32)
     trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile)
     _check_plan(trainer, x)
     xt, yt = tf.constant(x), tf.constant(y)
@@ -374,7 +389,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     try:
         for epoch in range(epochs):
             began = time.perf_counter()
-            order = tf.constant(rng.permutation(len(x)).astype("int32"))
+            order = fixed_order if fixed_order is not None else tf.constant(rng.permutation(len(x)).astype("int32"))
             history["loss"].append(float(trainer.epoch_fn(xt, yt, order)))
             if val is not None:
                 history["val_loss"].append(float(trainer.eval_fn(*val)))

@@ -1,0 +1,30 @@
+"""The benchmark's quick mode runs end to end and fills every column for every model."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+REPO = Path(__file__).resolve().parent.parent
+REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "keras_query_us", "numpy_query_us",
+            "query_speedup", "fast_gflops", "peak_gflops"]
+MODELS = ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"]
+
+
+def test_quick_bench_fills_every_column(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "gaitlib.bench", "--quick", "--output-dir", str(tmp_path)],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    frame = pd.read_csv(tmp_path / "bench" / "bench.csv")
+    assert list(frame["model"]) == MODELS
+    missing = [c for c in REQUIRED if c not in frame.columns]
+    assert not missing, f"bench.csv lacks {missing}"
+    numeric = frame.drop(columns=["model", "fast_path"], errors="ignore").select_dtypes("number")
+    assert not numeric.isna().any().any(), numeric.columns[numeric.isna().any()].tolist()
+    assert (frame[REQUIRED[1:]] > 0).all().all()
+    assert (frame["controller_max_abs_diff_deg"] < 1e-4).all()
+    summary = (tmp_path / "bench" / "bench.md").read_text()
+    assert "plain `model.fit`" in summary and "bilstm_bigru" in summary

@@ -1,0 +1,181 @@
+"""The NumPy controller: exported models match Keras, import without TensorFlow, check inputs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+TOLERANCE_DEG = 1e-4
+
+
+def _spread_weights(model, seed: int, x) -> None:
+    """Random weights, output layer scaled so the angles reach ~70 deg (not ~0 as at init)."""
+    rng = np.random.default_rng(seed)
+    for weight in model.weights:
+        shape = tuple(weight.shape)
+        value = rng.normal(0.0, 1.5 / np.sqrt(shape[0]), shape) if len(shape) == 2 else rng.normal(0.0, 0.3, shape)
+        weight.assign(value.astype("float32"))
+    scale = 70.0 / float(np.abs(model.predict(x, batch_size=len(x), verbose=0)).max())
+    for weight in model.layers[-1].weights:  # linear output layer: predictions scale with it
+        weight.assign(weight.numpy() * scale)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, study):
+    """All seven models (random weights, set_seed first), exported; with their Keras predictions."""
+    from gaitlib import export, models, training
+    from gaitlib.preprocess import task_inputs
+
+    folder = tmp_path_factory.mktemp("controllers")
+    training.set_seed(study.seed)
+    x = task_inputs(study.tasks, study).astype("float32")
+    built = {}
+    for k, name in enumerate(models.SINGLE_MODELS):
+        built[name] = models.build_model(name, study.hidden)
+        _spread_weights(built[name], k, x)
+    for name, members in models.ENSEMBLES.items():
+        built[name] = models.ensemble_model(name, [built[m] for m in members])
+    out = {}
+    for name, model in built.items():
+        path = export.export_controller(model, folder / f"{name}.npz", study)
+        out[name] = (path, np.asarray(model.predict(x, batch_size=len(x), verbose=0), dtype=np.float64))
+    return out
+
+
+def _grid(study):
+    phase = np.arange(study.n_phase) / (study.n_phase - 1)
+    speed, incline = np.array(study.tasks, dtype=float).T
+    return phase[None, :], incline[:, None], speed[:, None]
+
+
+@pytest.mark.parametrize("name", ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"])
+def test_matches_keras_on_all_tasks(exported, study, name):
+    from gaitlib import controller
+
+    path, keras_pred = exported[name]
+    assert np.abs(keras_pred).max() > 20, "outputs too small for a meaningful comparison"
+    for dtype in (np.float32, np.float64):
+        for fast in (True, False):
+            evaluator = controller.load(path, dtype=dtype, fast=fast)
+            ours = evaluator(*_grid(study))
+            assert ours.shape == (len(study.tasks), study.n_phase, 3)
+            worst = np.abs(ours.reshape(-1, 3) - keras_pred).max()
+            assert worst < TOLERANCE_DEG, f"{name} {np.dtype(dtype).name} fast={fast}: {worst:.2e} deg"
+
+
+def test_file_holds_architecture_ranges_and_joints(exported, study):
+    from gaitlib import controller
+
+    spec, arrays = controller.read(exported["bilstm_bigru"][0])
+    assert spec["kind"] == "keras" and spec["architecture"] == "ensemble"
+    assert [m["kind"] for m in spec["members"]] == ["bilstm", "bigru"]
+    layer = spec["members"][0]["layers"][0]
+    assert layer["type"] == "lstm" and layer["bidirectional"] and layer["units"] == study.hidden[0]
+    assert layer["activation"] == "relu" and layer["recurrent_activation"] == "sigmoid"
+    assert spec["members"][1]["layers"][0]["reset_after"] is True
+    assert spec["joints"] == list(study.joints) and list(arrays["joints"]) == list(study.joints)
+    assert spec["ranges"]["incline"] == [study.normalisation["incline"]["low"], study.normalisation["incline"]["high"]]
+    assert not list(Path(exported["dnn"][0]).parent.glob(".*tmp*")), "temporary files left behind"
+
+
+def test_imports_and_runs_without_tensorflow(exported):
+    blocker = textwrap.dedent("""
+        import sys
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in ("tensorflow", "keras", "tf_keras"):
+                    raise ImportError(f"{name} is blocked in this test")
+                return None
+        sys.meta_path.insert(0, Block())
+        from gaitlib import controller
+        for path in sys.argv[1:]:
+            angles = controller.load(path)(0.5, 0.0, 1.0)
+            assert angles.shape == (3,), angles.shape
+        assert not any(m.split(".")[0] in ("tensorflow", "keras") for m in sys.modules)
+        print("OK")
+    """)
+    paths = [str(exported[name][0]) for name in ("dnn", "bilstm", "lstm_gru")]
+    done = subprocess.run([sys.executable, "-c", blocker, *paths], capture_output=True, text=True, cwd=REPO,
+                          timeout=120)
+    assert done.returncode == 0 and "OK" in done.stdout, done.stderr[-3000:]
+
+
+def test_shapes_and_broadcasting(exported):
+    from gaitlib import controller
+
+    evaluator = controller.load(exported["lstm_gru"][0])
+    assert evaluator(0.5, 0.0, 1.0).shape == (3,)
+    assert evaluator(np.float64(0.5), 0.0, 1.0).shape == (3,)
+    phase = np.linspace(0, 1, 7)
+    assert evaluator(phase, 0.0, 1.0).shape == (7, 3)
+    assert evaluator(phase[:, None], np.array([-5.0, 5.0]), 1.0).shape == (7, 2, 3)
+    one = evaluator(0.25, 2.5, 1.1)
+    np.testing.assert_allclose(evaluator(np.array([0.25, 0.25]), 2.5, 1.1), np.stack([one, one]), atol=1e-5)
+    first = evaluator(0.1, 0.0, 1.0)
+    evaluator(0.9, 5.0, 1.2)
+    np.testing.assert_array_equal(first, evaluator(0.1, 0.0, 1.0))  # results are not buffers reused later
+
+
+def test_rejects_out_of_range_and_nan(exported):
+    from gaitlib import controller
+
+    evaluator = controller.load(exported["gru"][0])
+    for args, name in [((1.2, 0.0, 1.0), "phase"), ((-0.1, 0.0, 1.0), "phase"), ((0.5, 12.0, 1.0), "incline_deg"),
+                       ((0.5, 0.0, 1.5), "speed_mps"), ((0.5, 0.0, 0.5), "speed_mps"),
+                       ((np.array([0.2, 0.4]), np.array([0.0, -11.0]), 1.0), "incline_deg")]:
+        with pytest.raises(ValueError, match=name):
+            evaluator(*args)
+    for args, name in [((float("nan"), 0.0, 1.0), "phase"), ((0.5, np.nan, 1.0), "incline_deg"),
+                       ((np.array([0.5, np.nan]), 0.0, 1.0), "phase")]:
+        with pytest.raises(ValueError, match=f"{name}.*NaN"):
+            evaluator(*args)
+        with pytest.raises(ValueError, match="NaN"):
+            evaluator(*args, clamp=True)  # NaN has no value to clamp to
+
+
+def test_clamp(exported):
+    from gaitlib import controller
+
+    path = exported["dnn"][0]
+    strict, clamping = controller.load(path), controller.load(path, clamp=True)
+    np.testing.assert_array_equal(clamping(1.3, 15.0, 2.0), strict(1.0, 10.0, 1.4))
+    np.testing.assert_array_equal(strict(-0.5, -20.0, 0.1, clamp=True), strict(0.0, -10.0, 0.6))
+    np.testing.assert_allclose(clamping(np.array([0.5, 0.5]), np.array([0.0, 30.0]), 1.0),
+                               strict(np.array([0.5, 0.5]), np.array([0.0, 10.0]), 1.0))
+    with pytest.raises(ValueError):
+        clamping(0.5, 30.0, 1.0, clamp=False)
+
+
+def test_basis_export_matches_basis_model(tmp_path, study):
+    baselines = pytest.importorskip("gaitlib.baselines", reason="gaitlib/baselines.py is not there yet")
+    if not hasattr(baselines, "BasisModel"):
+        pytest.skip("gaitlib.baselines has no BasisModel yet")
+    from gaitlib import controller, export
+    from gaitlib.config import load_case
+    from gaitlib.preprocess import Targets
+
+    # targets with structure in every direction, so the fit is far from trivial
+    phase = np.arange(study.n_phase) / (study.n_phase - 1)
+    speed, incline = np.array(study.tasks, dtype=float).T
+    mean = np.stack([30 * np.sin(2 * np.pi * (phase[None, :] + j / 5)) * (1 + 0.3 * speed[:, None])
+                     + (j + 1) * incline[:, None] + 0.05 * incline[:, None] ** 2 for j in range(3)], axis=-1)
+    targets = Targets(list(study.tasks), tuple(study.joints), mean, np.full_like(mean, 1.5),
+                      np.full((len(study.tasks), 3), 10), synthetic=True)
+    model = baselines.BasisModel(fourier_order=6, speed_degree=1, incline_degree=3).fit(
+        targets, load_case(1, study), study)
+    path = export.export_basis(model, tmp_path / "basis.npz", study)
+    evaluator = controller.load(path)
+    grid = _grid(study)
+    np.testing.assert_allclose(evaluator(*grid), model.predict(*grid), rtol=0, atol=1e-8)
+    rng = np.random.default_rng(1)
+    p, i, s = rng.uniform(0, 1, 200), rng.uniform(-10, 10, 200), rng.uniform(0.6, 1.4, 200)
+    np.testing.assert_allclose(evaluator(p, i, s), model.predict(p, i, s), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(evaluator(0.3, 4.0, 0.9), model.predict(0.3, 4.0, 0.9), rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="speed_mps"):
+        evaluator(0.3, 4.0, 2.0)
