@@ -385,6 +385,11 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
             write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
             write_csv(errors[name], tmp / "errors.csv")
             write_csv(surface_frame(model), tmp / "surface.csv")
+            if isinstance(model, BasisModel):
+                # Imported here: gaitlib.export needs Keras, this module otherwise does not.
+                from .export import export_basis
+
+                export_basis(model, tmp / "controller.npz", study)
             write_yaml({"baseline": name, "case": str(case), "synthetic": bool(targets.synthetic),
                         "train_tasks": [list(t) for t in train_tasks], "params": model.get_params()},
                        tmp / "params.yaml")

@@ -5,7 +5,7 @@ as it is. ``gaitlib.export`` writes the ``.npz`` files it reads (one file per mo
 normalisation ranges, joint names, architecture)::
 
     from gaitlib import controller
-    gait = controller.load("outputs/controllers/case1/lstm_gru.npz")
+    gait = controller.load("outputs/runs/case1/lstm_gru-proposed/controller.npz")
     gait(0.5, 0.0, 1.0)                        # (3,): hip, knee, ankle in degrees
     gait(np.linspace(0, 1, 150), 2.5, 1.1)     # (150, 3)
     gait(0.5, 12.0, 1.0, clamp=True)           # clamps incline to the trained range

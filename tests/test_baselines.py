@@ -172,6 +172,13 @@ def test_run_baselines_writes_folders(study, tmp_path):
         assert list(pd.read_csv(folder / "predictions.csv").columns) == ["speed", "incline", "phase", "joint",
                                                                          "pred"]
     assert sorted(p.name for p in (tmp_path / "baselines" / "case1").iterdir()) == sorted(baselines.BASELINE_NAMES)
+    # The basis baseline exports a controller file that the NumPy evaluator answers like the model.
+    from gaitlib import controller
+
+    evaluator = controller.load(baseline_dir(tmp_path, 1, "basis") / "controller.npz")
+    model = baselines.fit_baseline("basis", targets, load_case(1, study), study, SMALL_BASIS)
+    np.testing.assert_allclose(evaluator(np.linspace(0, 1, 7), 2.5, 1.1), model.predict(np.linspace(0, 1, 7), 2.5, 1.1),
+                               atol=1e-8)
 
 
 def test_failed_baseline_leaves_no_folder(study, tmp_path, monkeypatch):
