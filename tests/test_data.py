@@ -97,3 +97,14 @@ def test_stepsout_out_of_range(tmp_path):
     path = make_small_file(tmp_path / "f.mat", {"AB01": {"s1i0": trial([1, 2], stepsout=[3])}})
     with pytest.raises(DataFileError, match=r"stepsout/right: stride indices \[3.0\]"):
         load_incline_experiment(path)
+
+
+def test_either_side_can_be_read(tmp_path):
+    from conftest import make_small_file as make
+
+    right = make(tmp_path / "r.mat", {"AB01": {"s1i0": trial([1, 2])}}, side="right")
+    left = make(tmp_path / "l.mat", {"AB01": {"s1i0": trial([4, 5, 6], stepsout=[1])}}, side="left")
+    np.testing.assert_array_equal(load_incline_experiment(left, side="left").strides[("AB01", 1.0, 0.0)]["hip"][:, 0],
+                                  [5, 6])
+    with pytest.raises(DataFileError, match="missing key kinematics/jointangles/left/hip/x"):
+        load_incline_experiment(right, side="left")
