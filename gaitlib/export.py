@@ -21,6 +21,7 @@ import numpy as np
 
 from .config import Study
 from .controller import FORMAT, VERSION, load as load_controller
+from .models import one_step_layers
 
 ONE_STEP_NOTE = ("recurrent layers see one time step from a zero state: the recurrent kernels "
                  "(and an LSTM's forget gate) multiply zeros and are not needed")
@@ -42,8 +43,6 @@ class _Arrays:
 
 def _recurrent_spec(layer, arrays: _Arrays, include_recurrent: bool) -> dict:
     cell = layer.cell
-    if getattr(layer, "stateful", False) or getattr(layer, "return_state", False):
-        raise ValueError(f"layer {layer.name}: stateful or return_state recurrent layers are not exportable")
     entry = {"kernel": arrays.add(cell.kernel)}
     if cell.use_bias:
         entry["bias"] = arrays.add(cell.bias)
@@ -57,47 +56,29 @@ def _recurrent_spec(layer, arrays: _Arrays, include_recurrent: bool) -> dict:
 
 
 def _member_spec(model: keras.Model, arrays: _Arrays, include_recurrent: bool) -> dict:
-    layers, one_step, kind = [], False, "dnn"
     width = int(model.inputs[0].shape[-1])
     if width != 3:
         raise ValueError(f"model {model.name}: expected 3 inputs (phase, incline, speed), got {width}")
-    for layer in model.layers:
-        if isinstance(layer, keras.layers.InputLayer):
-            continue
-        if isinstance(layer, keras.layers.Reshape):
-            if tuple(layer.target_shape) != (1, width):
-                raise ValueError(f"layer {layer.name}: only the reshape to one time step (1, {width}) is exportable")
-            one_step = True
-            continue
-        if isinstance(layer, keras.layers.Dense):
+    layers, kind = [], "dnn"
+    for layer_kind, group in one_step_layers(model):
+        if layer_kind == "dense":
+            layer = group[0]
             layers.append({"type": "dense", "units": int(layer.units),
                            "activation": _activation_name(layer.activation),
                            "kernel": arrays.add(layer.kernel),
                            "bias": arrays.add(layer.bias if layer.use_bias else np.zeros(layer.units))})
-            width = int(layer.units)
             continue
-        bidirectional = isinstance(layer, keras.layers.Bidirectional)
-        rnns = [layer.forward_layer, layer.backward_layer] if bidirectional else [layer]
-        if not all(isinstance(r, (keras.layers.LSTM, keras.layers.GRU)) for r in rnns):
-            raise ValueError(f"layer {layer.name}: {type(layer).__name__} is not exportable "
-                             "(Dense, Reshape, LSTM, GRU, Bidirectional only)")
-        if not one_step:
-            raise ValueError(f"layer {layer.name}: recurrent layer without the one-step reshape")
-        if bidirectional and layer.merge_mode != "concat":
-            raise ValueError(f"layer {layer.name}: Bidirectional merge_mode {layer.merge_mode!r} (only 'concat')")
-        cell = rnns[0].cell
-        rtype = "lstm" if isinstance(rnns[0], keras.layers.LSTM) else "gru"
+        bidirectional = len(group) == 2
+        cell = group[0].cell
+        rtype = "lstm" if isinstance(group[0], keras.layers.LSTM) else "gru"
         kind = ("bi" if bidirectional else "") + rtype
         spec = {"type": rtype, "units": int(cell.units), "bidirectional": bidirectional,
                 "activation": _activation_name(cell.activation),
                 "recurrent_activation": _activation_name(cell.recurrent_activation),
-                "directions": [_recurrent_spec(r, arrays, include_recurrent) for r in rnns]}
+                "directions": [_recurrent_spec(r, arrays, include_recurrent) for r in group]}
         if rtype == "gru":
             spec["reset_after"] = bool(cell.reset_after)
         layers.append(spec)
-        width = int(cell.units) * len(rnns)
-    if not layers:
-        raise ValueError(f"model {model.name}: no layers to export")
     return {"name": model.name, "kind": kind, "layers": layers}
 
 

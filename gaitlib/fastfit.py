@@ -43,6 +43,7 @@ import pandas as pd
 import tensorflow as tf
 
 from .losses import get_loss
+from .models import UnsupportedModel, one_step_layers
 
 BETA_1, BETA_2, EPSILON = 0.9, 0.999, 1e-7  # keras.optimizers.Adam defaults
 
@@ -130,8 +131,6 @@ def _dense_step(layer, plan: Plan, n_in: int) -> int:
 
 
 def _check_rnn(layer) -> None:
-    if getattr(layer, "stateful", False) or getattr(layer, "return_state", False):
-        raise NotImplementedError(f"{layer.name}: stateful or return_state RNN")
     cell = layer.cell
     if getattr(cell, "dropout", 0) or getattr(cell, "recurrent_dropout", 0):
         raise NotImplementedError(f"{layer.name}: dropout")
@@ -201,40 +200,24 @@ def _rnn_cell(layer, plan, n_in):
 
 def build_plan(model: keras.Model) -> Plan:
     """The model's forward pass over trainable-only parameters; NotImplementedError if unknown."""
+    try:
+        stack = one_step_layers(model)
+    except UnsupportedModel as err:
+        raise NotImplementedError(str(err)) from err
     plan = Plan()
-    if len(model.inputs) != 1 or len(model.outputs) != 1:
-        raise NotImplementedError("several inputs or outputs")
     width = int(model.inputs[0].shape[-1])
-    one_step = False
-    for layer in model.layers:
-        if isinstance(layer, keras.layers.InputLayer):
-            continue
-        if isinstance(layer, keras.layers.Reshape):
-            if tuple(layer.target_shape) != (1, width):
-                raise NotImplementedError(f"{layer.name}: reshape to {layer.target_shape}")
-            one_step = True
-            continue
-        if isinstance(layer, keras.layers.Dense):
-            width = _dense_step(layer, plan, width)
-            continue
-        if isinstance(layer, (keras.layers.LSTM, keras.layers.GRU)):
-            if not one_step:
-                raise NotImplementedError(f"{layer.name}: recurrent layer on more than one time step")
-            plan.steps.append(_rnn_cell(layer, plan, width))
-            width = layer.cell.units
-            continue
-        if isinstance(layer, keras.layers.Bidirectional):
-            if not one_step or layer.merge_mode != "concat" or layer.return_state:
-                raise NotImplementedError(f"{layer.name}: bidirectional {layer.merge_mode}")
-            fwd = _rnn_cell(layer.forward_layer, plan, width)
-            bwd = _rnn_cell(layer.backward_layer, plan, width)  # one step: same maths, own weights
+    for kind, group in stack:
+        if kind == "dense":
+            width = _dense_step(group[0], plan, width)
+        elif len(group) == 1:
+            plan.steps.append(_rnn_cell(group[0], plan, width))
+            width = group[0].cell.units
+        else:
+            fwd = _rnn_cell(group[0], plan, width)
+            bwd = _rnn_cell(group[1], plan, width)  # one step: same maths, own weights
             plan.steps.append(lambda h, p, fwd=fwd, bwd=bwd: tf.concat([fwd(h, p), bwd(h, p)], axis=-1))
             plan.description[-2:] = [f"Bidirectional({plan.description[-2]})"]
-            width = layer.forward_layer.cell.units + layer.backward_layer.cell.units
-            continue
-        raise NotImplementedError(f"{layer.name}: layer {type(layer).__name__}")
-    if not plan.steps:
-        raise NotImplementedError("no layers")
+            width = group[0].cell.units + group[1].cell.units
     return plan
 
 

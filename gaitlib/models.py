@@ -65,3 +65,49 @@ def load_model(path: Path | str) -> keras.Model:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: saved model not found")
     return keras.models.load_model(path, compile=False)
+
+
+class UnsupportedModel(ValueError):
+    """A model outside what the one-step fast path and the controller export understand."""
+
+
+def one_step_layers(model: keras.Model) -> list[tuple[str, list]]:
+    """The model's computing layers as ("dense", [layer]) or ("recurrent", [forward(, backward)]).
+
+    Recurrent layers must follow the reshape to one time step (1, n_inputs): that is what lets
+    the fast path and the NumPy controller drop the zero initial state's terms.
+    """
+    if len(model.inputs) != 1 or len(model.outputs) != 1:
+        raise UnsupportedModel(f"model {model.name}: several inputs or outputs")
+    width = int(model.inputs[0].shape[-1])
+    one_step, stack = False, []
+    for layer in model.layers:
+        if isinstance(layer, layers.InputLayer):
+            continue
+        if isinstance(layer, layers.Reshape):
+            if tuple(layer.target_shape) != (1, width):
+                raise UnsupportedModel(f"layer {layer.name}: reshape to {layer.target_shape}, "
+                                       f"not to one time step (1, {width})")
+            one_step = True
+            continue
+        if isinstance(layer, layers.Dense):
+            stack.append(("dense", [layer]))
+            width = int(layer.units)
+            continue
+        bidirectional = isinstance(layer, layers.Bidirectional)
+        rnns = [layer.forward_layer, layer.backward_layer] if bidirectional else [layer]
+        if not all(isinstance(r, (layers.LSTM, layers.GRU)) for r in rnns):
+            raise UnsupportedModel(f"layer {layer.name}: {type(layer).__name__} is not supported "
+                                   "(Dense, Reshape, LSTM, GRU, Bidirectional only)")
+        if not one_step:
+            raise UnsupportedModel(f"layer {layer.name}: recurrent layer without the one-step reshape")
+        if bidirectional and layer.merge_mode != "concat":
+            raise UnsupportedModel(f"layer {layer.name}: Bidirectional merge_mode {layer.merge_mode!r} "
+                                   "(only 'concat')")
+        if any(getattr(r, "stateful", False) or getattr(r, "return_state", False) for r in rnns):
+            raise UnsupportedModel(f"layer {layer.name}: stateful or return_state recurrent layer")
+        stack.append(("recurrent", rnns))
+        width = sum(int(r.cell.units) for r in rnns)
+    if not stack:
+        raise UnsupportedModel(f"model {model.name}: no layers")
+    return stack
