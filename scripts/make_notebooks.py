@@ -10,7 +10,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
 def notebook(cells):
     nb = new_notebook(cells=cells)
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["kernelspec"] = {"name": "gaitlib", "display_name": "Python (gaitlib)", "language": "python"}
     nb.metadata["language_info"] = {"name": "python"}
     return nb
 
