@@ -218,7 +218,7 @@ def test_notebook_runs(study, train, tmp_path):
     targets.to_frame().to_csv(tmp_path / "data" / "targets.csv", index=False)
     (tmp_path / "data" / "source.json").write_text(json.dumps({"synthetic": True, "data_path": ""}))
     papermill.execute_notebook(str(NOTEBOOK), str(tmp_path / "03_baselines.ipynb"),
-                               kernel_name=os.environ.get("GAITLIB_KERNEL", "python3"),
+                               kernel_name=os.environ.get("GAITLIB_KERNEL", "gaitlib"),
                                parameters=dict(output_dir=str(tmp_path), case=1), progress_bar=False)
     truth = pd.read_csv(tmp_path / "data" / "targets.csv")  # parsed as the notebook parsed it
     for name in baselines.BASELINE_NAMES:

@@ -303,7 +303,7 @@ def test_report_notebook_runs_with_papermill(reduced, study):
     out = reduced / "tables" / "04_report.ipynb"
     papermill.execute_notebook(str(REPO / "notebooks" / "04_report.ipynb"), str(out),
                                parameters={"output_dir": str(reduced)}, cwd=str(REPO),
-                               kernel_name=os.environ.get("GAITLIB_KERNEL", "python3"), progress_bar=False)
+                               kernel_name=os.environ.get("GAITLIB_KERNEL", "gaitlib"), progress_bar=False)
     assert (reduced / "tables" / "claims.csv").is_file()
     assert (reduced / "figures" / "F3_predictions_case1.png").is_file()
     assert (reduced / "figures" / "F5_wireframes_case1.png").is_file()
@@ -316,8 +316,9 @@ def test_report_notebook_runs_with_papermill(reduced, study):
     assert "href='tables.html'" in index.read_text()
 
 
-def test_committed_notebook_is_clean():
-    nb = nbformat.read(REPO / "notebooks" / "04_report.ipynb", as_version=4)
-    assert nb.metadata.kernelspec.name == "python3"
+@pytest.mark.parametrize("name", ["01_preprocess", "02_train", "03_baselines", "04_report"])
+def test_committed_notebook_is_clean(name):
+    nb = nbformat.read(REPO / "notebooks" / f"{name}.ipynb", as_version=4)
+    assert nb.metadata.kernelspec.name == "gaitlib"  # the kernel `make setup` registers
     assert any("parameters" in c.metadata.get("tags", []) for c in nb.cells)
     assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
