@@ -22,13 +22,10 @@ from scipy.special import comb
 
 from .config import ParamsError, Study, Task, load_case, load_yaml, task_key
 from .metrics import errors_frame, g_per_task, predictions_frame
-from .preprocess import Targets, normalise
+from .preprocess import Targets, normalise, surface_frame
 from .runs import Staging, baseline_dir, load_targets, write_csv, write_yaml
 
 BASELINE_NAMES = ("basis", "fsm", "interp")
-SURFACE_SPEED = 1.0         # m/s, the speed of the F5/F6 surfaces
-SURFACE_POINTS = 150        # phase x incline grid of the surfaces
-SURFACE_INCLINES = (-10.0, 10.0)
 RCOND = 1e-10              # relative singular-value cut-off of the basis least squares
 
 
@@ -305,21 +302,6 @@ def predict_targets(model: Baseline, targets: Targets) -> np.ndarray:
     return model.predict(targets.phase[None, :], incline[:, None], speed[:, None])
 
 
-def surface_frame(model: Baseline, speed: float = SURFACE_SPEED, n_points: int = SURFACE_POINTS,
-                  inclines: tuple[float, float] = SURFACE_INCLINES) -> pd.DataFrame:
-    """surface.csv: prediction at one speed over an n x n (phase, incline) grid; incline-major rows."""
-    phase = np.linspace(0, 1, n_points)
-    incline = np.linspace(*inclines, n_points)
-    pred = model.predict(phase[None, :], incline[:, None], np.float64(speed))  # (incline, phase, joints)
-    n_joints = len(model.joints)
-    return pd.DataFrame({
-        "phase": np.tile(np.repeat(phase, n_joints), n_points),
-        "incline": np.repeat(incline, n_points * n_joints),
-        "joint": np.tile(model.joints, n_points * n_points),
-        "pred": pred.ravel(),
-    })
-
-
 # --------------------------------------------------------------------------- cross-validation
 
 def default_cv_grid(params: dict[str, Any]) -> dict[str, list[int]]:
@@ -384,7 +366,7 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
         with Staging(final) as tmp:
             write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
             write_csv(errors[name], tmp / "errors.csv")
-            write_csv(surface_frame(model), tmp / "surface.csv")
+            write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
             if isinstance(model, BasisModel):
                 # Imported here: gaitlib.export needs Keras, this module otherwise does not.
                 from .export import export_basis

@@ -26,11 +26,12 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .baselines import BASELINE_NAMES
 from .config import load_study
+from .runs import run_dir, study_runs
 
 REPO = Path(__file__).resolve().parent.parent
 NOTEBOOKS = REPO / "notebooks"
-ABLATION_LOSSES = ("mae", "mse")  # the DNN loss ablation, paper's Table 8
 
 
 @dataclass
@@ -75,21 +76,17 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     common = {"output_dir": str(out), "data_path": data_path}
     jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": seed}, out / "data" / "01_preprocess.ipynb",
                 [targets, out / "data" / "source.json"], wave=0)]
+    for case, model, loss in study_runs(study, cases, models):
+        folder = run_dir(out, case, model, loss)
+        member_inputs = [run_dir(out, case, m, loss) / "model.keras" for m in study.ensembles.get(model, ())]
+        jobs.append(Job(f"train case{case} {model}-{loss}", "02_train.ipynb",
+                        {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seed": seed},
+                        folder / "02_train.ipynb", [folder / "errors.csv", folder / "predictions.csv"],
+                        [targets, *member_inputs], wave=2 if model in study.ensembles else 1))
     for case in cases:
-        runs = [(m, "proposed") for m in models]
-        if "dnn" in models:
-            runs += [("dnn", loss) for loss in ABLATION_LOSSES]
-        for model, loss in runs:
-            folder = out / "runs" / f"case{case}" / f"{model}-{loss}"
-            member_inputs = [out / "runs" / f"case{case}" / f"{m}-{loss}" / "model.keras"
-                             for m in study.ensembles.get(model, ())]
-            jobs.append(Job(f"train case{case} {model}-{loss}", "02_train.ipynb",
-                            {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seed": seed},
-                            folder / "02_train.ipynb", [folder / "errors.csv", folder / "predictions.csv"],
-                            [targets, *member_inputs], wave=2 if model in study.ensembles else 1))
         folder = out / "baselines" / f"case{case}"
         jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
-                        folder / "03_baselines.ipynb", [folder / b / "errors.csv" for b in ("basis", "fsm", "interp")],
+                        folder / "03_baselines.ipynb", [folder / b / "errors.csv" for b in BASELINE_NAMES],
                         [targets], wave=1))
     error_files = [o for job in jobs[1:] for o in job.outputs if o.name == "errors.csv"]
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",

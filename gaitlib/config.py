@@ -99,13 +99,19 @@ def case_number(case: int | str) -> int:
     return int(text)
 
 
+def list_cases(study: Study) -> list[int]:
+    """The case numbers that have a file params/cases/case<k>.yaml."""
+    stems = (p.stem.removeprefix("case") for p in (study.params_dir / "cases").glob("case*.yaml"))
+    return sorted(int(stem) for stem in stems if stem.isdigit())
+
+
 def load_case(case: int | str, study: Study) -> list[Task]:
     """The training tasks of a case; every other grid task is a test task."""
     number = case_number(case)
     path = study.params_dir / "cases" / f"case{number}.yaml"
     if not path.is_file():
-        known = sorted(p.stem for p in (study.params_dir / "cases").glob("case*.yaml"))
-        raise ParamsError(f"case {case!r}: no file {path} (known cases: {', '.join(known)})")
+        known = ", ".join(f"case{k}" for k in list_cases(study))
+        raise ParamsError(f"case {case!r}: no file {path} (known cases: {known})")
     raw = load_yaml(path)
     if "train" not in raw or not isinstance(raw["train"], list):
         raise ParamsError(f"{path}: missing key 'train' (a list of [speed, incline] tasks)")

@@ -13,12 +13,9 @@ import pandas as pd
 from .config import ParamsError, Study, Task, case_number, load_case, load_profile, load_study
 from .data import GaitData, load_incline_experiment
 from .metrics import errors_frame, predictions_frame
-from .preprocess import Targets, compute_targets, model_inputs, task_inputs, training_arrays
+from .preprocess import Targets, compute_targets, model_inputs, surface_frame, task_inputs, training_arrays
 from .runs import (Staging, data_dir, load_targets, run_dir, write_csv, write_figure, write_json,
                    write_yaml)
-
-SURFACE_SPEED = 1.0  # m/s: F5/F6 draw each model over phase x incline at this speed
-SURFACE_POINTS = 150
 
 
 # ---------------------------------------------------------------- preprocessing
@@ -27,16 +24,14 @@ def synthetic_path(output_dir: Path | str, seed: int) -> Path:
     return data_dir(output_dir) / f"InclineExperiment_synthetic_seed{seed}.mat"
 
 
-def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int | None = None) -> GaitData:
+def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int) -> GaitData:
     """The real file when a path is given, else the synthetic stand-in (written, then read back)."""
-    side = study.side
     if data_path:
-        return load_incline_experiment(data_path, side=side, joints=study.joints)
+        return load_incline_experiment(data_path, side=study.side, joints=study.joints)
     from .synth import write_synthetic
 
-    seed = study.seed if seed is None else int(seed)
     path = write_synthetic(synthetic_path(output_dir, seed), study, seed=seed)
-    return load_incline_experiment(path, side=side, joints=study.joints)
+    return load_incline_experiment(path, side=study.side, joints=study.joints)
 
 
 @dataclass
@@ -52,6 +47,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     from . import plots
 
     study = study or load_study()
+    seed = study.seed if seed is None else int(seed)
     gait = load_gait_data(data_path, output_dir, study, seed)
     targets = compute_targets(gait, study)
     missing = sorted(set(study.tasks) - set(targets.tasks))
@@ -65,7 +61,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     files = [write_csv(targets.to_frame(), out / "targets.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          "side": study.side, "subjects": gait.subjects,
-                         "seed": None if data_path else (study.seed if seed is None else int(seed))},
+                         "seed": None if data_path else seed},
                         out / "source.json"),
              write_figure(overview, figures / "tasks_overview.png")]
     if f2 is not None:
@@ -111,18 +107,6 @@ def _check_tasks(targets: Targets, tasks: list[Task], case: int, study: Study) -
                           f"{[list(t) for t in lacking]} that the data lack")
 
 
-def surface_frame(predict, study: Study) -> pd.DataFrame:
-    """Predictions at SURFACE_SPEED over a 150 phase x 150 incline grid (F5/F6 wireframes)."""
-    low, high = study.normalisation["incline"]["low"], study.normalisation["incline"]["high"]
-    phase, incline = np.meshgrid(np.linspace(0, 1, SURFACE_POINTS), np.linspace(low, high, SURFACE_POINTS),
-                                 indexing="ij")
-    pred = predict(model_inputs(phase.ravel(), incline.ravel(), SURFACE_SPEED, study))
-    joints = list(study.joints)
-    return pd.DataFrame({"phase": np.repeat(phase.ravel(), len(joints)),
-                         "incline": np.repeat(incline.ravel(), len(joints)),
-                         "joint": np.tile(joints, phase.size), "pred": np.asarray(pred).ravel()})
-
-
 def _versions() -> dict[str, str]:
     import keras
     import tensorflow as tf
@@ -135,7 +119,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
               loss: str = "proposed", profile: str = "quick", seed: int = 42,
               overrides: dict[str, Any] | None = None) -> TrainedRun:
     """Train (or, for an ensemble, combine) one model on one case and write its run folder."""
-    from .models import ENSEMBLES
+    from .models import ENSEMBLES, ensemble_model
 
     study = load_study()
     params = resolve_run(case, model, loss, profile, seed, overrides, study)
@@ -146,7 +130,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     folder = run_dir(output_dir, params["case"], model, loss)
     if model in ENSEMBLES:
         members = [_ensure_member(member, data_path, output_dir, params, overrides) for member in ENSEMBLES[model]]
-        return _write_run(folder, params, study, targets, train_tasks, _combine(model, members), None)
+        return _write_run(folder, params, study, targets, train_tasks, ensemble_model(model, members), None)
     keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
     if best:
         params["tuned"] = best
@@ -199,12 +183,6 @@ def _ensure_member(member: str, data_path, output_dir, params, overrides):
     return load_model(path)
 
 
-def _combine(name, members):
-    from .models import ensemble_model
-
-    return ensemble_model(name, members)
-
-
 def predict_tasks(keras_model, tasks: list[Task], study: Study) -> np.ndarray:
     """(tasks, 150, joints) predictions in degrees."""
     pred = keras_model.predict(task_inputs(tasks, study), batch_size=4096, verbose=0)
@@ -212,21 +190,18 @@ def predict_tasks(keras_model, tasks: list[Task], study: Study) -> np.ndarray:
 
 
 def _write_run(folder, params, study, targets, train_tasks, keras_model, history) -> TrainedRun:
+    from .export import export_controller
     from .models import save_model
 
     pred = predict_tasks(keras_model, targets.tasks, study)
     predictions = predictions_frame(targets, pred)
     errors = errors_frame(targets, pred, train_tasks)
-    surface = surface_frame(lambda x: keras_model.predict(x, batch_size=8192, verbose=0), study)
+    surface = surface_frame(lambda phase, incline, speed: keras_model.predict(
+        model_inputs(phase, incline, speed, study), batch_size=8192, verbose=0), study)
     params = {**params, "versions": _versions(), "synthetic": targets.synthetic}
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
-        try:
-            from .export import export_controller
-        except ImportError:  # the controller export is optional for a run
-            export_controller = None
-        if export_controller is not None:
-            export_controller(keras_model, tmp / "controller.npz", study)
+        export_controller(keras_model, tmp / "controller.npz", study)
         if history is not None:
             write_csv(history, tmp / "history.csv")
         write_csv(predictions, tmp / "predictions.csv")

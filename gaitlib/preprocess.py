@@ -11,6 +11,8 @@ from .config import Study, Task, task_key
 from .data import GaitData
 
 TARGET_COLUMNS = ["speed", "incline", "phase", "joint", "mean", "se", "n_subjects"]
+SURFACE_SPEED = 1.0   # m/s: F5/F6 draw each model over phase x incline at this speed
+SURFACE_POINTS = 150  # phase points and incline points of that grid
 
 
 def outlier_mask(strides: np.ndarray, n_sd: float) -> np.ndarray:
@@ -142,3 +144,18 @@ def training_arrays(targets: Targets, tasks: list[Task], study: Study) -> tuple[
 
 def split_of(task: Task, train_tasks: list[Task]) -> str:
     return "train" if task_key(*task) in {task_key(*t) for t in train_tasks} else "test"
+
+
+def surface_frame(predict, study: Study) -> pd.DataFrame:
+    """surface.csv: ``predict(phase, incline_deg, speed_mps) -> (N, joints)`` over the F5/F6 grid.
+
+    150 phases in [0, 1] x 150 inclines over the normalisation range, at SURFACE_SPEED; phase-major rows.
+    """
+    bounds = study.normalisation["incline"]
+    phase, incline = np.meshgrid(np.linspace(0, 1, SURFACE_POINTS),
+                                 np.linspace(bounds["low"], bounds["high"], SURFACE_POINTS), indexing="ij")
+    phase, incline = phase.ravel(), incline.ravel()
+    pred = np.asarray(predict(phase, incline, np.full_like(phase, SURFACE_SPEED)))
+    joints = list(study.joints)
+    return pd.DataFrame({"phase": np.repeat(phase, len(joints)), "incline": np.repeat(incline, len(joints)),
+                         "joint": np.tile(joints, phase.size), "pred": pred.ravel()})

@@ -16,6 +16,17 @@ from .config import Study, case_number
 from .preprocess import Targets
 
 
+PROPOSED = "proposed"
+
+
+def study_runs(study: Study, cases: list[int], models: list[str] | None = None) -> list[tuple[int, str, str]]:
+    """(case, model, loss) of every trained run: each model with the proposed loss, and the DNN
+    with every other loss (the paper's Table 8 ablation)."""
+    models = list(study.model_names) if models is None else list(models)
+    ablation = [("dnn", loss) for loss in study.losses if loss != PROPOSED] if "dnn" in models else []
+    return [(case, model, loss) for case in cases for model, loss in [(m, PROPOSED) for m in models] + ablation]
+
+
 def data_dir(output_dir: Path | str) -> Path:
     return Path(output_dir) / "data"
 
@@ -88,20 +99,22 @@ def write_json(content: dict[str, Any], path: Path | str) -> Path:
     return write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(content, indent=2)))
 
 
-def read_source(output_dir: Path | str) -> dict[str, Any]:
-    """data/source.json: where the targets came from, and whether they are synthetic."""
-    path = data_dir(output_dir) / "source.json"
+def _preprocessed(output_dir: Path | str, name: str) -> Path:
+    """A file that notebooks/01_preprocess.ipynb writes; a clear error when it has not run."""
+    path = data_dir(output_dir) / name
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not found; run notebooks/01_preprocess.ipynb "
                                 f"with output_dir={str(output_dir)!r} first")
-    return json.loads(path.read_text())
+    return path
+
+
+def read_source(output_dir: Path | str) -> dict[str, Any]:
+    """data/source.json: where the targets came from, and whether they are synthetic."""
+    return json.loads(_preprocessed(output_dir, "source.json").read_text())
 
 
 def load_targets(output_dir: Path | str, study: Study) -> Targets:
     """The preprocessed targets a run trains and is scored on (data/targets.csv)."""
-    path = data_dir(output_dir) / "targets.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not found; run notebooks/01_preprocess.ipynb "
-                                f"with output_dir={str(output_dir)!r} first")
+    path = _preprocessed(output_dir, "targets.csv")
     source = read_source(output_dir)
     return Targets.from_frame(pd.read_csv(path), study.joints, synthetic=bool(source.get("synthetic")))

@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .config import Study, load_study, task_key
+from .baselines import BASELINE_NAMES
+from .config import Study, list_cases, load_study, task_key
 from .metrics import ERROR_COLUMNS
 from .plots import synthetic_label
-from .runs import read_source, write_atomic, write_csv
+from .runs import PROPOSED, baseline_dir, read_source, run_dir, study_runs, write_atomic, write_csv
 
-BASELINES = ("basis", "fsm", "interp")
-PROPOSED = "proposed"
+BASELINES = BASELINE_NAMES
 LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
 STAT_COLUMNS = ["mean_train", "max_train", "mean_test", "max_test"]
 RUN_COLUMNS = ["case", "model", "loss", "kind", "path"]
@@ -106,19 +106,17 @@ def collect_errors(output_dir: Path | str, study: Study | None = None) -> pd.Dat
 def expected_runs(study: Study | None = None) -> pd.DataFrame:
     """What the full study runs: every model with the proposed loss, DNN with every loss, every baseline; each case."""
     study = study or load_study()
-    cases = sorted(int(p.stem.removeprefix("case")) for p in (study.params_dir / "cases").glob("case*.yaml")
-                   if p.stem.removeprefix("case").isdigit())
     rows = []
-    for case in cases:
-        rows += [(case, model, PROPOSED, "model") for model in study.model_names]
-        rows += [(case, "dnn", loss, "model") for loss in study.losses if loss != PROPOSED]
+    for case in list_cases(study):
+        rows += [(case, model, loss, "model") for _, model, loss in study_runs(study, [case])]
         rows += [(case, name, "", "baseline") for name in BASELINES]
     return pd.DataFrame(rows, columns=RUN_COLUMNS[:-1])
 
 
 def run_label(case: int, model: str, loss: str, kind: str) -> str:
     """A run's folder relative to output_dir, e.g. runs/case1/dnn-proposed."""
-    return f"baselines/case{case}/{model}" if kind == "baseline" else f"runs/case{case}/{model}-{loss}"
+    folder = baseline_dir("", case, model) if kind == "baseline" else run_dir("", case, model, loss)
+    return folder.as_posix()
 
 
 def missing_runs(output_dir: Path | str, study: Study | None = None) -> list[str]:

@@ -182,7 +182,7 @@ def test_run_baselines_writes_folders(study, tmp_path):
 
 
 def test_failed_baseline_leaves_no_folder(study, tmp_path, monkeypatch):
-    def broken(model, **kwargs):
+    def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(baselines, "surface_frame", broken)
