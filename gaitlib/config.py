@@ -44,6 +44,7 @@ class Study:
     speeds: tuple[float, ...]
     inclines: tuple[float, ...]
     outlier_sd: float
+    training_threads: int
     normalisation: dict[str, dict[str, float]]
     hidden: tuple[int, ...]
     model_names: tuple[str, ...]
@@ -78,6 +79,7 @@ def load_study(params_dir: Path | str | None = None) -> Study:
             speeds=tuple(float(s) for s in raw["speeds"]),
             inclines=tuple(float(i) for i in raw["inclines"]),
             outlier_sd=float(raw["outlier_sd"]),
+            training_threads=int(raw["training_threads"]),
             normalisation={k: {"low": float(v["low"]), "high": float(v["high"])}
                            for k, v in raw["normalisation"].items()},
             hidden=tuple(int(h) for h in models["hidden"]),

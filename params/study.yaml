@@ -5,6 +5,7 @@ joints: [hip, knee, ankle]    # model outputs, in this order
 n_phase: 150                  # samples per gait cycle
 speeds: [0.8, 1.0, 1.2]       # m/s, the task grid's speed axis
 inclines: [-10, -7.5, -5, -2.5, 0, 2.5, 5, 7.5, 10]   # deg, the incline axis
+training_threads: 1           # TensorFlow intra- and inter-op threads of every training: fixed, so results never depend on --jobs
 outlier_sd: 3.0               # a stride further than this many SD from the pooled mean at any instant is dropped
 
 # Inputs normalised to [0, 1] (eq. 12): (value - low) / (high - low)

@@ -3,6 +3,8 @@
 epochs: 500
 learning_rate: 0.01
 batch_size: 10
+seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # training seeds, paired across models, losses and cases (STUDY.md section 12)
+shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2, the paper); keras: Keras 3's one permutation
 fast: true
 tune: false
 validation_tasks: 2

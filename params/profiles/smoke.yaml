@@ -2,6 +2,8 @@
 epochs: 2
 learning_rate: 0.01
 batch_size: 64
+seeds: [1, 2]   # training seeds, paired across models, losses and cases (STUDY.md section 12)
+shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2, the paper); keras: Keras 3's one permutation
 fast: true              # the fast training path (gaitlib.fastfit); false: Keras' plain model.fit
 tune: false             # true: KerasTuner's Bayesian search picks epochs, learning rate, batch size first
 validation_tasks: 2     # training tasks held back from fitting to score the search (never test tasks)
