@@ -4,12 +4,12 @@
 VENV ?= .venv
 PYTHON ?= python3
 PROFILE ?= quick
-JOBS ?= 1
+JOBS ?=
 DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
 
-.PHONY: setup study test bench clean-outputs
+.PHONY: setup study test lint bench clean-outputs notebooks
 
 $(VENV)/.installed: environment.txt pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,14 +21,30 @@ $(VENV)/.installed: environment.txt pyproject.toml
 
 setup: $(VENV)/.installed
 
+# JOBS empty: one papermill job per core. The numbers do not depend on it (fixed threads per training).
+# On the synthetic data in outputs/, the measured summary is copied to docs/ for the README.
 study: setup
-	$(PY) -m gaitlib.batch --profile $(PROFILE) --jobs $(JOBS) --output-dir $(OUTPUT) --data-path "$(DATA)"
+	$(PY) -m gaitlib.batch --profile $(PROFILE) $(if $(JOBS),--jobs $(JOBS)) --output-dir $(OUTPUT) --data-path "$(DATA)"
+	@if [ -z "$(DATA)" ] && [ "$(OUTPUT)" = "outputs" ] && [ -f outputs/tables/results.md ]; then \
+		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && echo "wrote docs/results_$(PROFILE).md"; fi
 
 test: setup
 	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check gaitlib tests
 
 bench: setup
 	$(PY) -m gaitlib.bench --output-dir $(OUTPUT)
 
 clean-outputs:
 	find $(OUTPUT) -mindepth 1 ! -name .gitkeep -exec rm -rf {} +
+
+# notebooks/*.py (py:percent) are the source; this rewrites each paired .ipynb from its .py
+# (keeping cell ids), without outputs, and with only the kernelspec and language_info.name metadata.
+notebooks: setup
+	$(VENV)/bin/jupytext --update --to ipynb notebooks/*.py
+	$(VENV)/bin/jupyter nbconvert --log-level=WARN --inplace --clear-output \
+		--ClearMetadataPreprocessor.enabled=True \
+		--ClearMetadataPreprocessor.preserve_nb_metadata_mask="{'kernelspec', ('language_info', 'name')}" \
+		--ClearMetadataPreprocessor.preserve_cell_metadata_mask="{'tags'}" notebooks/*.ipynb

@@ -4,29 +4,39 @@ NumPy/SciPy only, so they run (and can be exported to a controller) without Tens
 Every baseline is fitted on a case's training tasks only and predicts arbitrary
 (phase in [0, 1], incline deg, speed m/s) points; ``predict_targets`` gives the
 (tasks, 150, joints) array that ``metrics`` scores.
+
+The basis model's orders are chosen on the data at hand in every run (STUDY.md section 8):
+``select_basis_orders`` cross-validates them leave-one-task-out over the case's training
+tasks within the grid in params/baselines.yaml, and ``run_baselines`` writes the CV table
+(``cv.csv``) and the choice (``orders.yaml``) beside the basis model's outputs.
 """
 
 from __future__ import annotations
 
 import itertools
+import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 import pandas as pd
 from scipy.interpolate import LinearNDInterpolator
-from scipy.linalg import lstsq
+from scipy.linalg import LinAlgError, cho_factor, cho_solve, eigh, lstsq
 from scipy.spatial import QhullError
 from scipy.special import comb
+from threadpoolctl import threadpool_limits
 
 from .config import ParamsError, Study, Task, load_case, load_yaml, task_key
-from .metrics import errors_frame, g_per_task, predictions_frame
+from .metrics import errors_frame, predictions_frame
 from .preprocess import Targets, normalise, surface_frame
 from .runs import Staging, baseline_dir, load_targets, write_csv, write_yaml
 
 BASELINE_NAMES = ("basis", "fsm", "interp")
 RCOND = 1e-10              # relative singular-value cut-off of the basis least squares
+EIG_RCOND = 1e-12          # relative eigenvalue cut-off of the CV's normal equations (numerical rank)
+ORDER_KEYS = ("fourier_order", "speed_degree", "incline_degree")
 
 
 # --------------------------------------------------------------------------- basis model
@@ -84,6 +94,7 @@ class BasisModel:
     """
 
     name = "basis"
+    selection: "BasisSelection | None" = None  # set by fit_baseline when the orders were cross-validated
 
     def __init__(self, fourier_order: int = 10, speed_degree: int = 1, incline_degree: int = 3):
         self.fourier_order = int(fourier_order)
@@ -114,6 +125,16 @@ class BasisModel:
         weight = 1.0 / subset.se.reshape(-1, len(self.joints))
         self.coef = np.zeros((design.shape[1], len(self.joints)))
         self.rank_ = design.shape[1]
+        with threadpool_limits(limits=1, user_api="blas"):  # small SVDs: extra BLAS threads only contend
+            self._solve(design, mean, weight)
+        if self.rank_ < design.shape[1]:
+            warnings.warn(f"basis model (fourier {self.fourier_order}, speed {self.speed_degree}, incline "
+                          f"{self.incline_degree}): design has rank {self.rank_} < {design.shape[1]} features "
+                          f"on the {len(train_tasks)} training tasks; the coefficients are not unique",
+                          RuntimeWarning, stacklevel=2)
+        return self
+
+    def _solve(self, design: np.ndarray, mean: np.ndarray, weight: np.ndarray) -> None:
         for j in range(len(self.joints)):
             # Scaling rows by sqrt(1/SE^2) and solving by SVD avoids the squared condition
             # number of the normal equations; singular values below RCOND (relative) are cut,
@@ -122,12 +143,6 @@ class BasisModel:
                                      cond=RCOND, lapack_driver="gelsd")
             self.coef[:, j] = coef
             self.rank_ = min(self.rank_, int(rank))
-        if self.rank_ < design.shape[1]:
-            warnings.warn(f"basis model (fourier {self.fourier_order}, speed {self.speed_degree}, incline "
-                          f"{self.incline_degree}): design has rank {self.rank_} < {design.shape[1]} features "
-                          f"on the {len(train_tasks)} training tasks; the coefficients are not unique",
-                          RuntimeWarning, stacklevel=2)
-        return self
 
     def predict(self, phase: np.ndarray, incline: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Predictions (..., joints) at broadcast (phase, incline deg, speed m/s) points."""
@@ -283,16 +298,28 @@ def _check_name(name: str) -> None:
 
 def fit_baseline(name: str, targets: Targets, train_tasks: list[Task], study: Study,
                  params: dict[str, Any] | None = None) -> Baseline:
-    """Fit baseline ``name`` (basis, fsm or interp) on the training tasks; params as in baselines.yaml."""
+    """Fit baseline ``name`` (basis, fsm or interp) on the training tasks.
+
+    For the basis model, ``params`` is baselines.yaml's content (the default): the orders
+    are then chosen by ``select_basis_orders`` on these training tasks, and the fitted model
+    carries that choice as ``model.selection``. A ``basis`` mapping of orders in ``params``
+    (``{"basis": {"fourier_order": 3, "speed_degree": 1, "incline_degree": 3}}``) fits those
+    orders as given, without cross-validation (``model.selection`` is then None).
+    """
     _check_name(name)
     if name == "basis":
         params = load_baseline_params(study) if params is None else params
-        settings = params.get("basis", {})
-        unknown = set(settings) - {"fourier_order", "speed_degree", "incline_degree"}
-        if unknown:
-            raise ParamsError(f"baseline params 'basis': unknown keys {sorted(unknown)} "
-                              "(expected fourier_order, speed_degree, incline_degree)")
-        return BasisModel(**settings).fit(targets, train_tasks, study)
+        if "basis" in params:
+            settings = params["basis"] or {}
+            unknown = set(settings) - set(ORDER_KEYS)
+            if unknown:
+                raise ParamsError(f"baseline params 'basis': unknown keys {sorted(unknown)} "
+                                  f"(expected {', '.join(ORDER_KEYS)})")
+            return BasisModel(**settings).fit(targets, train_tasks, study)
+        selection = select_basis_orders(targets, train_tasks, study, params)
+        model = BasisModel(**selection.orders).fit(targets, train_tasks, study)
+        model.selection = selection
+        return model
     return _CLASSES[name]().fit(targets, train_tasks, study)
 
 
@@ -304,59 +331,261 @@ def predict_targets(model: Baseline, targets: Targets) -> np.ndarray:
 
 # --------------------------------------------------------------------------- cross-validation
 
+SELECTION_RULE = ("leave-one-task-out CV over the case's training tasks only (score: g, eq. 13, of each "
+                  "held-out task and joint; g_mean = mean over held-out tasks and joints); among the "
+                  "combinations whose design has full rank in every fold, the fewest features whose "
+                  "g_mean is within `tolerance` (relative) of the best g_mean; ties to the lower g_mean")
+
+
 def default_cv_grid(params: dict[str, Any]) -> dict[str, list[int]]:
-    """The order grid from baselines.yaml's ``cv`` section."""
-    cv = params.get("cv", {})
-    missing = {"fourier_order", "speed_degree", "incline_degree"} - set(cv)
+    """The order grid from baselines.yaml's ``cv`` section: non-empty lists of distinct integers >= 0."""
+    cv = params.get("cv")
+    if not isinstance(cv, dict):
+        raise ParamsError("baseline params: missing section 'cv' (the basis-model order grid: "
+                          f"{', '.join(ORDER_KEYS)}, tolerance)")
+    missing = set(ORDER_KEYS) - set(cv)
     if missing:
         raise ParamsError(f"baseline params 'cv': missing keys {sorted(missing)}")
-    return {key: [int(v) for v in cv[key]] for key in ("fourier_order", "speed_degree", "incline_degree")}
+    grid = {}
+    for key in ORDER_KEYS:
+        values = cv[key]
+        if (not isinstance(values, list) or not values or len(set(values)) != len(values)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer()
+                           and v >= 0 for v in values)):
+            raise ParamsError(f"baseline params 'cv.{key}': expected a non-empty list of distinct integers "
+                              f">= 0, got {values!r}")
+        grid[key] = [int(v) for v in values]
+    return grid
+
+
+def cv_tolerance(params: dict[str, Any]) -> float:
+    """baselines.yaml's ``cv.tolerance``: how far (relative) above the best CV g_mean a smaller model may be."""
+    cv = params.get("cv") or {}
+    if "tolerance" not in cv:
+        raise ParamsError("baseline params 'cv': missing key 'tolerance' (e.g. 0.005: the smallest model "
+                          "within 0.5 % of the best CV score is chosen)")
+    try:
+        tolerance = float(cv["tolerance"])
+    except (TypeError, ValueError):
+        tolerance = float("nan")
+    if not 0 <= tolerance < 1:
+        raise ParamsError(f"baseline params 'cv.tolerance': expected a fraction in [0, 1), got {cv['tolerance']!r}")
+    return tolerance
+
+
+def _fold_solve(matrix: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, int]:
+    """Solve one fold's (full-rank) weighted normal equations by Cholesky; return the solution and its rank.
+
+    Should Cholesky fail numerically, the eigendecomposition gives the pseudo-inverse solution
+    on the numerical rank instead (eigenvalues of the normal equations are squared singular
+    values of the weighted design: none below EIG_RCOND of the largest are kept).
+    """
+    try:
+        return cho_solve(cho_factor(matrix, lower=True, check_finite=False), rhs, check_finite=False), len(matrix)
+    except LinAlgError:
+        values, vectors = eigh(matrix, check_finite=False)
+        keep = values > EIG_RCOND * max(values[-1], 0.0)
+        return vectors[:, keep] @ ((vectors[:, keep].T @ rhs) / values[keep]), int(keep.sum())
 
 
 def cross_validate_basis(targets: Targets, train_tasks: list[Task], study: Study,
                          grid: dict[str, Iterable[int]]) -> pd.DataFrame:
     """Leave-one-task-out CV of the basis model over an order grid, on the training tasks only.
 
-    Score: g (eq. 13) of each held-out task and joint; the table has one row per order
-    combination with the mean and max over held-out tasks and joints, the mean per
-    joint, and the fewest held-out-fold design ranks, sorted best (lowest g_mean) first.
+    One row per grid combination, in grid order (Fourier order slowest, incline degree
+    fastest): the orders, ``n_features``, ``g_mean`` and ``g_max`` (mean and max of g,
+    eq. 13, over held-out tasks and joints), ``g_mean_<joint>``, ``rank_deficient`` (the
+    design lacks full rank in some fold, so the least-squares coefficients are not unique
+    there) and ``min_rank`` (the lowest fold rank). Only the training tasks' targets are read.
+    Each fold's fit is the one ``BasisModel.fit`` gives on the other training tasks (the
+    minimum-norm solution where the design is rank deficient).
+
+    Fast by construction: a task's design is fourier(phase) x z_task, z_task =
+    bernstein(speed) x bernstein(incline) being constant within the task, so each task's
+    1/SE^2-weighted normal equations are kron(Phi' W Phi, z z') and kron(Phi' W y, z). The
+    per-task Fourier Gram matrices are computed once (for the largest order; smaller orders
+    are leading blocks), the normal equations summed over tasks once per combination, and
+    each fold subtracts the held-out task's part before solving by Cholesky. The design's
+    rank is rank(Phi) * rank(Z), Z being the stacked z of the fold's tasks; when Z lacks
+    full rank, the fold is solved on Z's row space (an orthonormal basis Q from its SVD:
+    z -> Q'z), which is where the minimum-norm solution lies.
     """
     train_tasks = [task_key(*t) for t in train_tasks]
+    if len(set(train_tasks)) != len(train_tasks):
+        raise ValueError(f"cross_validate_basis: training tasks listed twice in {train_tasks}")
+    if len(train_tasks) < 2:
+        raise ValueError(f"cross_validate_basis: leave-one-task-out needs at least 2 training tasks, "
+                         f"got {len(train_tasks)}")
+    grid = {key: [int(v) for v in grid[key]] for key in ORDER_KEYS}
+    # Thousands of small (<= a few hundred) Cholesky solves: one BLAS thread is many times faster
+    # than several contending for shared cores, and makes the result independent of the thread count.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _cross_validate(targets, train_tasks, study, grid)
+
+
+def _cross_validate(targets: Targets, train_tasks: list[Task], study: Study,
+                    grid: dict[str, list[int]]) -> pd.DataFrame:
+    subset = targets.select(train_tasks)
+    n_tasks, n_joints = len(train_tasks), len(targets.joints)
+    weight = 1.0 / subset.se ** 2                                            # (T, n_phase, J)
+    fourier = fourier_features(targets.phase, max(grid["fourier_order"]))   # (n_phase, Fmax)
+    if np.linalg.matrix_rank(fourier) < fourier.shape[1]:
+        raise ValueError(f"cross_validate_basis: Fourier order {max(grid['fourier_order'])} is too high for "
+                         f"{len(targets.phase)} phase points")
+    weighted = np.moveaxis(weight, 1, 2)[..., None] * fourier                # (T, J, n_phase, Fmax)
+    gram = np.einsum("tjpa,pb->tjab", weighted, fourier)                     # Phi' W Phi per task, joint
+    moment = np.einsum("tjpa,tpj->tja", weighted, subset.mean)              # Phi' W y per task, joint
+    speed_norm = normalise(np.array([t[0] for t in train_tasks]), "speed", study)
+    incline_norm = normalise(np.array([t[1] for t in train_tasks]), "incline", study)
+    folds = [np.delete(np.arange(n_tasks), k) for k in range(n_tasks)]
+
+    def normal_equations(gram_part, moment_part, z_part):
+        """sum_t kron(G_tj, z_t z_t'), sum_t kron(m_tj, z_t) per joint; row/column f * P + p."""
+        size = gram_part.shape[-1] * z_part.shape[1]
+        matrix = np.einsum("tjab,tc,td->jacbd", gram_part, z_part, z_part, optimize=True)
+        return (matrix.reshape(n_joints, size, size),
+                np.einsum("tja,tc->jac", moment_part, z_part).reshape(n_joints, size))
+
     rows = []
-    for fourier_order, speed_degree, incline_degree in itertools.product(
-            grid["fourier_order"], grid["speed_degree"], grid["incline_degree"]):
-        g = np.zeros((len(train_tasks), len(targets.joints)))
+    for fourier_order, speed_degree, incline_degree in itertools.product(*(grid[key] for key in ORDER_KEYS)):
+        n_fourier = 2 * fourier_order + 1
+        z = (bernstein_features(speed_norm, speed_degree)[:, :, None]
+             * bernstein_features(incline_norm, incline_degree)[:, None, :]).reshape(n_tasks, -1)  # (T, P)
+        n_features = n_fourier * z.shape[1]
+        g_fourier, m_fourier = gram[:, :, :n_fourier, :n_fourier], moment[:, :, :n_fourier]
+        total, total_rhs = normal_equations(g_fourier, m_fourier, z)
+        g = np.zeros((n_tasks, n_joints))
         ranks = []
-        for k, held_out in enumerate(train_tasks):
-            rest = [t for t in train_tasks if t != held_out]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # rank deficiency is what CV scores
-                model = BasisModel(fourier_order, speed_degree, incline_degree).fit(targets, rest, study)
-            ranks.append(model.rank_)
-            one = targets.select([held_out])
-            g[k] = g_per_task(one, predict_targets(model, one))[0]
+        for k, rest in enumerate(folds):
+            singular = np.linalg.svd(z[rest], compute_uv=False)
+            z_rank = int(np.sum(singular > RCOND * singular[0]))
+            if z_rank == z.shape[1]:
+                # Full rank: the sums over all training tasks, less the held-out task's part.
+                matrices = total - np.kron(g_fourier[k], z[k][:, None] * z[k][None, :])
+                rhs = total_rhs - np.kron(m_fourier[k], z[k])
+                z_held = z[k]
+            else:
+                # Rank deficient: z -> Q'z on the row space of the fold's Z, then solve there.
+                q = np.linalg.svd(z[rest])[2][:z_rank].T
+                matrices, rhs = normal_equations(g_fourier[rest], m_fourier[rest], z[rest] @ q)
+                z_held = q.T @ z[k]
+            used = []
+            for j in range(n_joints):
+                coef, rank = _fold_solve(matrices[j], rhs[j])
+                used.append(rank)
+                pred = fourier[:, :n_fourier] @ (coef.reshape(n_fourier, -1) @ z_held)
+                g[k, j] = np.max(np.abs(subset.mean[k, :, j] - pred) / subset.se[k, :, j])
+            ranks.append(min(used))
         row = {"fourier_order": fourier_order, "speed_degree": speed_degree, "incline_degree": incline_degree,
-               "n_features": BasisModel(fourier_order, speed_degree, incline_degree).n_features,
-               "full_rank": min(ranks) == BasisModel(fourier_order, speed_degree, incline_degree).n_features,
-               "g_mean": g.mean(), "g_max": g.max()}
+               "n_features": n_features, "g_mean": g.mean(), "g_max": g.max()}
         row.update({f"g_mean_{joint}": g[:, j].mean() for j, joint in enumerate(targets.joints)})
+        row.update(rank_deficient=min(ranks) < n_features, min_rank=min(ranks))
         rows.append(row)
-    return pd.DataFrame(rows).sort_values("g_mean", kind="stable").reset_index(drop=True)
+    return pd.DataFrame(rows)
+
+
+def choose_basis_orders(table: pd.DataFrame, tolerance: float) -> int:
+    """Index (in ``table``) of the chosen row: the rule of ``SELECTION_RULE``."""
+    eligible = table[~table["rank_deficient"].astype(bool)]
+    if eligible.empty:
+        raise ValueError("basis model: every order combination of the CV grid is rank deficient on the "
+                         "training tasks; lower the speed and incline degrees in params/baselines.yaml")
+    best = eligible["g_mean"].min()
+    within = eligible[eligible["g_mean"] <= best * (1 + tolerance)]
+    return int(within.sort_values(["n_features", "g_mean"], kind="stable").index[0])
+
+
+@dataclass
+class BasisSelection:
+    """The basis model's orders chosen by CV on one case's training tasks, and the CV table behind them.
+
+    ``table``: cross_validate_basis's table plus a ``chosen`` column (exactly one True);
+    ``orders``: {fourier_order, speed_degree, incline_degree}; ``seconds``: time the CV took.
+    """
+
+    table: pd.DataFrame
+    orders: dict[str, int]
+    tolerance: float
+    train_tasks: list[Task]
+    seconds: float = 0.0
+
+    @property
+    def chosen(self) -> pd.Series:
+        return self.table[self.table["chosen"]].iloc[0]
+
+    def summary(self) -> dict[str, Any]:
+        """What orders.yaml holds (deterministic: no timings)."""
+        eligible = self.table[~self.table["rank_deficient"].astype(bool)]
+        best = eligible.loc[eligible["g_mean"].idxmin()]
+        chosen = self.chosen
+        return {**self.orders, "n_features": int(chosen["n_features"]), "cv_g_mean": float(chosen["g_mean"]),
+                "best": {**{key: int(best[key]) for key in ORDER_KEYS}, "n_features": int(best["n_features"]),
+                         "cv_g_mean": float(best["g_mean"])},
+                "tolerance": float(self.tolerance), "rule": SELECTION_RULE,
+                "n_combinations": int(len(self.table)), "n_rank_deficient": int(self.table["rank_deficient"].sum()),
+                "cv_tasks": [list(t) for t in self.train_tasks]}
+
+
+def select_basis_orders(targets: Targets, train_tasks: list[Task], study: Study,
+                        params: dict[str, Any] | None = None) -> BasisSelection:
+    """Cross-validate the basis orders over params' ``cv`` grid on the training tasks and choose by the rule."""
+    params = load_baseline_params(study) if params is None else params
+    grid, tolerance = default_cv_grid(params), cv_tolerance(params)
+    start = time.perf_counter()
+    table = cross_validate_basis(targets, train_tasks, study, grid)
+    pick = choose_basis_orders(table, tolerance)
+    table["chosen"] = table.index == pick
+    orders = {key: int(table.loc[pick, key]) for key in ORDER_KEYS}
+    return BasisSelection(table, orders, tolerance, [task_key(*t) for t in train_tasks],
+                          time.perf_counter() - start)
 
 
 # --------------------------------------------------------------------------- runs
 
+class BaselineResults(dict):
+    """What ``run_baselines`` returns: ``{name: errors frame}`` (as before), plus the basis model's CV.
+
+    ``selection``: the BasisSelection (None when the basis model was not run); ``cv``: its
+    table (as written to cv.csv); ``orders``: the chosen orders (as in orders.yaml).
+    """
+
+    def __init__(self, errors: dict[str, pd.DataFrame], selection: BasisSelection | None = None):
+        super().__init__(errors)
+        self.selection = selection
+
+    @property
+    def cv(self) -> pd.DataFrame | None:
+        return None if self.selection is None else self.selection.table
+
+    @property
+    def orders(self) -> dict[str, Any] | None:
+        return None if self.selection is None else self.selection.summary()
+
+
 def run_baselines(output_dir: Path | str, case: int | str, study: Study,
                   names: Iterable[str] = BASELINE_NAMES, params: dict[str, Any] | None = None,
-                  targets: Targets | None = None) -> dict[str, pd.DataFrame]:
-    """Fit each baseline on the case's training tasks; write baselines/case<k>/<name>/; return errors frames."""
+                  targets: Targets | None = None) -> BaselineResults:
+    """Fit each baseline on the case's training tasks; write baselines/case<k>/<name>/; return errors frames.
+
+    The basis model's orders are cross-validated on this case's training tasks within
+    params' ``cv`` grid in every run (``select_basis_orders``); its folder also gets
+    ``cv.csv`` (the CV table, ``chosen`` marking the pick) and ``orders.yaml``. Each folder
+    is written through a scratch folder that replaces the old one only when complete.
+    """
     names = list(names)
     for name in names:
         _check_name(name)  # fail before writing anything
     params = load_baseline_params(study) if params is None else params
+    if "basis" in names:
+        if "basis" in params:
+            raise ParamsError("baseline params: fixed 'basis' orders are no longer read; the orders are chosen "
+                              "by cross-validation in every run within the 'cv' grid (give one value per "
+                              "list there to fix them)")
+        default_cv_grid(params)  # fail on a bad grid or tolerance before writing anything
+        cv_tolerance(params)
     targets = load_targets(output_dir, study) if targets is None else targets
     train_tasks = load_case(case, study)
-    errors = {}
+    errors, selection = {}, None
     for name in names:
         model = fit_baseline(name, targets, train_tasks, study, params)
         predictions = predict_targets(model, targets)
@@ -367,12 +596,27 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
             write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
             write_csv(errors[name], tmp / "errors.csv")
             write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
+            run_params = model.get_params()
             if isinstance(model, BasisModel):
                 # Imported here: gaitlib.export needs Keras, this module otherwise does not.
                 from .export import export_basis
 
-                export_basis(model, tmp / "controller.npz", study)
+                selection = model.selection
+                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks)
+                write_csv(selection.table, tmp / "cv.csv")
+                write_yaml(selection.summary(), tmp / "orders.yaml")
+                run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}
             write_yaml({"baseline": name, "case": str(case), "synthetic": bool(targets.synthetic),
-                        "train_tasks": [list(t) for t in train_tasks], "params": model.get_params()},
+                        "train_tasks": [list(t) for t in train_tasks], "params": run_params},
                        tmp / "params.yaml")
-    return errors
+    return BaselineResults(errors, selection)
+
+
+def load_basis_selection(output_dir: Path | str, case: int | str) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """A finished run's basis-model CV: (cv.csv as a frame, orders.yaml as a dict)."""
+    folder = baseline_dir(output_dir, case, "basis")
+    for name in ("cv.csv", "orders.yaml"):
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder / name}: not found; run notebooks/03_baselines.ipynb "
+                                    f"with output_dir={str(output_dir)!r}, case={case!r} first")
+    return pd.read_csv(folder / "cv.csv"), load_yaml(folder / "orders.yaml")

@@ -1,19 +1,24 @@
 """The batch runner: every notebook of the study as a papermill job, resumable and fault-tolerant.
 
     python -m gaitlib.batch --profile quick            # the whole study (what `make study` runs)
-    python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke
+    python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke --seeds 2
 
 Jobs run in waves (preprocessing; single models and baselines; ensembles; report), up to
-``--jobs`` papermill processes at a time. A job whose outputs exist and whose parameters and
-inputs are unchanged is skipped, so an interrupted batch resumes. Each job executes into a
-scratch notebook and moves it next to its outputs only when it succeeds; a failing job does
-not stop the others, and the batch ends with a summary and a non-zero exit.
+``--jobs`` papermill processes at a time (default: one per core). Every training job uses the
+same fixed thread count (``training_threads`` in params/study.yaml), so results never depend
+on ``--jobs``. A job is skipped only when its stamp matches: its notebook, parameters, the
+params files, the ``gaitlib`` source, its inputs' content (the data file's for preprocessing)
+and its outputs' content as they were when it finished; so an interrupted batch resumes, and
+a code fix, a replaced data file or a hand-edited output reruns what depends on it. Each job
+executes into a scratch notebook and moves it next to its outputs only when it succeeds; a
+failing job does not stop the others, and the batch ends with a summary and a non-zero exit.
+One batch at a time may use an output folder (a lock in ``<output_dir>/.batch/lock``).
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
+import fcntl
 import json
 import os
 import shutil
@@ -27,11 +32,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .baselines import BASELINE_NAMES
-from .config import load_study
-from .runs import run_dir, study_runs
+from .config import ParamsError, load_profile, load_study
+from .provenance import data_identity, files_digest, source_digest
+from .runs import ERRORS_SEEDS, REPO, resolve_data_path, resolve_path, run_dir, seed_dir, study_runs
 
-REPO = Path(__file__).resolve().parent.parent
 NOTEBOOKS = REPO / "notebooks"
+SEED_OUTPUTS = ("errors.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
 
 
 @dataclass
@@ -43,55 +49,112 @@ class Job:
     outputs: list[Path]       # files that must exist for the job to count as done
     inputs: list[Path] = field(default_factory=list)  # files whose content the job depends on
     wave: int = 0
+    data_file: str = ""       # the data file whose identity the job depends on (preprocessing)
     status: str = "pending"
     seconds: float = 0.0
     log: Path | None = None
+    why: str = ""             # why it ran: what changed since its last success
 
     @property
     def slug(self) -> str:
         return self.name.replace(" ", "_").replace("/", "_")
 
 
-def _digest(paths: list[Path]) -> str:
-    digest = hashlib.sha256()
-    for path in sorted(paths):
-        digest.update(str(path).encode())
-        digest.update(path.read_bytes() if path.is_file() else b"<missing>")
-    return digest.hexdigest()
-
-
-def _stamp(job: Job, params_dir: Path) -> str:
-    """What the job's result depends on: its notebook, parameters, the params files and its inputs."""
-    content = {"notebook": _digest([NOTEBOOKS / job.notebook]), "parameters": job.parameters,
-               "params": _digest(sorted(params_dir.rglob("*.yaml"))), "inputs": _digest(list(job.inputs))}
-    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
-
-
 def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], models: list[str],
-         seed: int) -> list[Job]:
-    """The study's jobs: preprocessing, every model x case x loss, the baselines and the report."""
+         seeds: list[int], data_seed: int | None = None) -> list[Job]:
+    """The study's jobs: preprocessing, every model x case x loss (all seeds in one job), the
+    baselines and the report."""
     study = load_study()
     out = Path(output_dir)
     targets = out / "data" / "targets.csv"
     common = {"output_dir": str(out), "data_path": data_path}
-    jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": seed}, out / "data" / "01_preprocess.ipynb",
-                [targets, out / "data" / "source.json"], wave=0)]
+    data_seed = study.seed if data_seed is None else data_seed
+    jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": data_seed},
+                out / "data" / "01_preprocess.ipynb", [targets, out / "data" / "source.json"], wave=0,
+                data_file=data_path)]
     for case, model, loss in study_runs(study, cases, models):
         folder = run_dir(out, case, model, loss)
-        member_inputs = [run_dir(out, case, m, loss) / "model.keras" for m in study.ensembles.get(model, ())]
+        outputs = [folder / ERRORS_SEEDS] + [seed_dir(out, case, model, loss, s) / name
+                                             for s in seeds for name in SEED_OUTPUTS]
+        member_inputs = [run_dir(out, case, m, loss) / ERRORS_SEEDS for m in study.ensembles.get(model, ())]
+        member_inputs += [seed_dir(out, case, m, loss, s) / name for m in study.ensembles.get(model, ())
+                          for s in seeds for name in ("params.yaml", "model.keras")]
         jobs.append(Job(f"train case{case} {model}-{loss}", "02_train.ipynb",
-                        {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seed": seed},
-                        folder / "02_train.ipynb", [folder / "errors.csv", folder / "predictions.csv"],
-                        [targets, *member_inputs], wave=2 if model in study.ensembles else 1))
+                        {**common, "case": case, "model": model, "loss": loss, "profile": profile,
+                         "seeds": list(seeds)},
+                        folder / "02_train.ipynb", outputs, [targets, *member_inputs],
+                        wave=2 if model in study.ensembles else 1))
     for case in cases:
         folder = out / "baselines" / f"case{case}"
         jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
-                        folder / "03_baselines.ipynb", [folder / b / "errors.csv" for b in BASELINE_NAMES],
+                        folder / "03_baselines.ipynb",
+                        [folder / b / "errors.csv" for b in BASELINE_NAMES] + [folder / "basis" / "cv.csv",
+                                                                            folder / "basis" / "orders.yaml"],
                         [targets], wave=1))
-    error_files = [o for job in jobs[1:] for o in job.outputs if o.name == "errors.csv"]
+    results = [job.outputs[0] for job in jobs if job.name.startswith("train ")]
+    results += [o for job in jobs if job.name.startswith("baselines ") for o in job.outputs if o.suffix == ".csv"]
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
-                    [out / "tables" / "claims.csv"], error_files, wave=3))
+                    [out / "tables" / "claims.csv"], [targets, *results], wave=3))
     return jobs
+
+
+class BatchLocked(RuntimeError):
+    """Another batch holds the output folder's lock."""
+
+
+class BatchLock:
+    """An OS lock (``fcntl.flock``) on ``<output_dir>/.batch/lock`` for the whole batch.
+
+    The file records the holder's PID and start time. The OS drops the lock when its process
+    dies, so a lock left by a killed batch is simply taken over, and the batch says whose it was.
+    """
+
+    def __init__(self, output_dir: Path):
+        self.path = Path(output_dir) / ".batch" / "lock"
+        self.handle = None
+        self.previous: dict | None = None
+
+    def _read(self) -> dict | None:
+        try:
+            text = self.path.read_text()
+            return json.loads(text) if text.strip() else None
+        except (OSError, ValueError):
+            return None
+
+    def acquire(self) -> "BatchLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = self._read() or {}
+            handle.close()
+            raise BatchLocked(f"{self.path}: another batch is running on this output folder "
+                              f"(PID {holder.get('pid', '?')}, started {holder.get('started', '?')}); "
+                              "wait for it to finish or use another --output-dir") from None
+        self.previous = self._read()
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps({"pid": os.getpid(), "started": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+                                 "argv": sys.argv}))
+        handle.flush()
+        self.handle = handle
+        return self
+
+    def release(self) -> None:
+        if self.handle is not None:
+            self.handle.seek(0)
+            self.handle.truncate()  # an empty file: released cleanly, nothing to take over
+            self.handle.flush()
+            fcntl.flock(self.handle, fcntl.LOCK_UN)
+            self.handle.close()
+            self.handle = None
+
+    def __enter__(self) -> "BatchLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 class Runner:
@@ -99,29 +162,65 @@ class Runner:
         self.output_dir, self.kernel, self.parallel, self.force = Path(output_dir), kernel, max(1, jobs), force
         self.state = self.output_dir / ".batch"
         self.logs = self.output_dir / "logs"
-        self.params_dir = load_study().params_dir
+        self.scratch = self.state / f"running-{os.getpid()}"
+        self.study = load_study()
+        self.data_cache = self.state / "data_hashes.json"
 
-    def _done(self, job: Job) -> bool:
-        stamp_file = self.state / f"{job.slug}.stamp"
-        return (not self.force and all(p.is_file() for p in job.outputs) and job.executed.is_file()
-                and stamp_file.is_file() and stamp_file.read_text() == _stamp(job, self.params_dir))
+    def _stamp(self, job: Job) -> dict:
+        """What the job's result depends on, part by part, so a rerun can say what changed."""
+        params = sorted(self.study.params_dir.rglob("*.yaml"))
+        return {"notebook": files_digest([NOTEBOOKS / job.notebook]),
+                "parameters": json.dumps(job.parameters, sort_keys=True, default=str),
+                "params files": files_digest(params), "gaitlib source": source_digest(),
+                "inputs": files_digest(list(job.inputs)),
+                "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
+                              if job.data_file and Path(job.data_file).is_file() else job.data_file)}
+
+    def _state_file(self, job: Job) -> Path:
+        return self.state / f"{job.slug}.json"
+
+    def why(self, job: Job) -> str:
+        """'' when the job can be skipped, else what changed since its last success."""
+        if self.force:
+            return "--force"
+        if not all(p.is_file() for p in job.outputs) or not job.executed.is_file():
+            return "outputs missing"
+        try:
+            state = json.loads(self._state_file(job).read_text())
+        except (OSError, ValueError):
+            return "no record of a finished run"
+        changed = [k for k, v in self._stamp(job).items() if state.get("stamp", {}).get(k) != v]
+        if changed:
+            return ", ".join(changed) + " changed"
+        if state.get("outputs") != files_digest(job.outputs):
+            return "outputs changed since the job finished"
+        return ""
+
+    def record(self, job: Job) -> None:
+        """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
+        state = {"stamp": self._stamp(job), "outputs": files_digest(job.outputs),
+                 "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
+        self.state.mkdir(parents=True, exist_ok=True)
+        self._state_file(job).write_text(json.dumps(state, indent=1))
 
     def _environment(self) -> dict:
         env = dict(os.environ)
-        # Parallel jobs share the cores instead of each grabbing all of them.
-        threads = str(max(1, (os.cpu_count() or 1) // self.parallel))
-        if self.parallel > 1:
-            env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS="1", OMP_NUM_THREADS=threads)
+        # Every job, on any --jobs, gets the same thread counts: floating-point sums, and so the
+        # trained weights, depend on them. Parallelism comes from running jobs side by side.
+        threads = str(self.study.training_threads)
+        env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
+                   OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         return env
 
     def run_job(self, job: Job) -> Job:
-        if self._done(job):
+        job.why = self.why(job)
+        if not job.why:
             job.status = "skipped"
             return job
         self.logs.mkdir(parents=True, exist_ok=True)
-        scratch = self.state / "running" / f"{job.slug}.ipynb"
-        scratch.parent.mkdir(parents=True, exist_ok=True)
+        self.scratch.mkdir(parents=True, exist_ok=True)
+        scratch = self.scratch / f"{job.slug}.ipynb"
         job.log = self.logs / f"{job.slug}.log"
         command = [sys.executable, "-m", "papermill", str(NOTEBOOKS / job.notebook), str(scratch),
                    "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "-y", json.dumps(job.parameters)]
@@ -132,7 +231,7 @@ class Runner:
         if result.returncode == 0 and all(p.is_file() for p in job.outputs):
             job.executed.parent.mkdir(parents=True, exist_ok=True)
             os.replace(scratch, job.executed)
-            (self.state / f"{job.slug}.stamp").write_text(_stamp(job, self.params_dir))
+            self.record(job)
             job.status = "ok"
         else:
             failed = self.logs / f"{job.slug}.ipynb"
@@ -144,47 +243,50 @@ class Runner:
 
     def run(self, jobs: list[Job]) -> list[Job]:
         bar = tqdm(total=len(jobs), unit="job", desc="study", file=sys.stdout)
-        for wave in sorted({job.wave for job in jobs}):
-            batch = [job for job in jobs if job.wave == wave]
-            if wave == 0:
-                for job in batch:
-                    self._finish(self.run_job(job), bar)
-                if any(job.status == "failed" for job in batch):  # nothing can run without targets
-                    for job in jobs:
-                        if job.status == "pending":
-                            job.status = "not run"
-                            bar.update(1)
-                    break
-                continue
-            with ThreadPoolExecutor(self.parallel) as pool:
-                for future in as_completed([pool.submit(self.run_job, job) for job in batch]):
-                    self._finish(future.result(), bar)
-            if wave == max(job.wave for job in jobs):
-                self._render_reports(batch)
-        bar.close()
+        try:
+            for wave in sorted({job.wave for job in jobs}):
+                batch = [job for job in jobs if job.wave == wave]
+                if wave == 0:
+                    for job in batch:
+                        self._finish(self.run_job(job), bar)
+                    if any(job.status == "failed" for job in batch):  # nothing can run without targets
+                        for job in jobs:
+                            if job.status == "pending":
+                                job.status = "not run"
+                                bar.update(1)
+                        break
+                    continue
+                with ThreadPoolExecutor(self.parallel) as pool:
+                    for future in as_completed([pool.submit(self.run_job, job) for job in batch]):
+                        self._finish(future.result(), bar)
+        finally:
+            bar.close()
+            shutil.rmtree(self.scratch, ignore_errors=True)
         return jobs
 
     def _finish(self, job: Job, bar) -> None:
-        timing = f" in {job.seconds:.0f} s" if job.status != "skipped" else ""
-        bar.write(f"{job.status:>7}  {job.name}{timing}")
+        detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why})"
+        bar.write(f"{job.status:>7}  {job.name}{detail}")
         bar.update(1)
 
-    def _render_reports(self, report_jobs: list[Job]) -> None:
+    def render_reports(self, jobs: list[Job]) -> None:
         """HTML for every executed notebook, and the index page (after the report notebook)."""
-        fresh = any(job.status == "ok" for job in report_jobs)
+        report_jobs = [job for job in jobs if job.wave == max(j.wave for j in jobs)]
+        fresh = any(job.status == "ok" for job in jobs)
         if not fresh and (self.output_dir / "reports" / "index.html").is_file():
             return
         if not any(job.status in ("ok", "skipped") for job in report_jobs):
             return
         from .report import build_reports
 
-        index = build_reports(self.output_dir)
+        index = build_reports(self.output_dir, self.study)
         print(f"report: {index}")
 
 
-def summary(jobs: list[Job]) -> str:
+def summary(jobs: list[Job], seconds: float | None = None) -> str:
     counts = {s: sum(j.status == s for j in jobs) for s in ("ok", "skipped", "failed", "not run")}
-    lines = [", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(jobs)} jobs"]
+    took = f" in {seconds / 60:.1f} min" if seconds is not None else ""
+    lines = [", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(jobs)} jobs{took}"]
     for job in jobs:
         if job.status == "failed":
             lines.append(f"FAILED {job.name}: executed notebook {job.executed}, log {job.log}")
@@ -193,27 +295,98 @@ def summary(jobs: list[Job]) -> str:
     return "\n".join(lines)
 
 
+def resolve_seeds(values: list[str] | None, profile_seeds: list[int]) -> list[int]:
+    """``--seeds N`` takes the profile's first N; ``--seeds 1 2 3`` or ``--seeds 7,`` lists them."""
+    from .validation import check_seeds
+
+    if not values:
+        return list(profile_seeds)
+    parts = [p for value in values for p in str(value).split(",") if p.strip()]
+    try:
+        numbers = [int(p) for p in parts]
+    except ValueError:
+        raise ParamsError(f"--seeds {' '.join(values)}: expected a count or a list of integers") from None
+    if len(values) == 1 and "," not in values[0]:
+        count = numbers[0]
+        if not 1 <= count <= len(profile_seeds):
+            raise ParamsError(f"--seeds {count}: a count must be between 1 and the profile's "
+                              f"{len(profile_seeds)} seeds {profile_seeds}; give a list (e.g. --seeds 1 2 3 "
+                              "or --seeds 7,) for other seeds")
+        return list(profile_seeds[:count])
+    return check_seeds(numbers, "--seeds")
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
 def main(argv: list[str] | None = None) -> int:
     study = load_study()
     parser = argparse.ArgumentParser(prog="python -m gaitlib.batch", description=__doc__.split("\n")[0])
     parser.add_argument("--profile", default="quick", help="params/profiles/<name>.yaml (default: quick)")
     parser.add_argument("--data-path", default="", help="InclineExperiment.mat; empty: the synthetic stand-in")
-    parser.add_argument("--output-dir", default="outputs", type=Path)
+    parser.add_argument("--output-dir", default="outputs", help="relative paths start at the repository root")
     parser.add_argument("--cases", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--models", nargs="+", default=list(study.model_names),
                         help="models to train (default: all seven); the DNN also runs the mae/mse ablation")
-    parser.add_argument("--jobs", type=int, default=1, help="papermill processes at once")
-    parser.add_argument("--seed", type=int, default=study.seed)
+    parser.add_argument("--seeds", nargs="+", default=None,
+                        help="N: the profile's first N seeds; or a list, e.g. --seeds 1 2 3 (--seeds 7, for one)")
+    parser.add_argument("--jobs", type=int, default=_cores(),
+                        help=f"papermill processes at once (default: one per core, here {_cores()})")
+    parser.add_argument("--data-seed", type=int, default=study.seed, help="seed of the synthetic data")
     parser.add_argument("--force", action="store_true", help="rerun jobs even if their outputs are complete")
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
     args = parser.parse_args(argv)
+    output_dir = resolve_path(args.output_dir)
+    data_path = resolve_data_path(args.data_path)
     models = [m for part in args.models for m in part.split(",") if m]
-    jobs = plan(args.output_dir.resolve(), args.profile, args.data_path, args.cases, models, args.seed)
-    Runner(args.output_dir.resolve(), args.kernel, args.jobs, args.force).run(jobs)
-    shutil.rmtree(args.output_dir.resolve() / ".batch" / "running", ignore_errors=True)
-    text = summary(jobs)
-    print(text)
+    try:
+        seeds = resolve_seeds(args.seeds, load_profile(args.profile, study)["seeds"])
+    except ParamsError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    jobs = plan(output_dir, args.profile, data_path, args.cases, models, seeds, args.data_seed)
+    lock = BatchLock(output_dir)
+    try:
+        lock.acquire()
+    except BatchLocked as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3
+    try:
+        previous = lock.previous
+        if previous and previous.get("pid"):
+            print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
+                  "which is no longer running; its unfinished jobs rerun")
+        print(f"batch: profile {args.profile}, seeds {seeds}, {args.jobs} job(s) at a time, "
+              f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
+        start = time.perf_counter()
+        runner = Runner(output_dir, args.kernel, args.jobs, args.force)
+        runner.run(jobs)
+        seconds = time.perf_counter() - start
+        _write_batch_record(output_dir, args.profile, seeds, data_path, args.jobs, seconds, jobs)
+        runner.render_reports(jobs)
+    finally:
+        lock.release()
+    print(summary(jobs, seconds))
     return 1 if any(job.status in ("failed", "not run") for job in jobs) else 0
+
+
+def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_path: str, parallel: int,
+                        seconds: float, jobs: list[Job]) -> None:
+    """The settings and timing of the last batch that ran anything, for the report's summary."""
+    from .runs import write_json
+
+    if not any(job.status in ("ok", "failed") for job in jobs):
+        return
+
+    write_json({"profile": profile, "seeds": seeds, "data_path": data_path or "(synthetic stand-in)",
+                "jobs": parallel, "seconds": round(seconds, 1), "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+                "status": {job.name: job.status for job in jobs},
+                "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"}},
+               output_dir / "batch.json")
 
 
 if __name__ == "__main__":

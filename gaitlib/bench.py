@@ -182,7 +182,8 @@ def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, th
     repo = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
     args = json.dumps({"paths": {k: str(v) for k, v in paths.items()}, "calls": calls, "budget": budget_s})
-    done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, env=env, timeout=600)
+    done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, env=env, timeout=600,
+                          check=False)
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     if done.returncode != 0 or not lines:
         raise RuntimeError(f"controller latency child failed ({done.returncode}): {done.stderr[-2000:]}")
@@ -223,7 +224,8 @@ def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -
     training.set_seed(seed)
     fast_model = models.build_model(name)
     history = fastfit.fit_fast(fast_model, x, y, loss="proposed", learning_rate=LEARNING_RATE,
-                               batch_size=BATCH_SIZE, epochs=1 + epochs, verbose=False)
+                               batch_size=BATCH_SIZE, epochs=1 + epochs, verbose=False,
+                               shuffle="keras")  # the order of _plain_epochs' model.fit(shuffle=True)
     fast_seconds = history.attrs["epoch_seconds"]
     plan = fastfit.build_plan(fast_model)
     plain = float(np.mean(plain_seconds[1:])) * scale
@@ -242,9 +244,10 @@ def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path
     import tensorflow as tf
 
     from . import export
+    from .config import load_case
     from .preprocess import model_inputs
 
-    path = export.export_controller(model, workdir / f"{model.name}.npz", study)
+    path = export.export_controller(model, workdir / f"{model.name}.npz", study, train_tasks=load_case(1, study))
     one = tf.constant(model_inputs(0.5, 0.0, 1.0, study).reshape(1, 3).astype("float32"))
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
     stride = tf.constant(model_inputs(phase, 2.5, 1.1, study).astype("float32"))
@@ -358,11 +361,11 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
     text = "\n".join([
         f"# Benchmark{' (quick)' if quick else ''}",
         "",
-        f"Python {sys.version.split()[0]}, {os.cpu_count()} CPU cores (shared; timings are noisy, ratios are "
-        f"measured side by side in one process). Data: {source}. Batch size {BATCH_SIZE}; "
-        f"{int(frame['epochs_measured'].iloc[0])} epoch(s) timed after a warm-up epoch on "
-        f"{int(frame['n_samples_measured'].iloc[0])} samples, per-epoch times for the 2100-sample Case 1 epoch. "
-        f"Run took {seconds:.0f} s.",
+        (f"Python {sys.version.split()[0]}, {os.cpu_count()} CPU cores (shared; timings are noisy, ratios are "
+         f"measured side by side in one process). Data: {source}. Batch size {BATCH_SIZE}; "
+         f"{int(frame['epochs_measured'].iloc[0])} epoch(s) timed after a warm-up epoch on "
+         f"{int(frame['n_samples_measured'].iloc[0])} samples, per-epoch times for the 2100-sample Case 1 epoch. "
+         f"Run took {seconds:.0f} s."),
         "",
         "## Training: plain `model.fit` vs `fastfit.fit_fast`",
         "",
@@ -373,14 +376,14 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
                          "fast_gflops": "{:.2f}", "fast_gflops_keras_equiv": "{:.2f}",
                          "paper_profile_hours_plain": "{:.2f}", "paper_profile_hours_fast": "{:.3f}"}),
         "",
-        f"Paper profile (14 trainings x {PAPER_EPOCHS} epochs): {total}. Ensembles are not trained: their "
-        "training columns are the sums of their members' and their profile hours 0.",
+        (f"Paper profile (14 trainings x {PAPER_EPOCHS} epochs): {total}. Ensembles are not trained: their "
+         "training columns are the sums of their members' and their profile hours 0."),
         "",
-        f"Peak estimate: {peak_note} (peak_gflops = {frame['peak_gflops'].iloc[0]:.1f}). fast_gflops counts the "
-        "FLOPs the fast path computes (3 x 2 x forward MACs per sample; it skips the recurrent kernels and the "
-        "LSTM forget gate, which only ever multiply the zero initial state); fast_gflops_keras_equiv counts "
-        "every matmul Keras runs. At batch size 10 the steps are small: memory traffic (Adam reads and "
-        "writes every weight every step) rather than arithmetic bounds them.",
+        (f"Peak estimate: {peak_note} (peak_gflops = {frame['peak_gflops'].iloc[0]:.1f}). fast_gflops counts the "
+         "FLOPs the fast path computes (3 x 2 x forward MACs per sample; it skips the recurrent kernels and the "
+         "LSTM forget gate, which only ever multiply the zero initial state); fast_gflops_keras_equiv counts "
+         "every matmul Keras runs. At batch size 10 the steps are small: memory traffic (Adam reads and "
+         "writes every weight every step) rather than arithmetic bounds them."),
         "",
         "## One query and one 150-point stride: Keras `model(x, training=False)` vs NumPy controller",
         "",
@@ -391,11 +394,11 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
                          "query_speedup": "{:.0f}x", "keras_stride_us": "{:.0f}", "numpy_stride_us": "{:.0f}",
                          "stride_speedup": "{:.0f}x", "controller_max_abs_diff_deg": "{:.1e}"}),
         "",
-        "Latencies in microseconds, medians (99th percentiles in bench.csv). Keras is timed in this process; "
-        "the NumPy evaluator (`gaitlib.controller.load(path)`, float32 by default) in a child process that "
-        "never imports TensorFlow, as a controller would run it, with one BLAS thread (OPENBLAS_NUM_THREADS=1; "
-        "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
-        "machine wait for each other for milliseconds).",
+        ("Latencies in microseconds, medians (99th percentiles in bench.csv). Keras is timed in this process; "
+         "the NumPy evaluator (`gaitlib.controller.load(path)`, float32 by default) in a child process that "
+         "never imports TensorFlow, as a controller would run it, with one BLAS thread (OPENBLAS_NUM_THREADS=1; "
+         "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
+         "machine wait for each other for milliseconds)."),
         "",
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))

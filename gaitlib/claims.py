@@ -1,34 +1,36 @@
-"""The claims check of STUDY.md section 10: each of the paper's claims, tested on the runs that exist.
+"""The claims check of STUDY.md sections 10 and 12: each of the paper's claims, judged on the seeds that exist.
 
-The statistic. "Error" of a model or baseline in a case is E = the mean over test
-tasks of g (eq. 13), averaged over the three joints: the mean of the ``mean_test``
-column of T5/T6 (T8 for the DNN loss variants) over joints. Test tasks, because the
-claims are about predicting untrained tasks; the mean, because the max of one task
-is too noisy to carry a percentage. A reduction of A relative to B is 1 - E_A / E_B.
+The statistic. For a run and seed s, E_s = the mean over the case's test tasks of g (eq. 13),
+averaged over hip, knee and ankle. A comparison A vs B is the reduction
+r = 1 - mean(E_A) / mean(E_B) with a 95 % CI by a paired bootstrap over seed indices
+(``gaitlib.statistics``); a baseline is one deterministic run and pairs with every seed.
 
-The rules (tolerant, because the paper says "about"; each must hold in every case run):
+The rule (section 12). A check *holds* when the whole 95 % CI of r lies inside its range, *does
+not hold* when the CI lies wholly outside, and is *inconclusive* otherwise (one seed: no CI,
+so inconclusive). A claim with a direction and a size gets both verdicts: the direction
+(CI of r above 0) and the size (CI inside the claimed range). A claim is the conjunction of its
+checks over cases and models: ``not run`` if a run it needs is missing, ``does not hold`` if any
+check does not hold, ``holds`` if all hold, else ``inconclusive``.
 
-1. "LSTM and GRU have about 40 % less error than the DNN": the reduction of LSTM and
-   of GRU relative to DNN lies in [25 %, 55 %] (40 % +/- 15 points).
-2. "LSTM+GRU is the best model": E(LSTM+GRU) <= E of every other learned model run
-   with the proposed loss (baselines are claim 3's business).
-3. "The learned models beat basis and FSM by 20-50 %": the reduction of the learned
-   models' mean E (all learned models run, proposed loss) relative to basis and to FSM
-   lies in [10 %, 60 %] (the paper's range widened by 10 points each side).
-4. "The proposed loss beats MAE by about 20 % and MSE by more" (DNN): the reduction of
-   DNN-proposed relative to DNN-MAE is >= 10 % (the paper says "more than approximately
-   20 %", so no upper bound), and relative to DNN-MSE it is larger than relative to MAE
-   (>= 10 % when MAE was not run).
-5. "Case 2 errors are lower than Case 1": E(case 2) < E(case 1) for every learned model
-   run with the proposed loss in both cases. (Case 2's test set is Case 1's minus its two
-   hardest tasks, so this compares different task sets, as the paper does.)
+The ranges, where the paper says "about":
 
-A claim is ``not run`` when none of the comparisons it needs can be made; otherwise it is
-judged on what exists and the ``missing`` column names the runs it lacked.
+1. "LSTM and GRU have about 40 % less error than the DNN": per case, LSTM vs DNN and GRU vs
+   DNN; direction r > 0; size r in [25 %, 55 %] (40 % +/- 15 points).
+2. "LSTM+GRU is the best model": per case, LSTM+GRU vs every other learned model run with the
+   proposed loss; direction only, r > 0 (baselines are claim 3's business).
+3. "The learned models beat the basis and FSM models by 20-50 %": per case, the mean E over the
+   learned models (proposed loss, on their common seeds) vs basis and vs FSM; direction r > 0;
+   size r in [20 %, 50 %], the paper's own range.
+4. "The proposed loss beats MAE by more than about 20 % and MSE by large margins" (DNN): per case,
+   direction: DNN-proposed vs DNN-MAE and vs DNN-MSE, r > 0; size: vs MAE r >= 15 % ("more than
+   about 20 %"), and DNN-MAE vs DNN-MSE r > 0 (the margin over MSE larger than over MAE).
+5. "Case 2 errors are lower than Case 1": per learned model, Case 2 vs Case 1 on the 11 test
+   tasks both cases share (not on their different test sets); direction only, r > 0.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,177 +38,211 @@ import pandas as pd
 
 from .config import Study, load_study
 from .runs import write_atomic, write_csv
-from .tables import (PROPOSED, collect_errors, is_synthetic, loss_ablation_table, run_label,
-                     summary_table, caption)
+from .statistics import Interval, combine_verdicts, verdict_in_range
+from .tables import (
+    BASELINES,
+    LEARNED_MEAN,
+    PROPOSED,
+    E_by_run,
+    caption,
+    collect_errors,
+    compare,
+    is_synthetic,
+    learned_matrix,
+    run_label,
+    run_name,
+    shared_test_tasks,
+)
 
-HOLDS, FAILS, NOT_RUN = "holds", "does not hold", "not run"
+HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
+POSITIVE = (0.0, np.inf)
 ABOUT_40 = (0.25, 0.55)
-BASELINE_RANGE = (0.10, 0.60)
-MAE_MIN = 0.10
-STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle, per case "
-             "(mean of T5/T6's mean_test over joints; T8 for the DNN losses); reduction = 1 - E_a / E_b")
-CLAIM_COLUMNS = ["id", "claim", "statistic", "rule", "numbers", "verdict", "missing"]
+BASELINE_RANGE = (0.20, 0.50)
+MAE_MIN = 0.15
+STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle, per seed; "
+             "r = 1 - mean(E_A) / mean(E_B) with a paired-bootstrap 95 % CI over seeds (2,000 resamples)")
+RULE = ("holds: the whole 95 % CI inside the range; does not hold: wholly outside; inconclusive: "
+        "neither (or a single seed); not run: a run is missing")
+CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", "direction", "size", "verdict", "missing", "statistic"]
+DETAIL_COLUMNS = ["id", "case", "a", "b", "check", "range", "reduction", "ci_low", "ci_high", "p_improvement",
+                  "n_seeds", "verdict"]
 
 
-def error_by_run(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """E per case, model, loss and kind, from the summary tables (T5/T6 and T8)."""
-    study = study or load_study()
-    cases = sorted(set(errors["case"]))
-    summaries = [summary_table(errors, case, study).assign(loss=lambda f: np.where(f["kind"] == "baseline", "",
-                                                                                   PROPOSED))
-                 for case in cases]
-    ablation = loss_ablation_table(errors, study)
-    ablation = ablation[ablation["loss"] != PROPOSED].assign(kind="model")
-    frames = [f for f in [*summaries, ablation] if len(f)]
-    columns = ["case", "model", "loss", "kind", "error"]
-    if not frames:
-        return pd.DataFrame(columns=columns)
-    stats = pd.concat(frames, ignore_index=True)
-    return stats.groupby(["case", "model", "loss", "kind"], as_index=False, sort=False)["mean_test"].mean() \
-        .rename(columns={"mean_test": "error"})[columns]
+@dataclass
+class Check:
+    case: object
+    a: str
+    b: str
+    kind: str             # "direction" or "size"
+    bounds: tuple[float, float]
+    interval: Interval
+    p_improvement: float
+
+    @property
+    def verdict(self) -> str:
+        return verdict_in_range(self.interval, *self.bounds)
+
+    def range_text(self) -> str:
+        low, high = self.bounds
+        if np.isinf(high):
+            return "> 0" if low == 0 else f">= {100 * low:.0f} %"
+        return f"[{100 * low:.0f} %, {100 * high:.0f} %]"
+
+    def text(self) -> str:
+        return (f"case {self.case}: {self.a} vs {self.b}: r = {self.interval.text(percent=True)} "
+                f"({self.kind} {self.range_text()}: {self.verdict})")
 
 
-def _lookup(table: pd.DataFrame) -> dict[tuple[int, str, str], float]:
-    return {(int(r.case), r.model, r.loss): float(r.error) for r in table.itertuples() if np.isfinite(r.error)}
+class _Claim:
+    """Collects one claim's checks and the runs it needed but did not find."""
+
+    def __init__(self, E: dict):
+        self.E = E
+        self.checks: list[Check] = []
+        self.missing: list[str] = []
+
+    def need(self, case: int, model: str, loss: str) -> bool:
+        if (case, model, loss) in self.E:
+            return True
+        self.missing.append(run_label(case, model, loss, "baseline" if not loss else "model"))
+        return False
+
+    def add(self, case, a_name, b_name, result, *ranges: tuple[str, tuple[float, float]]) -> None:
+        interval, p = result
+        for kind, bounds in ranges:
+            self.checks.append(Check(case, a_name, b_name, kind, bounds, interval, p))
+
+    def verdicts(self) -> tuple[str, str, str]:
+        def of(kind: str) -> str:
+            mine = [c.verdict for c in self.checks if c.kind == kind]
+            if self.missing:
+                mine.append(NOT_RUN)
+            return combine_verdicts(mine)
+
+        direction = of("direction")
+        size = of("size") if any(c.kind == "size" for c in self.checks) else "-"
+        overall = combine_verdicts([direction] + ([size] if size != "-" else []))
+        return direction, size, overall
 
 
-def _pct(value: float) -> str:
-    return f"{100 * value:.1f}%"
+def _pair(claim: _Claim, case: int, a: tuple[str, str], b: tuple[str, str], *ranges) -> None:
+    (ma, la), (mb, lb) = a, b
+    if claim.need(case, ma, la) & claim.need(case, mb, lb):
+        claim.add(case, run_name(ma, la), run_name(mb, lb), compare(claim.E[(case, ma, la)], claim.E[(case, mb, lb)]),
+                  *ranges)
 
 
-def _verdict(checks: list[bool]) -> str:
-    return NOT_RUN if not checks else HOLDS if all(checks) else FAILS
-
-
-def _claim(number: int, claim: str, rule: str, lines: list[str], checks: list[bool], missing: list[str]) -> dict:
-    return {"id": number, "claim": claim, "statistic": STATISTIC, "rule": rule,
-            "numbers": "; ".join(lines) if lines else "-", "verdict": _verdict(checks),
-            "missing": ", ".join(dict.fromkeys(missing))}
-
-
-def _need(case: int, model: str, loss: str, kind: str = "model") -> str:
-    return run_label(case, model, loss, kind)
-
-
-def check_claims(errors: pd.DataFrame, study: Study | None = None, cases: list[int] | None = None) -> pd.DataFrame:
-    """One row per claim of STUDY.md section 10: claim, statistic, rule, numbers, verdict, missing."""
-    study = study or load_study()
-    E = _lookup(error_by_run(errors, study))
-    cases = cases or sorted({1, 2} | set(errors["case"]))
-    learned = list(study.model_names)
-    combined = "lstm_gru"
-    return pd.DataFrame([
-        _about_40(E, cases), _best(E, cases, learned, combined), _baselines(E, cases, learned),
-        _losses(E, cases), _case2(E, cases, learned),
-    ], columns=CLAIM_COLUMNS)
-
-
-def _about_40(E: dict, cases: list[int]) -> dict:
-    lines, checks, missing = [], [], []
-    low, high = ABOUT_40
+def _claim1(E, cases, learned) -> _Claim:
+    claim = _Claim(E)
     for case in cases:
-        for model in ("dnn", "lstm", "gru"):
-            if (case, model, PROPOSED) not in E:
-                missing.append(_need(case, model, PROPOSED))
-        dnn = E.get((case, "dnn", PROPOSED))
         for model in ("lstm", "gru"):
-            value = E.get((case, model, PROPOSED))
-            if dnn is None or value is None:
-                continue
-            reduction = 1 - value / dnn
-            checks.append(low <= reduction <= high)
-            lines.append(f"case {case}: E({model})={value:.2f} vs E(dnn)={dnn:.2f}, reduction {_pct(reduction)}")
-    return _claim(1, "LSTM and GRU have about 40 % less error than the DNN",
-                  f"each reduction of LSTM and GRU vs DNN in [{_pct(low)}, {_pct(high)}], in every case run",
-                  lines, checks, missing)
+            _pair(claim, case, (model, PROPOSED), ("dnn", PROPOSED), ("direction", POSITIVE), ("size", ABOUT_40))
+    return claim
 
 
-def _best(E: dict, cases: list[int], learned: list[str], combined: str) -> dict:
-    lines, checks, missing = [], [], []
+def _claim2(E, cases, learned) -> _Claim:
+    claim = _Claim(E)
     for case in cases:
-        missing += [_need(case, m, PROPOSED) for m in learned if (case, m, PROPOSED) not in E]
-        others = {m: E[(case, m, PROPOSED)] for m in learned if m != combined and (case, m, PROPOSED) in E}
-        mine = E.get((case, combined, PROPOSED))
-        if mine is None or not others:
-            continue
-        best_other = min(others, key=others.get)
-        checks.append(mine <= others[best_other])
-        lines.append(f"case {case}: E({combined})={mine:.2f}, best other {best_other} {others[best_other]:.2f} "
-                     f"(of {len(others)} other model(s))")
-    return _claim(2, "LSTM+GRU is the best model",
-                  "E(lstm_gru) <= E of every other learned model run (proposed loss), in every case run",
-                  lines, checks, missing)
+        for other in learned:
+            if other != "lstm_gru":
+                _pair(claim, case, ("lstm_gru", PROPOSED), (other, PROPOSED), ("direction", POSITIVE))
+    return claim
 
 
-def _baselines(E: dict, cases: list[int], learned: list[str]) -> dict:
-    lines, checks, missing = [], [], []
-    low, high = BASELINE_RANGE
+def _claim3(E, cases, learned) -> _Claim:
+    claim = _Claim(E)
     for case in cases:
-        models = {m: E[(case, m, PROPOSED)] for m in learned if (case, m, PROPOSED) in E}
-        missing += [_need(case, m, PROPOSED) for m in learned if m not in models]
+        present = [m for m in learned if claim.need(case, m, PROPOSED)]
         for baseline in ("basis", "fsm"):
-            value = E.get((case, baseline, ""))
-            if value is None:
-                missing.append(_need(case, baseline, "", "baseline"))
+            if not claim.need(case, baseline, "") or not present:
                 continue
-            if not models:
-                continue
-            mean = float(np.mean(list(models.values())))
-            reduction = 1 - mean / value
-            checks.append(low <= reduction <= high)
-            each = ", ".join(f"{m} {_pct(1 - v / value)}" for m, v in models.items())
-            lines.append(f"case {case}: learned mean E={mean:.2f} vs E({baseline})={value:.2f}, "
-                         f"reduction {_pct(reduction)} (per model: {each})")
-    return _claim(3, "The learned models beat the basis and FSM models by 20-50 %",
-                  f"reduction of the learned models' mean E vs basis and vs FSM in [{_pct(low)}, {_pct(high)}], "
-                  "in every case run", lines, checks, missing)
+            matrix, _ = learned_matrix(E, case, present)
+            claim.add(case, LEARNED_MEAN, baseline, compare(matrix, E[(case, baseline, "")]),
+                      ("direction", POSITIVE), ("size", BASELINE_RANGE))
+    return claim
 
 
-def _losses(E: dict, cases: list[int]) -> dict:
-    lines, checks, missing = [], [], []
+def _claim4(E, cases, learned) -> _Claim:
+    claim = _Claim(E)
     for case in cases:
-        have = {loss: E.get((case, "dnn", loss)) for loss in (PROPOSED, "mae", "mse")}
-        missing += [_need(case, "dnn", loss) for loss, v in have.items() if v is None]
-        proposed, mae, mse = have[PROPOSED], have["mae"], have["mse"]
-        if proposed is None or (mae is None and mse is None):
-            continue
-        r_mae = None if mae is None else 1 - proposed / mae
-        r_mse = None if mse is None else 1 - proposed / mse
-        if r_mae is not None:
-            checks.append(r_mae >= MAE_MIN)
-        if r_mse is not None:
-            checks.append(r_mse > r_mae if r_mae is not None else r_mse >= MAE_MIN)
-        parts = [f"E(dnn-proposed)={proposed:.2f}"]
-        parts += [] if mae is None else [f"vs E(dnn-mae)={mae:.2f} reduction {_pct(r_mae)}"]
-        parts += [] if mse is None else [f"vs E(dnn-mse)={mse:.2f} reduction {_pct(r_mse)}"]
-        lines.append(f"case {case}: " + ", ".join(parts))
-    return _claim(4, "The proposed loss beats MAE by about 20 % and MSE by more (DNN)",
-                  f"reduction vs MAE >= {_pct(MAE_MIN)} and reduction vs MSE > reduction vs MAE "
-                  f"(>= {_pct(MAE_MIN)} without MAE), in every case run", lines, checks, missing)
+        _pair(claim, case, ("dnn", PROPOSED), ("dnn", "mae"), ("direction", POSITIVE), ("size", (MAE_MIN, np.inf)))
+        _pair(claim, case, ("dnn", PROPOSED), ("dnn", "mse"), ("direction", POSITIVE))
+        _pair(claim, case, ("dnn", "mae"), ("dnn", "mse"), ("size", POSITIVE))
+    return claim
 
 
-def _case2(E: dict, cases: list[int], learned: list[str]) -> dict:
-    lines, checks, missing = [], [], []
+def _claim5(E, shared, learned) -> _Claim:
+    """``E`` says which runs exist; ``shared`` holds their E on the test tasks both cases share."""
+    claim = _Claim(E)
     for model in learned:
-        one, two = E.get((1, model, PROPOSED)), E.get((2, model, PROPOSED))
-        if one is None or two is None:
-            missing += [_need(c, model, PROPOSED) for c, v in ((1, one), (2, two)) if v is None]
-            continue
-        checks.append(two < one)
-        lines.append(f"{model}: case 1 {one:.2f}, case 2 {two:.2f}")
-    return _claim(5, "Case 2 errors are lower than Case 1",
-                  "E(case 2) < E(case 1) for every learned model run in both cases (proposed loss)",
-                  lines, checks, missing)
+        if claim.need(1, model, PROPOSED) & claim.need(2, model, PROPOSED):
+            claim.add("2 vs 1 (shared test tasks)", f"case2 {run_name(model, PROPOSED)}",
+                      f"case1 {run_name(model, PROPOSED)}",
+                      compare(shared[(2, model, PROPOSED)], shared[(1, model, PROPOSED)]), ("direction", POSITIVE))
+    return claim
+
+
+CLAIMS = [
+    (1, "LSTM and GRU have about 40 % less error than the DNN",
+     "per case: r(LSTM vs DNN) and r(GRU vs DNN); direction r > 0, size r in [25 %, 55 %]"),
+    (2, "LSTM+GRU is the best model",
+     "per case: r(LSTM+GRU vs each other learned model) > 0"),
+    (3, "The learned models beat the basis and FSM models by 20-50 %",
+     "per case: r(mean E of the learned models vs basis, vs FSM); direction r > 0, size r in [20 %, 50 %]"),
+    (4, "The proposed loss beats MAE by more than about 20 % and MSE by large margins (DNN)",
+     "per case: direction r(proposed vs MAE) > 0 and r(proposed vs MSE) > 0; size r(proposed vs MAE) >= 15 % "
+     "and r(MAE vs MSE) > 0"),
+    (5, "Case 2 errors are lower than Case 1",
+     "per learned model: r(Case 2 vs Case 1) > 0 on the 11 test tasks both cases share"),
+]
+
+
+def _judge(errors: pd.DataFrame, study: Study) -> list[tuple[int, str, str, _Claim]]:
+    E = E_by_run(errors)
+    cases = sorted({key[0] for key in E} | {1, 2})
+    learned = list(study.model_names)
+    shared = E_by_run(errors, shared_test_tasks(study))
+    built = {1: _claim1(E, cases, learned), 2: _claim2(E, cases, learned), 3: _claim3(E, cases, learned),
+             4: _claim4(E, cases, learned), 5: _claim5(E, shared, learned)}
+    return [(number, text, rule, built[number]) for number, text, rule in CLAIMS]
+
+
+def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
+    verdicts, and the runs it needed but did not find."""
+    study = study or load_study()
+    rows = []
+    for number, text, rule, claim in _judge(errors, study):
+        direction, size, overall = claim.verdicts()
+        rows.append({"id": number, "claim": text, "rule": rule,
+                     "numbers": "; ".join(c.text() for c in claim.checks) or "-",
+                     "direction": direction, "size": size, "verdict": overall,
+                     "missing": ", ".join(dict.fromkeys(claim.missing)), "statistic": STATISTIC})
+    return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
+
+
+def claim_details(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """One row per check of every claim (tables/claims_detail.csv)."""
+    study = study or load_study()
+    rows = [(number, c.case, c.a, c.b, c.kind, c.range_text(), c.interval.value, c.interval.ci_low,
+             c.interval.ci_high, c.p_improvement, c.interval.n_seeds, c.verdict)
+            for number, _, _, claim in _judge(errors, study) for c in claim.checks]
+    return pd.DataFrame(rows, columns=DETAIL_COLUMNS)
 
 
 def write_claims(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
-    """Check the claims on the runs under output_dir; write tables/claims.csv and tables/claims.md."""
+    """Check the claims on the runs under output_dir; write tables/claims.csv, claims.md and claims_detail.csv."""
     study = study or load_study()
     folder = Path(output_dir) / "tables"
-    frame = check_claims(collect_errors(output_dir, study), study)
+    errors = collect_errors(output_dir, study)
+    frame = check_claims(errors, study)
     write_csv(frame, folder / "claims.csv")
-    text = caption("Claims check (STUDY.md section 10)", is_synthetic(output_dir),
-                   f"Statistic: {STATISTIC}")
+    write_csv(claim_details(errors, study), folder / "claims_detail.csv")
+    text = caption("Claims check (STUDY.md sections 10 and 12)", is_synthetic(output_dir),
+                   f"Statistic: {STATISTIC}. Rule: {RULE}")
     body = frame.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once
     write_atomic(folder / "claims.md", lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
     return frame
+
+
+__all__ = ["BASELINES", "CLAIM_COLUMNS", "STATISTIC", "RULE", "check_claims", "claim_details", "write_claims"]

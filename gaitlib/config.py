@@ -137,18 +137,22 @@ def list_profiles(study: Study) -> list[str]:
 
 
 def load_profile(name: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A training profile, with any non-None override taking precedence."""
+    """A training profile, with any non-None override taking precedence, every value checked.
+
+    The rules are gaitlib.validation's: a bad or unknown key, in the file or in an override,
+    raises ParamsError naming the parameter, its value, the valid range and where it came from.
+    """
+    from .validation import OVERRIDE_ORIGIN, validate_training  # here: validation imports this module
+
     path = study.params_dir / "profiles" / f"{name}.yaml"
     if not path.is_file():
         raise ParamsError(f"profile {name!r}: no file {path} "
                           f"(known profiles: {', '.join(list_profiles(study))})")
-    profile = load_yaml(path)
+    settings = load_yaml(path)
+    origin = dict.fromkeys(settings, str(path))
     for key, value in (overrides or {}).items():
-        if value is None:
-            continue
-        if key not in profile:
-            raise ParamsError(f"override {key!r}: not a key of profile {path} "
-                              f"(keys: {', '.join(sorted(profile))})")
-        profile[key] = value
+        if value is not None:
+            settings[key], origin[key] = value, OVERRIDE_ORIGIN
+    profile = validate_training(settings, origin)
     profile["name"] = name
     return profile

@@ -2,18 +2,32 @@
 
 This file imports only NumPy and the standard library, so a robot controller can vendor it
 as it is. ``gaitlib.export`` writes the ``.npz`` files it reads (one file per model: weights,
-normalisation ranges, joint names, architecture)::
+trained and normalisation ranges, joint names, architecture)::
 
     from gaitlib import controller
     gait = controller.load("outputs/runs/case1/lstm_gru-proposed/controller.npz")
     gait(0.5, 0.0, 1.0)                        # (3,): hip, knee, ankle in degrees
     gait(np.linspace(0, 1, 150), 2.5, 1.1)     # (150, 3)
-    gait(0.5, 12.0, 1.0, clamp=True)           # clamps incline to the trained range
+    gait(0.5, 0.0, 1.3)                        # ValueError: speed_mps ... outside the trained range
+    gait(0.5, 0.0, 1.3, clamp=True)            # clamps speed to the trained range (1.2 m/s)
+    gait(0.5, 0.0, 1.3, extrapolate=True)      # evaluated: inside the normalisation range
 
 Inputs: phase in [0, 1], incline in degrees, speed in m/s, scalars or arrays that broadcast.
-Inputs outside the trained ranges (those stored in the file) raise ``ValueError`` naming the
-input, unless the evaluator is loaded or called with ``clamp=True``; NaN always raises (there
-is nothing sensible to clamp it to).
+A file holds two ranges per input, kept apart:
+
+* the **trained range**: what the training tasks cover (the smallest and largest speed and
+  incline of the case's training tasks; for both study cases 0.8-1.2 m/s and -10 to +10 deg).
+  By default a query outside it raises ``ValueError`` naming the input and the trained range;
+  ``clamp=True`` clamps it to the trained range instead.
+* the **normalisation range**: the fixed affine map of the inputs to [0, 1] the model was fed
+  (``params/study.yaml`` ``normalisation``: -10 to +10 deg, 0.6-1.4 m/s). ``extrapolate=True``
+  asks for answers outside the trained range explicitly: anything inside the normalisation
+  range is evaluated, beyond it raises naming the normalisation range (or, with
+  ``clamp=True``, is clamped to it). The model has never seen data there: use with care.
+
+Phase is always [0, 1] (one gait cycle). NaN always raises (there is nothing sensible to clamp
+it to). Files written before the trained range was recorded (version 1) still load: their
+trained range is taken to be the normalisation range, and ``repr`` says so.
 
 The recurrent models see one time step from a zero state, as they were trained, so each LSTM
 layer is ``h = o * act(i * act(x Kc + bc))`` with ``i, o = sigmoid(x K + b)`` (Keras gate order
@@ -32,6 +46,7 @@ request), the basis model always in float64.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -39,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "gaitlib-controller"
-VERSION = 1
+VERSION = 2  # 2: trained and normalisation ranges kept apart (1: one "ranges", the normalisation)
 INPUT_NAMES = ("phase", "incline_deg", "speed_mps")
 
 
@@ -265,7 +280,7 @@ def _fast_stages(layers_spec, arrays, dtype, weight):
         units = kernels[0].shape[1] * len(spec["directions"])
         stages.append(_Stage(kind, np.concatenate(kernels, axis=1), np.concatenate(biases), units,
                              rec_h=np.concatenate(rec_h) if rec_h else None))
-    for previous, stage in zip(stages, stages[1:]):
+    for previous, stage in itertools.pairwise(stages):
         stage.scale_inputs(1.0 / previous.carry)
     last = stages[-1]
     if last.kind != "dense" or last.activation != "linear":
@@ -309,7 +324,7 @@ class _Engine:
         return buffers
 
     def run(self, buffers):
-        x, plans, total = buffers
+        _, plans, total = buffers
         for m, plan in enumerate(plans):
             for stage, inp, z, dest in plan:
                 stage(inp, z, dest)
@@ -351,24 +366,52 @@ class _Basis:
         return rows.reshape(len(x), -1) @ self.coef
 
 
+_UNITS = {"phase": "", "incline_deg": " deg", "speed_mps": " m/s"}
+_SPEC_KEYS = ("phase", "incline", "speed")  # the spec's names of the inputs, in INPUT_NAMES order
+
+
+def _range_dict(ranges: dict) -> dict[str, tuple[float, float]]:
+    return {name: (float(ranges[key][0]), float(ranges[key][1])) for name, key in zip(INPUT_NAMES, _SPEC_KEYS)}
+
+
+def _interval(lo: float, hi: float, unit: str) -> str:
+    return f"[{lo:g}, {hi:g}]{unit}"
+
+
 class Controller:
-    """``controller(phase, incline_deg, speed_mps)`` -> joint angles (..., 3) in degrees."""
+    """``controller(phase, incline_deg, speed_mps)`` -> joint angles (..., 3) in degrees.
+
+    ``trained_ranges`` (what the training tasks cover: queries are checked against it) and
+    ``normalisation_ranges`` (the inputs' map to [0, 1]; the limit of ``extrapolate=True``)
+    are dicts ``{input name: (low, high)}``; ``trained_range_known`` is False for files that
+    predate the trained range (it is then the normalisation range).
+    """
 
     def __init__(self, spec: dict, arrays, clamp: bool = False, source: str = "", dtype=np.float32,
-                 fast: bool = True):
+                 fast: bool = True, extrapolate: bool = False):
         if spec.get("format") != FORMAT or int(spec.get("version", 0)) > VERSION:
             raise ValueError(f"{source}: not a {FORMAT} file of version <= {VERSION} "
                              f"(format {spec.get('format')!r}, version {spec.get('version')!r})")
-        self.spec, self.clamp, self.source = spec, bool(clamp), source
+        self.spec, self.clamp, self.extrapolate, self.source = spec, bool(clamp), bool(extrapolate), source
         self.dtype = np.dtype(np.float64 if spec.get("kind") == "basis" else dtype)  # basis: float64 always
         self.name, self.kind = spec["model"], spec["kind"]
         self.joints = tuple(spec["joints"])
-        ranges = spec["ranges"]
-        self.ranges = {name: (float(ranges[key][0]), float(ranges[key][1]))
-                       for name, key in zip(INPUT_NAMES, ("phase", "incline", "speed"))}
-        (self._p_lo, self._p_hi), (self._i_lo, self._i_hi), (self._s_lo, self._s_hi) = self.ranges.values()
+        # version 1 files had one "ranges" entry: the normalisation range, also used as the check
+        self.normalisation_ranges = _range_dict(spec.get("normalisation_ranges") or spec["ranges"])
+        self.trained_range_known = spec.get("trained_ranges") is not None
+        self.trained_ranges = (_range_dict(spec["trained_ranges"]) if self.trained_range_known
+                               else dict(self.normalisation_ranges))
+        self.train_tasks = tuple(tuple(map(float, t)) for t in spec.get("train_tasks") or ())
+        self._i_lo, self._i_hi = self.normalisation_ranges["incline_deg"]
+        self._s_lo, self._s_hi = self.normalisation_ranges["speed_mps"]
         self._i_scale = 1.0 / (self._i_hi - self._i_lo)
         self._s_scale = 1.0 / (self._s_hi - self._s_lo)
+        # the bounds checked, by extrapolate flag: (phase, incline, speed) x (lo, hi), and what they are called
+        phase = (0.0, 1.0)
+        self._bounds = {
+            False: (phase, self.trained_ranges["incline_deg"], self.trained_ranges["speed_mps"]),
+            True: (phase, self.normalisation_ranges["incline_deg"], self.normalisation_ranges["speed_mps"]),
+        }
         if self.kind == "basis":
             self.members = [[_Basis(spec["basis"], arrays)]]
         elif self.kind == "keras":
@@ -384,14 +427,24 @@ class Controller:
                 self.engine = _Engine(stages, self.dtype, len(self.joints))
                 self._one = self.engine.buffers_for(1)
 
+    @property
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """The ranges queries are checked against by default: the trained ranges."""
+        return self.trained_ranges
+
     def __repr__(self) -> str:
-        return (f"Controller({self.name!r}, joints={self.joints}, incline {self.ranges['incline_deg']} deg, "
-                f"speed {self.ranges['speed_mps']} m/s, clamp={self.clamp})")
+        t, n = self.trained_ranges, self.normalisation_ranges
+        trained = (f"trained range: incline {t['incline_deg']} deg, speed {t['speed_mps']} m/s"
+                   if self.trained_range_known else
+                   "trained range unknown (not recorded in this file): taken as the normalisation range")
+        return (f"Controller({self.name!r}, joints={self.joints}, {trained}; normalisation range: incline "
+                f"{n['incline_deg']} deg, speed {n['speed_mps']} m/s; clamp={self.clamp}, "
+                f"extrapolate={self.extrapolate})")
 
     # -- evaluation
 
     def predict_normalised(self, x) -> np.ndarray:
-        """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1])."""
+        """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1]); unchecked."""
         x = np.asarray(x, dtype=self.dtype).reshape(-1, 3)
         if self.engine is not None:
             buffers = self.engine.buffers_for(len(x))
@@ -407,37 +460,55 @@ class Controller:
             out = out * self._weight
         return out
 
-    def _reject(self, name, value, lo, hi):
-        unit = {"phase": "", "incline_deg": " deg", "speed_mps": " m/s"}[name]
-        raise ValueError(f"{self.source or 'controller'}: {name} = {value!r} is outside the trained range "
-                         f"[{lo:g}, {hi:g}]{unit}; pass clamp=True to clamp it to the range")
+    def _reject(self, name, value, lo, hi, extrapolate):
+        where = self.source or "controller"
+        unit = _UNITS[name]
+        if name == "phase":
+            raise ValueError(f"{where}: phase = {value!r} is outside {_interval(lo, hi, unit)} (one gait cycle); "
+                             "pass clamp=True to clamp it")
+        if extrapolate:
+            raise ValueError(f"{where}: {name} = {value!r} is outside the normalisation range "
+                             f"{_interval(lo, hi, unit)}, the limit of extrapolate=True; pass clamp=True to "
+                             "clamp it to that range")
+        note = "" if self.trained_range_known else (" (not recorded in this file, which predates it: taken as "
+                                                    "the normalisation range)")
+        n_lo, n_hi = self.normalisation_ranges[name]
+        raise ValueError(f"{where}: {name} = {value!r} is outside the trained range {_interval(lo, hi, unit)}"
+                         f"{note}; pass clamp=True to clamp it to the trained range, or extrapolate=True to "
+                         f"evaluate the model up to the normalisation range {_interval(n_lo, n_hi, unit)}")
 
-    def _scalar(self, value, name, lo, hi, clamp):
-        if value != value:
+    def _scalar(self, value, name, bounds, clamp, extrapolate):
+        if math.isnan(value):
             raise ValueError(f"{self.source or 'controller'}: {name} is NaN")
+        lo, hi = bounds
         if value < lo or value > hi:
             if not clamp:
-                self._reject(name, value, lo, hi)
+                self._reject(name, value, lo, hi, extrapolate)
             value = lo if value < lo else hi
         return value
 
-    def _array(self, value, name, lo, hi, clamp):
+    def _array(self, value, name, bounds, clamp, extrapolate):
         if np.isnan(value).any():
             raise ValueError(f"{self.source or 'controller'}: {name} contains NaN "
                              f"(at flat index {int(np.flatnonzero(np.isnan(value))[0])})")
+        lo, hi = bounds
         if value.size and (value.min() < lo or value.max() > hi):
             if not clamp:
                 bad = value[(value < lo) | (value > hi)].ravel()[0]
-                self._reject(name, float(bad), lo, hi)
+                self._reject(name, float(bad), lo, hi, extrapolate)
             value = np.clip(value, lo, hi)
         return value
 
-    def __call__(self, phase, incline_deg, speed_mps, clamp: bool | None = None) -> np.ndarray:
+    def __call__(self, phase, incline_deg, speed_mps, clamp: bool | None = None,
+                 extrapolate: bool | None = None) -> np.ndarray:
+        """Angles in degrees. ``clamp`` / ``extrapolate``: None takes the evaluator's own setting."""
         clamp = self.clamp if clamp is None else clamp
+        extrapolate = self.extrapolate if extrapolate is None else bool(extrapolate)
+        b_phase, b_incline, b_speed = self._bounds[extrapolate]
         if type(phase) in (float, int) and type(incline_deg) in (float, int) and type(speed_mps) in (float, int):
-            p = self._scalar(float(phase), "phase", self._p_lo, self._p_hi, clamp)
-            i = self._scalar(float(incline_deg), "incline_deg", self._i_lo, self._i_hi, clamp)
-            s = self._scalar(float(speed_mps), "speed_mps", self._s_lo, self._s_hi, clamp)
+            p = self._scalar(float(phase), "phase", b_phase, clamp, extrapolate)
+            i = self._scalar(float(incline_deg), "incline_deg", b_incline, clamp, extrapolate)
+            s = self._scalar(float(speed_mps), "speed_mps", b_speed, clamp, extrapolate)
             i, s = (i - self._i_lo) * self._i_scale, (s - self._s_lo) * self._s_scale
             if self.engine is not None:
                 x = self._one[0]
@@ -447,9 +518,9 @@ class Controller:
         p, i, s = np.broadcast_arrays(np.asarray(phase, np.float64), np.asarray(incline_deg, np.float64),
                                       np.asarray(speed_mps, np.float64))
         shape = p.shape
-        p = self._array(p, "phase", self._p_lo, self._p_hi, clamp)
-        i = self._array(i, "incline_deg", self._i_lo, self._i_hi, clamp)
-        s = self._array(s, "speed_mps", self._s_lo, self._s_hi, clamp)
+        p = self._array(p, "phase", b_phase, clamp, extrapolate)
+        i = self._array(i, "incline_deg", b_incline, clamp, extrapolate)
+        s = self._array(s, "speed_mps", b_speed, clamp, extrapolate)
         x = np.empty(shape + (3,), self.dtype)
         x[..., 0] = p
         x[..., 1] = (i - self._i_lo) * self._i_scale
@@ -469,13 +540,17 @@ def read(path: Path | str) -> tuple[dict, dict]:
     return json.loads(str(arrays.pop("spec"))), arrays
 
 
-def load(path: Path | str, clamp: bool = False, dtype=np.float32, fast: bool = True) -> Controller:
+def load(path: Path | str, clamp: bool = False, dtype=np.float32, fast: bool = True,
+         extrapolate: bool = False) -> Controller:
     """The evaluator of an exported model: ``load(path)(phase, incline_deg, speed_mps)``.
 
+    ``clamp`` and ``extrapolate`` are the evaluator's defaults (each call may override them):
+    queries are checked against the trained range, or with ``extrapolate=True`` against the
+    normalisation range; out of range raises ``ValueError``, or with ``clamp=True`` is clamped.
     ``dtype``: float32 (default: the precision the model was trained in; half the memory
     traffic per query) or float64 (no rounding of its own; both match Keras to ~3e-5 deg, the
     size of Keras' own float32 rounding). ``fast=False`` uses the plain layer-by-layer
     evaluation (reference). An evaluator reuses its buffers: use one per thread.
     """
     spec, arrays = read(path)
-    return Controller(spec, arrays, clamp=clamp, source=str(path), dtype=dtype, fast=fast)
+    return Controller(spec, arrays, clamp=clamp, source=str(path), dtype=dtype, fast=fast, extrapolate=extrapolate)

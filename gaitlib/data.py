@@ -62,21 +62,42 @@ def _is_matlab_empty(dataset: h5py.Dataset) -> bool:
     return bool(np.any(dataset.attrs.get("MATLAB_empty", 0)))
 
 
+def _numeric(dataset: h5py.Dataset, where: str) -> np.ndarray:
+    """The dataset as floats; a non-numeric one (strings, references) is the file's fault, named."""
+    raw = dataset[()]  # h5py's own errors (a truncated or corrupt file) propagate from here
+    try:
+        return np.asarray(raw, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise DataFileError(f"{where}: expected a numeric array, got dtype {dataset.dtype}") from err
+
+
 def _oriented_strides(dataset: h5py.Dataset, where: str) -> np.ndarray:
-    """A (strides, 150) float array, whichever way MATLAB's column-major write left it."""
-    values = np.asarray(dataset[()], dtype=float)
+    """A (strides, 150) float array, whichever way MATLAB's column-major write left it (NaNs kept)."""
+    values = _numeric(dataset, where)
     if values.ndim != 2 or N_PHASE not in values.shape:
         raise DataFileError(f"{where}: expected strides x {N_PHASE} samples, got shape {values.shape}")
     # MATLAB's strides x 150 matrix reads back as 150 x strides: axis 0 is the phase
     # axis whenever it has length 150 (also in the ambiguous 150 x 150 case).
     if values.shape[0] == N_PHASE:
         values = values.T
-    n_nan = int(np.isnan(values).sum())
-    if n_nan:
-        rows = sorted({int(r) + 1 for r in np.argwhere(np.isnan(values))[:, 0]})
-        raise DataFileError(f"{where}: {n_nan} NaN values, in strides {rows[:20]} "
-                            f"(1-based{', first 20' if len(rows) > 20 else ''})")
     return values
+
+
+def _check_no_nan(values: np.ndarray, kept: np.ndarray, where: str, subject: str, trial: str,
+                  side: str, joint: str) -> None:
+    """Raise naming the strides that hold NaNs, numbered 1-based as MATLAB counts them in the file.
+
+    ``values`` are the strides kept after ``stepsout``; ``kept`` their 0-based indices in the file.
+    """
+    nan = np.isnan(values)
+    n_nan = int(nan.sum())
+    if not n_nan:
+        return
+    rows = [int(kept[r]) + 1 for r in np.flatnonzero(nan.any(axis=1))]
+    raise DataFileError(f"{where}: {n_nan} NaN values, in strides {rows[:20]} "
+                        f"(subject {subject}, trial {trial}, side {side}, joint {joint}; strides counted "
+                        f"1-based as in MATLAB{f', first 20 of {len(rows)}' if len(rows) > 20 else ''}; "
+                        "the stepsout strides were dropped first, so these are strides the lab kept)")
 
 
 def _stepsout(trial: h5py.Group, side: str, n_strides: int, where: str) -> np.ndarray:
@@ -87,16 +108,27 @@ def _stepsout(trial: h5py.Group, side: str, n_strides: int, where: str) -> np.nd
     dataset = trial[key]
     if _is_matlab_empty(dataset):
         return np.array([], dtype=int)
-    values = np.asarray(dataset[()], dtype=float).ravel()
+    values = _numeric(dataset, f"{where}/{key}").ravel()
     if values.size and (np.any(values != np.round(values)) or values.min() < 1 or values.max() > n_strides):
         raise DataFileError(f"{where}/{key}: stride indices {values.tolist()} are not 1-based "
                             f"indices of the {n_strides} strides")
     return np.unique(values.astype(int) - 1)
 
 
+# What h5py raises for a file it cannot read: OSError for a truncated file or unreadable
+# data, KeyError ("bad object header ...") or RuntimeError/ValueError for damaged objects.
+# The loader's own complaints are DataFileError, raised as they are.
+_H5PY_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+
+
 def load_incline_experiment(path: Path | str, side: str = "right",
                             joints: tuple[str, ...] = ("hip", "knee", "ankle")) -> GaitData:
-    """Read every subject's and trial's sagittal joint angles, dropping ``stepsout`` strides."""
+    """Read every subject's and trial's sagittal joint angles, dropping ``stepsout`` strides.
+
+    The ``stepsout`` strides are dropped before the NaN check: NaNs only in strides the lab
+    rejected are fine, a NaN in a kept stride raises. Whatever h5py cannot read (a truncated
+    or corrupt file) raises DataFileError naming the file, the entry and h5py's reason.
+    """
     path = Path(path)
     if not path.is_file():
         raise DataFileError(f"{path}: data file not found (the real file is InclineExperiment.mat "
@@ -104,20 +136,37 @@ def load_incline_experiment(path: Path | str, side: str = "right",
     if not h5py.is_hdf5(path):
         raise DataFileError(f"{path}: not an HDF5 file; a MATLAB v7.3 .mat file is expected "
                             "(re-save older .mat files in MATLAB with save(..., '-v7.3'))")
-    gait = None
+    at = [f"{path}"]  # the entry being read, so that h5py's own errors can name it
+    try:
+        gait = _read(path, side, joints, at)
+    except DataFileError:
+        raise
+    except _H5PY_ERRORS as err:
+        reason = err.args[0] if isinstance(err, KeyError) and err.args else err
+        raise DataFileError(f"{at[0]}: h5py cannot read it ({type(err).__name__}: {reason}); the file is "
+                            "truncated or corrupt (compare its size with the original, or download it "
+                            "again)") from err
+    if not gait.strides:
+        raise DataFileError(f"{path}: Gaitcycle holds no trials")
+    return gait
+
+
+def _read(path: Path, side: str, joints: tuple[str, ...], at: list[str]) -> GaitData:
+    """The loader's body; ``at[0]`` always names the entry being read."""
     with h5py.File(path, "r") as handle:
         if "Gaitcycle" not in handle:
             raise DataFileError(f"{path}: no group 'Gaitcycle' at the top level "
                                 f"(found: {', '.join(sorted(handle.keys())) or 'nothing'})")
-        gait = GaitData(source=str(path), side=side,
-                        synthetic=bool(handle.attrs.get(SYNTHETIC_ATTR, False)))
+        gait = GaitData(source=str(path), side=side, synthetic=bool(handle.attrs.get(SYNTHETIC_ATTR, False)))
+        at[0] = f"{path}: Gaitcycle"
         for subject, subject_group in sorted(handle["Gaitcycle"].items()):
+            at[0] = f"{path}: Gaitcycle/{subject}"
             if not isinstance(subject_group, h5py.Group):
                 continue
             for name, trial in sorted(subject_group.items()):
                 if name in NON_TRIAL_ENTRIES or not isinstance(trial, h5py.Group):
                     continue
-                where = f"{path}: Gaitcycle/{subject}/{name}"
+                where = at[0] = f"{path}: Gaitcycle/{subject}/{name}"
                 try:
                     speed, incline = parse_trial_name(name)
                 except ValueError as err:
@@ -125,12 +174,13 @@ def load_incline_experiment(path: Path | str, side: str = "right",
                 angles: dict[str, np.ndarray] = {}
                 for joint in joints:
                     key = f"kinematics/jointangles/{side}/{joint}/x"
+                    at[0] = f"{where}/{key}"
                     if key not in trial:
                         raise DataFileError(f"{where}: missing key {key}")
                     values = _oriented_strides(trial[key], f"{where}/{key}")
-                    dropped = _stepsout(trial, side, len(values), where)
-                    angles[joint] = np.delete(values, dropped, axis=0)
+                    at[0] = f"{where}/stepsout/{side}"
+                    kept = np.setdiff1d(np.arange(len(values)), _stepsout(trial, side, len(values), where))
+                    angles[joint] = values[kept]
+                    _check_no_nan(angles[joint], kept, f"{where}/{key}", subject, name, side, joint)
                 gait.strides[(subject, speed, incline)] = angles
-    if not gait.strides:
-        raise DataFileError(f"{path}: Gaitcycle holds no trials")
     return gait

@@ -14,9 +14,7 @@ from .config import ParamsError, Study, Task, case_number, load_case, load_profi
 from .data import GaitData, load_incline_experiment
 from .metrics import errors_frame, predictions_frame
 from .preprocess import Targets, compute_targets, model_inputs, surface_frame, task_inputs, training_arrays
-from .runs import (Staging, data_dir, load_targets, run_dir, write_csv, write_figure, write_json,
-                   write_yaml)
-
+from .runs import Staging, data_dir, load_targets, run_dir, seed_dir, write_csv, write_figure, write_json, write_yaml
 
 # ---------------------------------------------------------------- preprocessing
 
@@ -45,9 +43,13 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
                study: Study | None = None) -> Preprocessed:
     """Write data/targets.csv, data/source.json and figures F2 and the task overview."""
     from . import plots
+    from .provenance import data_identity, git_state
+    from .runs import resolve_data_path, resolve_path
 
     study = study or load_study()
     seed = study.seed if seed is None else int(seed)
+    output_dir = resolve_path(output_dir)
+    data_path = resolve_data_path(data_path)
     gait = load_gait_data(data_path, output_dir, study, seed)
     targets = compute_targets(gait, study)
     missing = sorted(set(study.tasks) - set(targets.tasks))
@@ -61,7 +63,10 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     files = [write_csv(targets.to_frame(), out / "targets.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          "side": study.side, "subjects": gait.subjects,
-                         "seed": None if data_path else seed},
+                         "seed": None if data_path else seed,
+                         "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
+                                       if data_path else None),
+                         "git": git_state()},
                         out / "source.json"),
              write_figure(overview, figures / "tasks_overview.png")]
     if f2 is not None:
@@ -72,18 +77,56 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
 # ---------------------------------------------------------------- training
 
 @dataclass
-class TrainedRun:
+class TrainedSeed:
     folder: Path
+    seed: int
     params: dict[str, Any]
     history: pd.DataFrame | None
     predictions: pd.DataFrame
     errors: pd.DataFrame
+    reused: bool = False
+
+
+@dataclass
+class TrainedRun:
+    """One model x loss x case over its seeds (STUDY.md section 12)."""
+
+    folder: Path
+    params: dict[str, Any]
+    seeds: list[TrainedSeed]
+    errors_seeds: pd.DataFrame
     targets: Targets
 
+    @property
+    def errors(self) -> pd.DataFrame:
+        """The first seed's errors.csv (what a single-seed run shows)."""
+        return self.seeds[0].errors
 
-def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int,
-                overrides: dict[str, Any] | None = None, study: Study | None = None) -> dict[str, Any]:
-    """Check every name before any work, and return the run's full settings."""
+    @property
+    def history(self) -> pd.DataFrame | None:
+        return self.seeds[0].history
+
+
+# What must agree for a seed folder to be reused, or for an ensemble to average a member.
+FINGERPRINT_KEYS = ("case", "model", "loss", "profile", "seed", "training", "targets_sha256", "gaitlib_source",
+                    "versions")
+
+
+def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: list[int]) -> list[int]:
+    """``seeds`` (a list) wins over ``seed`` (one), which wins over the profile's list."""
+    from .validation import check_seeds
+
+    if seeds is not None:
+        return check_seeds(seeds, "notebook/batch parameter")
+    if seed is not None:
+        return check_seeds(seed, "notebook/batch parameter", name="seed")
+    return list(profile_seeds)
+
+
+def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int | None = None,
+                overrides: dict[str, Any] | None = None, study: Study | None = None,
+                seeds: list[int] | None = None) -> dict[str, Any]:
+    """Check every name and setting before any work, and return the run's full settings."""
     from .losses import LOSS_NAMES
     from .models import check_model_name
 
@@ -93,11 +136,11 @@ def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int,
         raise ValueError(f"unknown loss {loss!r}; valid losses: {', '.join(LOSS_NAMES)}")
     number = case_number(case)
     load_case(number, study)  # raises with the file at fault
-    if int(seed) == 0:
-        raise ParamsError("seed=0: use a non-zero seed (KerasTuner turns seed 0 into a random one)")
     settings = load_profile(profile, study, overrides)
-    return {"case": number, "model": model, "loss": loss, "profile": profile, "seed": int(seed),
-            "training": settings}
+    run_seeds = resolve_seeds(seed, seeds, settings["seeds"])
+    training = {k: v for k, v in settings.items() if k not in ("seeds", "name")}
+    return {"case": number, "model": model, "loss": loss, "profile": profile, "seeds": run_seeds,
+            "training": training}
 
 
 def _check_tasks(targets: Targets, tasks: list[Task], case: int, study: Study) -> None:
@@ -115,38 +158,140 @@ def _versions() -> dict[str, str]:
             "numpy": np.__version__, "machine": platform.machine()}
 
 
+def fingerprint(params: dict[str, Any]) -> dict[str, Any]:
+    return {key: params.get(key) for key in FINGERPRINT_KEYS}
+
+
+def _differences(expected: dict[str, Any], found: dict[str, Any]) -> list[str]:
+    return [key for key in FINGERPRINT_KEYS if expected.get(key) != found.get(key)]
+
+
+def _read_params(folder: Path) -> dict[str, Any] | None:
+    import yaml
+
+    path = folder / "params.yaml"
+    try:
+        return yaml.safe_load(path.read_text()) if path.is_file() else None
+    except (OSError, yaml.YAMLError):
+        return None
+
+
+def _complete(folder: Path) -> bool:
+    return all((folder / name).is_file() for name in SEED_FILES)
+
+
+CHECKSUMS = "checksums.json"
+
+
+def _write_checksums(folder: Path) -> None:
+    """sha256 of every file a seed folder holds, as written: a later change by hand is then seen."""
+    import json
+
+    from .provenance import file_sha256
+
+    sums = {p.name: file_sha256(p) for p in sorted(folder.iterdir()) if p.is_file() and p.name != CHECKSUMS}
+    (folder / CHECKSUMS).write_text(json.dumps(sums, indent=1))
+
+
+def _intact(folder: Path) -> bool:
+    """Whether a seed folder's files are exactly those it was written with."""
+    import json
+
+    from .provenance import file_sha256
+
+    try:
+        sums = json.loads((folder / CHECKSUMS).read_text())
+    except (OSError, ValueError):
+        return False
+    present = {p.name for p in folder.iterdir() if p.is_file() and p.name != CHECKSUMS}
+    return present == set(sums) and all(file_sha256(folder / name) == sha for name, sha in sums.items())
+
+
+SEED_FILES = ("model.keras", "controller.npz", "params.yaml", "predictions.csv", "errors.csv")
+
+
 def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int | str = 1, model: str = "dnn",
-              loss: str = "proposed", profile: str = "quick", seed: int = 42,
-              overrides: dict[str, Any] | None = None) -> TrainedRun:
-    """Train (or, for an ensemble, combine) one model on one case and write its run folder."""
-    from .models import ENSEMBLES, ensemble_model
+              loss: str = "proposed", profile: str = "quick", seed: int | None = None,
+              overrides: dict[str, Any] | None = None, seeds: list[int] | None = None,
+              resume: bool = True) -> TrainedRun:
+    """Train (or, for an ensemble, combine) one model on one case for each seed, and write
+    ``runs/case<k>/<model>-<loss>/seed<s>/`` per seed and ``errors_seeds.csv`` over them.
+
+    With ``resume``, a seed whose folder is complete and was made with the very same settings,
+    targets, code and library versions is reused, so adding seeds later trains only the new ones.
+    """
+    from .provenance import git_state, source_digest
+    from .runs import ERRORS_SEEDS, resolve_data_path, resolve_path
 
     study = load_study()
-    params = resolve_run(case, model, loss, profile, seed, overrides, study)
-    params["data_path"] = str(data_path)
+    output_dir = resolve_path(output_dir)
+    base = resolve_run(case, model, loss, profile, seed, overrides, study, seeds)
+    targets_path = data_dir(output_dir) / "targets.csv"
     targets = load_targets(output_dir, study)
-    train_tasks = load_case(params["case"], study)
-    _check_tasks(targets, train_tasks, params["case"], study)
-    folder = run_dir(output_dir, params["case"], model, loss)
+    from .provenance import file_sha256
+
+    base.update(data_path=resolve_data_path(data_path), targets_sha256=file_sha256(targets_path),
+                gaitlib_source=source_digest(), git=git_state(), versions=_versions(),
+                synthetic=targets.synthetic)
+    train_tasks = load_case(base["case"], study)
+    _check_tasks(targets, train_tasks, base["case"], study)
+    folder = run_dir(output_dir, base["case"], model, base["loss"])
+    done = []
+    for number, run_seed in enumerate(base["seeds"], 1):
+        print(f"[case{base['case']} {model}-{loss}] seed {run_seed} ({number} of {len(base['seeds'])})", flush=True)
+        done.append(train_seed(output_dir, base, run_seed, study, targets, train_tasks, resume))
+    errors_seeds = pd.concat([s.errors.assign(seed=s.seed) for s in done], ignore_index=True)
+    write_csv(errors_seeds, folder / ERRORS_SEEDS)
+    return TrainedRun(folder, base, done, errors_seeds, targets)
+
+
+def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, targets: Targets,
+               train_tasks: list[Task], resume: bool = True) -> TrainedSeed:
+    """One seed's folder: reused when its fingerprint matches, else trained and written atomically."""
+    from .models import ENSEMBLES, ensemble_model
+
+    params = {**{k: v for k, v in base.items() if k != "seeds"}, "seed": int(seed)}
+    model = params["model"]
+    folder = seed_dir(output_dir, params["case"], model, params["loss"], seed)
+    members = None
     if model in ENSEMBLES:
-        members = [_ensure_member(member, data_path, output_dir, params, overrides) for member in ENSEMBLES[model]]
-        return _write_run(folder, params, study, targets, train_tasks, ensemble_model(model, members), None)
-    keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
-    if best:
-        params["tuned"] = best
-    return _write_run(folder, params, study, targets, train_tasks, keras_model, history)
+        members = {name: _ensure_member(name, output_dir, params, study, targets, train_tasks)
+                   for name in ENSEMBLES[model]}
+        params["members"] = {name: info for name, (_, info) in members.items()}
+    if resume and _complete(folder) and _intact(folder):
+        old = _read_params(folder) or {}
+        if not _differences(fingerprint(params), fingerprint(old)) and old.get("members") == params.get("members"):
+            print(f"  seed {seed}: reusing {folder} (same settings, targets, code and versions)", flush=True)
+            return TrainedSeed(folder, seed, old, _maybe_csv(folder / "history.csv"),
+                               pd.read_csv(folder / "predictions.csv"), pd.read_csv(folder / "errors.csv"),
+                               reused=True)
+    if members is not None:
+        from .models import load_model
+
+        keras_model = ensemble_model(model, [load_model(path) for path, _ in members.values()])
+        history = None
+    else:
+        keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
+        if best:
+            params["tuned"] = best
+    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history)
+
+
+def _maybe_csv(path: Path) -> pd.DataFrame | None:
+    return pd.read_csv(path) if path.is_file() else None
 
 
 def _fit_single(params, study, targets, train_tasks, output_dir):
     from .losses import pack_targets
     from .models import build_model
-    from .training import fit, set_seed
+    from .training import configure_threads, fit, set_seed
     from .tuning import bayesian_search, search_project, validation_split
 
     settings = params["training"]
+    configure_threads(study.training_threads)
     set_seed(params["seed"])
     best = None
-    label = f"[case{params['case']} {params['model']}-{params['loss']}] "
+    label = f"[case{params['case']} {params['model']}-{params['loss']} seed {params['seed']}] "
     if settings.get("tune"):
         fitted, held = validation_split(train_tasks, int(settings["validation_tasks"]), params["seed"])
         x_fit, y_fit, se_fit = training_arrays(targets, fitted, study)
@@ -158,7 +303,8 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
         print(f"{label}Bayesian search, {settings['search']['max_trials']} trials, validation tasks "
               f"{[list(t) for t in held]}, tuner folder {project}", flush=True)
         best = bayesian_search(params["model"], params["loss"], study.hidden, settings["search"], fit_data,
-                               val_data, project, params["seed"], fast=bool(settings.get("fast", True)))
+                               val_data, project, params["seed"], fast=bool(settings.get("fast", True)),
+                               shuffle=settings.get("shuffle", "epoch"))
         best["validation_tasks"] = [list(t) for t in held]
         print(f"{label}best: {best}", flush=True)
         settings = {**settings, **{k: best[k] for k in ("epochs", "learning_rate", "batch_size")}}
@@ -167,20 +313,40 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
     keras_model = build_model(params["model"], study.hidden)
     history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=params["loss"],
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
-                  epochs=int(settings["epochs"]), label=label)
+                  epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
+                  seed=int(params["seed"]))
     return keras_model, history, best
 
 
-def _ensure_member(member: str, data_path, output_dir, params, overrides):
-    """A member's trained model, training it first when its run folder has none."""
-    from .models import load_model
+def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study: Study, targets: Targets,
+                   train_tasks: list[Task]) -> tuple[Path, dict[str, Any]]:
+    """A member's trained seed (model path, its recorded settings), made with the ensemble's own
+    profile, training settings, seed, targets and code; a member missing or made otherwise is
+    retrained first, saying which field differed. Never a silent average of mismatched members."""
+    folder = seed_dir(output_dir, params["case"], member, params["loss"], params["seed"])
+    wanted = {**params, "model": member}
+    wanted.pop("members", None)
+    found = _read_params(folder) if _complete(folder) and _intact(folder) else None
+    if found is None:
+        print(f"  member {member} seed {params['seed']} has no complete, unchanged run at {folder}: training it first",
+              flush=True)
+    else:
+        differ = _differences(fingerprint(wanted), fingerprint(found))
+        if not differ:
+            return folder / "model.keras", _member_record(folder, found)
+        print(f"  member {member} seed {params['seed']} at {folder} differs from this ensemble in "
+              f"{', '.join(differ)}: retraining it", flush=True)
+    trained = train_seed(output_dir, {**wanted, "seeds": [params["seed"]]}, params["seed"], study, targets,
+                         train_tasks, resume=False)
+    return trained.folder / "model.keras", _member_record(trained.folder, trained.params)
 
-    path = run_dir(output_dir, params["case"], member, params["loss"]) / "model.keras"
-    if not path.is_file():
-        print(f"member {member} has no trained model at {path}: training it first", flush=True)
-        train_run(data_path, output_dir, params["case"], member, params["loss"], params["profile"],
-                  params["seed"], overrides)
-    return load_model(path)
+
+def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
+    from .provenance import file_sha256
+
+    return {"folder": str(folder), **{k: params.get(k) for k in ("profile", "seed", "training", "targets_sha256",
+                                                                   "gaitlib_source")},
+            "errors_sha256": file_sha256(folder / "errors.csv")}
 
 
 def predict_tasks(keras_model, tasks: list[Task], study: Study) -> np.ndarray:
@@ -189,19 +355,21 @@ def predict_tasks(keras_model, tasks: list[Task], study: Study) -> np.ndarray:
     return pred.reshape(len(tasks), study.n_phase, len(study.joints))
 
 
-def _write_run(folder, params, study, targets, train_tasks, keras_model, history) -> TrainedRun:
+def _write_seed(folder, params, study, targets, train_tasks, keras_model, history) -> TrainedSeed:
     from .export import export_controller
     from .models import save_model
 
     pred = predict_tasks(keras_model, targets.tasks, study)
+    if not np.all(np.isfinite(pred)):
+        raise FloatingPointError(f"{params['model']}-{params['loss']} seed {params['seed']}: the trained model "
+                                 f"predicts NaN or inf; nothing was written to {folder}")
     predictions = predictions_frame(targets, pred)
     errors = errors_frame(targets, pred, train_tasks)
     surface = surface_frame(lambda phase, incline, speed: keras_model.predict(
         model_inputs(phase, incline, speed, study), batch_size=8192, verbose=0), study)
-    params = {**params, "versions": _versions(), "synthetic": targets.synthetic}
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
-        export_controller(keras_model, tmp / "controller.npz", study)
+        export_controller(keras_model, tmp / "controller.npz", study, train_tasks=train_tasks)
         if history is not None:
             write_csv(history, tmp / "history.csv")
         write_csv(predictions, tmp / "predictions.csv")
@@ -210,4 +378,5 @@ def _write_run(folder, params, study, targets, train_tasks, keras_model, history
         write_yaml(params, tmp / "params.yaml")
         if params.get("tuned"):
             write_yaml(params["tuned"], tmp / "best_hyperparameters.yaml")
-    return TrainedRun(folder, params, history, predictions, errors, targets)
+        _write_checksums(tmp)
+    return TrainedSeed(folder, int(params["seed"]), params, history, predictions, errors)

@@ -1,9 +1,14 @@
 """Export trained gait models to the NumPy-only controller format read by ``gaitlib.controller``.
 
 One ``.npz`` per model, written atomically (a temporary file, then ``os.replace``): the arrays
-``w0``, ``w1``, ... (float32, as trained), ``joints``, ``ranges`` ((3, 2): phase, incline deg,
-speed m/s) and ``spec``, a JSON text with the architecture (model kind, members, per layer its
-type, units, activations, bidirectional flag and which arrays hold its weights). Recurrent
+``w0``, ``w1``, ... (float32, as trained), ``joints``, ``trained_ranges`` and
+``normalisation_ranges`` ((3, 2) each: phase, incline deg, speed m/s) and ``spec``, a JSON text
+with the architecture (model kind, members, per layer its type, units, activations,
+bidirectional flag and which arrays hold its weights), the same two ranges and the training
+tasks. The two ranges are kept apart: the trained range (the smallest and largest speed and
+incline of ``train_tasks``; the controller refuses queries outside it unless asked to clamp or
+extrapolate) and the normalisation range (``params/study.yaml``; the inputs' map to [0, 1] and
+the limit of extrapolation). Both export functions therefore need ``train_tasks``. Recurrent
 kernels are left out by default: the models see one time step from a zero state, so they
 multiply zeros (``include_recurrent=True`` stores them anyway, the controller ignores them).
 """
@@ -20,7 +25,8 @@ import keras
 import numpy as np
 
 from .config import Study
-from .controller import FORMAT, VERSION, load as load_controller
+from .controller import FORMAT, VERSION
+from .controller import load as load_controller
 from .models import one_step_layers
 
 ONE_STEP_NOTE = ("recurrent layers see one time step from a zero state: the recurrent kernels "
@@ -94,18 +100,49 @@ def _members(model: keras.Model) -> list[keras.Model]:
     return nested
 
 
-def _ranges(study: Study) -> dict[str, list[float]]:
+def _normalisation_ranges(study: Study) -> dict[str, list[float]]:
     norm = study.normalisation
     return {"phase": [0.0, 1.0], "incline": [norm["incline"]["low"], norm["incline"]["high"]],
             "speed": [norm["speed"]["low"], norm["speed"]["high"]]}
 
 
+def _train_tasks(train_tasks) -> list[list[float]]:
+    """The training tasks as [[speed m/s, incline deg], ...]; ValueError if empty or malformed."""
+    if train_tasks is None or isinstance(train_tasks, (str, bytes)):
+        raise ValueError(f"train_tasks={train_tasks!r}: expected the training tasks, a list of (speed, incline)")
+    tasks = []
+    for task in train_tasks:
+        values = np.asarray(task, dtype=np.float64).ravel()
+        if values.shape != (2,) or not np.isfinite(values).all():
+            raise ValueError(f"train_tasks: {task!r} is not a finite (speed m/s, incline deg) pair")
+        tasks.append([float(values[0]), float(values[1])])
+    if not tasks:
+        raise ValueError("train_tasks is empty: the trained range needs at least one training task")
+    return tasks
+
+
+def _trained_ranges(tasks: list[list[float]], normalisation: dict[str, list[float]]) -> dict[str, list[float]]:
+    """Speed and incline min/max over the training tasks (phase: the whole cycle)."""
+    speeds, inclines = np.array(tasks).T
+    trained = {"phase": [0.0, 1.0], "incline": [float(inclines.min()), float(inclines.max())],
+               "speed": [float(speeds.min()), float(speeds.max())]}
+    for key, unit in (("speed", "m/s"), ("incline", "deg")):
+        (lo, hi), (n_lo, n_hi) = trained[key], normalisation[key]
+        if lo < n_lo or hi > n_hi:
+            raise ValueError(f"train_tasks: {key} {lo:g} to {hi:g} {unit} reaches outside the normalisation range "
+                             f"[{n_lo:g}, {n_hi:g}] {unit} (tasks are (speed m/s, incline deg) pairs)")
+    return trained
+
+
 def _write_npz(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ranges = spec["ranges"]
+    def table(ranges):
+        return np.array([ranges["phase"], ranges["incline"], ranges["speed"]], dtype=np.float64)
+
     content = dict(arrays, spec=np.array(json.dumps(spec)), joints=np.array(spec["joints"]),
-                   ranges=np.array([ranges["phase"], ranges["incline"], ranges["speed"]], dtype=np.float64))
+                   trained_ranges=table(spec["trained_ranges"]),
+                   normalisation_ranges=table(spec["normalisation_ranges"]))
     buffer = io.BytesIO()
     np.savez(buffer, **content)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
@@ -122,22 +159,35 @@ def _write_npz(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> P
 
 def _header(study: Study, name: str, kind: str) -> dict:
     return {"format": FORMAT, "version": VERSION, "kind": kind, "model": name,
-            "joints": list(study.joints), "ranges": _ranges(study),
+            "joints": list(study.joints), "normalisation_ranges": _normalisation_ranges(study),
             "units": {"phase": "cycle fraction", "incline": "deg", "speed": "m/s", "angles": "deg"},
             "inputs": ["phase", "incline", "speed"],
-            "normalisation": "(value - low) / (high - low) for incline and speed; phase as is"}
+            "normalisation": "(value - low) / (high - low) for incline and speed, with normalisation_ranges; "
+                             "phase as is",
+            "trained_ranges_note": "min and max of speed and incline over train_tasks: queries outside are "
+                                   "refused unless clamped or explicitly extrapolated (up to normalisation_ranges)"}
+
+
+def _add_trained(spec: dict, train_tasks) -> dict:
+    tasks = _train_tasks(train_tasks)
+    spec["train_tasks"] = tasks
+    spec["trained_ranges"] = _trained_ranges(tasks, spec["normalisation_ranges"])
+    return spec
 
 
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
-                      verify: bool = True) -> Path:
+                      verify: bool = True, *, train_tasks) -> Path:
     """Write ``model`` (any of the seven, ensembles included) as one controller ``.npz``.
+
+    ``train_tasks``: the (speed m/s, incline deg) tasks the model was trained on (e.g.
+    ``config.load_case(case, study)``); their min/max is the trained range the controller checks.
 
     With ``verify`` (default) the written file is loaded back and checked against
     ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).
     """
     arrays = _Arrays()
     members = [_member_spec(m, arrays, include_recurrent) for m in _members(model)]
-    spec = _header(study, model.name, "keras")
+    spec = _add_trained(_header(study, model.name, "keras"), train_tasks)
     spec.update(architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,
                 recurrent_kernels_included=bool(include_recurrent))
@@ -153,15 +203,19 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
     return path
 
 
-def export_basis(basis_model, path: Path | str, study: Study) -> Path:
-    """Write a fitted ``baselines.BasisModel`` as a controller ``.npz`` (same evaluator API)."""
+def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks) -> Path:
+    """Write a fitted ``baselines.BasisModel`` as a controller ``.npz`` (same evaluator API).
+
+    ``train_tasks``: the (speed m/s, incline deg) tasks it was fitted on (its trained range).
+    """
     coef = getattr(basis_model, "coef", None)
     if coef is None:
         raise ValueError("basis model is not fitted (no coef)")
     spec = _header(study, getattr(basis_model, "name", "basis"), "basis")
     if hasattr(basis_model, "speed_range") and hasattr(basis_model, "incline_range"):
-        spec["ranges"].update(speed=[float(v) for v in basis_model.speed_range],
-                              incline=[float(v) for v in basis_model.incline_range])
+        spec["normalisation_ranges"].update(speed=[float(v) for v in basis_model.speed_range],
+                                            incline=[float(v) for v in basis_model.incline_range])
+    _add_trained(spec, train_tasks)
     if hasattr(basis_model, "joints"):
         spec["joints"] = list(basis_model.joints)
     spec["basis"] = {"fourier_order": int(basis_model.fourier_order), "speed_degree": int(basis_model.speed_degree),

@@ -3,8 +3,8 @@
 What ``fit_fast`` does, and why the result is the same model as Keras' plain ``fit``:
 
 * The same model, data, loss, Adam (Keras' own update rule and constants, the given learning
-  rate), batch size, epochs, updates per epoch (a partial last batch included) and, by
-  default, the same batch order as Keras' own ``fit``.
+  rate), batch size, epochs, updates per epoch (a partial last batch included) and the same
+  batch order as the plain path given the same ``shuffle`` and ``seed`` (below).
 * A whole epoch runs as one XLA-compiled ``tf.function`` (``jit_compile=True``): a loop over
   the batches, with the data kept on the device as tensors and the batches gathered from a
   per-epoch permutation, so Python, ``tf.data`` and Keras' callbacks run once per epoch, not
@@ -23,19 +23,24 @@ What ``fit_fast`` does, and why the result is the same model as Keras' plain ``f
   recognised plan is also checked against ``model(x)`` before training and falls back on any
   mismatch.
 
-Batch order: by default exactly the one Keras 3's ``model.fit(shuffle=True)`` uses (in Keras
-3.16 one fixed ``stateless_shuffle`` permutation, reused every epoch), so the two paths make
-the same updates in the same order; ``shuffle="epoch"`` draws a fresh seeded permutation per
-epoch instead. Deterministic either way (``training.set_seed`` seeds NumPy's global
-generator, from which the "epoch" seed is drawn).
+Batch order (``shuffle``, the same meaning as on the plain path, see ``gaitlib.training``): by
+default ("epoch") a fresh seeded permutation per epoch, ``training.epoch_orders(n, seed)``, the
+very orders ``training.fit_plain(shuffle="epoch", seed=seed)`` uses; "keras" is exactly the one
+order Keras 3's ``model.fit(shuffle=True)`` uses (in Keras 3.16 one fixed ``stateless_shuffle``
+permutation, reused every epoch), so the two paths make the same updates in the same order
+either way. Deterministic given the seed (``seed=None``: drawn from NumPy's global generator,
+which ``training.set_seed`` seeds).
+
+Threads: the compiled epoch runs on TensorFlow's intra-op thread pool, so
+``training.configure_threads`` (called before TensorFlow starts) fixes its thread count too.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import keras
 import numpy as np
@@ -313,7 +318,7 @@ def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
     scale = max(1.0, float(np.abs(theirs).max()))
     if ours.shape != theirs.shape or not np.allclose(ours, theirs, rtol=1e-4, atol=1e-4 * scale):
         warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
-                      "model's outputs; using the generic compiled path", RuntimeWarning)
+                      "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
         trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
                          use_plan=False)
 
@@ -325,18 +330,25 @@ def _log_line(label, done, epochs, logs, start):
 
 def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning_rate: float,
              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
-             label: str = "", shuffle: str = "keras", seed: int | None = None, jit_compile: bool = True,
+             label: str = "", shuffle: str = "epoch", seed: int | None = None, jit_compile: bool = True,
              use_plan: bool = True) -> pd.DataFrame:
     """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
 
-    ``shuffle``: "keras" (default) uses the very batch order of Keras 3's ``model.fit(...,
-    shuffle=True)`` on arrays, so both paths make the same sequence of updates: Keras 3.16
-    draws ``stateless_shuffle(range(n), seed=[0, 0])`` once and, as its dataset is traced once,
-    reuses it in every epoch, whatever the seed. "epoch" draws a fresh permutation each epoch
-    from ``seed`` (default: from NumPy's global generator, which ``training.set_seed`` seeds);
-    "none" keeps the data order. ``jit_compile`` and ``use_plan`` exist for benchmarks.
+    ``shuffle``: "epoch" (default) a fresh permutation each epoch from ``seed``
+    (``training.epoch_orders``; ``seed=None``: drawn from NumPy's global generator, which
+    ``training.set_seed`` seeds), the same orders as ``fit_plain(shuffle="epoch", seed=seed)``;
+    "keras" the very batch order of Keras 3's ``model.fit(..., shuffle=True)`` on arrays: Keras
+    3.16 draws ``stateless_shuffle(range(n), seed=[0, 0])`` once and, as its dataset is traced
+    once, reuses it in every epoch, whatever the seed; "none" keeps the data order.
+    ``jit_compile`` and ``use_plan`` exist for benchmarks.
     """
-    from .training import compile_model
+    from .training import (
+        check_shuffle,
+        compile_model,
+        epoch_orders,
+        keras_order,
+        order_seed,
+    )
 
     loss_fn = get_loss(loss) if isinstance(loss, str) else loss
     if isinstance(loss, str):
@@ -345,16 +357,13 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     y = np.asarray(y, dtype="float32")
     if len(x) != len(y) or len(x) == 0:
         raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same, non-zero number")
-    if shuffle not in ("keras", "epoch", "none"):
-        raise ValueError(f"shuffle={shuffle!r}: expected 'keras', 'epoch' or 'none'")
-    if seed is None:
-        seed = int(np.random.randint(0, 2**31 - 1))
-    rng = np.random.default_rng(seed)
-    fixed_order = None
-    if shuffle == "keras":
-        fixed_order = tf.cast(tf.random.experimental.stateless_shuffle(
-            tf.range(len(x), dtype=tf.int64), seed=tf.constant([0, 0], tf.int32)), tf.int32)
-    elif shuffle == "none":
+    check_shuffle(shuffle)
+    fixed_order, orders = None, None
+    if shuffle == "epoch":
+        orders = epoch_orders(len(x), order_seed(seed))
+    elif shuffle == "keras":
+        fixed_order = tf.constant(keras_order(len(x)).astype("int32"))
+    else:
         fixed_order = tf.range(len(x), dtype=tf.int32)
     trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile)
     _check_plan(trainer, x)
@@ -372,7 +381,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     try:
         for epoch in range(epochs):
             began = time.perf_counter()
-            order = fixed_order if fixed_order is not None else tf.constant(rng.permutation(len(x)).astype("int32"))
+            order = fixed_order if fixed_order is not None else tf.constant(next(orders).astype("int32"))
             history["loss"].append(float(trainer.epoch_fn(xt, yt, order)))
             if val is not None:
                 history["val_loss"].append(float(trainer.eval_fn(*val)))

@@ -11,24 +11,16 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
+from . import tables
 from .config import Study, load_study, task_key
+from .labels import LABELS, label, synthetic_label
 from .preprocess import Targets
+from .runs import ERRORS_SEEDS, load_targets, seed_dir, write_figure
 
 UNITS = {"hip": "hip flexion (deg)", "knee": "knee flexion (deg)", "ankle": "ankle dorsiflexion (deg)"}
-LABELS = {"dnn": "DNN", "lstm": "LSTM", "gru": "GRU", "bilstm": "BiLSTM", "bigru": "BiGRU",
-          "lstm_gru": "LSTM+GRU", "bilstm_bigru": "BiLSTM+BiGRU", "basis": "Basis", "fsm": "FSM",
-          "interp": "Interpolation"}
 FIGURE_IDS = {1: "F3", 2: "F4"}  # prediction figures per case, as the paper numbers them
-
-
-def label(name: str) -> str:
-    """A model's or baseline's display name (DNN, LSTM+GRU, ...)."""
-    return LABELS.get(name, name)
-
-
-def synthetic_label(title: str, synthetic: bool) -> str:
-    """Prefix a title so nothing made from the stand-in passes for the real data."""
-    return f"SYNTHETIC DATA: {title}" if synthetic else title
+CASE_COLOURS = {1: "tab:blue", 2: "tab:orange"}
+__all__ = ["LABELS", "label", "synthetic_label"]
 
 
 def mean_se_figure(targets: Targets, task: tuple[float, float] = (1.0, 0.0)) -> plt.Figure:
@@ -74,7 +66,7 @@ def learning_curves_figure(history: pd.DataFrame, title: str) -> plt.Figure:
 
 
 def g_heatmap_figure(errors: pd.DataFrame, title: str, split: str | None = None) -> plt.Figure:
-    """Per-task g (eq. 13) over the speed x incline grid, one panel per joint; train tasks hatched out if split='test'."""
+    """Per-task g (eq. 13) over the speed x incline grid, one panel per joint; test tasks boxed if split='test'."""
     joints = list(dict.fromkeys(errors["joint"]))
     fig, axes = plt.subplots(1, len(joints), figsize=(4.6 * len(joints), 2.6))
     for ax, joint in zip(np.atleast_1d(axes), joints):
@@ -128,7 +120,8 @@ def predictions_figure(targets: Targets, predictions: dict[str, pd.DataFrame], t
 
 def wireframe_figure(surfaces: dict[str, pd.DataFrame], joints: tuple[str, ...], title: str,
                      count: int = 30) -> plt.Figure:
-    """F5/F6: each model's surface.csv (phase x incline at 1.0 m/s) as wireframes, one row per model, one column per joint."""
+    """F5/F6: each model's surface.csv (phase x incline at 1.0 m/s) as wireframes, a row per model, a column per
+    joint."""
     fig = plt.figure(figsize=(4.6 * len(joints), 3.8 * len(surfaces)))
     for r, (name, surface) in enumerate(surfaces.items()):
         for j, joint in enumerate(joints):
@@ -146,18 +139,92 @@ def wireframe_figure(surfaces: dict[str, pd.DataFrame], joints: tuple[str, ...],
     return fig
 
 
-def _read_each(runs: pd.DataFrame, filename: str) -> dict[str, pd.DataFrame]:
-    """{model or baseline: its CSV} for the runs that have the file."""
-    return {row.model: pd.read_csv(Path(row.path) / filename) for row in runs.itertuples()
-            if (Path(row.path) / filename).is_file()}
+def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
+                 models: list[str] | None = None) -> plt.Figure:
+    """The headline: E per learned model (proposed loss) with its 95 % CI over seeds, Case 1 and Case 2 side
+    by side, the baselines as reference lines; beside it, each seed's E as a strip plot."""
+    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == tables.PROPOSED)]
+    models = models or [m for m in dict.fromkeys(learned["model"])]
+    cases = sorted(set(E_table["case"]))
+    fig, (ax, strip_ax) = plt.subplots(1, 2, figsize=(13, 4.6), sharey=True,
+                                       gridspec_kw={"width_ratios": [1.15, 1]})
+    x = np.arange(len(models))
+    width = 0.8 / max(len(cases), 1)
+    for k, case in enumerate(cases):
+        colour = CASE_COLOURS.get(case, f"C{k}")
+        rows = learned[learned["case"] == case].set_index("model").reindex(models)
+        offset = (k - (len(cases) - 1) / 2) * width
+        low = (rows["E"] - rows["ci_low"]).to_numpy()
+        high = (rows["ci_high"] - rows["E"]).to_numpy()
+        ax.errorbar(x + offset, rows["E"], yerr=np.vstack([low, high]), fmt="o", color=colour, capsize=4,
+                    label=f"Case {case} (mean, 95 % CI)")
+        for baseline, style in zip(tables.BASELINES, ("--", ":", "-.")):
+            value = E_table[(E_table["case"] == case) & (E_table["model"] == baseline)]["E"]
+            if len(value):
+                for axis in (ax, strip_ax):
+                    axis.axhline(float(value.iloc[0]), color=colour, ls=style, lw=1, alpha=0.8,
+                                 label=f"{label(baseline)}, Case {case}" if axis is ax else None)
+    ax.set_xticks(x, [label(m) for m in models], rotation=30, ha="right")
+    ax.set(ylabel="E: mean test-task g (max |error| / SE)", title="E per model, 95 % CI over seeds")
+    ax.legend(fontsize="x-small", ncol=2, loc="upper left")
+    seeds = per_seed[(per_seed["kind"] == "model") & (per_seed["loss"] == tables.PROPOSED)]
+    seeds = seeds.assign(model_label=seeds["model"].map(label), case_label="Case " + seeds["case"].astype(str))
+    if len(seeds):
+        sns.stripplot(data=seeds, x="model_label", y="E", hue="case_label", order=[label(m) for m in models],
+                      hue_order=[f"Case {c}" for c in cases], dodge=True, jitter=0.15, ax=strip_ax,
+                      palette=[CASE_COLOURS.get(c, f"C{k}") for k, c in enumerate(cases)])
+        strip_ax.legend(fontsize="x-small", title=None)
+    strip_ax.set(xlabel="", title="E of each seed")
+    strip_ax.tick_params(axis="x", labelrotation=30)
+    for tick in strip_ax.get_xticklabels():
+        tick.set_horizontalalignment("right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _read_each(runs: pd.DataFrame, filename: str, output_dir: Path) -> dict[str, pd.DataFrame]:
+    """{model or baseline: its CSV} for the runs that have the file; a learned model's from its first seed."""
+    found = {}
+    for row in runs.itertuples():
+        path = Path(row.path) / filename
+        if row.kind == "model":
+            seed = shown_seed(Path(row.path))
+            path = seed_dir(output_dir, row.case, row.model, row.loss, seed) / filename if seed else None
+        if path is not None and path.is_file():
+            found[row.model] = pd.read_csv(path)
+    return found
+
+
+def shown_seed(run_folder: Path) -> int | None:
+    """The seed whose predictions a figure shows: the first in the run's errors_seeds.csv."""
+    path = run_folder / ERRORS_SEEDS
+    if not path.is_file():
+        return None
+    seeds = pd.read_csv(path, usecols=["seed"])["seed"]
+    return int(seeds.iloc[0]) if len(seeds) else None
+
+
+def write_error_figure(output_dir: Path | str, study: Study | None = None) -> Path | None:
+    """figures/E_per_model.png, the report's headline figure; None when no learned run exists."""
+    study = study or load_study()
+    errors = tables.collect_errors(output_dir, study)
+    E_table = tables.error_table(errors, study)
+    if not (E_table["kind"] == "model").any():
+        return None
+    title = synthetic_label("E per model, Case 1 and Case 2 (learned: mean and 95 % CI over seeds; lines: "
+                            "baselines)", tables.is_synthetic(output_dir))
+    models = [m for m in study.model_names if m in set(E_table["model"])]
+    fig = error_figure(E_table, tables.seed_errors(errors), title, models)
+    path = write_figure(fig, Path(output_dir) / "figures" / "E_per_model.png")
+    plt.close(fig)
+    return path
 
 
 def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True) -> list[Path]:
-    """F2 (only if absent), F3/F4, F5/F6 and (unless heatmaps=False: they are the slow part) test-g heat maps
-    per model and baseline, as PNGs in <output_dir>/figures/."""
-    from . import tables  # here, not at the top: tables imports this module
-    from .runs import load_targets, write_figure
-
+    """The headline E figure, F2 (only if absent), F3/F4, F5/F6 and (unless heatmaps=False: they are the slow
+    part) test-g heat maps per model and baseline, as PNGs in <output_dir>/figures/. Learned models are drawn
+    from the first seed of their errors_seeds.csv; the heat maps show g averaged over seeds."""
     study = study or load_study()
     output_dir = Path(output_dir)
     folder = output_dir / "figures"
@@ -168,6 +235,9 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
         written.append(write_figure(fig, folder / name))
         plt.close(fig)
 
+    headline = write_error_figure(output_dir, study)
+    if headline is not None:
+        written.append(headline)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
     if targets is not None and not (folder / "F2_mean_se.png").is_file():
         # F2 belongs to the preprocessing notebook; drawn here only so the report is never without it.
@@ -180,24 +250,26 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
     combined = set(study.ensembles)
     for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
         where = f"Case {case}, {tables.LEVEL_TASK[0]:.1f} m/s"
-        predictions = _read_each(rows, "predictions.csv")
+        predictions = _read_each(rows, "predictions.csv", output_dir)
         if targets is not None and predictions:
             fid = FIGURE_IDS.get(case, "F3")
             title = synthetic_label(f"{fid}: predictions vs data mean +/- SE, {where}, "
-                                    f"{tables.LEVEL_TASK[1]:g} deg", synthetic)
+                                    f"{tables.LEVEL_TASK[1]:g} deg (learned models: first seed)", synthetic)
             save(predictions_figure(targets, predictions, title, tables.LEVEL_TASK, tables.BASELINES),
                  f"{fid}_predictions_case{case}.png")
-        surfaces = _read_each(rows[rows["kind"] == "model"], "surface.csv")
+        surfaces = _read_each(rows[rows["kind"] == "model"], "surface.csv", output_dir)
         for fid, names, what in (("F5", [m for m in surfaces if m not in combined], "single models"),
                                  ("F6", [m for m in surfaces if m in combined], "combined models")):
             if names:
-                title = synthetic_label(f"{fid}: predicted surfaces over phase x incline, {what}, {where}",
-                                        synthetic)
+                title = synthetic_label(f"{fid}: predicted surfaces over phase x incline, {what}, {where} "
+                                        "(first seed)", synthetic)
                 save(wireframe_figure({m: surfaces[m] for m in names}, study.joints, title),
                      f"{fid}_wireframes_case{case}.png")
         for row in rows.itertuples() if heatmaps else []:
             mine = errors[(errors["case"] == case) & (errors["model"] == row.model) & (errors["loss"] == row.loss)]
             if len(mine):
-                title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case}", synthetic)
+                mine = mine.groupby(["speed", "incline", "split", "joint"], as_index=False, sort=False)["g"].mean()
+                title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case} (mean over seeds)",
+                                        synthetic)
                 save(g_heatmap_figure(mine, title, split="test"), f"heatmap_test_g_case{case}_{row.model}.png")
     return written

@@ -2,34 +2,44 @@
 
 ``build_reports(output_dir)`` is what the batch runner calls last (after
 notebooks/04_report.ipynb): it rewrites the tables and the claims check (cheap, and so
-the page always agrees with the runs), draws the figures only if figures/ has none of
-F3-F6 yet, renders the notebooks into reports/ and writes reports/index.html. Images are
-embedded as base64 data URIs, so reports/ can be mailed or opened offline on its own.
+the page always agrees with the runs), redraws the headline figure (E per model with its
+CIs) and draws the others only if figures/ has none of F3-F6 yet, renders the notebooks into
+reports/ and writes reports/index.html. The page opens with a summary (data source, settings,
+the headline figure, the claims' verdicts); details follow. Small images are embedded as
+base64 data URIs; the large ones (wireframes, heat maps) are copied to reports/figures/ and
+linked, so index.html stays small and reports/ still works offline on its own.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import shutil
 from pathlib import Path
 
 import nbformat
+import numpy as np
 import pandas as pd
 from nbconvert import HTMLExporter
 
 from . import claims, plots, tables
 from .config import Study, load_study
-from .runs import write_atomic
+from .runs import read_source, write_atomic
 
 NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "tables")
 KEY_FIGURES = ("F2", "F3", "F4", "F5", "F6")
+EMBEDDED_FIGURES = ("F2", "F3", "F4")            # small: inside index.html
+LINKED_FIGURES = ("F5", "F6", "heatmap")         # large: copied to reports/figures/ and linked
 STYLE = """
 body { font-family: sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
 .banner { background: #b00020; color: white; font-weight: bold; padding: 0.6em 1em; font-size: 1.2em; }
 table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0 1.5em; }
 th, td { border: 1px solid #ccc; padding: 2px 6px; text-align: right; }
 td:first-child, th:first-child { text-align: left; }
-img { max-width: 100%; border: 1px solid #eee; margin: 0.5em 0; }
+img { max-width: 100%; height: auto; border: 1px solid #eee; margin: 0.5em 0; }
+table.settings th { text-align: left; background: #f4f4f4; }
+details { margin: 0.5em 0; }
+@media (max-width: 1300px) { body { margin: 1em; } table { font-size: 0.78em; } }
 caption { caption-side: top; font-weight: bold; text-align: left; padding: 0.3em 0; }
 """
 
@@ -87,10 +97,19 @@ def _image(path: Path, alt: str) -> str:
     return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"></figure>'
 
 
-def _frame_html(frame: pd.DataFrame, title: str) -> str:
+def _linked_image(path: Path, folder: Path, alt: str) -> str:
+    """A large figure copied beside the page and linked, so index.html stays small."""
+    target = folder / "figures" / path.name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(path, target)
+    name = html.escape(f"figures/{path.name}")
+    return f"<li><a href='{name}'>{html.escape(alt)}</a></li>"
+
+
+def _frame_html(frame: pd.DataFrame, title: str, digits: int = 2) -> str:
     if frame.empty:
         return f"<h3>{html.escape(title)}</h3><p><em>No runs found for this table.</em></p>"
-    return f"<h3>{html.escape(title)}</h3>" + frame.to_html(index=False, float_format="{:.2f}".format,
+    return f"<h3>{html.escape(title)}</h3>" + frame.to_html(index=False, float_format=f"{{:.{digits}f}}".format,
                                                             na_rep="-", border=0)
 
 
@@ -98,37 +117,95 @@ def _figures(folder: Path, prefix: str) -> list[Path]:
     return sorted(folder.glob(f"{prefix}_*.png")) if folder.is_dir() else []
 
 
+def _alt(path: Path) -> str:
+    return ALT_TEXT.get(path.stem.split("_")[0], path.stem.replace("_", " "))
+
+
+ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, baselines as lines; per-seed E beside it",
+            "F2": "F2: data mean trajectory and SE at 1.0 m/s, 0 deg, hip, knee and ankle",
+            "F3": "F3: every model's and baseline's prediction against the data at 1.0 m/s, 0 deg, Case 1",
+            "F4": "F4: every model's and baseline's prediction against the data at 1.0 m/s, 0 deg, Case 2",
+            "F5": "F5: predicted surfaces over phase and incline, single models",
+            "F6": "F6: predicted surfaces over phase and incline, combined models"}
+
+
+def _settings_html(output_dir: Path, study: Study, errors: pd.DataFrame) -> str:
+    """The run's settings: profile, seeds, data file, time taken (from batch.json and source.json)."""
+    import json
+
+    record = {}
+    if (output_dir / "batch.json").is_file():
+        record = json.loads((output_dir / "batch.json").read_text())
+    try:
+        source = read_source(output_dir)
+    except FileNotFoundError:
+        source = {}
+    seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
+    data = source.get("source") or record.get("data_path") or "?"
+    git = source.get("git") or {}
+    rows = [("data", f"{data} ({'synthetic stand-in' if source.get('synthetic', True) else 'real recordings'})"),
+            ("profile", record.get("profile", "(not run by the batch)")),
+            ("seeds", f"{len(seeds)}: {seeds}" if seeds else "-"),
+            ("time taken", f"{record['seconds'] / 60:.1f} min, {record.get('jobs')} job(s) at a time, "
+                           f"finished {record.get('finished')}" if "seconds" in record else "-"),
+            ("code", f"git {str(git.get('commit'))[:12]}{' (uncommitted changes)' if git.get('dirty') else ''}"
+                     if git.get("commit") else "-"),
+            ("what the CIs cover", "training randomness (seeds) on fixed data; not the sampling of subjects")]
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in rows)
+    return f"<table class='settings'>{body}</table>"
+
+
+def _basis_orders_html(output_dir: Path) -> str:
+    frames = []
+    for path in sorted(output_dir.glob("baselines/case*/basis/cv.csv")):
+        cv = pd.read_csv(path)
+        if "chosen" in cv.columns:
+            frames.append(cv[cv["chosen"].astype(bool)].assign(case=path.parent.parent.name).drop(columns="chosen"))
+    if not frames:
+        return ""
+    table = pd.concat(frames, ignore_index=True)
+    table = table[["case", *[c for c in table.columns if c != "case"]]]
+    return _frame_html(table, "Basis model: orders chosen by leave-one-task-out CV on each case's training tasks "
+                              "(full table: baselines/case<k>/basis/cv.csv)", digits=3)
+
+
 def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], failed: dict[Path, str],
-                skipped: list[Path]) -> str:
+                skipped: list[Path], folder: Path) -> str:
     synthetic = tables.is_synthetic(output_dir)
     title = plots.synthetic_label("Gait-model study: report", synthetic)
     errors = tables.collect_errors(output_dir, study)
     missing = tables.missing_runs(output_dir, study)
     figures = output_dir / "figures"
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             f"<meta name='viewport' content='width=device-width, initial-scale=1'><title>{html.escape(title)}</title>"
              f"<style>{STYLE}</style></head><body>"]
     if synthetic:
         parts.append("<div class='banner'>SYNTHETIC DATA: every number and figure below comes from the synthetic "
                      "stand-in, not from the Embry et al. recordings.</div>")
     parts.append(f"<h1>{html.escape(title)}</h1>")
-    parts.append(f"<p>Output folder: <code>{html.escape(str(output_dir))}</code>. "
-                 f"{len(errors.groupby(['case', 'model', 'loss'])) if len(errors) else 0} run(s) found.</p>")
-    parts.append("<h2>Notebooks</h2><ul>")
-    parts += [f"<li><a href='{html.escape(name)}'>{html.escape(str(nb))}</a></li>" for nb, name in rendered.items()]
-    parts += [f"<li>{html.escape(str(nb))}: not rendered ({html.escape(why)})</li>" for nb, why in failed.items()]
-    parts += [f"<li>{html.escape(str(nb))}: not executed, skipped</li>" for nb in skipped]
-    if not (rendered or failed or skipped):
-        parts.append("<li>No notebooks found.</li>")
-    parts.append("</ul>")
+    parts.append("<h2>Summary</h2>")
+    parts.append(_settings_html(output_dir, study, errors))
+    headline = figures / "E_per_model.png"
+    if headline.is_file():
+        parts.append(_image(headline, _alt(headline)))
+    parts.append(f"<h3>The paper's claims</h3><p>Statistic: {html.escape(claims.STATISTIC)}. "
+                 f"Rule: {html.escape(claims.RULE)}. Ranges: gaitlib/claims.py.</p>")
+    verdicts = claims.check_claims(errors, study)
+    parts.append(_frame_html(verdicts[["id", "claim", "direction", "size", "verdict", "rule"]], "Verdicts"))
+    parts.append(_frame_html(tables.error_table(errors, study), "E per model, loss and case (mean over seeds, "
+                                                                 "seed SD, 95 % CI, n_seeds)"))
     if missing:
-        parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no errors.csv; "
-                     "the tables and claims below use what exists.</p><ul>")
+        parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no results; "
+                     "the tables and claims use what exists.</p><ul>")
         parts += [f"<li><code>{html.escape(m)}</code></li>" for m in missing]
         parts.append("</ul>")
-    parts.append(f"<h2>Claims check</h2><p>Statistic: {html.escape(claims.STATISTIC)}. The rules are documented in gaitlib/claims.py.</p>")
-    parts.append(_frame_html(claims.check_claims(errors, study).drop(columns="statistic"),
-                             "Claims (STUDY.md section 10)"))
-    parts.append("<h2>Summary statistics</h2>")
+    parts.append("<h2>Details</h2>")
+    parts.append("<details><summary>Every check behind the verdicts</summary>"
+                 + _frame_html(verdicts[["id", "numbers", "missing"]], "Claims: each comparison's r and CI")
+                 + "</details>")
+    parts.append("<details><summary>Comparisons (tables/comparisons.csv)</summary>"
+                 + _frame_html(tables.comparisons_table(errors, study), "Comparisons") + "</details>")
+    parts.append("<h3>Summary statistics</h3>")
     for case in sorted(set(tables.expected_runs(study)["case"]) | set(errors["case"])):
         g_id, summary_id = tables.TABLE_IDS.get(case, ("Tg", "Tsummary"))
         parts.append(_frame_html(tables.summary_table(errors, case, study),
@@ -139,17 +216,24 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
             parts.append(f"<details><summary>{g_id}: g per task, Case {case}</summary>{styled.to_html()}</details>")
     parts.append(_frame_html(tables.level_walking_table(errors, study), "T7: g at 1.0 m/s, 0 deg"))
     parts.append(_frame_html(tables.loss_ablation_table(errors, study), "T8: impact of the loss function (DNN)"))
-    parts.append("<h2>Figures</h2>")
-    shown = [path for prefix in KEY_FIGURES for path in _figures(figures, prefix)]
-    parts += [_image(path, path.stem) for path in shown]
-    if not shown:
+    parts.append(_basis_orders_html(output_dir))
+    parts.append("<h3>Figures</h3>")
+    shown = [path for prefix in EMBEDDED_FIGURES for path in _figures(figures, prefix)]
+    parts += [_image(path, _alt(path)) for path in shown]
+    linked = [path for prefix in LINKED_FIGURES for path in _figures(figures, prefix)]
+    if linked:
+        parts.append("<p>Larger figures, as files beside this page:</p><ul>")
+        parts += [_linked_image(path, folder, _alt(path)) for path in linked]
+        parts.append("</ul>")
+    if not (shown or linked):
         parts.append("<p><em>No figures found.</em></p>")
-    heatmaps = _figures(figures, "heatmap")
-    if heatmaps:
-        parts.append("<details><summary>Heat maps of test-task g per model</summary>")
-        parts += [_image(path, path.stem) for path in heatmaps]
-        parts.append("</details>")
-    parts.append("</body></html>")
+    parts.append("<h3>Notebooks</h3><ul>")
+    parts += [f"<li><a href='{html.escape(name)}'>{html.escape(str(nb))}</a></li>" for nb, name in rendered.items()]
+    parts += [f"<li>{html.escape(str(nb))}: not rendered ({html.escape(why)})</li>" for nb, why in failed.items()]
+    parts += [f"<li>{html.escape(str(nb))}: not executed, skipped</li>" for nb in skipped]
+    if not (rendered or failed or skipped):
+        parts.append("<li>No notebooks found.</li>")
+    parts.append("</ul></body></html>")
     return "\n".join(parts)
 
 
@@ -160,8 +244,11 @@ def build_reports(output_dir: Path | str, study: Study | None = None) -> Path:
     folder = output_dir / "reports"
     tables.write_tables(output_dir, study)
     claims.write_claims(output_dir, study)
+    write_results_summary(output_dir, study)
     if not any(_figures(output_dir / "figures", prefix) for prefix in KEY_FIGURES[1:]):
         plots.write_figures(output_dir, study)
+    else:
+        plots.write_error_figure(output_dir, study)  # the headline: cheap, so always current
     exporter = _exporter()
     rendered: dict[Path, str] = {}
     failed: dict[Path, str] = {}
@@ -176,5 +263,55 @@ def build_reports(output_dir: Path | str, study: Study | None = None) -> Path:
             rendered[notebook] = name
         except Exception as err:  # one broken notebook must not cost the reader the rest of the report
             failed[notebook] = f"{type(err).__name__}: {err}"
-    page = _index_html(output_dir, study, rendered, failed, skipped)
+    page = _index_html(output_dir, study, rendered, failed, skipped, folder)
     return write_atomic(folder / "index.html", lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
+
+
+def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
+    """A short Markdown summary of the measured results, written by the code (never typed): E per model
+    and case with its 95 % CI over seeds, and the claims' verdicts."""
+    import json
+
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    errors = tables.collect_errors(output_dir, study)
+    E_table = tables.error_table(errors, study)
+    synthetic = tables.is_synthetic(output_dir)
+    record = json.loads((output_dir / "batch.json").read_text()) if (output_dir / "batch.json").is_file() else {}
+    seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
+    lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
+    settings = [f"profile `{record['profile']}`" if "profile" in record else None,
+                f"{len(seeds)} seeds {seeds}" if seeds else None,
+                f"{record['seconds'] / 60:.0f} min for the batch with {record.get('jobs')} job(s) at a time"
+                if "seconds" in record else None]
+    lines += ["Written by `gaitlib.report.write_results_summary` from the runs under the output folder: "
+              + "; ".join(s for s in settings if s) + ".", ""]
+    lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
+              "over seeds with its 95 % bootstrap CI over seeds (training randomness on fixed data, not the "
+              "sampling of subjects); baselines: one deterministic run.", ""]
+    cases = sorted(set(E_table["case"]))
+    header = "| run | " + " | ".join(f"Case {c}" for c in cases) + " |"
+    lines += [header, "|" + "---|" * (len(cases) + 1)]
+    for (model, loss), rows in E_table.groupby(["model", "loss"], sort=False):
+        cells = []
+        for case in cases:
+            row = rows[rows["case"] == case]
+            if not len(row):
+                cells.append("-")
+                continue
+            r = row.iloc[0]
+            cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]" if np.isfinite(r.ci_low) else f"{r.E:.2f}")
+        lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
+                     + " | ".join(cells) + " |")
+    lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
+    lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
+    for row in claims.check_claims(errors, study).itertuples():
+        lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
+    lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
+    return "\n".join(lines)
+
+
+def write_results_summary(output_dir: Path | str, study: Study | None = None) -> Path:
+    """tables/results.md (see ``results_markdown``); `make study` copies it to docs/results_<profile>.md."""
+    text = results_markdown(output_dir, study)
+    return write_atomic(Path(output_dir) / "tables" / "results.md", lambda tmp: Path(tmp).write_text(text))

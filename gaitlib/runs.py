@@ -15,7 +15,6 @@ import yaml
 from .config import Study, case_number
 from .preprocess import Targets
 
-
 PROPOSED = "proposed"
 
 
@@ -27,12 +26,41 @@ def study_runs(study: Study, cases: list[int], models: list[str] | None = None) 
     return [(case, model, loss) for case in cases for model, loss in [(m, PROPOSED) for m in models] + ablation]
 
 
+REPO = Path(__file__).resolve().parent.parent
+ERRORS_SEEDS = "errors_seeds.csv"
+
+
+def resolve_path(path: Path | str) -> Path:
+    """A relative path is taken from the repository root, the same for notebooks (whose kernel starts
+    in notebooks/), papermill and the batch; an absolute path is used as it is."""
+    path = Path(path).expanduser()
+    return path if path.is_absolute() else REPO / path
+
+
+def resolve_data_path(data_path: str | Path) -> str:
+    """'' (the synthetic stand-in) stays ''; any other path is resolved like ``resolve_path``."""
+    return str(resolve_path(data_path)) if str(data_path).strip() else ""
+
+
 def data_dir(output_dir: Path | str) -> Path:
     return Path(output_dir) / "data"
 
 
 def run_dir(output_dir: Path | str, case: int | str, model: str, loss: str) -> Path:
+    """A model x loss x case: its seed folders, errors_seeds.csv and the job's executed notebook."""
     return Path(output_dir) / "runs" / f"case{case_number(case)}" / f"{model}-{loss}"
+
+
+def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, seed: int) -> Path:
+    """One trained seed: model, controller.npz, params.yaml, history, predictions, errors (section 11)."""
+    return run_dir(output_dir, case, model, loss) / f"seed{int(seed)}"
+
+
+def seed_of(folder: Path | str) -> int | None:
+    """7 from '.../seed7'; None for any other folder name."""
+    name = Path(folder).name
+    number = name.removeprefix("seed")
+    return int(number) if name.startswith("seed") and number.isdigit() else None
 
 
 def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:

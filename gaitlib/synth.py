@@ -31,9 +31,11 @@ KEYPOINTS: dict[str, dict[float, list[tuple[float, float]]]] = {
         10: [(0, 47), (10, 44), (25, 30), (40, 10), (54, -7), (62, -1), (72, 20), (80, 37), (88, 45), (95, 47)],
     },
     "knee": {
-        -10: [(0, 6), (15, 28), (28, 30), (40, 22), (50, 25), (58, 45), (64, 64), (70, 72.5), (80, 56), (90, 20), (96, 6)],
+        -10: [(0, 6), (15, 28), (28, 30), (40, 22), (50, 25), (58, 45), (64, 64), (70, 72.5), (80, 56), (90, 20),
+              (96, 6)],
         0: [(0, 7), (15, 17), (28, 11), (40, 5), (50, 10), (60, 35), (67, 55), (74, 61.5), (82, 49), (90, 20), (96, 5)],
-        10: [(0, 36), (12, 38), (28, 26), (40, 13), (50, 12), (60, 30), (68, 49), (78, 61.5), (86, 57), (92, 45), (96, 37)],
+        10: [(0, 36), (12, 38), (28, 26), (40, 13), (50, 12), (60, 30), (68, 49), (78, 61.5), (86, 57), (92, 45),
+             (96, 37)],
     },
     "ankle": {
         -10: [(0, 5), (7, -3), (20, 8), (35, 14), (52, 20), (60, 10), (68, 0), (76, 5), (85, 7), (93, 6)],
@@ -71,7 +73,7 @@ def _keypoints(joint: str, incline: float) -> np.ndarray:
 
 
 def mean_curve(joint: str, speed: float, incline: float, phase: np.ndarray) -> np.ndarray:
-    """A joint's population-mean angle (deg) at phase in [0, 1), periodic by construction."""
+    """A joint's population-mean angle (deg) at any phase, periodic with period 1 (f(0) = f(1))."""
     points = _keypoints(joint, incline)
     x = points[:, 0] / 100.0
     y = points[:, 1]
@@ -138,7 +140,8 @@ def _write_matlab_empty(group: h5py.Group, name: str) -> None:
     dataset.attrs["MATLAB_empty"] = np.uint8(1)
 
 
-MAT_HEADER = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: gaitlib.synth (SYNTHETIC stand-in). HDF5 schema 1.00 ."
+MAT_HEADER = (b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: gaitlib.synth (SYNTHETIC stand-in). "
+              b"HDF5 schema 1.00 .")
 
 
 def write_synthetic(path: Path | str, study: Study, seed: int | None = None) -> Path:
@@ -147,7 +150,9 @@ def write_synthetic(path: Path | str, study: Study, seed: int | None = None) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(study.seed if seed is None else seed)
     cfg = study.synthetic
-    phase = np.arange(N_PHASE) / N_PHASE  # heel strike to just before the next heel strike
+    # As in the real file (STUDY.md section 1): heel strike to the next heel strike inclusive,
+    # phi_i = i / 149, so samples 0 and 149 are the same instant of the (periodic) cycle.
+    phase = np.arange(N_PHASE) / (N_PHASE - 1)
     joints = tuple(study.joints)
     tmp = path.with_name(path.name + ".tmp")
     with h5py.File(tmp, "w", userblock_size=512) as handle:

@@ -1,10 +1,12 @@
-"""The paper's tables T3-T8 (STUDY.md section 7), computed from the errors.csv files the runs leave behind.
+"""The paper's tables T3-T8 (STUDY.md section 7), over seeds (section 12), from the files runs leave behind.
 
 Every table is a tidy DataFrame (one row per observation); T3/T4 also come wide
 (rows: tasks with their split; columns: model x joint), as the paper prints them.
-Models appear with the proposed loss; the baselines (basis, fsm, interp) appear as
-rows of T3-T7 with loss ''. Whatever runs are missing are simply absent, and
-``missing_runs`` names them.
+A learned model's numbers are means over its seeds (``errors_seeds.csv``) with the seed
+SD, and the summaries carry a 95 % bootstrap CI over seeds and ``n_seeds``; a baseline is
+deterministic, one run, so its CI is empty and ``n_seeds`` is 1. Models appear with the
+proposed loss; the baselines (basis, fsm, interp) appear as rows of T3-T7 with loss ''.
+Whatever runs are missing are simply absent, and ``missing_runs`` names them.
 """
 
 from __future__ import annotations
@@ -16,15 +18,23 @@ import pandas as pd
 
 from .baselines import BASELINE_NAMES
 from .config import Study, list_cases, load_study, task_key
+from .labels import synthetic_label
 from .metrics import ERROR_COLUMNS
-from .plots import synthetic_label
-from .runs import PROPOSED, baseline_dir, read_source, run_dir, study_runs, write_atomic, write_csv
+from .runs import ERRORS_SEEDS, PROPOSED, baseline_dir, read_source, run_dir, study_runs, write_atomic, write_csv
+from .statistics import Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
 
 BASELINES = BASELINE_NAMES
 LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
 STAT_COLUMNS = ["mean_train", "max_train", "mean_test", "max_test"]
 RUN_COLUMNS = ["case", "model", "loss", "kind", "path"]
-COLLECTED_COLUMNS = ["case", "model", "loss", "kind", *ERROR_COLUMNS]
+COLLECTED_COLUMNS = ["case", "model", "loss", "kind", "seed", *ERROR_COLUMNS]
+KEYS = ["case", "model", "loss", "kind"]
+CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
+E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS]
+COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds"]
+LEARNED_MEAN = "learned models (mean)"
+SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
+              "fixed data); baselines are deterministic (one run, no CI)")
 # Paper numbering: (per-task g table, summary table) per case.
 TABLE_IDS = {1: ("T3", "T5"), 2: ("T4", "T6")}
 
@@ -46,7 +56,9 @@ def _case_dirs(folder: Path) -> list[tuple[int, Path]]:
 
 
 def find_runs(output_dir: Path | str) -> pd.DataFrame:
-    """Every run and baseline folder present: case, model, loss, kind ('model'/'baseline'), path."""
+    """Every run and baseline folder present: case, model, loss, kind ('model'/'baseline'), path.
+
+    A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds."""
     output_dir = Path(output_dir)
     rows = []
     for case, case_path in _case_dirs(output_dir / "runs"):
@@ -73,7 +85,7 @@ def _rank(values: pd.Series, order: list[str]) -> pd.Series:
 
 def _sorted(frame: pd.DataFrame, study: Study) -> pd.DataFrame:
     keys = {"model": model_order(study), "loss": list(study.losses), "joint": list(study.joints)}
-    by = [c for c in ["case", "model", "loss", "speed", "incline", "split", "joint"] if c in frame.columns]
+    by = [c for c in ["case", "model", "loss", "seed", "speed", "incline", "split", "joint"] if c in frame.columns]
 
     def key(column: pd.Series) -> pd.Series:
         return _rank(column, keys[column.name]) if column.name in keys else column
@@ -81,23 +93,33 @@ def _sorted(frame: pd.DataFrame, study: Study) -> pd.DataFrame:
     return frame.sort_values(by, key=key, kind="stable").reset_index(drop=True)
 
 
-def read_errors(path: Path | str) -> pd.DataFrame:
-    """One errors.csv, checked for the contract's columns."""
+def read_errors(path: Path | str, with_seed: bool = False) -> pd.DataFrame:
+    """One errors.csv (or errors_seeds.csv, ``with_seed``), checked for the contract's columns."""
     frame = pd.read_csv(path)
-    missing = set(ERROR_COLUMNS) - set(frame.columns)
+    columns = [*ERROR_COLUMNS, "seed"] if with_seed else ERROR_COLUMNS
+    missing = set(columns) - set(frame.columns)
     if missing:
-        raise ValueError(f"{path}: lacks columns {sorted(missing)} (expected {ERROR_COLUMNS})")
-    return frame[ERROR_COLUMNS]
+        raise ValueError(f"{path}: lacks columns {sorted(missing)} (expected {columns})")
+    return frame[columns]
 
 
 def collect_errors(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
-    """All errors.csv under output_dir: case, model, loss, kind, speed, incline, split, joint, g."""
+    """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
+    speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
+    ``errors.csv`` with seed NaN (deterministic)."""
     study = study or load_study()
     frames = []
     for run in find_runs(output_dir).itertuples():
-        path = Path(run.path) / "errors.csv"
-        if path.is_file():
-            frames.append(read_errors(path).assign(case=run.case, model=run.model, loss=run.loss, kind=run.kind))
+        if run.kind == "model":
+            path = Path(run.path) / ERRORS_SEEDS
+            if path.is_file():
+                frames.append(read_errors(path, with_seed=True).assign(case=run.case, model=run.model,
+                                                                        loss=run.loss, kind=run.kind))
+        else:
+            path = Path(run.path) / "errors.csv"
+            if path.is_file():
+                frames.append(read_errors(path).assign(case=run.case, model=run.model, loss=run.loss,
+                                                       kind=run.kind, seed=np.nan))
     if not frames:
         return pd.DataFrame(columns=COLLECTED_COLUMNS)
     return _sorted(pd.concat(frames, ignore_index=True)[COLLECTED_COLUMNS], study)
@@ -133,15 +155,27 @@ def _paper_rows(errors: pd.DataFrame, case: int | None = None) -> pd.DataFrame:
     return rows if case is None else rows[rows["case"] == case]
 
 
+def _over_seeds(rows: pd.DataFrame, by: list[str], value: str) -> pd.DataFrame:
+    """Mean, SD (ddof=1; NaN for one seed) and count over seeds of ``value`` per ``by``."""
+    grouped = rows.groupby(by, sort=False, dropna=False)[value]
+    stats = grouped.agg(["mean", "std", "size"]).reset_index()
+    return stats.rename(columns={"mean": value, "std": f"{value}_sd", "size": "n_seeds"})
+
+
 def g_table(errors: pd.DataFrame, case: int, study: Study | None = None) -> pd.DataFrame:
-    """T3/T4 tidy: per-task g for every model (proposed loss) and baseline and joint, in one case."""
+    """T3/T4 tidy: per-task g, mean over seeds with its SD, for every model (proposed loss) and
+    baseline and joint, in one case."""
     study = study or load_study()
-    columns = ["case", "speed", "incline", "split", "model", "kind", "joint", "g"]
-    return _sorted(_paper_rows(errors, case)[columns], study)
+    rows = _paper_rows(errors, case)
+    by = ["case", "speed", "incline", "split", "model", "kind", "joint"]
+    if rows.empty:
+        return pd.DataFrame(columns=[*by, "g", "g_sd", "n_seeds"])
+    return _sorted(_over_seeds(rows, by, "g"), study)
 
 
 def g_table_wide(tidy: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """T3/T4 as the paper prints them: index (speed, incline, split), columns (model, joint)."""
+    """T3/T4 as the paper prints them: index (speed, incline, split), columns (model, joint); g is the
+    mean over seeds."""
     study = study or load_study()
     if tidy.empty:
         return pd.DataFrame(index=pd.MultiIndex.from_tuples([], names=["speed", "incline", "split"]),
@@ -161,31 +195,53 @@ def flat_columns(wide: pd.DataFrame) -> pd.DataFrame:
     return flat.reset_index()
 
 
-def _summary(rows: pd.DataFrame) -> pd.DataFrame:
-    """Mean and max of g over train and over test tasks per run and joint (NaN where a split has no tasks)."""
-    keys = ["case", "model", "loss", "kind", "joint"]
-    stats = rows.groupby([*keys, "split"], sort=False)["g"].agg(["mean", "max"]).unstack("split")
+def _per_seed_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Mean and max of g over train and over test tasks per run, seed and joint."""
+    keys = [*KEYS, "seed", "joint"]
+    stats = rows.groupby([*keys, "split"], sort=False, dropna=False)["g"].agg(["mean", "max"]).unstack("split")
     stats.columns = [f"{stat}_{split}" for stat, split in stats.columns]
     return stats.reindex(columns=STAT_COLUMNS).reset_index()
 
 
+def _interval_columns(values: pd.Series) -> pd.Series:
+    interval = seed_mean(values.dropna().to_numpy())
+    return pd.Series({"ci_low": interval.ci_low, "ci_high": interval.ci_high, "n_seeds": interval.n_seeds})
+
+
+def _summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per run and joint: the seed means of mean/max g over train and test tasks, the seed SD of
+    mean_test, and the 95 % CI over seeds of mean_test (the column the claims use)."""
+    keys = [*KEYS, "joint"]
+    per_seed = _per_seed_summary(rows)
+    grouped = per_seed.groupby(keys, sort=False, dropna=False)
+    means = grouped[STAT_COLUMNS].mean()
+    means["sd_test"] = grouped["mean_test"].std()
+    intervals = grouped["mean_test"].apply(_interval_columns).unstack()
+    out = means.join(intervals).reset_index()
+    out["n_seeds"] = out["n_seeds"].astype(int)
+    return out
+
+
 def summary_table(errors: pd.DataFrame, case: int, study: Study | None = None) -> pd.DataFrame:
-    """T5/T6: mean and max of g over train and over test tasks, per model (proposed loss) / baseline and joint."""
+    """T5/T6: mean and max of g over train and over test tasks (means over seeds), with the seed SD and
+    95 % CI of mean_test, per model (proposed loss) / baseline and joint."""
     study = study or load_study()
     rows = _paper_rows(errors, case)
     if rows.empty:
-        return pd.DataFrame(columns=["case", "model", "kind", "joint", *STAT_COLUMNS])
+        return pd.DataFrame(columns=["case", "model", "kind", "joint", *STAT_COLUMNS, "sd_test", *CI_COLUMNS])
     return _sorted(_summary(rows), study).drop(columns="loss")
 
 
 def level_walking_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """T7: g at 1.0 m/s, 0 deg per model (proposed loss) / baseline and joint, one g (and split) column per case."""
+    """T7: g at 1.0 m/s, 0 deg per model (proposed loss) / baseline and joint (mean over seeds), one
+    g (and split) column per case."""
     study = study or load_study()
     rows = _paper_rows(errors)
     at_task = [task_key(s, i) == task_key(*LEVEL_TASK) for s, i in zip(rows["speed"], rows["incline"])]
     rows = rows[np.asarray(at_task, dtype=bool)]
     if rows.empty:
         return pd.DataFrame(columns=["model", "kind", "joint"])
+    rows = _over_seeds(rows, ["case", "model", "kind", "joint", "split"], "g")
     wide = rows.pivot_table(index=["model", "kind", "joint"], columns="case", values=["g", "split"],
                             aggfunc="first")
     wide.columns = [f"{value}_case{case}" for value, case in wide.columns]
@@ -195,12 +251,132 @@ def level_walking_table(errors: pd.DataFrame, study: Study | None = None) -> pd.
 
 
 def loss_ablation_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """T8: DNN with each loss (proposed, mae, mse): mean and max of g over train and test tasks, per case and joint."""
+    """T8: DNN with each loss (proposed, mae, mse): mean and max of g over train and test tasks (means over
+    seeds), with the 95 % CI of mean_test, per case and joint."""
     study = study or load_study()
     rows = errors[(errors["kind"] == "model") & (errors["model"] == "dnn")]
     if rows.empty:
-        return pd.DataFrame(columns=["case", "model", "loss", "joint", *STAT_COLUMNS])
+        return pd.DataFrame(columns=["case", "model", "loss", "joint", *STAT_COLUMNS, "sd_test", *CI_COLUMNS])
     return _sorted(_summary(rows), study).drop(columns="kind")
+
+
+# ---------------------------------------------------------------- E over seeds, and comparisons
+
+def seed_errors(errors: pd.DataFrame, tasks: list | None = None) -> pd.DataFrame:
+    """E per run and seed (STUDY.md section 12): the mean over test tasks of g, averaged over the joints.
+    ``tasks`` restricts the test tasks (claim 5 uses the tasks both cases test)."""
+    rows = errors[errors["split"] == "test"]
+    if tasks is not None:
+        wanted = {task_key(*t) for t in tasks}
+        keep = [task_key(s, i) in wanted for s, i in zip(rows["speed"], rows["incline"])]
+        rows = rows[np.asarray(keep, dtype=bool)]
+    if rows.empty:
+        return pd.DataFrame(columns=[*KEYS, "seed", "E"])
+    per_joint = rows.groupby([*KEYS, "seed", "joint"], sort=False, dropna=False)["g"].mean()
+    return per_joint.groupby([*KEYS, "seed"], sort=False, dropna=False).mean().rename("E").reset_index()
+
+
+def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.Series]:
+    """{(case, model, loss): E per seed, indexed by seed}; a baseline's Series has one value."""
+    per_seed = seed_errors(errors, tasks)
+    return {key: group.set_index("seed")["E"].sort_index()
+            for key, group in per_seed.groupby(["case", "model", "loss"], sort=False)}
+
+
+def error_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds."""
+    study = study or load_study()
+    per_seed = seed_errors(errors)
+    rows = []
+    for key, group in per_seed.groupby(KEYS, sort=False, dropna=False):
+        interval = seed_mean(group["E"].to_numpy())
+        rows.append((*key, interval.value, seed_sd(group["E"].to_numpy()), interval.ci_low, interval.ci_high,
+                     interval.n_seeds))
+    return _sorted(pd.DataFrame(rows, columns=E_COLUMNS), study)
+
+
+def run_name(model: str, loss: str) -> str:
+    """'lstm-proposed' for a learned run, 'basis' for a baseline (loss '')."""
+    return f"{model}-{loss}" if loss else model
+
+
+def paired(a: pd.Series, b: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+    """The two runs' E on the seeds they share; a baseline (one deterministic run) pairs with every seed."""
+    if a.index.isna().all() or b.index.isna().all():
+        return a.to_numpy(), b.to_numpy()
+    common = a.index.intersection(b.index)
+    return a.loc[common].to_numpy(), b.loc[common].to_numpy()
+
+
+def compare(a: pd.Series | np.ndarray, b: pd.Series) -> tuple[Interval, float]:
+    """Reduction of A vs B with its paired CI, and the probability of improvement."""
+    if isinstance(a, np.ndarray):  # (models, seeds) already aligned with b
+        return mean_reduction(a, b.to_numpy()), probability_of_improvement(a.mean(axis=0), b.to_numpy())
+    x, y = paired(a, b)
+    return reduction(x, y), probability_of_improvement(x, y)
+
+
+def shared_test_tasks(study: Study, cases: tuple[int, int] = (1, 2)) -> list:
+    """The test tasks both cases share (claim 5): 11 for Case 1 and Case 2."""
+    from .config import load_case
+
+    train = [set(load_case(c, study)) for c in cases]
+    return [t for t in study.tasks if all(t not in tr for tr in train)]
+
+
+def learned_models(study: Study) -> list[str]:
+    return list(study.model_names)
+
+
+def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, list[str]] | None:
+    """(models, seeds) E of the learned models (proposed loss) on their common seeds, for the mean over models."""
+    series = [E[(case, m, PROPOSED)] for m in models if (case, m, PROPOSED) in E]
+    if not series:
+        return None
+    common = series[0].index
+    for s in series[1:]:
+        common = common.intersection(s.index)
+    return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
+
+
+def comparisons_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """tables/comparisons.csv: every pair the claims use, and every learned model against the DNN and
+    against each baseline: reduction r = 1 - E_A / E_B, its paired 95 % CI, P(E_A < E_B), n_seeds."""
+    study = study or load_study()
+    E = E_by_run(errors)
+    rows = []
+
+    def add(case, a_name, b_name, result):
+        interval, p = result
+        rows.append((case, a_name, b_name, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds))
+
+    models = learned_models(study)
+    cases = sorted({key[0] for key in E})
+    for case in cases:
+        have = [m for m in models if (case, m, PROPOSED) in E]
+        pairs = [(m, "dnn") for m in have if m != "dnn"]                            # against the DNN (claim 1)
+        pairs += [("lstm_gru", m) for m in have if m not in ("lstm_gru", "dnn")]    # claim 2
+        for a, b in pairs:
+            if (case, b, PROPOSED) in E and (case, a, PROPOSED) in E:
+                add(case, run_name(a, PROPOSED), run_name(b, PROPOSED), compare(E[(case, a, PROPOSED)],
+                                                                                E[(case, b, PROPOSED)]))
+        for baseline in BASELINES:                                                  # claim 3, and each model
+            if (case, baseline, "") not in E:
+                continue
+            for m in have:
+                add(case, run_name(m, PROPOSED), baseline, compare(E[(case, m, PROPOSED)], E[(case, baseline, "")]))
+            matrix = learned_matrix(E, case, have)
+            if matrix is not None and len(have) > 1:
+                add(case, LEARNED_MEAN, baseline, compare(matrix[0], E[(case, baseline, "")]))
+        for a, b in ((PROPOSED, "mae"), (PROPOSED, "mse"), ("mae", "mse")):         # claim 4
+            if (case, "dnn", a) in E and (case, "dnn", b) in E:
+                add(case, run_name("dnn", a), run_name("dnn", b), compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
+    shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
+    for m in models:                                                                # claim 5
+        if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
+            add("2 vs 1 (shared test tasks)", f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}",
+                compare(shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)]))
+    return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
 def is_synthetic(output_dir: Path | str) -> bool:
@@ -250,17 +426,25 @@ def write_tables(output_dir: Path | str, study: Study | None = None) -> list[Pat
         g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
         tidy = g_table(errors, case, study)
         wide = g_table_wide(tidy, study)
-        text = caption(f"{g_id}: maximum error statistic g per task, Case {case}", synthetic, note)
+        text = caption(f"{g_id}: maximum error statistic g per task (mean over seeds), Case {case}", synthetic,
+                       note)
         name = f"{g_id}_g_case{case}"
         written += _write_table(flat_columns(wide), folder, name, text)
         written.append(write_csv(tidy, folder / f"{name}_tidy.csv"))
         html = styled_g_table(wide, text).to_html(doctype_html=True)
-        written.append(write_atomic(folder / f"{name}.html", lambda tmp: Path(tmp).write_text(html)))
+        written.append(write_atomic(folder / f"{name}.html", lambda tmp, page=html: Path(tmp).write_text(page)))
         text = caption(f"{summary_id}: summary statistic (mean, max of g over train / test tasks), Case {case}",
-                       synthetic, note)
+                       synthetic, note or SEEDS_NOTE)
         written += _write_table(summary_table(errors, case, study), folder, f"{summary_id}_summary_case{case}", text)
     text = caption("T7: g at 1.0 m/s, 0 deg, Case 1 and Case 2", synthetic, note)
     written += _write_table(level_walking_table(errors, study), folder, "T7_level_walking", text)
-    text = caption("T8: impact of the loss function (DNN; mean, max of g over train / test tasks)", synthetic, note)
+    text = caption("T8: impact of the loss function (DNN; mean, max of g over train / test tasks)", synthetic,
+                   note or SEEDS_NOTE)
     written += _write_table(loss_ablation_table(errors, study), folder, "T8_loss_ablation", text)
+    text = caption("E per model, loss and case: mean over seeds of the mean test-task g (averaged over joints)",
+                   synthetic, SEEDS_NOTE)
+    written += _write_table(error_table(errors, study), folder, "E_summary", text)
+    text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
+                   "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
+    written += _write_table(comparisons_table(errors, study), folder, "comparisons", text)
     return written

@@ -28,9 +28,11 @@ def validation_split(train_tasks: list[Task], n_validation: int, seed: int) -> t
 class GaitHyperModel(keras_tuner.HyperModel):
     """Builds one gait model; epochs and batch size are searched in ``fit``, not fixed."""
 
-    def __init__(self, model_name: str, hidden: tuple[int, ...], loss: str, search: dict[str, Any], fast: bool):
+    def __init__(self, model_name: str, hidden: tuple[int, ...], loss: str, search: dict[str, Any], fast: bool,
+                 seed: int = 1, shuffle: str = "epoch"):
         super().__init__(name=model_name)
         self.model_name, self.hidden, self.loss, self.search, self.fast = model_name, hidden, loss, search, fast
+        self.seed, self.shuffle = int(seed), shuffle
 
     def _learning_rate(self, hp) -> float:
         low, high = self.search["learning_rate"]
@@ -47,7 +49,7 @@ class GaitHyperModel(keras_tuner.HyperModel):
     def fit(self, hp, model, x, y, validation_data=None, **kwargs):
         history = fit(model, x, y, fast=self.fast, loss=self.loss, learning_rate=hp.get("learning_rate"),
                       batch_size=hp.get("batch_size"), epochs=hp.get("epochs"),
-                      validation_data=validation_data, verbose=False)
+                      validation_data=validation_data, verbose=False, shuffle=self.shuffle, seed=self.seed)
         # The objective is the last epoch's loss on the held-back training tasks.
         return {"val_loss": float(history["val_loss"].iloc[-1])}
 
@@ -64,12 +66,13 @@ def search_project(directory: Path | str, case: int, model: str, loss: str, sear
 
 def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search: dict[str, Any],
                     fit_data: tuple[np.ndarray, np.ndarray], validation_data: tuple[np.ndarray, np.ndarray],
-                    project: Path, seed: int, fast: bool = True) -> dict[str, Any]:
+                    project: Path, seed: int, fast: bool = True, shuffle: str = "epoch") -> dict[str, Any]:
     """Run the search and return the best epochs, learning rate and batch size."""
     if seed == 0:
         raise ValueError("seed=0: KerasTuner replaces seed 0 with a random seed; use a non-zero seed")
     tuner = keras_tuner.BayesianOptimization(
-        GaitHyperModel(model_name, hidden, loss, search, fast), objective=keras_tuner.Objective("val_loss", "min"),
+        GaitHyperModel(model_name, hidden, loss, search, fast, seed, shuffle),
+        objective=keras_tuner.Objective("val_loss", "min"),
         max_trials=int(search["max_trials"]), seed=int(seed), directory=str(project.parent),
         project_name=project.name, overwrite=False)
     tuner.search(*fit_data, validation_data=validation_data, verbose=0)

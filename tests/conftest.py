@@ -17,6 +17,18 @@ REPO = Path(__file__).resolve().parent.parent
 KERNEL = os.environ["GAITLIB_KERNEL"]
 
 
+def _fix_threads() -> None:
+    """Training in this process (tests call train_run directly) uses the study's fixed thread count, as every
+    notebook does; it must be set before TensorFlow's runtime starts, so here, at collection."""
+    from gaitlib.config import load_study
+    from gaitlib.training import configure_threads
+
+    configure_threads(load_study().training_threads)
+
+
+_fix_threads()
+
+
 def write_matlab(group: h5py.Group, name: str, strides_by_samples: np.ndarray, transpose: bool = True):
     """Write strides x 150 as MATLAB v7.3 would: transposed on disk unless told otherwise."""
     data = np.asarray(strides_by_samples, dtype=float)
@@ -73,3 +85,28 @@ def outputs_copy(synthetic_outputs, tmp_path):
     target = tmp_path / "outputs"
     shutil.copytree(source / "data", target / "data", ignore=shutil.ignore_patterns("*.mat"))
     return target
+
+
+def pytest_addoption(parser):
+    """``--update-snapshots``: tests/test_snapshots.py rewrites tests/snapshots/ instead of comparing."""
+    parser.addoption("--update-snapshots", action="store_true", default=False,
+                     help="rewrite the regression snapshots under tests/snapshots/ instead of comparing with them")
+
+
+def run_batch(output_dir, *args, timeout=900):
+    """``python -m gaitlib.batch`` with the smoke profile on Case 1, as a user would run it."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1",
+               "--output-dir", str(output_dir), "--kernel", KERNEL, *args]
+    return subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def smoke_batch(tmp_path_factory):
+    """One smoke batch shared by the batch and browser tests: dnn (all three losses) and gru on Case 1 with
+    the smoke profile's 2 seeds, 2 jobs at a time, and a model that does not exist."""
+    out = tmp_path_factory.mktemp("batch") / "outputs"
+    first = run_batch(out, "--models", "dnn", "gru", "nosuchmodel", "--jobs", "2")
+    return out, first

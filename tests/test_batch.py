@@ -1,46 +1,202 @@
-"""The batch runner end to end on a reduced grid: outputs, resumption, and a failing job."""
+"""The batch runner end to end on a reduced grid: seeds, outputs, resumption, stamps, the lock, a failing job."""
 
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pandas as pd
+import pytest
 
-from conftest import KERNEL, REPO
-
-
-def batch(output_dir, *args):
-    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1",
-               "--output-dir", str(output_dir), "--kernel", KERNEL, "--seed", "3", *args]
-    return subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=900)
+from conftest import KERNEL, REPO, run_batch
 
 
-def test_batch_runs_resumes_and_reports_failures(tmp_path):
-    out = tmp_path / "outputs"
-    first = batch(out, "--models", "dnn", "nosuchmodel", "--jobs", "2")
+def command(output_dir, *args):
+    return [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1",
+            "--output-dir", str(output_dir), "--kernel", KERNEL, *args]
+
+
+batch = run_batch
+
+
+def check_seed_run(folder, targets):
+    """Each g equals max |mean - pred| / se recomputed from that seed's predictions.csv."""
+    predictions = pd.read_csv(folder / "predictions.csv")
+    errors = pd.read_csv(folder / "errors.csv")
+    merged = targets.merge(predictions, on=["speed", "incline", "phase", "joint"])
+    assert len(merged) == len(targets) == 27 * 150 * 3
+    merged["ratio"] = (merged["mean"] - merged["pred"]).abs() / merged["se"]
+    recomputed = merged.groupby(["speed", "incline", "joint"])["ratio"].max().sort_index()
+    got = errors.set_index(["speed", "incline", "joint"])["g"].sort_index()
+    np.testing.assert_allclose(got, recomputed, rtol=1e-9)
+    for name in ("model.keras", "controller.npz", "params.yaml", "history.csv", "checksums.json"):
+        assert (folder / name).is_file(), name
+
+
+def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
+    out, first = smoke_batch
     assert first.returncode == 1, first.stdout + first.stderr
+    assert "seeds [1, 2]" in first.stdout
     assert "FAILED train case1 nosuchmodel-proposed" in first.stdout
-    assert "unknown model 'nosuchmodel'" in (out / "logs" / "train_case1_nosuchmodel-proposed.log").read_text() + \
-        (out / "logs" / "train_case1_nosuchmodel-proposed.ipynb").read_text()
-    assert "6 ok, 1 failed of 7 jobs" in first.stdout
-    # Every other job's outputs are complete, with its executed notebook beside them.
-    for loss in ("proposed", "mae", "mse"):
-        folder = out / "runs" / "case1" / f"dnn-{loss}"
-        assert len(pd.read_csv(folder / "errors.csv")) == 81 and (folder / "02_train.ipynb").is_file()
+    log = out / "logs" / "train_case1_nosuchmodel-proposed"
+    assert "unknown model 'nosuchmodel'" in log.with_suffix(".log").read_text() + log.with_suffix(".ipynb").read_text()
+    assert "7 ok, 1 failed of 8 jobs" in first.stdout
+    targets = pd.read_csv(out / "data" / "targets.csv")
+    for run in ("dnn-proposed", "dnn-mae", "dnn-mse", "gru-proposed"):
+        folder = out / "runs" / "case1" / run
+        assert (folder / "02_train.ipynb").is_file()
+        gathered = pd.read_csv(folder / "errors_seeds.csv")
+        assert sorted(set(gathered["seed"])) == [1, 2] and len(gathered) == 2 * 81
+        for seed in (1, 2):
+            check_seed_run(folder / f"seed{seed}", targets)
+            mine = gathered[gathered["seed"] == seed].drop(columns="seed").reset_index(drop=True)
+            pd.testing.assert_frame_equal(mine, pd.read_csv(folder / f"seed{seed}" / "errors.csv"))
+    # Seeds are paired and differ: seed 1 and seed 2 give different models.
+    dnn = pd.read_csv(out / "runs" / "case1" / "dnn-proposed" / "errors_seeds.csv")
+    assert not np.allclose(dnn[dnn["seed"] == 1]["g"], dnn[dnn["seed"] == 2]["g"])
     for name in ("basis", "fsm", "interp"):
         assert len(pd.read_csv(out / "baselines" / "case1" / name / "errors.csv")) == 81
-    assert (out / "data" / "01_preprocess.ipynb").is_file()
-    for table in ("T3_g_case1.csv", "T3_g_case1.html", "T5_summary_case1.csv", "T5_summary_case1.md",
-                  "T7_level_walking.csv", "T8_loss_ablation.csv", "claims.csv"):
-        assert (out / "tables" / table).is_file(), table
-    assert (out / "figures" / "F2_mean_se.png").is_file() and (out / "figures" / "F3_predictions_case1.png").is_file()
+    comparisons = pd.read_csv(out / "tables" / "comparisons.csv")
+    assert list(comparisons.columns) == ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement",
+                                         "n_seeds"]
+    row = comparisons[(comparisons["a"] == "gru-proposed") & (comparisons["b"] == "dnn-proposed")].iloc[0]
+    assert row.n_seeds == 2 and row.ci_low <= row.reduction <= row.ci_high
+    claims = pd.read_csv(out / "tables" / "claims.csv", keep_default_na=False).set_index("id")
+    assert set(claims["verdict"]) <= {"holds", "does not hold", "inconclusive", "not run"}
+    assert (claims["verdict"] == "not run").all()  # Case 2 and most models were not run
+    summary = pd.read_csv(out / "tables" / "T5_summary_case1.csv")
+    assert (summary.loc[summary["kind"] == "model", "n_seeds"] == 2).all()
     index = (out / "reports" / "index.html").read_text()
-    assert "data:image/png;base64" in index and "runs-case1-dnn-proposed.html" in index
-    assert "SYNTHETIC" in index
-    assert not list(out.rglob(".*.tmp-*"))  # no scratch folders left behind
+    assert "data:image/png;base64" in index and "runs-case1-dnn-proposed.html" in index and "SYNTHETIC" in index
+    record = json.loads((out / "batch.json").read_text())
+    assert record["profile"] == "smoke" and record["seeds"] == [1, 2]
+    assert not list(out.rglob(".*.tmp-*")) and not list((out / ".batch").glob("running-*"))
+    assert (out / ".batch" / "lock").read_text() == ""  # released
 
-    # A rerun skips what is complete; only the failing job runs (and fails) again.
-    before = (out / "runs" / "case1" / "dnn-proposed" / "errors.csv").stat().st_mtime_ns
-    second = batch(out, "--models", "dnn", "nosuchmodel")
-    assert "6 skipped, 1 failed of 7 jobs" in second.stdout, second.stdout
-    assert (out / "runs" / "case1" / "dnn-proposed" / "errors.csv").stat().st_mtime_ns == before
-    assert second.returncode == 1
+
+def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
+    out, _ = smoke_batch
+    seed_errors = out / "runs" / "case1" / "dnn-mae" / "seed2" / "errors.csv"
+    model = out / "runs" / "case1" / "dnn-proposed" / "seed1" / "model.keras"
+    before, model_time = seed_errors.read_text(), model.stat().st_mtime_ns
+    second = batch(out, "--models", "dnn", "gru", "nosuchmodel")
+    assert "7 skipped, 1 failed of 8 jobs" in second.stdout, second.stdout
+    assert model.stat().st_mtime_ns == model_time and second.returncode == 1
+    # An output edited by hand: that job reruns (only the changed seed retrains, to the same numbers).
+    seed_errors.write_text(before.replace("test", "train", 1))
+    third = batch(out, "--models", "dnn", "gru")
+    assert "ok  train case1 dnn-mae" in third.stdout and "outputs changed since the job finished" in third.stdout
+    assert "6 skipped" in third.stdout and third.returncode == 0, third.stdout + third.stderr
+    assert seed_errors.read_text() == before
+    executed = (out / "runs" / "case1" / "dnn-mae" / "02_train.ipynb").read_text()
+    assert "seeds [1, 2] (1 reused)" in executed
+    # Adding a seed trains only the new one.
+    fourth = batch(out, "--models", "dnn", "--seeds", "1", "2", "3")
+    assert fourth.returncode == 0, fourth.stdout + fourth.stderr
+    executed = (out / "runs" / "case1" / "dnn-proposed" / "02_train.ipynb").read_text()
+    assert "seeds [1, 2, 3] (2 reused)" in executed and model.stat().st_mtime_ns == model_time
+
+
+def test_numbers_do_not_depend_on_jobs(smoke_batch, tmp_path):
+    """The same seeds through --jobs 1 (and through a notebook run by hand, with TensorFlow's default thread
+    environment) give the very same errors as --jobs 2."""
+    out, _ = smoke_batch
+    one = batch(tmp_path / "one", "--models", "gru", "--jobs", "1")
+    assert one.returncode == 0, one.stdout + one.stderr
+    reference = (out / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text()
+    assert (tmp_path / "one" / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text() == reference
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS") and "OP_THREADS" not in k}
+    by_hand = tmp_path / "hand"
+    (by_hand / "data").mkdir(parents=True)
+    for name in ("targets.csv", "source.json"):
+        (by_hand / "data" / name).write_bytes((out / "data" / name).read_bytes())
+    subprocess.run([sys.executable, "-m", "papermill", str(REPO / "notebooks" / "02_train.ipynb"),
+                    str(by_hand / "02.ipynb"), "-k", KERNEL, "--cwd", str(REPO), "-p", "output_dir", str(by_hand),
+                    "-p", "model", "gru", "-p", "profile", "smoke"], check=True, env=env, capture_output=True,
+                   timeout=600)
+    assert (by_hand / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text() == reference
+
+
+def wait_for(predicate, seconds=120):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_one_batch_per_output_folder(tmp_path):
+    out = tmp_path / "outputs"
+    lock = out / ".batch" / "lock"
+    first = subprocess.Popen(command(out, "--models", "dnn"), cwd=REPO, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        assert wait_for(lambda: lock.is_file() and lock.read_text().strip())
+        holder = json.loads(lock.read_text())
+        assert holder["pid"] == first.pid
+        second = batch(out, "--models", "dnn")
+        assert second.returncode == 3
+        assert f"PID {first.pid}, started {holder['started']}" in second.stderr
+        assert first.poll() is None  # the first batch goes on
+    finally:
+        os.killpg(first.pid, signal.SIGKILL)  # the batch and its papermill children, as a crash would
+        first.wait(timeout=60)
+    # The lock a killed batch left is taken over, and the batch says whose it was.
+    third = subprocess.Popen(command(out, "--models", "dnn"), cwd=REPO, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        line = ""
+        end = time.monotonic() + 120
+        while "took over the lock" not in line and time.monotonic() < end and third.poll() is None:
+            line = third.stdout.readline()
+        assert f"took over the lock left by PID {first.pid}" in line
+    finally:
+        os.killpg(third.pid, signal.SIGKILL)
+        third.wait(timeout=60)
+
+
+def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
+    """A job reruns when the gaitlib source, the data file's content or its outputs changed after it ran."""
+    from gaitlib import batch as runner
+
+    data = tmp_path / "InclineExperiment.mat"
+    data.write_bytes(b"first content")
+    output = tmp_path / "out" / "targets.csv"
+    output.parent.mkdir()
+    output.write_text("a,b\n1,2\n")
+    executed = tmp_path / "out" / "01.ipynb"
+    executed.write_text("{}")
+    job = runner.Job("preprocess", "01_preprocess.ipynb", {"data_path": str(data)}, executed, [output],
+                     data_file=str(data))
+    run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
+    assert run.why(job) == "no record of a finished run"
+    run.record(job)
+    assert run.why(job) == ""
+    output.write_text("a,b\n1,3\n")                                  # an output rewritten by hand
+    assert run.why(job) == "outputs changed since the job finished"
+    run.record(job)
+    data.write_bytes(b"other content")                              # new content at the same path
+    assert run.why(job) == "data file changed"
+    run.record(job)
+    monkeypatch.setattr(runner, "source_digest", lambda: "a fix in gaitlib")
+    assert run.why(job) == "gaitlib source changed"
+    cache = json.loads((tmp_path / "out" / ".batch" / "data_hashes.json").read_text())
+    assert len(cache) == 1 and next(iter(cache.values())) == runner.data_identity(data)["sha256"]
+
+
+def test_seeds_option():
+    from gaitlib.batch import resolve_seeds
+    from gaitlib.config import ParamsError
+
+    assert resolve_seeds(None, [1, 2, 3]) == [1, 2, 3]
+    assert resolve_seeds(["2"], [1, 2, 3]) == [1, 2]
+    assert resolve_seeds(["7", "9"], [1, 2, 3]) == [7, 9]
+    assert resolve_seeds(["7,"], [1, 2, 3]) == [7]
+    with pytest.raises(ParamsError, match="between 1 and the profile's 3 seeds"):
+        resolve_seeds(["5"], [1, 2, 3])
+    with pytest.raises(ParamsError, match="seeds"):
+        resolve_seeds(["0", "1"], [1, 2, 3])

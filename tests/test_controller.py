@@ -10,8 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gaitlib.config import load_study
+from gaitlib.training import configure_threads
+
 REPO = Path(__file__).resolve().parent.parent
 TOLERANCE_DEG = 1e-4
+
+# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
+# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
+configure_threads(load_study().training_threads)
 
 
 def _spread_weights(model, seed: int, x) -> None:
@@ -30,9 +37,11 @@ def _spread_weights(model, seed: int, x) -> None:
 def exported(tmp_path_factory, study):
     """All seven models (random weights, set_seed first), exported; with their Keras predictions."""
     from gaitlib import export, models, training
+    from gaitlib.config import load_case
     from gaitlib.preprocess import task_inputs
 
     folder = tmp_path_factory.mktemp("controllers")
+    train_tasks = load_case(1, study)
     training.set_seed(study.seed)
     x = task_inputs(study.tasks, study).astype("float32")
     built = {}
@@ -43,7 +52,7 @@ def exported(tmp_path_factory, study):
         built[name] = models.ensemble_model(name, [built[m] for m in members])
     out = {}
     for name, model in built.items():
-        path = export.export_controller(model, folder / f"{name}.npz", study)
+        path = export.export_controller(model, folder / f"{name}.npz", study, train_tasks=train_tasks)
         out[name] = (path, np.asarray(model.predict(x, batch_size=len(x), verbose=0), dtype=np.float64))
     return out
 
@@ -80,7 +89,14 @@ def test_file_holds_architecture_ranges_and_joints(exported, study):
     assert layer["activation"] == "relu" and layer["recurrent_activation"] == "sigmoid"
     assert spec["members"][1]["layers"][0]["reset_after"] is True
     assert spec["joints"] == list(study.joints) and list(arrays["joints"]) == list(study.joints)
-    assert spec["ranges"]["incline"] == [study.normalisation["incline"]["low"], study.normalisation["incline"]["high"]]
+    assert spec["normalisation_ranges"]["incline"] == [study.normalisation["incline"]["low"],
+                                                       study.normalisation["incline"]["high"]]
+    assert spec["normalisation_ranges"]["speed"] == [study.normalisation["speed"]["low"],
+                                                     study.normalisation["speed"]["high"]]
+    assert spec["trained_ranges"] == {"phase": [0.0, 1.0], "incline": [-10.0, 10.0], "speed": [0.8, 1.2]}
+    assert spec["version"] == controller.VERSION == 2 and len(spec["train_tasks"]) == 14
+    np.testing.assert_array_equal(arrays["trained_ranges"], [[0, 1], [-10, 10], [0.8, 1.2]])
+    np.testing.assert_array_equal(arrays["normalisation_ranges"], [[0, 1], [-10, 10], [0.6, 1.4]])
     assert not list(Path(exported["dnn"][0]).parent.glob(".*tmp*")), "temporary files left behind"
 
 
@@ -102,7 +118,7 @@ def test_imports_and_runs_without_tensorflow(exported):
     """)
     paths = [str(exported[name][0]) for name in ("dnn", "bilstm", "lstm_gru")]
     done = subprocess.run([sys.executable, "-c", blocker, *paths], capture_output=True, text=True, cwd=REPO,
-                          timeout=120)
+                          timeout=120, check=False)
     assert done.returncode == 0 and "OK" in done.stdout, done.stderr[-3000:]
 
 
@@ -144,8 +160,10 @@ def test_clamp(exported):
 
     path = exported["dnn"][0]
     strict, clamping = controller.load(path), controller.load(path, clamp=True)
-    np.testing.assert_array_equal(clamping(1.3, 15.0, 2.0), strict(1.0, 10.0, 1.4))
-    np.testing.assert_array_equal(strict(-0.5, -20.0, 0.1, clamp=True), strict(0.0, -10.0, 0.6))
+    # clamped to the trained range (Case 1: 0.8-1.2 m/s, -10 to +10 deg), not the normalisation range
+    np.testing.assert_array_equal(clamping(1.3, 15.0, 2.0), strict(1.0, 10.0, 1.2))
+    np.testing.assert_array_equal(strict(-0.5, -20.0, 0.1, clamp=True), strict(0.0, -10.0, 0.8))
+    np.testing.assert_array_equal(strict(0.5, 0.0, 1.3, clamp=True), strict(0.5, 0.0, 1.2))
     np.testing.assert_allclose(clamping(np.array([0.5, 0.5]), np.array([0.0, 30.0]), 1.0),
                                strict(np.array([0.5, 0.5]), np.array([0.0, 10.0]), 1.0))
     with pytest.raises(ValueError):
@@ -169,13 +187,124 @@ def test_basis_export_matches_basis_model(tmp_path, study):
                       np.full((len(study.tasks), 3), 10), synthetic=True)
     model = baselines.BasisModel(fourier_order=6, speed_degree=1, incline_degree=3).fit(
         targets, load_case(1, study), study)
-    path = export.export_basis(model, tmp_path / "basis.npz", study)
+    path = export.export_basis(model, tmp_path / "basis.npz", study, train_tasks=load_case(1, study))
     evaluator = controller.load(path)
+    assert evaluator.trained_ranges["speed_mps"] == (0.8, 1.2)
+    assert evaluator.normalisation_ranges["speed_mps"] == (0.6, 1.4)
     grid = _grid(study)
     np.testing.assert_allclose(evaluator(*grid), model.predict(*grid), rtol=0, atol=1e-8)
     rng = np.random.default_rng(1)
     p, i, s = rng.uniform(0, 1, 200), rng.uniform(-10, 10, 200), rng.uniform(0.6, 1.4, 200)
-    np.testing.assert_allclose(evaluator(p, i, s), model.predict(p, i, s), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(evaluator(p, i, s, extrapolate=True), model.predict(p, i, s), rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="speed_mps.*trained range"):
+        evaluator(p, i, s)
     np.testing.assert_allclose(evaluator(0.3, 4.0, 0.9), model.predict(0.3, 4.0, 0.9), rtol=0, atol=1e-8)
     with pytest.raises(ValueError, match="speed_mps"):
         evaluator(0.3, 4.0, 2.0)
+
+
+# ---------------------------------------------------------------- trained range vs normalisation range
+
+
+def test_trained_range_is_checked_not_the_normalisation_range(exported):
+    from gaitlib import controller
+
+    path = exported["gru"][0]
+    evaluator = controller.load(path)
+    assert evaluator.trained_range_known
+    assert evaluator.trained_ranges == {"phase": (0.0, 1.0), "incline_deg": (-10.0, 10.0), "speed_mps": (0.8, 1.2)}
+    assert evaluator.normalisation_ranges["speed_mps"] == (0.6, 1.4)
+    assert "trained range" in repr(evaluator) and "normalisation range" in repr(evaluator)
+    for args in [(0.5, 0.0, 1.3), (0.5, 0.0, 0.7), (np.array([0.1, 0.2]), 0.0, np.array([1.0, 1.25]))]:
+        with pytest.raises(ValueError, match=r"speed_mps = .* outside the trained range \[0.8, 1.2\] m/s.*"
+                                             r"extrapolate=True .*normalisation range \[0.6, 1.4\] m/s"):
+            evaluator(*args)
+    # asked for explicitly: the model's answer inside the normalisation range
+    x = np.array([[0.5, 0.5, (1.3 - 0.6) / 0.8]])
+    np.testing.assert_allclose(evaluator(0.5, 0.0, 1.3, extrapolate=True), evaluator.predict_normalised(x)[0],
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(evaluator(np.array([0.5]), 0.0, 1.3, extrapolate=True),
+                               evaluator.predict_normalised(x), rtol=0, atol=1e-6)
+    extrapolating = controller.load(path, extrapolate=True)
+    np.testing.assert_array_equal(extrapolating(0.5, 0.0, 1.3), evaluator(0.5, 0.0, 1.3, extrapolate=True))
+    with pytest.raises(ValueError, match="trained range"):
+        extrapolating(0.5, 0.0, 1.3, extrapolate=False)
+    # beyond the normalisation range even extrapolation stops, and the message names that range only
+    for args in [(0.5, 0.0, 1.5), (0.5, -12.0, 1.0), (np.array([0.5, 0.5]), 0.0, np.array([1.0, 0.5]))]:
+        with pytest.raises(ValueError, match=r"outside the normalisation range") as caught:
+            evaluator(*args, extrapolate=True)
+        assert "trained range" not in str(caught.value)
+    np.testing.assert_array_equal(evaluator(0.5, 0.0, 1.5, extrapolate=True, clamp=True),
+                                  evaluator(0.5, 0.0, 1.4, extrapolate=True))
+    with pytest.raises(ValueError, match=r"phase = 1.5 is outside \[0, 1\]"):
+        evaluator(1.5, 0.0, 1.0, extrapolate=True)
+    with pytest.raises(ValueError, match="speed_mps is NaN"):
+        evaluator(0.5, 0.0, float("nan"), extrapolate=True, clamp=True)
+
+
+def _small_dnn(name="dnn"):
+    from gaitlib import models, training
+
+    training.set_seed(3)
+    return models.build_model(name, (8, 8, 4))
+
+
+@pytest.mark.parametrize("case, speed, incline", [(1, [0.8, 1.2], [-10.0, 10.0]), (2, [0.8, 1.2], [-10.0, 10.0])])
+def test_both_cases_record_their_training_tasks(tmp_path, study, case, speed, incline):
+    from gaitlib import controller, export
+    from gaitlib.config import load_case
+
+    tasks = load_case(case, study)
+    path = export.export_controller(_small_dnn(), tmp_path / "c.npz", study, train_tasks=tasks)
+    spec, _ = controller.read(path)
+    assert spec["trained_ranges"]["speed"] == speed and spec["trained_ranges"]["incline"] == incline
+    assert [tuple(t) for t in spec["train_tasks"]] == [tuple(t) for t in tasks]
+    assert controller.load(path).train_tasks == tuple(tuple(t) for t in tasks)
+
+
+def test_a_narrower_training_set_narrows_the_trained_range(tmp_path, study):
+    from gaitlib import controller, export
+
+    path = export.export_controller(_small_dnn(), tmp_path / "c.npz", study,
+                                    train_tasks=[(1.0, -5.0), (1.0, 5.0), (1.2, 0.0)])
+    evaluator = controller.load(path)
+    assert evaluator.trained_ranges["incline_deg"] == (-5.0, 5.0)
+    assert evaluator.trained_ranges["speed_mps"] == (1.0, 1.2)
+    with pytest.raises(ValueError, match=r"incline_deg = 7.5 is outside the trained range \[-5, 5\] deg"):
+        evaluator(0.5, 7.5, 1.1)
+    np.testing.assert_array_equal(evaluator(0.5, 7.5, 1.1, clamp=True), evaluator(0.5, 5.0, 1.1))
+    assert evaluator(0.5, 7.5, 0.9, extrapolate=True).shape == (3,)
+
+
+def test_export_needs_valid_training_tasks(tmp_path, study):
+    from gaitlib import export
+
+    model = _small_dnn()
+    with pytest.raises(TypeError, match="train_tasks"):
+        export.export_controller(model, tmp_path / "a.npz", study)
+    for bad, message in [([], "empty"), ([(1.0, 0.0), (1.6, 0.0)], "outside the normalisation range"),
+                         ([(1.0, 0.0, 2.0)], "pair"), ([(float("nan"), 0.0)], "pair"), (None, "expected")]:
+        with pytest.raises(ValueError, match=message):
+            export.export_controller(model, tmp_path / "a.npz", study, train_tasks=bad)
+    assert not list(tmp_path.iterdir()), "nothing is written for bad training tasks"
+
+
+def test_version_1_files_still_load(tmp_path, exported):
+    """Files from before the trained range: one "ranges" entry; its trained range is the normalisation range."""
+    import json
+
+    from gaitlib import controller
+
+    spec, arrays = controller.read(exported["lstm"][0])
+    old = {k: v for k, v in spec.items() if k not in ("trained_ranges", "normalisation_ranges", "train_tasks",
+                                                        "trained_ranges_note")}
+    old.update(version=1, ranges=spec["normalisation_ranges"])
+    arrays = {k: v for k, v in arrays.items() if k not in ("trained_ranges", "normalisation_ranges")}
+    np.savez(tmp_path / "v1.npz", spec=np.array(json.dumps(old)), ranges=np.array([[0, 1], [-10, 10], [0.6, 1.4]]),
+             **arrays)
+    evaluator, current = controller.load(tmp_path / "v1.npz"), controller.load(exported["lstm"][0])
+    assert not evaluator.trained_range_known and evaluator.trained_ranges == evaluator.normalisation_ranges
+    assert "trained range unknown" in repr(evaluator)
+    np.testing.assert_array_equal(evaluator(0.3, 2.5, 1.3), current(0.3, 2.5, 1.3, extrapolate=True))
+    with pytest.raises(ValueError, match=r"trained range \[0.6, 1.4\] m/s \(not recorded in this file"):
+        evaluator(0.3, 2.5, 1.5)

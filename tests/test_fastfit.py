@@ -5,6 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gaitlib.config import load_study
+from gaitlib.training import configure_threads
+
+# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
+# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
+configure_threads(load_study().training_threads)
+
 
 @pytest.fixture(scope="module")
 def data(study):
@@ -28,9 +35,10 @@ def data(study):
 def test_losses_within_5_percent_of_plain_fit(study, data, name):
     from gaitlib import fastfit, models, training
 
-    # the paper's settings; fit_fast uses Keras' own batch order by default, so the updates agree
+    # the paper's settings; both in Keras 3's own batch order (shuffle="keras"), so the updates agree
     x, y = data[0][:300], data[1][:300]
-    options = dict(loss="proposed", learning_rate=1e-2, batch_size=10, epochs=3, verbose=False)
+    options = {"loss": "proposed", "learning_rate": 1e-2, "batch_size": 10, "epochs": 3, "verbose": False,
+               "shuffle": "keras"}
     training.set_seed(study.seed)
     plain = training.fit_plain(models.build_model(name, study.hidden), x, y, **options)
     training.set_seed(study.seed)
@@ -123,3 +131,110 @@ def test_deterministic_partial_batch_and_validation(study, data, capsys):
 
     pred = model.predict(val[0], verbose=0)
     np.testing.assert_allclose(float(np.mean(mae(val[1], pred))), second["val_loss"].iloc[-1], rtol=1e-4)
+
+
+def _recorder(n_out: int = 3):
+    """A model whose training batches are recorded: inputs' column 0 holds each sample's index."""
+    import keras
+
+    seen = []
+
+    class Record(keras.layers.Layer):
+        def call(self, x, training=False):
+            if training:
+                seen.append(np.asarray(x)[:, 0].astype(int))
+            return x
+
+    inputs = keras.Input((3,))
+    model = keras.Model(inputs, keras.layers.Dense(n_out)(Record()(inputs)))
+    compile_ = model.compile
+    model.compile = lambda **options: compile_(**options, run_eagerly=True)  # fit_plain compiles it
+    return model, seen
+
+
+def test_epoch_orders_fresh_each_epoch_and_fixed_by_the_seed():
+    from gaitlib import training
+
+    first, again, other = (training.epoch_orders(35, s) for s in (7, 7, 8))
+    a = [next(first) for _ in range(3)]
+    assert all(sorted(o) == list(range(35)) for o in a)
+    assert not np.array_equal(a[0], a[1]) and not np.array_equal(a[1], a[2])
+    for order in a:
+        np.testing.assert_array_equal(order, next(again))
+    assert not np.array_equal(a[0], next(other))
+
+
+@pytest.mark.parametrize("shuffle", ["epoch", "keras", "none"])
+def test_plain_path_uses_the_shared_orders(shuffle):
+    from gaitlib import training
+    from gaitlib.losses import pack_targets
+
+    n, epochs = 35, 3
+    x = np.zeros((n, 3), "float32")
+    x[:, 0] = np.arange(n)
+    y = pack_targets(np.zeros((n, 3)), np.ones((n, 3)))
+    model, seen = _recorder()
+    history = training.fit_plain(model, x, y, loss="mse", learning_rate=1e-3, batch_size=10, epochs=epochs,
+                                 verbose=False, shuffle=shuffle, seed=7)
+    assert list(history.columns) == ["epoch", "loss"] and list(history["epoch"]) == [1, 2, 3]
+    per_epoch = [np.concatenate(seen[4 * e:4 * e + 4]) for e in range(epochs)]
+    assert len(seen) == 4 * epochs and [len(b) for b in seen[:4]] == [10, 10, 10, 5]
+    if shuffle == "epoch":
+        orders = training.epoch_orders(n, 7)
+        expected = [next(orders) for _ in range(epochs)]
+        assert not np.array_equal(per_epoch[0], per_epoch[1])
+    else:
+        expected = [training.keras_order(n) if shuffle == "keras" else np.arange(n)] * epochs
+    for got, want in zip(per_epoch, expected):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch):
+    """shuffle="epoch" with one seed: both paths take the same per-epoch orders, so make the same updates."""
+    from gaitlib import fastfit, models, training
+
+    drawn = {"fast": [], "plain": []}
+    shared = training.epoch_orders
+
+    def recording(path):
+        def orders(n, seed):
+            for order in shared(n, seed):
+                drawn[path].append(order.copy())
+                yield order
+        return orders
+
+    x, y = data[0][:60], data[1][:60]
+    options = {"loss": "proposed", "learning_rate": 1e-2, "batch_size": 10, "epochs": 3, "verbose": False,
+               "shuffle": "epoch"}
+    trained = {}
+    for path, seed in (("plain", 5), ("fast", 5), ("fast-other-seed", 6)):
+        training.set_seed(study.seed)  # same initial weights every time
+        model = models.build_model("gru", (16, 32, 8))
+        monkeypatch.setattr(training, "epoch_orders", recording(path.split("-")[0]))
+        fit = training.fit_plain if path == "plain" else fastfit.fit_fast
+        trained[path] = (fit(model, x, y, seed=seed, **options), [w.numpy() for w in model.weights])
+    assert len(drawn["plain"]) == 3 and len(drawn["fast"]) == 6
+    for a, b in zip(drawn["plain"], drawn["fast"][:3]):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(drawn["plain"][0], drawn["plain"][1])
+    np.testing.assert_allclose(trained["fast"][0]["loss"], trained["plain"][0]["loss"], rtol=2e-3)
+    for ours, theirs in zip(trained["fast"][1], trained["plain"][1]):
+        np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=2e-5)
+    # a different seed is a different order: the weights then differ far beyond that tolerance
+    moved = max(float(np.abs(a - b).max()) for a, b in zip(trained["fast-other-seed"][1], trained["plain"][1]))
+    assert moved > 1e-3
+
+
+def test_fit_passes_shuffle_and_seed_to_both_paths(monkeypatch):
+    from gaitlib import fastfit, training
+
+    calls = []
+    monkeypatch.setattr(training, "fit_plain", lambda model, x, y, **kw: calls.append(("plain", kw)))
+    monkeypatch.setattr(fastfit, "fit_fast", lambda model, x, y, **kw: calls.append(("fast", kw)))
+    common = {"loss": "mse", "learning_rate": 0.1, "batch_size": 4, "epochs": 1, "label": "x "}
+    training.fit(None, None, None, fast=False, shuffle="keras", seed=9, **common)
+    training.fit(None, None, None, fast=True, **common)
+    assert calls[0][0] == "plain" and calls[0][1]["shuffle"] == "keras" and calls[0][1]["seed"] == 9
+    assert calls[1][0] == "fast" and calls[1][1]["shuffle"] == "epoch" and calls[1][1]["seed"] is None
+    with pytest.raises(ValueError, match="shuffle='random'"):
+        training.fit(None, None, None, fast=True, shuffle="random", **common)

@@ -1,13 +1,26 @@
 """The seven models, the three losses, learning, and the Bayesian search."""
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 keras = pytest.importorskip("keras")
 
 from gaitlib import losses  # noqa: E402
+from gaitlib.config import load_study  # noqa: E402
 from gaitlib.models import MODEL_NAMES, SINGLE_MODELS, build_model, ensemble_model, load_model, save_model  # noqa: E402
-from gaitlib.training import fit, set_seed  # noqa: E402
+from gaitlib.training import configure_threads, fit, set_seed  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+
+# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
+# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
+configure_threads(load_study().training_threads)
 
 
 def test_proposed_loss_matches_eq11_in_numpy():
@@ -29,8 +42,10 @@ def test_proposed_loss_weights_low_se_points_more():
     pred = np.array([[12.0, 10, 10], [12, 10, 10]])
     packed = losses.pack_targets(mean, se)
     base = float(np.mean(np.asarray(losses.proposed(packed, pred.astype("float32")))))
-    nearer_at_low_se = pred.copy(); nearer_at_low_se[0, 0] = 11
-    nearer_at_high_se = pred.copy(); nearer_at_high_se[1, 0] = 11
+    nearer_at_low_se = pred.copy()
+    nearer_at_low_se[0, 0] = 11
+    nearer_at_high_se = pred.copy()
+    nearer_at_high_se[1, 0] = 11
     drop_low = base - float(np.mean(np.asarray(losses.proposed(packed, nearer_at_low_se.astype("float32")))))
     drop_high = base - float(np.mean(np.asarray(losses.proposed(packed, nearer_at_high_se.astype("float32")))))
     assert drop_low > 10 * drop_high > 0
@@ -115,3 +130,76 @@ def test_validation_tasks_are_training_tasks(study):
     fitted, held = validation_split(train, 2, seed=4)
     assert len(held) == 2 and set(held) <= set(train) and not set(held) & set(fitted)
     assert len(fitted) == 12
+
+
+# A tiny training in a fresh process: the paper-size GRU on 40 samples, one epoch of the fast
+# (XLA) path. Its weights depend on TensorFlow's intra-op thread count unless it is fixed.
+THREADS_CHILD = textwrap.dedent("""
+    import hashlib, sys
+    from gaitlib import training
+    threads = int(sys.argv[1])
+    if threads:
+        training.configure_threads(threads)
+    import numpy as np
+    import tensorflow as tf
+    from gaitlib import losses, models
+    training.set_seed(42)
+    x = np.random.default_rng(0).uniform(size=(40, 3)).astype("float32")
+    mean = np.stack([20 * np.sin(2 * np.pi * x[:, 0]), 30 * x[:, 1], 10 * x[:, 2]], axis=1)
+    model = models.build_model("gru", (128, 512, 16))
+    training.fit(model, x, losses.pack_targets(mean, np.ones_like(mean)), fast=True, loss="proposed",
+                 learning_rate=1e-2, batch_size=10, epochs=1, verbose=False, seed=42)
+    digest = hashlib.sha256(b"".join(np.ascontiguousarray(w.numpy()).tobytes() for w in model.weights))
+    print("THREADS", tf.config.threading.get_intra_op_parallelism_threads(),
+          tf.config.threading.get_inter_op_parallelism_threads())
+    print("WEIGHTS", digest.hexdigest())
+    if threads:
+        training.configure_threads(threads)  # the same again, runtime running: nothing to do
+        try:
+            training.configure_threads(threads + 1)
+        except RuntimeError as err:
+            print("REFUSED", str(err).replace(chr(10), " "))
+""")
+
+
+def _threads_children(runs: dict[str, tuple[int, dict[str, str]]]) -> dict[str, str]:
+    """Run THREADS_CHILD once per entry (side by side), {name: stdout}."""
+    base = {k: v for k, v in os.environ.items() if k not in ("TF_NUM_INTRAOP_THREADS", "TF_NUM_INTEROP_THREADS",
+                                                             "OMP_NUM_THREADS")}
+    base.update(TF_CPP_MIN_LOG_LEVEL="2", PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    children = {name: subprocess.Popen([sys.executable, "-c", THREADS_CHILD, str(threads)], cwd=REPO, text=True,
+                                       env={**base, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                for name, (threads, env) in runs.items()}
+    out = {}
+    for name, child in children.items():
+        stdout, stderr = child.communicate(timeout=300)
+        assert child.returncode == 0, f"{name}: {stderr[-3000:]}"
+        out[name] = stdout
+    return out
+
+
+def _line(stdout: str, key: str) -> str:
+    return next(line for line in stdout.splitlines() if line.startswith(key + " "))[len(key) + 1:]
+
+
+def test_configured_threads_give_identical_weights_whatever_the_environment():
+    out = _threads_children({
+        "configured": (1, {}),
+        "configured, env asks for 2": (1, {"TF_NUM_INTRAOP_THREADS": "2", "TF_NUM_INTEROP_THREADS": "2",
+                                           "OMP_NUM_THREADS": "2"}),
+        "not configured, env 2": (0, {"TF_NUM_INTRAOP_THREADS": "2"}),  # what the test must be able to see
+    })
+    configured, overridden, loose = (_line(o, "WEIGHTS") for o in out.values())
+    assert _line(out["configured"], "THREADS") == _line(out["configured, env asks for 2"], "THREADS") == "1 1"
+    assert configured == overridden, "configure_threads(1) did not make the weights independent of the environment"
+    # the control: with two intra-op threads XLA splits the GRU's matmuls differently, so the
+    # weights differ; if this ever stops holding the test above no longer shows anything
+    assert loose != configured, "two threads gave the same weights as one: this test has lost its power"
+    refused = _line(out["configured"], "REFUSED")
+    assert "already initialised" in refused and "intra-op 1" in refused and "configure_threads(2)" in refused
+    assert "Restart the kernel" in refused
+
+
+def test_configure_threads_rejects_nonsense():
+    with pytest.raises(ValueError, match="at least 1 thread"):
+        configure_threads(0)

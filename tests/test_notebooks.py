@@ -4,6 +4,7 @@ import numpy as np
 import pandas as pd
 import papermill
 import pytest
+import yaml
 
 from conftest import KERNEL, REPO
 
@@ -65,22 +66,85 @@ def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
         execute("02_train.ipynb", outputs_copy / "logs" / f"{model}-{loss}.ipynb", output_dir=str(outputs_copy),
                 case=1, model=model, loss=loss, profile="smoke", seed=7)
         folder = outputs_copy / "runs" / "case1" / f"{model}-{loss}"
-        check_run(folder, targets, case_tasks)
-    history = pd.read_csv(outputs_copy / "runs" / "case1" / "dnn-proposed" / "history.csv")
+        check_run(folder / "seed7", targets, case_tasks)
+        seeds = pd.read_csv(folder / "errors_seeds.csv")
+        assert set(seeds["seed"]) == {7} and len(seeds) == 81
+    history = pd.read_csv(outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "history.csv")
     assert list(history["epoch"]) == [1, 2]
-    # The ensemble trained its missing members, and predicts their mean.
-    member = {m: pd.read_csv(outputs_copy / "runs" / "case1" / f"{m}-proposed" / "predictions.csv")["pred"]
+    # The ensemble trained its missing members at the same seed, and predicts their mean.
+    member = {m: pd.read_csv(outputs_copy / "runs" / "case1" / f"{m}-proposed" / "seed7" / "predictions.csv")["pred"]
               for m in ("lstm", "gru", "lstm_gru")}
     np.testing.assert_allclose(member["lstm_gru"], (member["lstm"] + member["gru"]) / 2, atol=1e-4)
+    ensemble = outputs_copy / "runs" / "case1" / "lstm_gru-proposed" / "seed7"
+    params = yaml.safe_load((ensemble / "params.yaml").read_text())
+    assert set(params["members"]) == {"lstm", "gru"} and params["members"]["gru"]["seed"] == 7
+    assert params["git"]["commit"] and "dirty" in params["git"] and params["gaitlib_source"]
+
+
+def test_seeds_resume_one_seed_at_a_time(outputs_copy):
+    from gaitlib.experiment import train_run
+
+    first = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seeds=[3, 4])
+    assert [s.seed for s in first.seeds] == [3, 4] and not any(s.reused for s in first.seeds)
+    folder = outputs_copy / "runs" / "case1" / "dnn-proposed"
+    stamp = (folder / "seed3" / "model.keras").stat().st_mtime_ns
+    more = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seeds=[3, 4, 5])
+    assert [s.reused for s in more.seeds] == [True, True, False]  # only the new seed trains
+    assert (folder / "seed3" / "model.keras").stat().st_mtime_ns == stamp
+    gathered = pd.read_csv(folder / "errors_seeds.csv")
+    assert list(gathered.columns) == ["speed", "incline", "split", "joint", "g", "seed"]
+    for seed in (3, 4, 5):
+        mine = gathered[gathered["seed"] == seed].drop(columns="seed").reset_index(drop=True)
+        pd.testing.assert_frame_equal(mine, pd.read_csv(folder / f"seed{seed}" / "errors.csv"))
+    # Other settings are never reused: a different epoch count retrains every seed.
+    changed = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seeds=[3], overrides={"epochs": 1})
+    assert not changed.seeds[0].reused and len(changed.seeds[0].history) == 1
+
+
+def test_ensemble_never_averages_mismatched_members(outputs_copy, capfd):
+    from gaitlib.experiment import train_run
+
+    train_run(output_dir=outputs_copy, model="lstm", profile="smoke", seeds=[2], overrides={"epochs": 1})
+    train_run(output_dir=outputs_copy, model="gru", profile="smoke", seeds=[2])
+    capfd.readouterr()
+    run = train_run(output_dir=outputs_copy, model="lstm_gru", profile="smoke", seeds=[2])
+    said = capfd.readouterr().out
+    assert "member lstm seed 2" in said and "differs from this ensemble in training: retraining it" in said
+    assert "member gru" not in said  # the matching member is used as it is
+    members = yaml.safe_load((run.seeds[0].folder / "params.yaml").read_text())["members"]
+    assert members["lstm"]["training"]["epochs"] == 2 == members["gru"]["training"]["epochs"]
+    lstm = yaml.safe_load((outputs_copy / "runs" / "case1" / "lstm-proposed" / "seed2" / "params.yaml").read_text())
+    assert lstm["training"]["epochs"] == 2
 
 
 def test_same_seed_same_errors(outputs_copy):
     runs = []
     for attempt in range(2):
         execute("02_train.ipynb", outputs_copy / "logs" / f"r{attempt}.ipynb", output_dir=str(outputs_copy),
-                case=2, model="dnn", loss="proposed", profile="smoke", seed=5)
-        runs.append((outputs_copy / "runs" / "case2" / "dnn-proposed" / "errors.csv").read_text())
+                case=2, model="dnn", loss="proposed", profile="smoke", seed=5, resume=False)
+        runs.append((outputs_copy / "runs" / "case2" / "dnn-proposed" / "seed5" / "errors.csv").read_text())
     assert runs[0] == runs[1]
+
+
+def test_relative_output_dir_starts_at_the_repository_root(synthetic_outputs):
+    """Jupyter starts a notebook's kernel in notebooks/: a relative output_dir must still mean <repo>/..."""
+    import shutil
+    import uuid
+
+    from gaitlib.runs import resolve_path
+
+    assert resolve_path("outputs") == REPO / "outputs"  # the notebooks' default
+    source, _ = synthetic_outputs
+    relative = f"outputs/.pytest-{uuid.uuid4().hex[:8]}"
+    try:
+        shutil.copytree(source / "data", REPO / relative / "data", ignore=shutil.ignore_patterns("*.mat"))
+        papermill.execute_notebook(str(REPO / "notebooks" / "03_baselines.ipynb"),
+                                   str(REPO / relative / "03.ipynb"), parameters={"output_dir": relative, "case": 2},
+                                   kernel_name=KERNEL, progress_bar=False, cwd=str(REPO / "notebooks"))
+        assert (REPO / relative / "baselines" / "case2" / "basis" / "errors.csv").is_file()
+        assert not (REPO / "notebooks" / "outputs").exists()
+    finally:
+        shutil.rmtree(REPO / relative, ignore_errors=True)
 
 
 @pytest.mark.parametrize("parameters, message", [
@@ -93,14 +157,15 @@ def test_same_seed_same_errors(outputs_copy):
 def test_bad_names_fail_clearly_and_keep_outputs(outputs_copy, parameters, message):
     from gaitlib.experiment import train_run
 
-    folder = outputs_copy / "runs" / "case1" / "dnn-proposed"
+    folder = outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed1"
     folder.mkdir(parents=True)
     (folder / "errors.csv").write_text("good")
     settings = {"model": "dnn", "profile": "smoke", "output_dir": outputs_copy, **parameters}
     with pytest.raises(ValueError, match=message):
         train_run(**settings)
     assert (folder / "errors.csv").read_text() == "good"
-    assert [p.name for p in folder.parent.iterdir()] == ["dnn-proposed"]  # no scratch folder left
+    assert [p.name for p in folder.parent.parent.iterdir()] == ["dnn-proposed"]  # no scratch folder left
+    assert [p.name for p in folder.parent.iterdir()] == ["seed1"]
 
 
 def test_case_naming_a_task_the_data_lack(outputs_copy, study):
@@ -121,14 +186,12 @@ def test_bad_name_through_papermill(outputs_copy):
 
 
 def test_tuned_run_writes_its_best_values(outputs_copy):
-    import yaml
-
     from gaitlib.experiment import train_run
 
     run = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seed=3, overrides={"tune": True})
-    best = yaml.safe_load((run.folder / "best_hyperparameters.yaml").read_text())
+    best = yaml.safe_load((run.seeds[0].folder / "best_hyperparameters.yaml").read_text())
     assert best["trials"] == 2 and 1 <= best["epochs"] <= 2 and best["batch_size"] in (32, 64)
     assert len(best["validation_tasks"]) == 2
-    assert yaml.safe_load((run.folder / "params.yaml").read_text())["tuned"] == best
+    assert yaml.safe_load((run.seeds[0].folder / "params.yaml").read_text())["tuned"] == best
     assert len(run.history) == best["epochs"]  # the final fit used the search's epochs
     assert list((outputs_copy / "tuning" / "case1").iterdir())[0].name.startswith("dnn-proposed-")

@@ -4,10 +4,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import make_small_file
 from gaitlib.config import ParamsError, load_case
 from gaitlib.data import load_incline_experiment
 from gaitlib.preprocess import Targets, compute_targets, outlier_mask, task_inputs
+
+from conftest import make_small_file
 
 
 def flat(values):

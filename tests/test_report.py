@@ -70,17 +70,37 @@ def tiny_notebook(path: Path, text: str, executed: bool = True) -> None:
     nbformat.write(nb, path)
 
 
+SEEDS = [1, 2, 3, 4, 5]
+
+
+def seed_factor(model: str, loss: str, case: int, seed: int) -> float:
+    """Each model's error moves a little from seed to seed (3 % SD), differently per model and case."""
+    rng = np.random.default_rng([sum(map(ord, model + loss)), case, seed])
+    return float(1 + 0.03 * rng.standard_normal())
+
+
 def write_run(folder: Path, study, targets: Targets, case: int, base: float, surface_mean: pd.DataFrame | None,
-              notebook: str | None) -> None:
+              notebook: str | None, seeds: list | None = None, name: tuple[str, str] = ("", "")) -> None:
+    """A run folder; with ``seeds``, one seed<s>/ folder per seed and errors_seeds.csv, as training writes."""
     train = load_case(case, study)
-    pred = targets.mean + offsets(study, targets, train, base)
     folder.mkdir(parents=True, exist_ok=True)
-    errors_frame(targets, pred, train).to_csv(folder / "errors.csv", index=False)
-    predictions_frame(targets, pred).to_csv(folder / "predictions.csv", index=False, float_format="%.4f")
-    if surface_mean is not None:
-        # 150 x 150 x 3 rows: written only where a figure reads it (models, proposed loss), to keep the test quick.
-        surface = surface_mean.assign(pred=surface_mean["mean"] + base).drop(columns="mean")
-        surface.to_csv(folder / "surface.csv", index=False, float_format="%.4f")
+    frames = []
+    for k, seed in enumerate(seeds or [None]):
+        factor = seed_factor(*name, case, seed) if seed is not None else 1.0
+        pred = targets.mean + factor * offsets(study, targets, train, base)
+        where = folder / f"seed{seed}" if seed is not None else folder
+        where.mkdir(parents=True, exist_ok=True)
+        errors = errors_frame(targets, pred, train)
+        errors.to_csv(where / "errors.csv", index=False)
+        frames.append(errors.assign(seed=seed))
+        if k == 0:  # figures draw the first seed; the other seeds need only their errors
+            predictions_frame(targets, pred).to_csv(where / "predictions.csv", index=False, float_format="%.4f")
+            if surface_mean is not None:
+                # 150 x 150 x 3 rows: written only where a figure reads it (models, proposed loss).
+                surface = surface_mean.assign(pred=surface_mean["mean"] + base).drop(columns="mean")
+                surface.to_csv(where / "surface.csv", index=False, float_format="%.4f")
+    if seeds:
+        pd.concat(frames).to_csv(folder / "errors_seeds.csv", index=False)
     if notebook:
         pd.DataFrame({"epoch": [1, 2], "loss": [2.0, 1.0]}).to_csv(folder / "history.csv", index=False)
         (folder / "params.yaml").write_text(yaml.safe_dump({"case": case}))
@@ -88,7 +108,7 @@ def write_run(folder: Path, study, targets: Targets, case: int, base: float, sur
 
 
 def make_output(root: Path, study, models: dict[int, list[tuple[str, str]]], baselines: dict[int, list[str]],
-                notebooks: bool = True) -> Path:
+                notebooks: bool = True, seeds: list[int] = SEEDS) -> Path:
     """A fake output folder: models[case] = [(model, loss)], baselines[case] = [name]."""
     targets = fake_targets(study)
     (root / "data").mkdir(parents=True)
@@ -103,7 +123,8 @@ def make_output(root: Path, study, models: dict[int, list[tuple[str, str]]], bas
         for model, loss in runs:
             base = (OFFSETS[model] if loss == "proposed" else DNN_LOSSES[loss]) * CASE_SCALE[case]
             write_run(root / "runs" / f"case{case}" / f"{model}-{loss}", study, targets, case, base,
-                      surface_mean if loss == "proposed" else None, "02_train.ipynb" if notebooks else None)
+                      surface_mean if loss == "proposed" else None, "02_train.ipynb" if notebooks else None,
+                      seeds, (model, loss))
     for case, names in baselines.items():
         for name in names:
             write_run(root / "baselines" / f"case{case}" / name, study, targets, case,
@@ -125,7 +146,7 @@ def full(tmp_path_factory, study) -> Path:
     # Leftovers that must be ignored: a Staging scratch folder, an unexecuted notebook, a checkpoint.
     scratch = root / "runs" / "case1" / ".dnn-proposed.tmp-1234abcd"
     shutil.copytree(root / "runs" / "case1" / "dnn-proposed", scratch)
-    (scratch / "errors.csv").write_text("speed,incline,split,joint,g\n1.0,0.0,test,hip,999\n")
+    (scratch / "errors_seeds.csv").write_text("speed,incline,split,joint,g,seed\n1.0,0.0,test,hip,999,1\n")
     tiny_notebook(root / "tables" / "04_report.ipynb", "report", executed=False)
     tiny_notebook(root / "data" / ".ipynb_checkpoints" / "01_preprocess-checkpoint.ipynb", "checkpoint")
     return root
@@ -139,48 +160,71 @@ def reduced(tmp_path_factory, study) -> Path:
 
 
 def raw_errors(root: Path) -> dict[tuple[int, str, str], pd.DataFrame]:
-    """The errors.csv files read directly, keyed (case, model, loss): the test's own path to the numbers."""
+    """The per-seed errors.csv files read directly (all seeds stacked, with a seed column; baselines seed NaN),
+    keyed (case, model, loss): the test's own path to the numbers."""
     out = {}
-    for path in (root / "runs").glob("case*/*/errors.csv"):
-        if not path.parent.name.startswith("."):
-            model, loss = path.parent.name.rsplit("-", 1)
-            out[(int(path.parent.parent.name[4:]), model, loss)] = pd.read_csv(path)
+    for path in (root / "runs").glob("case*/*/seed*/errors.csv"):
+        run = path.parent.parent
+        if not run.name.startswith("."):
+            model, loss = run.name.rsplit("-", 1)
+            key = (int(run.parent.name[4:]), model, loss)
+            frame = pd.read_csv(path).assign(seed=int(path.parent.name[4:]))
+            out[key] = pd.concat([out.get(key), frame]) if key in out else frame
     for path in (root / "baselines").glob("case*/*/errors.csv"):
-        out[(int(path.parent.parent.name[4:]), path.parent.name, "")] = pd.read_csv(path)
+        out[(int(path.parent.parent.name[4:]), path.parent.name, "")] = pd.read_csv(path).assign(seed=np.nan)
     return out
 
 
 def stat(frame: pd.DataFrame, joint: str, split: str, how) -> float:
-    values = [r.g for r in frame.itertuples() if r.joint == joint and r.split == split]
-    return float(how(values))
+    """``how`` of g over one split's tasks for one joint, averaged over seeds."""
+    per_seed = [how([r.g for r in group.itertuples() if r.joint == joint and r.split == split])
+                for _, group in frame.groupby("seed", dropna=False)]
+    return float(np.mean(per_seed))
+
+
+def E_of(frame: pd.DataFrame, study, tasks=None) -> np.ndarray:
+    """E per seed (sorted by seed), recomputed by hand: mean over test tasks of g, averaged over joints."""
+    rows = frame[frame["split"] == "test"]
+    if tasks is not None:
+        rows = rows[[(s, i) in tasks for s, i in zip(rows["speed"], rows["incline"])]]
+    return np.array([np.mean([group[group["joint"] == j]["g"].mean() for j in study.joints])
+                     for _, group in rows.groupby("seed", dropna=False)])
 
 
 def test_collect_errors(full, study):
     errors = tables.collect_errors(full, study)
-    assert list(errors.columns) == ["case", "model", "loss", "kind", "speed", "incline", "split", "joint", "g"]
+    assert list(errors.columns) == ["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint", "g"]
     runs = errors.groupby(["case", "model", "loss", "kind"]).size()
-    assert len(runs) == 2 * (9 + 3) and (runs == 27 * 3).all()
-    assert set(errors.loc[errors["kind"] == "baseline", "model"]) == set(tables.BASELINES)
-    assert (errors.loc[errors["kind"] == "baseline", "loss"] == "").all()
+    assert len(runs) == 2 * (9 + 3)
+    assert (runs[runs.index.get_level_values("kind") == "model"] == 5 * 27 * 3).all()
+    assert (runs[runs.index.get_level_values("kind") == "baseline"] == 27 * 3).all()
+    baselines = errors[errors["kind"] == "baseline"]
+    assert set(baselines["model"]) == set(tables.BASELINES) and (baselines["loss"] == "").all()
+    assert baselines["seed"].isna().all() and set(errors.loc[errors["kind"] == "model", "seed"]) == set(SEEDS)
     assert errors["g"].max() < 999  # the scratch folder was skipped
     assert tables.missing_runs(full, study) == []
 
 
-def test_g_tables_match_errors_files(full, study):
+def test_g_tables_are_seed_means_of_the_errors_files(full, study):
     raw = raw_errors(full)
     tables.write_tables(full, study)
     for case, name in ((1, "T3_g_case1"), (2, "T4_g_case2")):
         wide = pd.read_csv(full / "tables" / f"{name}.csv")
-        assert len(wide) == 27
-        expected_columns = {f"{m}/{j}" for m in OFFSETS for j in study.joints}
-        assert expected_columns <= set(wide.columns)
+        tidy = pd.read_csv(full / "tables" / f"{name}_tidy.csv", keep_default_na=False, na_values=[""])
+        assert len(wide) == 27 and {"g", "g_sd", "n_seeds"} <= set(tidy.columns)
+        assert {f"{m}/{j}" for m in OFFSETS for j in study.joints} <= set(wide.columns)
         for (c, model, loss), frame in raw.items():
             if c != case or loss not in ("proposed", ""):
                 continue
-            for r in frame.itertuples():
-                row = wide[(wide["speed"] == r.speed) & (wide["incline"] == r.incline)]
-                assert row["split"].item() == r.split
-                assert row[f"{model}/{r.joint}"].item() == pytest.approx(r.g)
+            expected = frame.groupby(["speed", "incline", "joint"])["g"].agg(["mean", "std"])
+            for (speed, incline, joint), row in expected.iterrows():
+                got = wide[(wide["speed"] == speed) & (wide["incline"] == incline)]
+                assert got[f"{model}/{joint}"].item() == pytest.approx(row["mean"])
+                mine = tidy[(tidy["model"] == model) & (tidy["speed"] == speed) & (tidy["incline"] == incline)
+                            & (tidy["joint"] == joint)]
+                assert mine["n_seeds"].item() == (1 if loss == "" else 5)
+                if loss:
+                    assert mine["g_sd"].item() == pytest.approx(row["std"])
         assert (wide["split"] == "test").sum() == {1: 13, 2: 11}[case]
         html = (full / "tables" / f"{name}.html").read_text()
         assert "font-weight: bold" in html and "SYNTHETIC DATA" in html
@@ -191,16 +235,45 @@ def test_summary_tables_match_errors_files(full, study):
     raw = raw_errors(full)
     tables.write_tables(full, study)
     for case, name in ((1, "T5_summary_case1"), (2, "T6_summary_case2")):
-        summary = pd.read_csv(full / "tables" / f"{name}.csv", keep_default_na=False)
-        assert set(summary["model"]) == set(OFFSETS)
-        assert len(summary) == len(OFFSETS) * 3
+        summary = pd.read_csv(full / "tables" / f"{name}.csv", keep_default_na=False, na_values=[""])
+        assert set(summary["model"]) == set(OFFSETS) and len(summary) == len(OFFSETS) * 3
         for r in summary.itertuples():
             frame = raw[(case, r.model, "" if r.kind == "baseline" else "proposed")]
             assert r.mean_train == pytest.approx(stat(frame, r.joint, "train", np.mean))
             assert r.max_train == pytest.approx(stat(frame, r.joint, "train", np.max))
             assert r.mean_test == pytest.approx(stat(frame, r.joint, "test", np.mean))
             assert r.max_test == pytest.approx(stat(frame, r.joint, "test", np.max))
+            if r.kind == "baseline":
+                assert r.n_seeds == 1 and np.isnan(r.ci_low) and np.isnan(r.ci_high)
+            else:
+                assert r.n_seeds == 5 and r.ci_low < r.mean_test < r.ci_high
         assert "SYNTHETIC DATA" in (full / "tables" / f"{name}.md").read_text()
+
+
+def test_E_table_and_comparisons(full, study):
+    raw = raw_errors(full)
+    tables.write_tables(full, study)
+    E = pd.read_csv(full / "tables" / "E_summary.csv")
+    E["loss"] = E["loss"].fillna("")
+    assert list(E.columns) == tables.E_COLUMNS
+    for r in E.itertuples():
+        per_seed = E_of(raw[(r.case, r.model, r.loss)], study)
+        assert r.E == pytest.approx(per_seed.mean()) and r.n_seeds == len(per_seed)
+    comparisons = pd.read_csv(full / "tables" / "comparisons.csv")
+    assert list(comparisons.columns) == tables.COMPARISON_COLUMNS
+    pairs = set(zip(comparisons["case"].astype(str), comparisons["a"], comparisons["b"]))
+    for case in ("1", "2"):
+        for model in ("lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"):
+            assert (case, f"{model}-proposed", "dnn-proposed") in pairs
+        for model in study.model_names:
+            assert all((case, f"{model}-proposed", b) in pairs for b in tables.BASELINES)
+        assert (case, tables.LEARNED_MEAN, "fsm") in pairs and (case, "dnn-proposed", "dnn-mae") in pairs
+    assert ("2 vs 1 (shared test tasks)", "case2 lstm-proposed", "case1 lstm-proposed") in pairs
+    row = comparisons[(comparisons["case"].astype(str) == "1") & (comparisons["a"] == "lstm-proposed")
+                      & (comparisons["b"] == "dnn-proposed")].iloc[0]
+    lstm, dnn = E_of(raw[(1, "lstm", "proposed")], study), E_of(raw[(1, "dnn", "proposed")], study)
+    assert row.reduction == pytest.approx(1 - lstm.mean() / dnn.mean())
+    assert row.ci_low < row.reduction < row.ci_high and row.n_seeds == 5 and row.p_improvement == 1.0
 
 
 def test_level_walking_and_loss_ablation(full, study):
@@ -212,10 +285,11 @@ def test_level_walking_and_loss_ablation(full, study):
         for case in (1, 2):
             frame = raw[(case, r.model, "" if r.kind == "baseline" else "proposed")]
             g = [x.g for x in frame.itertuples() if x.speed == 1.0 and x.incline == 0.0 and x.joint == r.joint]
-            assert getattr(r, f"g_case{case}") == pytest.approx(g[0])
+            assert getattr(r, f"g_case{case}") == pytest.approx(np.mean(g))
             assert getattr(r, f"split_case{case}") == "test"
     ablation = pd.read_csv(full / "tables" / "T8_loss_ablation.csv")
     assert len(ablation) == 2 * 3 * 3 and set(ablation["model"]) == {"dnn"}
+    assert {"ci_low", "ci_high", "n_seeds"} <= set(ablation.columns) and (ablation["n_seeds"] == 5).all()
     for r in ablation.itertuples():
         frame = raw[(r.case, "dnn", r.loss)]
         assert r.mean_test == pytest.approx(stat(frame, r.joint, "test", np.mean))
@@ -224,32 +298,49 @@ def test_level_walking_and_loss_ablation(full, study):
 
 def test_claims_verdicts_by_construction(full, study):
     frame = claims.write_claims(full, study).set_index("id")
-    assert frame.loc[1, "verdict"] == "holds"          # LSTM 40 %, GRU 37 % below DNN
+    assert frame.loc[1, "verdict"] == "holds"          # LSTM 40 %, GRU 37 % below DNN, CIs inside 25-55 %
     assert frame.loc[2, "verdict"] == "holds"          # LSTM+GRU has the smallest offset
-    assert frame.loc[3, "verdict"] == "holds"          # 47 % and 58 % below basis and FSM
-    assert frame.loc[4, "verdict"] == "does not hold"  # only 3 % better than MAE
+    # 3: the learned mean beats basis by about 41 % (inside 20-50 %) but FSM by about 58 %: size fails.
+    assert (frame.loc[3, "direction"], frame.loc[3, "size"], frame.loc[3, "verdict"]) == (
+        "holds", "does not hold", "does not hold")
+    assert frame.loc[4, "size"] == "does not hold"    # only about 3 % better than MAE
+    assert frame.loc[4, "verdict"] == "does not hold"
     assert frame.loc[5, "verdict"] == "holds"          # Case 2 offsets are 0.8 x Case 1
-    assert (frame["missing"] == "").all()
-    # The numbers: E = mean of test g over joints, recomputed here from the raw files.
+    assert frame.loc[2, "size"] == "-" and (frame["missing"] == "").all()
     raw = raw_errors(full)
-    e = {key: np.mean([stat(f, j, "test", np.mean) for j in study.joints]) for key, f in raw.items()}
-    reduction = 1 - e[(1, "lstm", "proposed")] / e[(1, "dnn", "proposed")]
-    assert reduction == pytest.approx(0.4)
-    assert f"reduction {100 * reduction:.1f}%" in frame.loc[1, "numbers"]
-    r_mae = 1 - e[(2, "dnn", "proposed")] / e[(2, "dnn", "mae")]
-    assert f"reduction {100 * r_mae:.1f}%" in frame.loc[4, "numbers"]
+    lstm, dnn = E_of(raw[(1, "lstm", "proposed")], study), E_of(raw[(1, "dnn", "proposed")], study)
+    assert f"r = {100 * (1 - lstm.mean() / dnn.mean()):.1f} %, 95 % CI" in frame.loc[1, "numbers"]
+    details = pd.read_csv(full / "tables" / "claims_detail.csv")
+    claim5 = details[details["id"] == 5]
+    assert len(claim5) == len(study.model_names)
+    shared = tables.shared_test_tasks(study)
+    assert len(shared) == 11
+    one = E_of(raw[(1, "gru", "proposed")], study, shared)
+    two = E_of(raw[(2, "gru", "proposed")], study, shared)
+    assert claim5[claim5["a"] == "case2 gru-proposed"]["reduction"].item() == pytest.approx(1 - two.mean() / one.mean())
     written = pd.read_csv(full / "tables" / "claims.csv")
     assert list(written["verdict"]) == list(frame["verdict"])
     assert "SYNTHETIC DATA" in (full / "tables" / "claims.md").read_text()
 
 
-def test_claims_flip_when_truth_changes(full, study):
-    """Make LSTM+GRU worse than LSTM and claim 2 must fail; the other verdicts stay."""
+def test_claims_follow_the_data(full, study):
+    """LSTM+GRU made much worse: claim 2 fails. Made equal to LSTM up to seed noise: inconclusive."""
     errors = tables.collect_errors(full, study)
-    worse = errors["model"] == "lstm_gru"
-    errors.loc[worse, "g"] = errors.loc[worse, "g"] * 2
-    verdicts = claims.check_claims(errors, study).set_index("id")["verdict"]
+    mine = errors["model"] == "lstm_gru"
+    worse = errors.copy()
+    worse.loc[mine, "g"] *= 2
+    verdicts = claims.check_claims(worse, study).set_index("id")["verdict"]
     assert verdicts[2] == "does not hold" and verdicts[1] == "holds" and verdicts[4] == "does not hold"
+    noisy = errors.copy()
+    lstm = noisy[noisy["model"] == "lstm"].sort_values(["case", "seed", "speed", "incline", "joint"])
+    rng = np.random.default_rng(0)
+    for case in (1, 2):
+        for seed in SEEDS:
+            where = mine & (noisy["case"] == case) & (noisy["seed"] == seed)
+            source = lstm[(lstm["case"] == case) & (lstm["seed"] == seed)]
+            ordered = noisy[where].sort_values(["speed", "incline", "joint"]).index
+            noisy.loc[ordered, "g"] = source["g"].to_numpy() * (1 + 0.3 * rng.standard_normal())
+    assert claims.check_claims(noisy, study).set_index("id").loc[2, "verdict"] == "inconclusive"
 
 
 def test_missing_runs_give_not_run(reduced, study):
@@ -257,9 +348,9 @@ def test_missing_runs_give_not_run(reduced, study):
     assert "runs/case1/lstm_gru-proposed" in missing and "baselines/case2/fsm" in missing
     assert "runs/case1/dnn-proposed" not in missing
     frame = claims.write_claims(reduced, study).set_index("id")
-    assert frame.loc[1, "verdict"] == "holds"
-    assert (frame.loc[[2, 3, 4, 5], "verdict"] == "not run").all()
+    assert (frame.loc[[1, 2, 3, 4, 5], "verdict"] == "not run").all()  # claim 1 also needs Case 2
     assert "runs/case2/gru-proposed" in frame.loc[1, "missing"]
+    assert "case 1: lstm-proposed vs dnn-proposed" in frame.loc[1, "numbers"]  # what exists is still shown
     written = tables.write_tables(reduced, study)
     assert all(p.is_file() for p in written)
     assert "No runs found" in (reduced / "tables" / "T6_summary_case2.md").read_text()
@@ -274,7 +365,7 @@ def figures(full, study) -> list[Path]:
 
 def test_figures_exist(full, figures):
     names = {p.name for p in figures}
-    expected = {"F2_mean_se.png", "F3_predictions_case1.png", "F4_predictions_case2.png",
+    expected = {"E_per_model.png", "F2_mean_se.png", "F3_predictions_case1.png", "F4_predictions_case2.png",
                 "F5_wireframes_case1.png", "F5_wireframes_case2.png", "F6_wireframes_case1.png",
                 "F6_wireframes_case2.png"}
     assert expected == names
@@ -286,16 +377,25 @@ def test_build_reports(full, figures):
     assert index == full / "reports" / "index.html"
     page = index.read_text()
     assert "<title>SYNTHETIC DATA" in page and "class='banner'" in page
-    assert page.count("data:image/png;base64,") >= 7
+    # Summary first: settings, the headline figure and the verdicts come before the details and notebooks.
+    assert page.index("class='banner'") < page.index("E per model with 95 % CIs") < page.index("Verdicts") \
+        < page.index("<h2>Details</h2>") < page.index("<h3>Notebooks</h3>")
+    assert page.count("data:image/png;base64,") >= 4
+    assert index.stat().st_size < 3_000_000
+    assert all('alt="' in tag for tag in page.split("<img")[1:])
+    for name in ("F5_wireframes_case1.png", "F6_wireframes_case2.png"):
+        assert f"href='figures/{name}'" in page and (full / "reports" / "figures" / name).is_file()
     expected = ({"data.html", "baselines-case1.html", "baselines-case2.html"}
-                | {f"runs-case{c}-{m}-{l}.html" for c in (1, 2) for m, l in FULL_RUNS})
+                | {f"runs-case{c}-{m}-{loss}.html" for c in (1, 2) for m, loss in FULL_RUNS})
     for name in expected:
         assert f"href='{name}'" in page
         rendered = (full / "reports" / name).read_text()
         assert "NOTEBOOK-OUTPUT" in rendered and "print(" not in rendered  # outputs kept, code hidden
     assert {p.name for p in (full / "reports").glob("*.html")} == expected | {"index.html"}
     assert "tables/04_report.ipynb: not executed" in page
-    assert "does not hold" in page and "T8" in page
+    assert "does not hold" in page and "T8" in page and "5: [1, 2, 3, 4, 5]" in page
+    summary = (full / "tables" / "results.md").read_text()
+    assert "SYNTHETIC DATA" in summary and "| LSTM+GRU |" in summary and "**holds**" in summary
 
 
 def test_report_notebook_runs_with_papermill(reduced, study):
@@ -316,7 +416,7 @@ def test_report_notebook_runs_with_papermill(reduced, study):
     assert "href='tables.html'" in index.read_text()
 
 
-@pytest.mark.parametrize("name", ["01_preprocess", "02_train", "03_baselines", "04_report"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in (REPO / "notebooks").glob("*.ipynb")))
 def test_committed_notebook_is_clean(name):
     nb = nbformat.read(REPO / "notebooks" / f"{name}.ipynb", as_version=4)
     assert nb.metadata.kernelspec.name == "gaitlib"  # the kernel `make setup` registers

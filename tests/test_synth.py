@@ -115,3 +115,16 @@ def test_outlier_removal_has_work_to_do(synthetic_outputs, study):
     removed = sum(int((~outlier_mask(np.concatenate([gait.strides[(s,) + t]["knee"] for s in gait.subjects]),
                                      study.outlier_sd)).sum()) for t in gait.tasks)
     assert removed >= 20
+
+
+def test_sampled_heel_strike_to_heel_strike_inclusive(synthetic_outputs):
+    # phi_i = i / 149 as in the real file: samples 0 and 149 are both heel strike, and the
+    # periodic curves make them coincide in every stride and in the targets.
+    _, result = synthetic_outputs
+    np.testing.assert_allclose(result.targets.phase, np.arange(150) / 149)
+    worst = max(float(np.abs(s[:, -1] - s[:, 0]).max()) for angles in result.gait.strides.values()
+                for s in angles.values())
+    assert worst < 1e-9
+    assert np.abs(result.targets.mean[:, -1] - result.targets.mean[:, 0]).max() < 1e-9
+    # and the sample after heel strike differs from it (not a duplicated sample on a coarser grid)
+    assert np.abs(result.targets.mean[:, 1] - result.targets.mean[:, 0]).max() > 0.1

@@ -1,0 +1,87 @@
+"""The seed statistics of STUDY.md section 12 on hand-made E arrays."""
+
+import numpy as np
+import pytest
+
+from gaitlib import statistics as st
+
+
+def test_mean_and_ci_cover_the_seed_mean():
+    errors = [1.31, 1.58, 1.48, 1.54, 1.40]
+    interval = st.seed_mean(errors)
+    assert interval.value == pytest.approx(np.mean(errors))
+    assert interval.n_seeds == 5 and interval.has_ci
+    assert min(errors) <= interval.ci_low < interval.value < interval.ci_high <= max(errors)
+    assert st.seed_sd(errors) == pytest.approx(np.std(errors, ddof=1))
+    assert st.seed_mean(errors) == interval  # seeded: the same arrays give the same interval
+
+
+def test_a_clear_difference_is_called():
+    better = [1.00, 1.05, 0.95, 1.02, 0.98]
+    worse = [1.50, 1.58, 1.44, 1.52, 1.47]
+    r = st.reduction(better, worse)
+    assert r.value == pytest.approx(1 - np.mean(better) / np.mean(worse))
+    assert r.ci_low > 0  # the CI excludes 0
+    assert st.verdict_in_range(r, 0) == "holds"
+    assert st.verdict_in_range(st.reduction(worse, better), 0) == "does not hold"
+    assert st.probability_of_improvement(better, worse) == 1.0
+
+
+def test_noise_is_not_called():
+    a = [1.0, 1.6, 0.9, 1.5, 1.2]
+    b = [1.1, 1.2, 1.4, 1.3, 1.0]
+    r = st.reduction(a, b)
+    assert r.ci_low < 0 < r.ci_high  # the CI straddles 0
+    assert st.verdict_in_range(r, 0) == "inconclusive"
+    assert 0 < st.probability_of_improvement(a, b) < 1
+
+
+def test_the_bootstrap_is_paired_over_seeds():
+    """Seed effects shared by A and B cancel in a paired comparison, so A's constant 10 % gain is certain."""
+    shared = np.array([1.0, 2.0, 0.5, 1.5, 3.0])
+    r = st.reduction(0.9 * shared, shared)
+    assert r.value == pytest.approx(0.1)
+    assert r.ci_low == pytest.approx(0.1) and r.ci_high == pytest.approx(0.1)
+
+
+def test_a_single_seed_has_no_interval():
+    interval = st.seed_mean([1.2])
+    assert interval.n_seeds == 1 and not interval.has_ci
+    assert np.isnan(interval.ci_low) and np.isnan(interval.ci_high)  # never a zero-width interval
+    assert "1 seed: no CI" in interval.text()
+    assert st.verdict_in_range(st.reduction([1.0], [2.0]), 0) == "inconclusive"
+    assert np.isnan(st.seed_sd([1.2]))
+
+
+def test_a_baseline_pairs_with_every_seed():
+    r = st.reduction([1.0, 1.1, 0.9, 1.0], 2.0)
+    assert r.value == pytest.approx(0.5) and r.n_seeds == 4 and r.ci_low < 0.5 < r.ci_high
+    matrix = np.array([[1.0, 1.2, 1.1], [0.8, 1.0, 0.9]])  # (models, seeds)
+    assert st.mean_reduction(matrix, 2.0).value == pytest.approx(1 - matrix.mean() / 2.0)
+
+
+def test_mismatched_seeds_are_refused():
+    with pytest.raises(ValueError, match="one E per seed"):
+        st.reduction([1.0, 1.1, 1.2], [1.0, 1.1])
+
+
+def test_ties_count_half():
+    assert st.probability_of_improvement([1.0, 2.0], [1.0, 2.0]) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("verdicts, expected", [
+    (["holds", "holds"], "holds"),
+    (["holds", "inconclusive"], "inconclusive"),
+    (["holds", "does not hold", "inconclusive"], "does not hold"),
+    (["holds", "not run"], "not run"),
+    ([], "not run"),
+])
+def test_a_claim_is_the_conjunction_of_its_checks(verdicts, expected):
+    assert st.combine_verdicts(verdicts) == expected
+
+
+def test_ranges():
+    inside = st.Interval(0.4, 0.3, 0.5, 5)
+    assert st.verdict_in_range(inside, 0.25, 0.55) == "holds"
+    assert st.verdict_in_range(inside, 0.6, 0.9) == "does not hold"
+    assert st.verdict_in_range(inside, 0.45, 0.9) == "inconclusive"
