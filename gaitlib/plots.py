@@ -166,7 +166,7 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
                                  label=f"{label(baseline)}, Case {case}" if axis is ax else None)
     ax.set_xticks(x, [label(m) for m in models], rotation=30, ha="right")
     ax.set(ylabel="E: mean test-task g (max |error| / SE)", title="E per model, 95 % CI over seeds")
-    ax.legend(fontsize="x-small", ncol=2, loc="upper left")
+    handles, names = ax.get_legend_handles_labels()
     seeds = per_seed[(per_seed["kind"] == "model") & (per_seed["loss"] == tables.PROPOSED)]
     seeds = seeds.assign(model_label=seeds["model"].map(label), case_label="Case " + seeds["case"].astype(str))
     if len(seeds):
@@ -178,8 +178,11 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
     strip_ax.tick_params(axis="x", labelrotation=30)
     for tick in strip_ax.get_xticklabels():
         tick.set_horizontalalignment("right")
+    ax.set_ylim(bottom=0)
+    # Below the panels, so that no legend hides a point.
+    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 4), fontsize="small", frameon=False)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05 + 0.035 * ((len(names) + 3) // 4), 1, 1))
     return fig
 
 

@@ -27,6 +27,7 @@ from .config import Study, load_study
 from .runs import read_source, write_atomic
 
 NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "tables")
+TEMPLATES = Path(__file__).resolve().parent / "templates"
 KEY_FIGURES = ("F2", "F3", "F4", "F5", "F6")
 EMBEDDED_FIGURES = ("F2", "F3", "F4")            # small: inside index.html
 LINKED_FIGURES = ("F5", "F6", "heatmap")         # large: copied to reports/figures/ and linked
@@ -38,6 +39,8 @@ th, td { border: 1px solid #ccc; padding: 2px 6px; text-align: right; }
 td:first-child, th:first-child { text-align: left; }
 img { max-width: 100%; height: auto; border: 1px solid #eee; margin: 0.5em 0; }
 table.settings th { text-align: left; background: #f4f4f4; }
+table.settings td { text-align: left; }
+table { display: block; overflow-x: auto; max-width: 100%; }
 details { margin: 0.5em 0; }
 @media (max-width: 1300px) { body { margin: 1em; } table { font-size: 0.78em; } }
 caption { caption-side: top; font-weight: bold; text-align: left; padding: 0.3em 0; }
@@ -47,7 +50,7 @@ caption { caption-side: top; font-weight: bold; text-align: left; padding: 0.3em
 def _exporter() -> HTMLExporter:
     # exclude_input hides the code; embed_images inlines images that markdown cells reference by path.
     return HTMLExporter(exclude_input=True, exclude_input_prompt=True, exclude_output_prompt=True,
-                        embed_images=True)
+                        embed_images=True, extra_template_paths=[str(TEMPLATES)], template_file="offline.html.j2")
 
 
 def render_notebook_html(ipynb: Path | str, html_path: Path | str, exporter: HTMLExporter | None = None) -> Path:

@@ -87,9 +87,10 @@ def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
     assert model.stat().st_mtime_ns == model_time and second.returncode == 1
     # An output edited by hand: that job reruns (only the changed seed retrains, to the same numbers).
     seed_errors.write_text(before.replace("test", "train", 1))
-    third = batch(out, "--models", "dnn", "gru")
+    third = batch(out, "--models", "dnn", "gru", "nosuchmodel")
     assert "ok  train case1 dnn-mae" in third.stdout and "outputs changed since the job finished" in third.stdout
-    assert "6 skipped" in third.stdout and third.returncode == 0, third.stdout + third.stderr
+    # The retrained seed gives back the very numbers, so nothing downstream (the report) reruns.
+    assert "1 ok, 6 skipped, 1 failed of 8 jobs" in third.stdout, third.stdout + third.stderr
     assert seed_errors.read_text() == before
     executed = (out / "runs" / "case1" / "dnn-mae" / "02_train.ipynb").read_text()
     assert "seeds [1, 2] (1 reused)" in executed
