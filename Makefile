@@ -9,7 +9,7 @@ DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
 
-.PHONY: setup study test lint bench clean-outputs notebooks
+.PHONY: setup study test lint browser bench clean-outputs notebooks
 
 $(VENV)/.installed: environment.txt pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,13 +26,21 @@ setup: $(VENV)/.installed
 study: setup
 	$(PY) -m gaitlib.batch --profile $(PROFILE) $(if $(JOBS),--jobs $(JOBS)) --output-dir $(OUTPUT) --data-path "$(DATA)"
 	@if [ -z "$(DATA)" ] && [ "$(OUTPUT)" = "outputs" ] && [ -f outputs/tables/results.md ]; then \
-		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && echo "wrote docs/results_$(PROFILE).md"; fi
+		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && echo "wrote docs/results_$(PROFILE).md"; \
+		if [ "$(PROFILE)" = quick ]; then $(PY) -m gaitlib.report --results docs/results_quick.md --readme README.md; fi; fi
 
 test: setup
 	$(PY) -m pytest -q
 
 lint: setup
 	$(VENV)/bin/ruff check gaitlib tests
+
+# Debian's chromium and chromium-driver for tests/test_browser.py (skipped without them, except in CI).
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then echo "chromium: $$(command -v chromium)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		export DEBIAN_FRONTEND=noninteractive; apt-get install -y -q chromium chromium-driver || (apt-get update -q && apt-get install -y -q chromium chromium-driver); \
+	else echo "install chromium and chromium-driver (Debian) for the browser test"; fi
 
 bench: setup
 	$(PY) -m gaitlib.bench --output-dir $(OUTPUT)

@@ -54,6 +54,7 @@ class Job:
     seconds: float = 0.0
     log: Path | None = None
     why: str = ""             # why it ran: what changed since its last success
+    stamp: dict | None = None  # what it ran with, taken before it started
 
     @property
     def slug(self) -> str:
@@ -127,7 +128,12 @@ class BatchLock:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = self._read() or {}
+            holder = {}
+            for _ in range(20):  # the holder may be between truncating the file and writing its PID
+                holder = self._read() or {}
+                if holder:
+                    break
+                time.sleep(0.05)
             handle.close()
             raise BatchLocked(f"{self.path}: another batch is running on this output folder "
                               f"(PID {holder.get('pid', '?')}, started {holder.get('started', '?')}); "
@@ -165,6 +171,7 @@ class Runner:
         self.scratch = self.state / f"running-{os.getpid()}"
         self.study = load_study()
         self.data_cache = self.state / "data_hashes.json"
+        self.lock_fds: tuple[int, ...] = ()
 
     def _stamp(self, job: Job) -> dict:
         """What the job's result depends on, part by part, so a rerun can say what changed."""
@@ -174,13 +181,15 @@ class Runner:
                 "params files": files_digest(params), "gaitlib source": source_digest(),
                 "inputs": files_digest(list(job.inputs)),
                 "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
-                              if job.data_file and Path(job.data_file).is_file() else job.data_file)}
+                              if job.data_file and Path(job.data_file).is_file() else job.data_file),
+                "environment": environment_digest()}
 
     def _state_file(self, job: Job) -> Path:
         return self.state / f"{job.slug}.json"
 
     def why(self, job: Job) -> str:
         """'' when the job can be skipped, else what changed since its last success."""
+        job.stamp = self._stamp(job)
         if self.force:
             return "--force"
         if not all(p.is_file() for p in job.outputs) or not job.executed.is_file():
@@ -189,7 +198,7 @@ class Runner:
             state = json.loads(self._state_file(job).read_text())
         except (OSError, ValueError):
             return "no record of a finished run"
-        changed = [k for k, v in self._stamp(job).items() if state.get("stamp", {}).get(k) != v]
+        changed = [k for k, v in job.stamp.items() if state.get("stamp", {}).get(k) != v]
         if changed:
             return ", ".join(changed) + " changed"
         if state.get("outputs") != files_digest(job.outputs):
@@ -198,7 +207,7 @@ class Runner:
 
     def record(self, job: Job) -> None:
         """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
-        state = {"stamp": self._stamp(job), "outputs": files_digest(job.outputs),
+        state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs),
                  "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
         self.state.mkdir(parents=True, exist_ok=True)
         self._state_file(job).write_text(json.dumps(state, indent=1))
@@ -226,7 +235,9 @@ class Runner:
                    "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "-y", json.dumps(job.parameters)]
         start = time.perf_counter()
         with open(job.log, "w") as log:
-            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment())
+            # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
+            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
+                                    pass_fds=self.lock_fds)
         job.seconds = time.perf_counter() - start
         if result.returncode == 0 and all(p.is_file() for p in job.outputs):
             job.executed.parent.mkdir(parents=True, exist_ok=True)
@@ -281,6 +292,21 @@ class Runner:
 
         index = build_reports(self.output_dir, self.study)
         print(f"report: {index}")
+
+
+def environment_digest() -> str:
+    """Python and the versions of the installed packages results depend on (read without importing them)."""
+    from importlib import metadata
+
+    names = ("tensorflow", "tensorflow-cpu", "keras", "keras-tuner", "numpy", "scipy", "pandas", "h5py",
+             "papermill", "nbconvert")
+    versions = {"python": sys.version}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return json.dumps(versions, sort_keys=True)
 
 
 def summary(jobs: list[Job], seconds: float | None = None) -> str:
@@ -364,6 +390,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
         start = time.perf_counter()
         runner = Runner(output_dir, args.kernel, args.jobs, args.force)
+        runner.lock_fds = (lock.handle.fileno(),)
         runner.run(jobs)
         seconds = time.perf_counter() - start
         _write_batch_record(output_dir, args.profile, seeds, data_path, args.jobs, seconds, jobs)

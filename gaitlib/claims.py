@@ -62,7 +62,7 @@ MAE_MIN = 0.15
 STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle, per seed; "
              "r = 1 - mean(E_A) / mean(E_B) with a paired-bootstrap 95 % CI over seeds (2,000 resamples)")
 RULE = ("holds: the whole 95 % CI inside the range; does not hold: wholly outside; inconclusive: "
-        "neither (or a single seed); not run: a run is missing")
+        "neither, or fewer than 5 seeds; not run: a run is missing")
 CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", "direction", "size", "verdict", "missing", "statistic"]
 DETAIL_COLUMNS = ["id", "case", "a", "b", "check", "range", "reduction", "ci_low", "ci_high", "p_improvement",
                   "n_seeds", "verdict"]
@@ -128,8 +128,10 @@ class _Claim:
 def _pair(claim: _Claim, case: int, a: tuple[str, str], b: tuple[str, str], *ranges) -> None:
     (ma, la), (mb, lb) = a, b
     if claim.need(case, ma, la) & claim.need(case, mb, lb):
-        claim.add(case, run_name(ma, la), run_name(mb, lb), compare(claim.E[(case, ma, la)], claim.E[(case, mb, lb)]),
-                  *ranges)
+        result = compare(claim.E[(case, ma, la)], claim.E[(case, mb, lb)])
+        if result[0].n_seeds == 0:
+            claim.missing.append(f"case {case}: {run_name(ma, la)} and {run_name(mb, lb)} share no seed")
+        claim.add(case, run_name(ma, la), run_name(mb, lb), result, *ranges)
 
 
 def _claim1(E, cases, learned) -> _Claim:
@@ -156,8 +158,11 @@ def _claim3(E, cases, learned) -> _Claim:
         for baseline in ("basis", "fsm"):
             if not claim.need(case, baseline, "") or not present:
                 continue
-            matrix, _ = learned_matrix(E, case, present)
-            claim.add(case, LEARNED_MEAN, baseline, compare(matrix, E[(case, baseline, "")]),
+            matrix = learned_matrix(E, case, present)
+            if matrix is None:
+                claim.missing.append(f"case {case}: the learned models share no seed")
+                continue
+            claim.add(case, LEARNED_MEAN, baseline, compare(matrix[0], E[(case, baseline, "")]),
                       ("direction", POSITIVE), ("size", BASELINE_RANGE))
     return claim
 
@@ -176,6 +181,9 @@ def _claim5(E, shared, learned) -> _Claim:
     claim = _Claim(E)
     for model in learned:
         if claim.need(1, model, PROPOSED) & claim.need(2, model, PROPOSED):
+            if (1, model, PROPOSED) not in shared or (2, model, PROPOSED) not in shared:
+                claim.missing.append(f"{model}: no results on the shared test tasks")
+                continue
             claim.add("2 vs 1 (shared test tasks)", f"case2 {run_name(model, PROPOSED)}",
                       f"case1 {run_name(model, PROPOSED)}",
                       compare(shared[(2, model, PROPOSED)], shared[(1, model, PROPOSED)]), ("direction", POSITIVE))
@@ -207,6 +215,18 @@ def _judge(errors: pd.DataFrame, study: Study) -> list[tuple[int, str, str, _Cla
     return [(number, text, rule, built[number]) for number, text, rule in CLAIMS]
 
 
+def _numbers(checks: list[Check]) -> str:
+    """Each comparison once, with the verdict of every check made on it."""
+    groups: dict[tuple, list[Check]] = {}
+    for check in checks:
+        groups.setdefault((str(check.case), check.a, check.b), []).append(check)
+    parts = []
+    for (case, a, b), mine in groups.items():
+        verdicts = ", ".join(f"{c.kind} {c.range_text()}: {c.verdict}" for c in mine)
+        parts.append(f"case {case}: {a} vs {b}: r = {mine[0].interval.text(percent=True)} ({verdicts})")
+    return "; ".join(parts) or "-"
+
+
 def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
     """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
     verdicts, and the runs it needed but did not find."""
@@ -215,7 +235,7 @@ def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFra
     for number, text, rule, claim in _judge(errors, study):
         direction, size, overall = claim.verdicts()
         rows.append({"id": number, "claim": text, "rule": rule,
-                     "numbers": "; ".join(c.text() for c in claim.checks) or "-",
+                     "numbers": _numbers(claim.checks),
                      "direction": direction, "size": size, "verdict": overall,
                      "missing": ", ".join(dict.fromkeys(claim.missing)), "statistic": STATISTIC})
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)

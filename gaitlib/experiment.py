@@ -108,7 +108,8 @@ class TrainedRun:
 
 
 # What must agree for a seed folder to be reused, or for an ensemble to average a member.
-FINGERPRINT_KEYS = ("case", "model", "loss", "profile", "seed", "training", "targets_sha256", "gaitlib_source",
+FINGERPRINT_KEYS = ("case", "model", "loss", "profile", "seed", "training", "train_tasks", "study_params",
+                    "targets_sha256", "gaitlib_source",
                     "versions")
 
 
@@ -220,7 +221,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     With ``resume``, a seed whose folder is complete and was made with the very same settings,
     targets, code and library versions is reused, so adding seeds later trains only the new ones.
     """
-    from .provenance import git_state, source_digest
+    from .provenance import file_sha256, files_digest, git_state, source_digest
     from .runs import ERRORS_SEEDS, resolve_data_path, resolve_path
 
     study = load_study()
@@ -228,13 +229,14 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     base = resolve_run(case, model, loss, profile, seed, overrides, study, seeds)
     targets_path = data_dir(output_dir) / "targets.csv"
     targets = load_targets(output_dir, study)
-    from .provenance import file_sha256
-
-    base.update(data_path=resolve_data_path(data_path), targets_sha256=file_sha256(targets_path),
-                gaitlib_source=source_digest(), git=git_state(), versions=_versions(),
-                synthetic=targets.synthetic)
     train_tasks = load_case(base["case"], study)
     _check_tasks(targets, train_tasks, base["case"], study)
+    # The study's facts (sizes, ranges, joints) and the case's split decide the model as much as the profile.
+    study_files = [study.params_dir / "study.yaml", study.params_dir / "cases" / f"case{base['case']}.yaml"]
+    base.update(data_path=resolve_data_path(data_path), train_tasks=[list(t) for t in train_tasks],
+                study_params=files_digest(study_files), targets_sha256=file_sha256(targets_path),
+                gaitlib_source=source_digest(), git=git_state(), versions=_versions(),
+                synthetic=targets.synthetic)
     folder = run_dir(output_dir, base["case"], model, base["loss"])
     done = []
     for number, run_seed in enumerate(base["seeds"], 1):
@@ -344,8 +346,8 @@ def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study:
 def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
     from .provenance import file_sha256
 
-    return {"folder": str(folder), **{k: params.get(k) for k in ("profile", "seed", "training", "targets_sha256",
-                                                                   "gaitlib_source")},
+    return {"folder": str(folder), **{k: params.get(k) for k in ("profile", "seed", "training", "study_params",
+                                                                   "targets_sha256", "gaitlib_source")},
             "errors_sha256": file_sha256(folder / "errors.csv")}
 
 

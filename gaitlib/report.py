@@ -303,7 +303,10 @@ def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
                 cells.append("-")
                 continue
             r = row.iloc[0]
-            cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]" if np.isfinite(r.ci_low) else f"{r.E:.2f}")
+            if np.isfinite(r.ci_low):
+                cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]")
+            else:
+                cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
         lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
@@ -318,3 +321,31 @@ def write_results_summary(output_dir: Path | str, study: Study | None = None) ->
     """tables/results.md (see ``results_markdown``); `make study` copies it to docs/results_<profile>.md."""
     text = results_markdown(output_dir, study)
     return write_atomic(Path(output_dir) / "tables" / "results.md", lambda tmp: Path(tmp).write_text(text))
+
+
+RESULTS_BEGIN, RESULTS_END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def include_results(readme: Path | str, results: Path | str) -> Path:
+    """Put a results summary (``write_results_summary``'s file) between the README's results markers, so the
+    README shows the numbers the code wrote, never typed ones. `make study` calls it."""
+    readme, text = Path(readme), Path(results).read_text()
+    page = readme.read_text()
+    if RESULTS_BEGIN not in page or RESULTS_END not in page:
+        raise ValueError(f"{readme}: no {RESULTS_BEGIN} ... {RESULTS_END} markers to put the results between")
+    body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
+    head, rest = page.split(RESULTS_BEGIN, 1)
+    _, tail = rest.split(RESULTS_END, 1)
+    return write_atomic(readme, lambda tmp: Path(tmp).write_text(f"{head}{RESULTS_BEGIN}\n{body.strip()}\n"
+                                                                 f"{RESULTS_END}{tail}"))
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m gaitlib.report",
+                                     description="Copy a results summary into the README between its markers.")
+    parser.add_argument("--results", required=True, help="e.g. docs/results_quick.md")
+    parser.add_argument("--readme", default="README.md")
+    arguments = parser.parse_args()
+    print(f"wrote {include_results(arguments.readme, arguments.results)}")

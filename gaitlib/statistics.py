@@ -17,6 +17,7 @@ CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 BOOTSTRAP_SEED = 12345   # the bootstrap's own seed: the same E arrays give the same interval
 METHOD = "percentile"    # robust for 2-10 seeds, where BCa's acceleration estimate is unstable
+MIN_SEEDS = 5            # fewer seeds than this never decide a verdict: their bootstrap CI is too narrow
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,8 @@ def reduction(errors_a: np.ndarray | list[float], errors_b: np.ndarray | list[fl
     """
     a = np.asarray(errors_a, dtype=float)
     b = np.asarray(errors_b, dtype=float)
+    if a.size == 0 or b.size == 0:
+        return Interval(np.nan, np.nan, np.nan, 0)
     if b.size == 1 and a.size > 1:
         b = np.full_like(a, b.item())
     if a.size == 1 and b.size > 1:
@@ -115,10 +118,10 @@ def probability_of_improvement(errors_a: np.ndarray | list[float], errors_b: np.
 
 def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.inf) -> str:
     """``holds`` when the whole CI lies in [low, high], ``does not hold`` when wholly outside,
-    ``inconclusive`` otherwise, including when there is no CI (one seed)."""
+    ``inconclusive`` otherwise, including when there is no CI (one seed) or fewer than MIN_SEEDS seeds."""
     if not np.isfinite(interval.value):
         return "not run"
-    if not interval.has_ci:
+    if not interval.has_ci or interval.n_seeds < MIN_SEEDS:
         return "inconclusive"
     if low <= interval.ci_low and interval.ci_high <= high:
         return "holds"

@@ -103,6 +103,17 @@ def read_errors(path: Path | str, with_seed: bool = False) -> pd.DataFrame:
     return frame[columns]
 
 
+def stale_seeds(run_folder: Path, gathered: pd.DataFrame) -> list[int]:
+    """Seeds whose own ``seed<s>/errors.csv`` is missing or differs from their rows in errors_seeds.csv."""
+    stale = []
+    for seed, rows in gathered.groupby("seed", sort=True):
+        path = run_folder / f"seed{int(seed)}" / "errors.csv"
+        own = pd.read_csv(path) if path.is_file() else None
+        if own is None or len(own) != len(rows) or not np.array_equal(own["g"].to_numpy(), rows["g"].to_numpy()):
+            stale.append(int(seed))
+    return stale
+
+
 def collect_errors(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
     speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
@@ -113,8 +124,12 @@ def collect_errors(output_dir: Path | str, study: Study | None = None) -> pd.Dat
         if run.kind == "model":
             path = Path(run.path) / ERRORS_SEEDS
             if path.is_file():
-                frames.append(read_errors(path, with_seed=True).assign(case=run.case, model=run.model,
-                                                                        loss=run.loss, kind=run.kind))
+                gathered = read_errors(path, with_seed=True)
+                stale = stale_seeds(Path(run.path), gathered)
+                if stale:  # a later run replaced some seeds but did not finish: use neither, say so
+                    print(f"warning: {path} disagrees with seed folder(s) {stale}; run left out as stale")
+                    continue
+                frames.append(gathered.assign(case=run.case, model=run.model, loss=run.loss, kind=run.kind))
         else:
             path = Path(run.path) / "errors.csv"
             if path.is_file():
@@ -336,6 +351,8 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
     common = series[0].index
     for s in series[1:]:
         common = common.intersection(s.index)
+    if not len(common):
+        return None
     return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
 
 

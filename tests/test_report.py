@@ -422,3 +422,25 @@ def test_committed_notebook_is_clean(name):
     assert nb.metadata.kernelspec.name == "gaitlib"  # the kernel `make setup` registers
     assert any("parameters" in c.metadata.get("tags", []) for c in nb.cells)
     assert all(not c.get("outputs") and c.get("execution_count") is None for c in nb.cells if c.cell_type == "code")
+
+
+def test_a_half_rerun_run_is_left_out_not_mixed(full, study, tmp_path):
+    """A rerun that replaced seed 2 and then failed leaves errors_seeds.csv from the old run: never used."""
+    root = tmp_path / "outputs"
+    shutil.copytree(full, root, ignore=shutil.ignore_patterns("reports", "figures"))
+    seed2 = root / "runs" / "case1" / "gru-proposed" / "seed2" / "errors.csv"
+    frame = pd.read_csv(seed2)
+    frame["g"] *= 1.1
+    frame.to_csv(seed2, index=False)
+    errors = tables.collect_errors(root, study)
+    assert not ((errors["case"] == 1) & (errors["model"] == "gru")).any()
+    assert "runs/case1/gru-proposed" in tables.missing_runs(root, study)
+    assert claims.check_claims(errors, study).set_index("id").loc[1, "verdict"] == "not run"
+
+
+def test_runs_without_a_common_seed_are_not_compared(study):
+    E = {(1, "lstm", "proposed"): pd.Series([1.0, 1.1], index=[1.0, 2.0]),
+         (1, "dnn", "proposed"): pd.Series([2.0, 2.1], index=[3.0, 4.0])}
+    interval, _ = tables.compare(E[(1, "lstm", "proposed")], E[(1, "dnn", "proposed")])
+    assert interval.n_seeds == 0 and np.isnan(interval.value)
+    assert tables.learned_matrix(E, 1, ["lstm", "dnn"]) is None

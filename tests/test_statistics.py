@@ -85,3 +85,15 @@ def test_ranges():
     assert st.verdict_in_range(inside, 0.25, 0.55) == "holds"
     assert st.verdict_in_range(inside, 0.6, 0.9) == "does not hold"
     assert st.verdict_in_range(inside, 0.45, 0.9) == "inconclusive"
+
+
+def test_too_few_seeds_never_decide():
+    better, worse = [1.00, 1.05, 0.95], [1.50, 1.58, 1.44]
+    r = st.reduction(better, worse)
+    assert r.has_ci and r.ci_low > 0 and r.n_seeds == 3 < st.MIN_SEEDS
+    assert st.verdict_in_range(r, 0) == "inconclusive"
+
+
+def test_nothing_to_pair_gives_no_statistic():
+    r = st.reduction([], [1.0, 2.0])
+    assert r.n_seeds == 0 and np.isnan(r.value) and st.verdict_in_range(r, 0) == "not run"
