@@ -47,6 +47,7 @@ import numpy as np
 import pandas as pd
 import tensorflow as tf
 
+from .fitting import check_shuffle, compile_model, epoch_orders, keras_order, order_seed
 from .losses import get_loss
 from .models import UnsupportedModel, one_step_layers
 
@@ -342,14 +343,6 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     once, reuses it in every epoch, whatever the seed; "none" keeps the data order.
     ``jit_compile`` and ``use_plan`` exist for benchmarks.
     """
-    from .training import (
-        check_shuffle,
-        compile_model,
-        epoch_orders,
-        keras_order,
-        order_seed,
-    )
-
     loss_fn = get_loss(loss) if isinstance(loss, str) else loss
     if isinstance(loss, str):
         compile_model(model, loss, learning_rate)  # as fit_plain leaves it: compiled, ready to evaluate

@@ -21,16 +21,15 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
 
 import keras
 import numpy as np
 import pandas as pd
 
-from .losses import get_loss
+from .fitting import SHUFFLES, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
 
-SHUFFLES = ("epoch", "keras", "none")
-
+__all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_order", "order_seed",
+           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog"]
 
 def configure_threads(threads: int) -> None:
     """Fix TensorFlow's intra-op and inter-op thread pools to ``threads`` threads each.
@@ -72,32 +71,6 @@ def set_seed(seed: int) -> None:
     tf.config.experimental.enable_op_determinism()
 
 
-def check_shuffle(shuffle: str) -> str:
-    if shuffle not in SHUFFLES:
-        raise ValueError(f"shuffle={shuffle!r}: expected one of {', '.join(map(repr, SHUFFLES))}")
-    return shuffle
-
-
-def order_seed(seed: int | None) -> int:
-    """The seed of the "epoch" batch order: ``seed``, or one drawn from NumPy's global generator."""
-    return int(np.random.randint(0, 2**31 - 1)) if seed is None else int(seed)
-
-
-def epoch_orders(n: int, seed: int) -> Iterator[np.ndarray]:
-    """The "epoch" batch order: one fresh permutation of range(n) per epoch, fixed by ``seed``."""
-    rng = np.random.default_rng(int(seed))
-    while True:
-        yield rng.permutation(n)
-
-
-def keras_order(n: int) -> np.ndarray:
-    """The one permutation Keras 3.16's ``model.fit(shuffle=True)`` on arrays uses in every epoch."""
-    import tensorflow as tf
-
-    return tf.random.experimental.stateless_shuffle(tf.range(n, dtype=tf.int64),
-                                                    seed=tf.constant([0, 0], tf.int32)).numpy()
-
-
 class EpochLog(keras.callbacks.Callback):
     """Prints about twenty lines per fit, not one per batch, so a notebook stays readable."""
 
@@ -112,12 +85,6 @@ class EpochLog(keras.callbacks.Callback):
             metrics = "  ".join(f"{k} {v:.4g}" for k, v in (logs or {}).items())
             print(f"{self.label}epoch {done}/{self.epochs}  {metrics}  "
                   f"({time.perf_counter() - self.start:.1f} s)", flush=True)
-
-
-def compile_model(model: keras.Model, loss: str, learning_rate: float, **compile_options) -> keras.Model:
-    model.compile(optimizer=keras.optimizers.Adam(learning_rate=learning_rate), loss=get_loss(loss),
-                  **compile_options)
-    return model
 
 
 def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, learning_rate: float,

@@ -210,7 +210,7 @@ def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch):
     for path, seed in (("plain", 5), ("fast", 5), ("fast-other-seed", 6)):
         training.set_seed(study.seed)  # same initial weights every time
         model = models.build_model("gru", (16, 32, 8))
-        monkeypatch.setattr(training, "epoch_orders", recording(path.split("-")[0]))
+        monkeypatch.setattr(training if path == "plain" else fastfit, "epoch_orders", recording(path.split("-")[0]))
         fit = training.fit_plain if path == "plain" else fastfit.fit_fast
         trained[path] = (fit(model, x, y, seed=seed, **options), [w.numpy() for w in model.weights])
     assert len(drawn["plain"]) == 3 and len(drawn["fast"]) == 6
