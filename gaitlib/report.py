@@ -13,6 +13,7 @@ linked, so index.html stays small and reports/ still works offline on its own.
 from __future__ import annotations
 
 import base64
+import copy
 import html
 import shutil
 from pathlib import Path
@@ -53,10 +54,35 @@ def _exporter() -> HTMLExporter:
                         embed_images=True, extra_template_paths=[str(TEMPLATES)], template_file="offline.html.j2")
 
 
+# TensorFlow's start-up and tracing chatter on stderr: harmless, and it buries the notebook's own output.
+# Only these lines are dropped from the HTML; the executed notebook keeps everything.
+TF_NOISE = ("WARNING: All log messages before absl::InitializeLog()", "I0000 ", "E0000 ", "W0000 ",
+            "WARNING:tensorflow:")
+
+
+def without_tf_noise(notebook: nbformat.NotebookNode) -> nbformat.NotebookNode:
+    """A copy of the notebook whose stderr streams lack TensorFlow's log lines (TF_NOISE)."""
+    notebook = copy.deepcopy(notebook)
+    for cell in notebook.cells:
+        kept = []
+        for output in cell.get("outputs", []):
+            if output.get("output_type") == "stream" and output.get("name") == "stderr":
+                lines = [line for line in output.get("text", "").splitlines(keepends=True)
+                         if not line.startswith(TF_NOISE)]
+                if not "".join(lines).strip():
+                    continue
+                output["text"] = "".join(lines)
+            kept.append(output)
+        if cell.cell_type == "code":
+            cell["outputs"] = kept
+    return notebook
+
+
 def render_notebook_html(ipynb: Path | str, html_path: Path | str, exporter: HTMLExporter | None = None) -> Path:
-    """One notebook to HTML with its code hidden and its images embedded, written atomically."""
+    """One notebook to HTML with its code hidden, its images embedded and TensorFlow's log chatter left out,
+    written atomically."""
     ipynb = Path(ipynb)
-    notebook = nbformat.read(ipynb, as_version=4)
+    notebook = without_tf_noise(nbformat.read(ipynb, as_version=4))
     body, _ = (exporter or _exporter()).from_notebook_node(notebook, resources={"metadata": {
         "name": ipynb.stem, "path": str(ipynb.parent)}})
     return write_atomic(html_path, lambda tmp: Path(tmp).write_text(body, encoding="utf-8"))

@@ -444,3 +444,20 @@ def test_runs_without_a_common_seed_are_not_compared(study):
     interval, _ = tables.compare(E[(1, "lstm", "proposed")], E[(1, "dnn", "proposed")])
     assert interval.n_seeds == 0 and np.isnan(interval.value)
     assert tables.learned_matrix(E, 1, ["lstm", "dnn"]) is None
+
+
+def test_rendered_pages_leave_out_tensorflow_chatter_only(tmp_path):
+    cell = nbformat.v4.new_code_cell("train()")
+    cell.execution_count = 1
+    cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text=(
+        "I0000 00:00:1797309841.791819 27410 port.cc:153] oneDNN custom operations are on.\n"
+        "E0000 00:00:1797309868.680485 27410 node_def_util.cc:682] NodeDef mentions attribute\n"
+        "member lstm seed 2 differs: retraining it\n")),
+        nbformat.v4.new_output("stream", name="stderr", text="WARNING:tensorflow:5 out of the last 9 calls\n"),
+        nbformat.v4.new_output("stream", name="stdout", text="E0000 stays on stdout\n")]
+    path = tmp_path / "run.ipynb"
+    nbformat.write(nbformat.v4.new_notebook(cells=[cell]), path)
+    page = report.render_notebook_html(path, tmp_path / "run.html").read_text()
+    assert "oneDNN" not in page and "NodeDef" not in page and "WARNING:tensorflow" not in page
+    assert "member lstm seed 2 differs: retraining it" in page and "E0000 stays on stdout" in page
+    assert nbformat.read(path, as_version=4).cells[0].outputs[0]["text"].startswith("I0000")  # file untouched
