@@ -10,15 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaitlib.config import load_study
-from gaitlib.training import configure_threads
-
 REPO = Path(__file__).resolve().parent.parent
 TOLERANCE_DEG = 1e-4
-
-# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
-# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
-configure_threads(load_study().training_threads)
 
 
 def _spread_weights(model, seed: int, x) -> None:

@@ -5,13 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlib.config import load_study
-from gaitlib.training import configure_threads
-
-# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
-# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
-configure_threads(load_study().training_threads)
-
 
 @pytest.fixture(scope="module")
 def data(study):
@@ -82,10 +75,9 @@ def test_same_updates_as_keras_train_on_batch(study, data, name):
     assert any(not np.array_equal(w.numpy(), initial[w.path]) for w in fast_model.weights)
 
 
-def test_keras_order_is_the_one_model_fit_uses():
-    """Keras 3's fit(shuffle=True) on arrays: one stateless permutation, reused every epoch."""
+def _recorder(n_in: int = 3, n_out: int = 3):
+    """A model whose training batches are recorded: inputs' column 0 holds each sample's index."""
     import keras
-    import tensorflow as tf
 
     seen = []
 
@@ -95,9 +87,19 @@ def test_keras_order_is_the_one_model_fit_uses():
                 seen.append(np.asarray(x)[:, 0].astype(int))
             return x
 
-    inputs = keras.Input((1,))
-    model = keras.Model(inputs, keras.layers.Dense(1)(Record()(inputs)))
-    model.compile(optimizer="sgd", loss="mse", run_eagerly=True)
+    inputs = keras.Input((n_in,))
+    model = keras.Model(inputs, keras.layers.Dense(n_out)(Record()(inputs)))
+    compile_ = model.compile
+    model.compile = lambda **options: compile_(**options, run_eagerly=True)  # fit_plain compiles it
+    return model, seen
+
+
+def test_keras_order_is_the_one_model_fit_uses():
+    """Keras 3's fit(shuffle=True) on arrays: one stateless permutation, reused every epoch."""
+    import tensorflow as tf
+
+    model, seen = _recorder(n_in=1, n_out=1)
+    model.compile(optimizer="sgd", loss="mse")
     n = 35
     model.fit(np.arange(n, dtype="float32")[:, None], np.zeros((n, 1), "float32"), batch_size=10, epochs=2,
               shuffle=True, verbose=0)
@@ -131,25 +133,6 @@ def test_deterministic_partial_batch_and_validation(study, data, capsys):
 
     pred = model.predict(val[0], verbose=0)
     np.testing.assert_allclose(float(np.mean(mae(val[1], pred))), second["val_loss"].iloc[-1], rtol=1e-4)
-
-
-def _recorder(n_out: int = 3):
-    """A model whose training batches are recorded: inputs' column 0 holds each sample's index."""
-    import keras
-
-    seen = []
-
-    class Record(keras.layers.Layer):
-        def call(self, x, training=False):
-            if training:
-                seen.append(np.asarray(x)[:, 0].astype(int))
-            return x
-
-    inputs = keras.Input((3,))
-    model = keras.Model(inputs, keras.layers.Dense(n_out)(Record()(inputs)))
-    compile_ = model.compile
-    model.compile = lambda **options: compile_(**options, run_eagerly=True)  # fit_plain compiles it
-    return model, seen
 
 
 def test_epoch_orders_fresh_each_epoch_and_fixed_by_the_seed():

@@ -12,15 +12,10 @@ import pytest
 keras = pytest.importorskip("keras")
 
 from gaitlib import losses  # noqa: E402
-from gaitlib.config import load_study  # noqa: E402
 from gaitlib.models import MODEL_NAMES, SINGLE_MODELS, build_model, ensemble_model, load_model, save_model  # noqa: E402
 from gaitlib.training import configure_threads, fit, set_seed  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-
-# Every training in this process uses the study's fixed TensorFlow threads, as experiment.py's do;
-# set at collection, before any TensorFlow op runs (it cannot change afterwards; same count: no-op).
-configure_threads(load_study().training_threads)
 
 
 def test_proposed_loss_matches_eq11_in_numpy():
