@@ -172,17 +172,19 @@ class Runner:
         self.study = load_study()
         self.data_cache = self.state / "data_hashes.json"
         self.lock_fds: tuple[int, ...] = ()
+        # The same for every job of this batch: read once, when the batch starts.
+        self.params_digest = files_digest(sorted(self.study.params_dir.rglob("*.yaml")))
+        self.environment = environment_digest()
 
     def _stamp(self, job: Job) -> dict:
         """What the job's result depends on, part by part, so a rerun can say what changed."""
-        params = sorted(self.study.params_dir.rglob("*.yaml"))
         return {"notebook": files_digest([NOTEBOOKS / job.notebook]),
                 "parameters": json.dumps(job.parameters, sort_keys=True, default=str),
-                "params files": files_digest(params), "gaitlib source": source_digest(),
+                "params files": self.params_digest, "gaitlib source": source_digest(),
                 "inputs": files_digest(list(job.inputs)),
                 "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
                               if job.data_file and Path(job.data_file).is_file() else job.data_file),
-                "environment": environment_digest()}
+                "environment": self.environment}
 
     def _state_file(self, job: Job) -> Path:
         return self.state / f"{job.slug}.json"

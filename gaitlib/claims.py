@@ -227,12 +227,9 @@ def _numbers(checks: list[Check]) -> str:
     return "; ".join(parts) or "-"
 
 
-def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
-    verdicts, and the runs it needed but did not find."""
-    study = study or load_study()
+def _claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     rows = []
-    for number, text, rule, claim in _judge(errors, study):
+    for number, text, rule, claim in judged:
         direction, size, overall = claim.verdicts()
         rows.append({"id": number, "claim": text, "rule": rule,
                      "numbers": _numbers(claim.checks),
@@ -241,23 +238,32 @@ def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFra
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
 
-def claim_details(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """One row per check of every claim (tables/claims_detail.csv)."""
-    study = study or load_study()
+def _detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     rows = [(number, c.case, c.a, c.b, c.kind, c.range_text(), c.interval.value, c.interval.ci_low,
              c.interval.ci_high, c.p_improvement, c.interval.n_seeds, c.verdict)
-            for number, _, _, claim in _judge(errors, study) for c in claim.checks]
+            for number, _, _, claim in judged for c in claim.checks]
     return pd.DataFrame(rows, columns=DETAIL_COLUMNS)
+
+
+def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
+    verdicts, and the runs it needed but did not find."""
+    return _claim_table(_judge(errors, study or load_study()))
+
+
+def claim_details(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """One row per check of every claim (tables/claims_detail.csv)."""
+    return _detail_table(_judge(errors, study or load_study()))
 
 
 def write_claims(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """Check the claims on the runs under output_dir; write tables/claims.csv, claims.md and claims_detail.csv."""
     study = study or load_study()
     folder = Path(output_dir) / "tables"
-    errors = collect_errors(output_dir, study)
-    frame = check_claims(errors, study)
+    judged = _judge(collect_errors(output_dir, study), study)  # the bootstraps, once for both tables
+    frame = _claim_table(judged)
     write_csv(frame, folder / "claims.csv")
-    write_csv(claim_details(errors, study), folder / "claims_detail.csv")
+    write_csv(_detail_table(judged), folder / "claims_detail.csv")
     text = caption("Claims check (STUDY.md sections 10 and 12)", is_synthetic(output_dir),
                    f"Statistic: {STATISTIC}. Rule: {RULE}")
     body = frame.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once

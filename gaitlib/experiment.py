@@ -109,8 +109,7 @@ class TrainedRun:
 
 # What must agree for a seed folder to be reused, or for an ensemble to average a member.
 FINGERPRINT_KEYS = ("case", "model", "loss", "profile", "seed", "training", "train_tasks", "study_params",
-                    "targets_sha256", "gaitlib_source",
-                    "versions")
+                    "targets_sha256", "gaitlib_source", "versions")
 
 
 def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: list[int]) -> list[int]:
@@ -177,8 +176,11 @@ def _read_params(folder: Path) -> dict[str, Any] | None:
         return None
 
 
-def _complete(folder: Path) -> bool:
-    return all((folder / name).is_file() for name in SEED_FILES)
+def _finished_params(folder: Path) -> dict[str, Any] | None:
+    """The params.yaml of a seed folder that is complete and unchanged since it was written, else None."""
+    if all((folder / name).is_file() for name in SEED_FILES) and _intact(folder):
+        return _read_params(folder)
+    return None
 
 
 CHECKSUMS = "checksums.json"
@@ -260,8 +262,8 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         members = {name: _ensure_member(name, output_dir, params, study, targets, train_tasks)
                    for name in ENSEMBLES[model]}
         params["members"] = {name: info for name, (_, info) in members.items()}
-    if resume and _complete(folder) and _intact(folder):
-        old = _read_params(folder) or {}
+    old = _finished_params(folder) if resume else None
+    if old is not None:
         if not _differences(fingerprint(params), fingerprint(old)) and old.get("members") == params.get("members"):
             print(f"  seed {seed}: reusing {folder} (same settings, targets, code and versions)", flush=True)
             return TrainedSeed(folder, seed, old, _maybe_csv(folder / "history.csv"),
@@ -328,7 +330,7 @@ def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study:
     folder = seed_dir(output_dir, params["case"], member, params["loss"], params["seed"])
     wanted = {**params, "model": member}
     wanted.pop("members", None)
-    found = _read_params(folder) if _complete(folder) and _intact(folder) else None
+    found = _finished_params(folder)
     if found is None:
         print(f"  member {member} seed {params['seed']} has no complete, unchanged run at {folder}: training it first",
               flush=True)

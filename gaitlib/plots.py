@@ -208,10 +208,12 @@ def shown_seed(run_folder: Path) -> int | None:
     return int(seeds.iloc[0]) if len(seeds) else None
 
 
-def write_error_figure(output_dir: Path | str, study: Study | None = None) -> Path | None:
-    """figures/E_per_model.png, the report's headline figure; None when no learned run exists."""
+def write_error_figure(output_dir: Path | str, study: Study | None = None,
+                       errors: pd.DataFrame | None = None) -> Path | None:
+    """figures/E_per_model.png, the report's headline figure; None when no learned run exists.
+    ``errors``: ``tables.collect_errors(output_dir)``, when the caller has it already."""
     study = study or load_study()
-    errors = tables.collect_errors(output_dir, study)
+    errors = tables.collect_errors(output_dir, study) if errors is None else errors
     E_table = tables.error_table(errors, study)
     if not (E_table["kind"] == "model").any():
         return None
@@ -238,7 +240,8 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
         written.append(write_figure(fig, folder / name))
         plt.close(fig)
 
-    headline = write_error_figure(output_dir, study)
+    errors = tables.collect_errors(output_dir, study)
+    headline = write_error_figure(output_dir, study, errors)
     if headline is not None:
         written.append(headline)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
@@ -249,7 +252,6 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
     paper = runs[(runs["kind"] == "baseline") | (runs["loss"] == tables.PROPOSED)]
     order = tables.model_order(study)
     paper = paper.assign(rank=paper["model"].map(lambda m: order.index(m) if m in order else len(order)))
-    errors = tables.collect_errors(output_dir, study)
     combined = set(study.ensembles)
     for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
         where = f"Case {case}, {tables.LEVEL_TASK[0]:.1f} m/s"

@@ -56,16 +56,12 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool) -> tuple[f
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
-def _mean(values: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(values, axis=axis)
-
-
 def seed_mean(errors: np.ndarray | list[float]) -> Interval:
     """Mean of per-seed E with its bootstrap 95 % CI over seeds."""
     values = np.asarray(errors, dtype=float)
     if values.size == 0:
         return Interval(np.nan, np.nan, np.nan, 0)
-    low, high = _bootstrap((values,), _mean, paired=False)
+    low, high = _bootstrap((values,), np.mean, paired=False)
     return Interval(float(values.mean()), low, high, int(values.size))
 
 

@@ -339,10 +339,6 @@ def shared_test_tasks(study: Study, cases: tuple[int, int] = (1, 2)) -> list:
     return [t for t in study.tasks if all(t not in tr for tr in train)]
 
 
-def learned_models(study: Study) -> list[str]:
-    return list(study.model_names)
-
-
 def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, list[str]] | None:
     """(models, seeds) E of the learned models (proposed loss) on their common seeds, for the mean over models."""
     series = [E[(case, m, PROPOSED)] for m in models if (case, m, PROPOSED) in E]
@@ -367,7 +363,7 @@ def comparisons_table(errors: pd.DataFrame, study: Study | None = None) -> pd.Da
         interval, p = result
         rows.append((case, a_name, b_name, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds))
 
-    models = learned_models(study)
+    models = list(study.model_names)
     cases = sorted({key[0] for key in E})
     for case in cases:
         have = [m for m in models if (case, m, PROPOSED) in E]
