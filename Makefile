@@ -11,10 +11,15 @@ PY := $(VENV)/bin/python
 
 .PHONY: setup study test lint browser bench clean-outputs notebooks
 
-$(VENV)/.installed: environment.txt pyproject.toml
+# GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see README "On a cluster".
+GPU ?=
+REQUIREMENTS := $(if $(GPU),environment-gpu.txt,environment.txt)
+
+$(VENV)/.installed: $(REQUIREMENTS) pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r environment.txt
+	$(if $(GPU),$(PY) -m pip uninstall --quiet -y tensorflow_cpu 2>/dev/null || true)
+	$(PY) -m pip install --quiet -r $(REQUIREMENTS)
 	$(PY) -m pip install --quiet --no-deps -e .
 	$(PY) -m ipykernel install --sys-prefix --name gaitlib --display-name "Python (gaitlib)"
 	touch $@

@@ -29,7 +29,7 @@ from scipy.special import comb
 from threadpoolctl import threadpool_limits
 
 from .config import ParamsError, Study, Task, load_case, load_yaml, task_key
-from .metrics import errors_frame, predictions_frame
+from .metrics import continuity_frame, errors_frame, predictions_frame
 from .preprocess import Targets, normalise, surface_frame
 from .runs import Staging, baseline_dir, load_targets, write_csv, write_yaml
 
@@ -595,6 +595,7 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
         with Staging(final) as tmp:
             write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
             write_csv(errors[name], tmp / "errors.csv")
+            write_csv(continuity_frame(targets, predictions, train_tasks), tmp / "continuity.csv")
             write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
             run_params = model.get_params()
             if isinstance(model, BasisModel):

@@ -34,10 +34,10 @@ from tqdm import tqdm
 from .baselines import BASELINE_NAMES
 from .config import ParamsError, load_profile, load_study
 from .provenance import data_identity, files_digest, source_digest
-from .runs import ERRORS_SEEDS, REPO, resolve_data_path, resolve_path, run_dir, seed_dir, study_runs
+from .runs import ERRORS_SEEDS, PROPOSED, REPO, resolve_data_path, resolve_path, run_dir, seed_dir, study_runs
 
 NOTEBOOKS = REPO / "notebooks"
-SEED_OUTPUTS = ("errors.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
+SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
 
 
 @dataclass
@@ -61,39 +61,85 @@ class Job:
         return self.name.replace(" ", "_").replace("/", "_")
 
 
+PARTS = ("main", "continuity", "loso")  # --only: the paper's study; the periodic ablation; leave one subject out
+
+
+def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],
+               encoding: str, targets: Path) -> Job:
+    """One model x loss x case (x phase encoding) over its seeds; ensembles wait for their members."""
+    folder = run_dir(out, case, model, loss, encoding)
+    members = study.ensembles.get(model, ())
+    outputs = [folder / ERRORS_SEEDS] + [seed_dir(out, case, model, loss, s, encoding) / name
+                                         for s in seeds for name in SEED_OUTPUTS]
+    member_inputs = [run_dir(out, case, m, loss, encoding) / ERRORS_SEEDS for m in members]
+    member_inputs += [seed_dir(out, case, m, loss, s, encoding) / name for m in members
+                      for s in seeds for name in ("params.yaml", "model.keras")]
+    parameters = {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seeds": list(seeds)}
+    if encoding != "linear":
+        parameters["phase_encoding"] = encoding
+    return Job(f"train case{case} {folder.name}", "02_train.ipynb", parameters, folder / "02_train.ipynb", outputs,
+               [targets, *member_inputs], wave=2 if members else 1)
+
+
+def loso_subjects(data_path: str, study) -> list[str]:
+    """The held-out subjects, one fold job each: the data file's subjects, or the synthetic file's."""
+    from .data import DataFileError, subject_names
+    from .synth import subject_names as synthetic_subjects
+
+    if not data_path:
+        return synthetic_subjects(study)
+    try:
+        return subject_names(data_path)
+    except (DataFileError, OSError) as err:  # the preprocessing job reports the file's fault
+        print(f"warning: no leave-one-subject-out jobs: {err}", file=sys.stderr)
+        return []
+
+
 def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], models: list[str],
-         seeds: list[int], data_seed: int | None = None) -> list[Job]:
-    """The study's jobs: preprocessing, every model x case x loss (all seeds in one job), the
-    baselines and the report."""
+         seeds: list[int], data_seed: int | None = None, parts: tuple[str, ...] = PARTS,
+         subjects: list[str] | None = None) -> list[Job]:
+    """The study's jobs: preprocessing; ``main``: every model x case x loss (all seeds in one job) and
+    the baselines; ``continuity``: every learned model with the periodic phase encoding (the
+    profile's ``periodic`` seeds); ``loso``: one job per setting and held-out subject (notebook 05;
+    ``subjects``: only those folds, default every subject of the data); then the report."""
+    from .runs import LOSO_BASELINES, fold_dir
+    from .runs import LOSO_SETTINGS as SETTINGS
+
     study = load_study()
     out = Path(output_dir)
     targets = out / "data" / "targets.csv"
     common = {"output_dir": str(out), "data_path": data_path}
     data_seed = study.seed if data_seed is None else data_seed
     jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": data_seed},
-                out / "data" / "01_preprocess.ipynb", [targets, out / "data" / "source.json"], wave=0,
+                out / "data" / "01_preprocess.ipynb",
+                [targets, out / "data" / "source.json", out / "data" / "continuity.csv"], wave=0,
                 data_file=data_path)]
-    for case, model, loss in study_runs(study, cases, models):
-        folder = run_dir(out, case, model, loss)
-        outputs = [folder / ERRORS_SEEDS] + [seed_dir(out, case, model, loss, s) / name
-                                             for s in seeds for name in SEED_OUTPUTS]
-        member_inputs = [run_dir(out, case, m, loss) / ERRORS_SEEDS for m in study.ensembles.get(model, ())]
-        member_inputs += [seed_dir(out, case, m, loss, s) / name for m in study.ensembles.get(model, ())
-                          for s in seeds for name in ("params.yaml", "model.keras")]
-        jobs.append(Job(f"train case{case} {model}-{loss}", "02_train.ipynb",
-                        {**common, "case": case, "model": model, "loss": loss, "profile": profile,
-                         "seeds": list(seeds)},
-                        folder / "02_train.ipynb", outputs, [targets, *member_inputs],
-                        wave=2 if model in study.ensembles else 1))
-    for case in cases:
-        folder = out / "baselines" / f"case{case}"
-        jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
-                        folder / "03_baselines.ipynb",
-                        [folder / b / "errors.csv" for b in BASELINE_NAMES] + [folder / "basis" / "cv.csv",
-                                                                            folder / "basis" / "orders.yaml"],
-                        [targets], wave=1))
-    results = [job.outputs[0] for job in jobs if job.name.startswith("train ")]
-    results += [o for job in jobs if job.name.startswith("baselines ") for o in job.outputs if o.suffix == ".csv"]
+    settings = load_profile(profile, study)
+    if "main" in parts:
+        jobs += [_train_job(out, common, study, case, model, loss, profile, seeds, "linear", targets)
+                 for case, model, loss in study_runs(study, cases, models)]
+        for case in cases:
+            folder = out / "baselines" / f"case{case}"
+            jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
+                            folder / "03_baselines.ipynb",
+                            [folder / b / "errors.csv" for b in BASELINE_NAMES]
+                            + [folder / b / "continuity.csv" for b in BASELINE_NAMES]
+                            + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
+                            [targets], wave=1))
+    if "continuity" in parts:
+        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, settings["periodic"]["seeds"],
+                            "periodic", targets) for case in cases for model in models]
+    if "loso" in parts:
+        loso_models = [*models, *LOSO_BASELINES]
+        folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
+        for setting in SETTINGS:
+            for subject in folds:
+                outputs = [fold_dir(out, setting, m, subject) / "errors.csv" for m in loso_models]
+                jobs.append(Job(f"loso {setting} {subject}", "05_generalization.ipynb",
+                                {**common, "setting": SETTINGS[setting], "model": loso_models, "profile": profile,
+                                 "subject": subject}, out / "loso" / setting / "folds" / f"{subject}.ipynb",
+                                outputs, [targets, out / "data" / "source.json"], wave=1))
+    results = [o for job in jobs[1:] for o in job.outputs if o.suffix == ".csv"] + [out / "data" / "continuity.csv"]
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
                     [out / "tables" / "claims.csv"], [targets, *results], wave=3))
     return jobs
@@ -164,8 +210,12 @@ class BatchLock:
 
 
 class Runner:
-    def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool):
+    def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
+                 scheduler: str | None = None):
         self.output_dir, self.kernel, self.parallel, self.force = Path(output_dir), kernel, max(1, jobs), force
+        # With a Dask client every job is a task on the cluster (gaitlib.cluster); without, a local process.
+        self.client, self.scheduler = client, scheduler
+        self.workers: dict[str, str] = {}  # job name -> the Dask worker it ran on
         self.state = self.output_dir / ".batch"
         self.logs = self.output_dir / "logs"
         self.scratch = self.state / f"running-{os.getpid()}"
@@ -236,12 +286,17 @@ class Runner:
         command = [sys.executable, "-m", "papermill", str(NOTEBOOKS / job.notebook), str(scratch),
                    "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "-y", json.dumps(job.parameters)]
         start = time.perf_counter()
-        with open(job.log, "w") as log:
-            # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
-            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
-                                    pass_fds=self.lock_fds)
-        job.seconds = time.perf_counter() - start
-        if result.returncode == 0 and all(p.is_file() for p in job.outputs):
+        ran = None  # on a cluster: the seconds the job ran on its worker, not counting its wait for a slot
+        if self.client is not None:
+            returncode, scratch, ran = self._run_on_cluster(job, command)
+        else:
+            with open(job.log, "w") as log:
+                # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
+                result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
+                                        pass_fds=self.lock_fds)
+            returncode = result.returncode
+        job.seconds = time.perf_counter() - start if ran is None else ran
+        if returncode == 0 and all(p.is_file() for p in job.outputs):
             job.executed.parent.mkdir(parents=True, exist_ok=True)
             os.replace(scratch, job.executed)
             self.record(job)
@@ -253,6 +308,27 @@ class Runner:
             job.executed = failed
             job.status = "failed"
         return job
+
+    def _run_on_cluster(self, job: Job, command: list[str]) -> tuple[int, Path, float | None]:
+        """The job's command as a Dask task (gaitlib.cluster.run_job): its return code, scratch notebook, seconds.
+
+        The worker runs its own interpreter, with its own environment plus what ours sets for jobs (the thread
+        counts, the scheduler's address for a distributed search); a remote process cannot hold our lock.
+        """
+        from .cluster import ADDRESS_VARIABLE, ClusterError, submit_job
+
+        env = {k: v for k, v in self._environment().items() if os.environ.get(k) != v}
+        env[ADDRESS_VARIABLE] = self.scheduler or ""
+        here = str(self.scratch / f"{job.slug}.ipynb")  # the worker makes its own, unique per attempt
+        argv = ["{scratch}" if part == here else part for part in command[1:]]
+        try:
+            result = submit_job(self.client, job.slug, argv, env, job.log, self.scratch, job.slug, REPO)
+        except ClusterError as err:
+            with open(job.log, "a") as log:
+                log.write(f"\n# {err}\n")
+            return -1, self.scratch / f"{job.slug}.ipynb", None
+        self.workers[job.name] = result["worker"]
+        return result["returncode"], Path(result["scratch"]), result["seconds"]
 
     def run(self, jobs: list[Job]) -> list[Job]:
         bar = tqdm(total=len(jobs), unit="job", desc="study", file=sys.stdout)
@@ -269,7 +345,8 @@ class Runner:
                                 bar.update(1)
                         break
                     continue
-                with ThreadPoolExecutor(self.parallel) as pool:
+                # On a cluster the scheduler decides how many run at once (one per worker slot).
+                with ThreadPoolExecutor(self.parallel if self.client is None else max(1, len(batch))) as pool:
                     for future in as_completed([pool.submit(self.run_job, job) for job in batch]):
                         self._finish(future.result(), bar)
         finally:
@@ -279,6 +356,8 @@ class Runner:
 
     def _finish(self, job: Job, bar) -> None:
         detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why})"
+        if job.name in self.workers:
+            detail += f" on {self.workers[job.name]}"
         bar.write(f"{job.status:>7}  {job.name}{detail}")
         bar.update(1)
 
@@ -367,6 +446,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-seed", type=int, default=study.seed, help="seed of the synthetic data")
     parser.add_argument("--force", action="store_true", help="rerun jobs even if their outputs are complete")
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
+    parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
+                        help="main: the paper's study (runs, baselines); continuity: the periodic phase-encoding "
+                             "ablation (T9, F7); loso: leave one subject out (default: all three; preprocessing "
+                             "and the report always run)")
+    parser.add_argument("--loso-subjects", nargs="+", default=None, metavar="SUBJECT",
+                        help="leave-one-subject-out: only these held-out subjects' folds (default: every subject)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run every job on this Dask scheduler's workers, e.g. tcp://10.0.0.5:8786 (default: "
+                             "$DASK_SCHEDULER_ADDRESS; unset: local processes); they need a shared filesystem")
     args = parser.parse_args(argv)
     output_dir = resolve_path(args.output_dir)
     data_path = resolve_data_path(args.data_path)
@@ -376,7 +464,14 @@ def main(argv: list[str] | None = None) -> int:
     except ParamsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    jobs = plan(output_dir, args.profile, data_path, args.cases, models, seeds, args.data_seed)
+    jobs = plan(output_dir, args.profile, data_path, args.cases, models, seeds, args.data_seed, tuple(args.only),
+                args.loso_subjects)
+    client, scheduler = None, None
+    try:
+        client, scheduler = _connect_cluster(args.scheduler, output_dir)
+    except RuntimeError as err:  # gaitlib.cluster.ClusterError: unreachable, no workers, a mismatched worker
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     lock = BatchLock(output_dir)
     try:
         lock.acquire()
@@ -391,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"batch: profile {args.profile}, seeds {seeds}, {args.jobs} job(s) at a time, "
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
         start = time.perf_counter()
-        runner = Runner(output_dir, args.kernel, args.jobs, args.force)
+        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)
         runner.lock_fds = (lock.handle.fileno(),)
         runner.run(jobs)
         seconds = time.perf_counter() - start
@@ -399,8 +494,31 @@ def main(argv: list[str] | None = None) -> int:
         runner.render_reports(jobs)
     finally:
         lock.release()
+        if client is not None:
+            client.close()
     print(summary(jobs, seconds))
     return 1 if any(job.status in ("failed", "not run") for job in jobs) else 0
+
+
+def _connect_cluster(option: str | None, output_dir: Path):
+    """(client, address) for ``--scheduler`` / $DASK_SCHEDULER_ADDRESS, its workers checked; (None, None) for local."""
+    from .cluster import scheduler_address
+
+    address = scheduler_address(option)
+    if address is None:
+        return None, None
+    from .cluster import check_workers, connect, local_report
+
+    client = connect(address, timeout=float(os.environ.get("GAITLIB_CLUSTER_TIMEOUT", "30")))
+    try:
+        reports = check_workers(client, local_report(str(output_dir)), output_dir)
+    except RuntimeError:
+        client.close()
+        raise
+    threads = client.nthreads()
+    print(f"cluster: scheduler {address}, {len(reports)} worker(s), {sum(threads.values())} job slot(s): "
+          + ", ".join(f"{w} ({n})" for w, n in sorted(threads.items())), flush=True)
+    return client, address
 
 
 def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_path: str, parallel: int,

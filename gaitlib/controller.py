@@ -56,6 +56,15 @@ import numpy as np
 FORMAT = "gaitlib-controller"
 VERSION = 2  # 2: trained and normalisation ranges kept apart (1: one "ranges", the normalisation)
 INPUT_NAMES = ("phase", "incline_deg", "speed_mps")
+PHASE_ENCODINGS = ("linear", "periodic")  # periodic: the model sees sin 2 pi phase, cos 2 pi phase
+VELOCITY_STEP = 1e-5                      # cycles: the central difference's half step in velocity()
+_TWO_PI = 2.0 * math.pi
+
+
+def encode_phase(x):
+    """(N, 3) normalised (phase, incline, speed) -> (N, 4) (sin 2 pi phase, cos 2 pi phase, incline, speed)."""
+    angle = _TWO_PI * x[:, :1]
+    return np.concatenate([np.sin(angle), np.cos(angle), x[:, 1:]], axis=1)
 
 
 def _sigmoid(z, out=None):
@@ -296,8 +305,8 @@ def _fast_stages(layers_spec, arrays, dtype, weight):
 class _Engine:
     """Preallocated buffers per batch size; evaluates all members into one output buffer."""
 
-    def __init__(self, members, dtype, n_out):
-        self.members, self.dtype, self.n_out = members, dtype, n_out
+    def __init__(self, members, dtype, n_out, n_in=3):
+        self.members, self.dtype, self.n_out, self.n_in = members, dtype, n_out, n_in
         self.buffers = {}
 
     def buffers_for(self, n):
@@ -305,7 +314,7 @@ class _Engine:
         if buffers is None:
             if len(self.buffers) >= 8:
                 self.buffers.clear()
-            x = np.ones((n, 4), self.dtype)
+            x = np.ones((n, self.n_in + 1), self.dtype)  # inputs, then the bias column of ones
             plans = []
             for stages in self.members:
                 plan, inp = [], x
@@ -396,6 +405,11 @@ class Controller:
         self.dtype = np.dtype(np.float64 if spec.get("kind") == "basis" else dtype)  # basis: float64 always
         self.name, self.kind = spec["model"], spec["kind"]
         self.joints = tuple(spec["joints"])
+        self.phase_encoding = spec.get("phase_encoding", "linear")
+        if self.phase_encoding not in PHASE_ENCODINGS:
+            raise ValueError(f"{source}: phase_encoding {self.phase_encoding!r} is not one of {PHASE_ENCODINGS}")
+        self._periodic = self.phase_encoding == "periodic"
+        self._spec_arrays, self._fast, self._twin = arrays, fast, None
         # version 1 files had one "ranges" entry: the normalisation range, also used as the check
         self.normalisation_ranges = _range_dict(spec.get("normalisation_ranges") or spec["ranges"])
         self.trained_range_known = spec.get("trained_ranges") is not None
@@ -424,7 +438,7 @@ class Controller:
         if self.kind == "keras" and fast:
             stages = [_fast_stages(member["layers"], arrays, self.dtype, self._weight) for member in spec["members"]]
             if all(s is not None for s in stages):
-                self.engine = _Engine(stages, self.dtype, len(self.joints))
+                self.engine = _Engine(stages, self.dtype, len(self.joints), 4 if self._periodic else 3)
                 self._one = self.engine.buffers_for(1)
 
     @property
@@ -446,9 +460,11 @@ class Controller:
     def predict_normalised(self, x) -> np.ndarray:
         """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1]); unchecked."""
         x = np.asarray(x, dtype=self.dtype).reshape(-1, 3)
+        if self._periodic:
+            x = encode_phase(x)
         if self.engine is not None:
             buffers = self.engine.buffers_for(len(x))
-            buffers[0][:, :3] = x
+            buffers[0][:, :-1] = x
             return self.engine.run(buffers).copy()
         out = None
         for layers in self.members:
@@ -512,20 +528,62 @@ class Controller:
             i, s = (i - self._i_lo) * self._i_scale, (s - self._s_lo) * self._s_scale
             if self.engine is not None:
                 x = self._one[0]
-                x[0, 0], x[0, 1], x[0, 2] = p, i, s
+                if self._periodic:
+                    angle = _TWO_PI * p
+                    x[0, 0], x[0, 1], x[0, 2], x[0, 3] = math.sin(angle), math.cos(angle), i, s
+                else:
+                    x[0, 0], x[0, 1], x[0, 2] = p, i, s
                 return self.engine.run(self._one)[0].copy()
             return self.predict_normalised(np.array([[p, i, s]]))[0]
+        x = self._normalised_inputs(phase, incline_deg, speed_mps, clamp, extrapolate, self.dtype)
+        return self.predict_normalised(x.reshape(-1, 3)).reshape(x.shape[:-1] + (len(self.joints),))
+
+    def _normalised_inputs(self, phase, incline_deg, speed_mps, clamp, extrapolate, dtype) -> np.ndarray:
+        """(..., 3) checked (or clamped) inputs mapped to [0, 1]: phase, incline, speed."""
+        b_phase, b_incline, b_speed = self._bounds[extrapolate]
         p, i, s = np.broadcast_arrays(np.asarray(phase, np.float64), np.asarray(incline_deg, np.float64),
                                       np.asarray(speed_mps, np.float64))
-        shape = p.shape
         p = self._array(p, "phase", b_phase, clamp, extrapolate)
         i = self._array(i, "incline_deg", b_incline, clamp, extrapolate)
         s = self._array(s, "speed_mps", b_speed, clamp, extrapolate)
-        x = np.empty(shape + (3,), self.dtype)
+        x = np.empty(p.shape + (3,), dtype)
         x[..., 0] = p
         x[..., 1] = (i - self._i_lo) * self._i_scale
         x[..., 2] = (s - self._s_lo) * self._s_scale
-        return self.predict_normalised(x.reshape(-1, 3)).reshape(shape + (len(self.joints),))
+        return x
+
+    def velocity(self, phase, incline_deg, speed_mps, phase_rate=1.0, clamp: bool | None = None,
+                 extrapolate: bool | None = None, step: float = VELOCITY_STEP) -> np.ndarray:
+        """Joint angular velocities (..., 3) in deg/s while walking at ``phase_rate`` strides per second.
+
+        d angle / d phase by a central difference of the exact forward pass in float64 (``step`` in
+        cycles), times ``phase_rate``; speed and incline are held fixed. The inputs are checked or
+        clamped exactly as in ``__call__``; the two evaluation points may lie up to ``step`` past
+        phase 0 or 1: a periodic model wraps there, a linear one is evaluated just beyond its cycle.
+        """
+        clamp = self.clamp if clamp is None else clamp
+        extrapolate = self.extrapolate if extrapolate is None else bool(extrapolate)
+        x = self._normalised_inputs(phase, incline_deg, speed_mps, clamp, extrapolate, np.float64)
+        shape = x.shape[:-1]
+        rate = np.asarray(phase_rate, np.float64)
+        if np.isnan(rate).any():
+            raise ValueError(f"{self.source or 'controller'}: phase_rate contains NaN")
+        twin = self._float64()
+        flat = x.reshape(-1, 3)
+        ahead, behind = flat.copy(), flat.copy()
+        ahead[:, 0] += step
+        behind[:, 0] -= step
+        slope = (twin.predict_normalised(ahead) - twin.predict_normalised(behind)) / (2.0 * step)
+        return slope.reshape(shape + (len(self.joints),)) * rate[..., None]
+
+    def _float64(self) -> "Controller":
+        """This model evaluated in float64 (velocity's differences need no rounding of their own)."""
+        if self.dtype == np.float64:
+            return self
+        if self._twin is None:
+            self._twin = Controller(self.spec, self._spec_arrays, source=self.source, dtype=np.float64,
+                                    fast=self._fast)
+        return self._twin
 
 
 def read(path: Path | str) -> tuple[dict, dict]:

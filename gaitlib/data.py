@@ -57,6 +57,13 @@ class GaitData:
     def tasks(self) -> list[Task]:
         return sorted({(key[1], key[2]) for key in self.strides})
 
+    def without(self, subject: str) -> "GaitData":
+        """The same data with one subject left out (a leave-one-subject-out fold, STUDY.md 13)."""
+        if subject not in self.subjects:
+            raise KeyError(f"{self.source}: no subject {subject!r} (subjects: {', '.join(self.subjects)})")
+        kept = {key: angles for key, angles in self.strides.items() if key[0] != subject}
+        return GaitData(self.source, self.side, self.synthetic, kept)
+
 
 def _is_matlab_empty(dataset: h5py.Dataset) -> bool:
     return bool(np.any(dataset.attrs.get("MATLAB_empty", 0)))
@@ -184,3 +191,13 @@ def _read(path: Path, side: str, joints: tuple[str, ...], at: list[str]) -> Gait
                     _check_no_nan(angles[joint], kept, f"{where}/{key}", subject, name, side, joint)
                 gait.strides[(subject, speed, incline)] = angles
     return gait
+
+
+def subject_names(path: Path | str) -> list[str]:
+    """The subjects (groups under ``Gaitcycle``) of a data file, without reading any stride."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as handle:
+            return sorted(name for name, group in handle["Gaitcycle"].items() if isinstance(group, h5py.Group))
+    except _H5PY_ERRORS as err:
+        raise DataFileError(f"{path}: cannot list the subjects under Gaitcycle ({type(err).__name__}: {err})") from err

@@ -12,7 +12,7 @@ import pandas as pd
 
 from .config import ParamsError, Study, Task, case_number, load_case, load_profile, load_study
 from .data import GaitData, load_incline_experiment
-from .metrics import errors_frame, predictions_frame
+from .metrics import continuity_frame, errors_frame, predictions_frame
 from .preprocess import Targets, compute_targets, model_inputs, surface_frame, task_inputs, training_arrays
 from .runs import Staging, data_dir, load_targets, run_dir, seed_dir, write_csv, write_figure, write_json, write_yaml
 
@@ -41,7 +41,7 @@ class Preprocessed:
 
 def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: int | None = None,
                study: Study | None = None) -> Preprocessed:
-    """Write data/targets.csv, data/source.json and figures F2 and the task overview."""
+    """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""
     from . import plots
     from .provenance import data_identity, git_state
     from .runs import resolve_data_path, resolve_path
@@ -61,6 +61,8 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     out = data_dir(output_dir)
     figures = Path(output_dir) / "figures"
     files = [write_csv(targets.to_frame(), out / "targets.csv"),
+             # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
+             write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          "side": study.side, "subjects": gait.subjects,
                          "seed": None if data_path else seed,
@@ -108,8 +110,11 @@ class TrainedRun:
 
 
 # What must agree for a seed folder to be reused, or for an ensemble to average a member.
-FINGERPRINT_KEYS = ("case", "model", "loss", "profile", "seed", "training", "train_tasks", "study_params",
-                    "targets_sha256", "gaitlib_source", "versions")
+FINGERPRINT_KEYS = ("case", "model", "loss", "phase_encoding", "profile", "seed", "training", "train_tasks",
+                    "study_params", "targets_sha256", "gaitlib_source", "versions")
+
+
+PART_SETTINGS = ("periodic", "loso")  # profile blocks of STUDY.md 14 and 13, not training settings
 
 
 def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: list[int]) -> list[int]:
@@ -125,22 +130,25 @@ def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds
 
 def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int | None = None,
                 overrides: dict[str, Any] | None = None, study: Study | None = None,
-                seeds: list[int] | None = None) -> dict[str, Any]:
+                seeds: list[int] | None = None, phase_encoding: str = "linear") -> dict[str, Any]:
     """Check every name and setting before any work, and return the run's full settings."""
     from .losses import LOSS_NAMES
     from .models import check_model_name
+    from .preprocess import check_phase_encoding
 
     study = study or load_study()
     check_model_name(model)
+    check_phase_encoding(phase_encoding)
     if loss not in LOSS_NAMES:
         raise ValueError(f"unknown loss {loss!r}; valid losses: {', '.join(LOSS_NAMES)}")
     number = case_number(case)
     load_case(number, study)  # raises with the file at fault
     settings = load_profile(profile, study, overrides)
     run_seeds = resolve_seeds(seed, seeds, settings["seeds"])
-    training = {k: v for k, v in settings.items() if k not in ("seeds", "name")}
-    return {"case": number, "model": model, "loss": loss, "profile": profile, "seeds": run_seeds,
-            "training": training}
+    # The parts beyond the paper keep their own settings: changing them never retrains these runs.
+    training = {k: v for k, v in settings.items() if k not in ("seeds", "name", *PART_SETTINGS)}
+    return {"case": number, "model": model, "loss": loss, "phase_encoding": phase_encoding, "profile": profile,
+            "seeds": run_seeds, "training": training}
 
 
 def _check_tasks(targets: Targets, tasks: list[Task], case: int, study: Study) -> None:
@@ -210,15 +218,16 @@ def _intact(folder: Path) -> bool:
     return present == set(sums) and all(file_sha256(folder / name) == sha for name, sha in sums.items())
 
 
-SEED_FILES = ("model.keras", "controller.npz", "params.yaml", "predictions.csv", "errors.csv")
+SEED_FILES = ("model.keras", "controller.npz", "params.yaml", "predictions.csv", "errors.csv", "continuity.csv")
 
 
 def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int | str = 1, model: str = "dnn",
               loss: str = "proposed", profile: str = "quick", seed: int | None = None,
               overrides: dict[str, Any] | None = None, seeds: list[int] | None = None,
-              resume: bool = True) -> TrainedRun:
+              resume: bool = True, phase_encoding: str = "linear") -> TrainedRun:
     """Train (or, for an ensemble, combine) one model on one case for each seed, and write
-    ``runs/case<k>/<model>-<loss>/seed<s>/`` per seed and ``errors_seeds.csv`` over them.
+    ``runs/case<k>/<model>-<loss>/seed<s>/`` per seed and ``errors_seeds.csv`` over them
+    (``<model>-<loss>-periodic/`` with ``phase_encoding='periodic'``, STUDY.md 14).
 
     With ``resume``, a seed whose folder is complete and was made with the very same settings,
     targets, code and library versions is reused, so adding seeds later trains only the new ones.
@@ -228,7 +237,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
 
     study = load_study()
     output_dir = resolve_path(output_dir)
-    base = resolve_run(case, model, loss, profile, seed, overrides, study, seeds)
+    base = resolve_run(case, model, loss, profile, seed, overrides, study, seeds, phase_encoding)
     targets_path = data_dir(output_dir) / "targets.csv"
     targets = load_targets(output_dir, study)
     train_tasks = load_case(base["case"], study)
@@ -239,10 +248,10 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
                 study_params=files_digest(study_files), targets_sha256=file_sha256(targets_path),
                 gaitlib_source=source_digest(), git=git_state(), versions=_versions(),
                 synthetic=targets.synthetic)
-    folder = run_dir(output_dir, base["case"], model, base["loss"])
+    folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
     for number, run_seed in enumerate(base["seeds"], 1):
-        print(f"[case{base['case']} {model}-{loss}] seed {run_seed} ({number} of {len(base['seeds'])})", flush=True)
+        print(f"[case{base['case']} {folder.name}] seed {run_seed} ({number} of {len(base['seeds'])})", flush=True)
         done.append(train_seed(output_dir, base, run_seed, study, targets, train_tasks, resume))
     errors_seeds = pd.concat([s.errors.assign(seed=s.seed) for s in done], ignore_index=True)
     write_csv(errors_seeds, folder / ERRORS_SEEDS)
@@ -256,7 +265,7 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
 
     params = {**{k: v for k, v in base.items() if k != "seeds"}, "seed": int(seed)}
     model = params["model"]
-    folder = seed_dir(output_dir, params["case"], model, params["loss"], seed)
+    folder = seed_dir(output_dir, params["case"], model, params["loss"], seed, params["phase_encoding"])
     members = None
     if model in ENSEMBLES:
         members = {name: _ensure_member(name, output_dir, params, study, targets, train_tasks)
@@ -286,20 +295,23 @@ def _maybe_csv(path: Path) -> pd.DataFrame | None:
 
 
 def _fit_single(params, study, targets, train_tasks, output_dir):
+    import os
+
     from .losses import pack_targets
-    from .models import build_model
-    from .training import configure_threads, fit, set_seed
+    from .training import configure_threads, set_seed
     from .tuning import bayesian_search, search_project, validation_split
 
     settings = params["training"]
     configure_threads(study.training_threads)
     set_seed(params["seed"])
     best = None
-    label = f"[case{params['case']} {params['model']}-{params['loss']} seed {params['seed']}] "
+    encoding = params.get("phase_encoding", "linear")
+    label = (f"[case{params['case']} {params['model']}-{params['loss']}"
+             f"{'-periodic' if encoding == 'periodic' else ''} seed {params['seed']}] ")
     if settings.get("tune"):
         fitted, held = validation_split(train_tasks, int(settings["validation_tasks"]), params["seed"])
-        x_fit, y_fit, se_fit = training_arrays(targets, fitted, study)
-        x_val, y_val, se_val = training_arrays(targets, held, study)
+        x_fit, y_fit, se_fit = training_arrays(targets, fitted, study, encoding)
+        x_val, y_val, se_val = training_arrays(targets, held, study, encoding)
         fit_data = (x_fit, pack_targets(y_fit, se_fit))
         val_data = (x_val, pack_targets(y_val, se_val))
         project = search_project(Path(output_dir) / "tuning", params["case"], params["model"], params["loss"],
@@ -308,18 +320,34 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
               f"{[list(t) for t in held]}, tuner folder {project}", flush=True)
         best = bayesian_search(params["model"], params["loss"], study.hidden, settings["search"], fit_data,
                                val_data, project, params["seed"], fast=bool(settings.get("fast", True)),
-                               shuffle=settings.get("shuffle", "epoch"))
+                               shuffle=settings.get("shuffle", "epoch"),
+                               search_workers=int(settings.get("search_workers", 0)),
+                               scheduler=os.environ.get("DASK_SCHEDULER_ADDRESS") or None)
         best["validation_tasks"] = [list(t) for t in held]
         print(f"{label}best: {best}", flush=True)
         settings = {**settings, **{k: best[k] for k in ("epochs", "learning_rate", "batch_size")}}
         set_seed(params["seed"])
-    x, y, se = training_arrays(targets, train_tasks, study)
-    keras_model = build_model(params["model"], study.hidden)
-    history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=params["loss"],
+    keras_model, history = fit_model(params["model"], params["loss"], training_arrays(targets, train_tasks, study,
+                                                                                      encoding),
+                                     settings, int(params["seed"]), study, label)
+    return keras_model, history, best
+
+
+def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], settings: dict[str, Any],
+              seed: int, study: Study, label: str = "", verbose: bool = True):
+    """Build one single model for the inputs' width and train it on (X, mean, SE) with ``settings``'
+    epochs, learning rate, batch size, path and shuffle; the caller has set the seed."""
+    from .losses import pack_targets
+    from .models import build_model
+    from .training import fit
+
+    x, y, se = arrays
+    keras_model = build_model(model, study.hidden, n_inputs=x.shape[1])
+    history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=loss,
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
                   epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
-                  seed=int(params["seed"]))
-    return keras_model, history, best
+                  seed=int(seed), verbose=verbose)
+    return keras_model, history
 
 
 def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study: Study, targets: Targets,
@@ -327,7 +355,7 @@ def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study:
     """A member's trained seed (model path, its recorded settings), made with the ensemble's own
     profile, training settings, seed, targets and code; a member missing or made otherwise is
     retrained first, saying which field differed. Never a silent average of mismatched members."""
-    folder = seed_dir(output_dir, params["case"], member, params["loss"], params["seed"])
+    folder = seed_dir(output_dir, params["case"], member, params["loss"], params["seed"], params["phase_encoding"])
     wanted = {**params, "model": member}
     wanted.pop("members", None)
     found = _finished_params(folder)
@@ -353,9 +381,9 @@ def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
             "errors_sha256": file_sha256(folder / "errors.csv")}
 
 
-def predict_tasks(keras_model, tasks: list[Task], study: Study) -> np.ndarray:
+def predict_tasks(keras_model, tasks: list[Task], study: Study, encoding: str = "linear") -> np.ndarray:
     """(tasks, 150, joints) predictions in degrees."""
-    pred = keras_model.predict(task_inputs(tasks, study), batch_size=4096, verbose=0)
+    pred = keras_model.predict(task_inputs(tasks, study, encoding), batch_size=4096, verbose=0)
     return pred.reshape(len(tasks), study.n_phase, len(study.joints))
 
 
@@ -363,21 +391,25 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
     from .export import export_controller
     from .models import save_model
 
-    pred = predict_tasks(keras_model, targets.tasks, study)
+    encoding = params.get("phase_encoding", "linear")
+    pred = predict_tasks(keras_model, targets.tasks, study, encoding)
     if not np.all(np.isfinite(pred)):
         raise FloatingPointError(f"{params['model']}-{params['loss']} seed {params['seed']}: the trained model "
                                  f"predicts NaN or inf; nothing was written to {folder}")
     predictions = predictions_frame(targets, pred)
     errors = errors_frame(targets, pred, train_tasks)
+    continuity = continuity_frame(targets, pred, train_tasks)
     surface = surface_frame(lambda phase, incline, speed: keras_model.predict(
-        model_inputs(phase, incline, speed, study), batch_size=8192, verbose=0), study)
+        model_inputs(phase, incline, speed, study, encoding), batch_size=8192, verbose=0), study)
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
-        export_controller(keras_model, tmp / "controller.npz", study, train_tasks=train_tasks)
+        export_controller(keras_model, tmp / "controller.npz", study, train_tasks=train_tasks,
+                          phase_encoding=encoding)
         if history is not None:
             write_csv(history, tmp / "history.csv")
         write_csv(predictions, tmp / "predictions.csv")
         write_csv(errors, tmp / "errors.csv")
+        write_csv(continuity, tmp / "continuity.csv")
         write_csv(surface, tmp / "surface.csv")
         write_yaml(params, tmp / "params.yaml")
         if params.get("tuned"):

@@ -28,7 +28,10 @@ from .config import Study
 from .controller import FORMAT, VERSION
 from .controller import load as load_controller
 from .models import one_step_layers
+from .preprocess import encode_phase, n_model_inputs
 
+MODEL_INPUTS = {"linear": ("phase", "incline", "speed"),
+                "periodic": ("sin(2 pi phase)", "cos(2 pi phase)", "incline", "speed")}
 ONE_STEP_NOTE = ("recurrent layers see one time step from a zero state: the recurrent kernels "
                  "(and an LSTM's forget gate) multiply zeros and are not needed")
 
@@ -61,10 +64,11 @@ def _recurrent_spec(layer, arrays: _Arrays, include_recurrent: bool) -> dict:
     return entry
 
 
-def _member_spec(model: keras.Model, arrays: _Arrays, include_recurrent: bool) -> dict:
-    width = int(model.inputs[0].shape[-1])
-    if width != 3:
-        raise ValueError(f"model {model.name}: expected 3 inputs (phase, incline, speed), got {width}")
+def _member_spec(model: keras.Model, arrays: _Arrays, include_recurrent: bool, encoding: str = "linear") -> dict:
+    width, expected = int(model.inputs[0].shape[-1]), n_model_inputs(encoding)
+    if width != expected:
+        raise ValueError(f"model {model.name}: expected {expected} inputs ({', '.join(MODEL_INPUTS[encoding])}) "
+                         f"for phase_encoding={encoding!r}, got {width}")
     layers, kind = [], "dnn"
     for layer_kind, group in one_step_layers(model):
         if layer_kind == "dense":
@@ -176,26 +180,30 @@ def _add_trained(spec: dict, train_tasks) -> dict:
 
 
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
-                      verify: bool = True, *, train_tasks) -> Path:
+                      verify: bool = True, *, train_tasks, phase_encoding: str = "linear") -> Path:
     """Write ``model`` (any of the seven, ensembles included) as one controller ``.npz``.
 
     ``train_tasks``: the (speed m/s, incline deg) tasks the model was trained on (e.g.
     ``config.load_case(case, study)``); their min/max is the trained range the controller checks.
+    ``phase_encoding``: how the model was fed phase ('linear', or 'periodic': sin and cos of
+    2 pi phase, four inputs); the controller applies it, so its API is the same for both.
 
     With ``verify`` (default) the written file is loaded back and checked against
     ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).
     """
     arrays = _Arrays()
-    members = [_member_spec(m, arrays, include_recurrent) for m in _members(model)]
+    members = [_member_spec(m, arrays, include_recurrent, phase_encoding) for m in _members(model)]
     spec = _add_trained(_header(study, model.name, "keras"), train_tasks)
-    spec.update(architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
+    spec.update(phase_encoding=phase_encoding, model_inputs=list(MODEL_INPUTS[phase_encoding]),
+                architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,
                 recurrent_kernels_included=bool(include_recurrent))
     path = _write_npz(path, spec, arrays.arrays)
     if verify:
         rng = np.random.default_rng(0)
         x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
-        theirs = np.asarray(keras.ops.convert_to_numpy(model(x, training=False)), dtype=np.float64)
+        encoded = encode_phase(x, phase_encoding).astype(np.float32)
+        theirs = np.asarray(keras.ops.convert_to_numpy(model(encoded, training=False)), dtype=np.float64)
         ours = load_controller(path).predict_normalised(x)
         worst = float(np.max(np.abs(ours - theirs)))
         if not worst <= 1e-3 * max(1.0, float(np.abs(theirs).max()) / 100):

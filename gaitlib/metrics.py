@@ -50,3 +50,26 @@ def summary(errors: pd.DataFrame) -> pd.DataFrame:
     stats = errors.groupby(["joint", "split"], sort=False)["g"].agg(["mean", "max"]).unstack("split")
     stats.columns = [f"{stat}_{split}" for stat, split in stats.columns]
     return stats.reset_index()
+
+
+CONTINUITY_COLUMNS = ["speed", "incline", "split", "joint", "wrap_jump_deg", "slope_jump_deg_per_cycle"]
+
+
+def boundary_jumps(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per cycle) of (tasks, phase,
+    joints) curves sampled at phase i / (n - 1), q' by one-sided differences over one sample (STUDY.md 14)."""
+    curves = np.asarray(curves, dtype=float)
+    per_cycle = curves.shape[1] - 1  # samples per cycle: 1 / step
+    wrap = np.abs(curves[:, -1] - curves[:, 0])
+    slope_end = (curves[:, -1] - curves[:, -2]) * per_cycle
+    slope_start = (curves[:, 1] - curves[:, 0]) * per_cycle
+    return wrap, np.abs(slope_end - slope_start)
+
+
+def continuity_frame(targets: Targets, curves: np.ndarray, train_tasks: list[Task] | None = None) -> pd.DataFrame:
+    """continuity.csv: the stride-boundary jumps per task and joint; split '' when there is no case."""
+    wrap, slope = boundary_jumps(curves)
+    rows = [{"speed": s, "incline": i, "split": split_of((s, i), train_tasks) if train_tasks is not None else "",
+             "joint": joint, "wrap_jump_deg": wrap[t, j], "slope_jump_deg_per_cycle": slope[t, j]}
+            for t, (s, i) in enumerate(targets.tasks) for j, joint in enumerate(targets.joints)]
+    return pd.DataFrame(rows, columns=CONTINUITY_COLUMNS)

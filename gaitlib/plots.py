@@ -15,7 +15,7 @@ from . import tables
 from .config import Study, load_study, task_key
 from .labels import LABELS, label, synthetic_label
 from .preprocess import Targets
-from .runs import ERRORS_SEEDS, load_targets, seed_dir, write_figure
+from .runs import ERRORS_SEEDS, load_targets, run_dir, seed_dir, write_figure
 
 UNITS = {"hip": "hip flexion (deg)", "knee": "knee flexion (deg)", "ankle": "ankle dorsiflexion (deg)"}
 FIGURE_IDS = {1: "F3", 2: "F4"}  # prediction figures per case, as the paper numbers them
@@ -186,6 +186,68 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
     return fig
 
 
+def loso_figure(table: pd.DataFrame, title: str) -> plt.Figure:
+    """RMSE against the held-out subject per model with its 95 % CI over subjects, one panel per
+    setting, joints side by side; each joint's floor (the N-1 subjects' own mean) as a line."""
+    settings = list(dict.fromkeys(table["setting"]))
+    fig, axes = plt.subplots(1, len(settings), figsize=(6.5 * len(settings), 4.4), sharey=True, squeeze=False)
+    rows = table[table["joint"] != "all"]
+    joints = list(dict.fromkeys(rows["joint"]))
+    for ax, setting in zip(axes[0], settings):
+        mine = rows[rows["setting"] == setting]
+        models = list(dict.fromkeys(mine["model"]))
+        x = np.arange(len(models))
+        for k, joint in enumerate(joints):
+            colour = f"C{k}"
+            part = mine[mine["joint"] == joint].set_index("model").reindex(models)
+            offset = (k - (len(joints) - 1) / 2) * 0.22
+            err = np.vstack([part["rmse_deg"] - part["ci_low"], part["ci_high"] - part["rmse_deg"]])
+            ax.errorbar(x + offset, part["rmse_deg"], yerr=np.nan_to_num(err), fmt="o", color=colour, capsize=3,
+                        label=f"{joint} (mean, 95 % CI over subjects)")
+            ax.axhline(float(part["floor_rmse_deg"].mean()), color=colour, ls="--", lw=1,
+                       label=f"{joint}: floor (N-1 mean)")
+        ax.set_xticks(x, [label(m) for m in models], rotation=30, ha="right")
+        ax.set(title=setting, ylabel="RMSE vs the held-out subject (deg)")
+        ax.set_ylim(bottom=0)
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=3, fontsize="small", frameon=False)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    return fig
+
+
+def walk_figure(walks: dict[str, pd.DataFrame], joints: tuple[str, ...], title: str,
+                zoom_s: tuple[float, float] = (9.8, 10.2)) -> plt.Figure:
+    """F7: hip, knee and ankle against time on a continuous walk, one line per model, stride
+    boundaries marked; the right column zooms in on the heel strike at the walk's middle."""
+    fig, axes = plt.subplots(len(joints), 2, figsize=(13, 2.6 * len(joints)), sharex="col",
+                             gridspec_kw={"width_ratios": [3, 1]}, squeeze=False)
+    first = next(iter(walks.values()))
+    boundaries = first["time_s"][first["stride"].diff().fillna(0) != 0].to_numpy()
+    for row, joint in enumerate(joints):
+        for name, walk in walks.items():
+            for ax in axes[row]:
+                ax.plot(walk["time_s"], walk[joint], lw=1, label=name)
+        for ax in axes[row]:
+            for t in boundaries:
+                ax.axvline(t, color="0.8", lw=0.6, zorder=0)
+        axes[row][0].set_ylabel(UNITS.get(joint, joint))
+        zoom = (first["time_s"] >= zoom_s[0]) & (first["time_s"] <= zoom_s[1])
+        values = np.concatenate([w.loc[zoom, joint].to_numpy() for w in walks.values()])
+        pad = max(0.5, 0.1 * np.ptp(values))
+        axes[row][1].set_xlim(*zoom_s)
+        axes[row][1].set_ylim(values.min() - pad, values.max() + pad)
+    axes[0][0].legend(fontsize="small", loc="upper right")
+    axes[0][1].set_title("zoom: heel strike at the middle", fontsize="small")
+    axes[-1][0].set_xlabel("time (s); grey lines: stride boundaries (phase 1 -> 0)")
+    axes[-1][1].set_xlabel("time (s)")
+    speed, incline = first["speed_mps"], first["incline_deg"]
+    fig.suptitle(f"{title}\nspeed {speed.min():.1f} -> {speed.max():.1f} m/s and incline {incline.min():g} -> "
+                 f"{incline.max():g} deg and back, {first['stride'].max() + 1} strides at one stride per second")
+    fig.tight_layout()
+    return fig
+
+
 def _read_each(runs: pd.DataFrame, filename: str, output_dir: Path) -> dict[str, pd.DataFrame]:
     """{model or baseline: its CSV} for the runs that have the file; a learned model's from its first seed."""
     found = {}
@@ -224,6 +286,50 @@ def write_error_figure(output_dir: Path | str, study: Study | None = None,
     path = write_figure(fig, Path(output_dir) / "figures" / "E_per_model.png")
     plt.close(fig)
     return path
+
+
+def best_learned_run(output_dir: Path | str, study: Study, encoding: str, case: int = 1) -> tuple[str, Path] | None:
+    """(model, its first seed's folder) of the learned model (proposed loss) with the lowest E in ``case``."""
+    E_table = tables.error_table(tables.collect_errors(output_dir, study, encoding), study)
+    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == tables.PROPOSED) & (E_table["case"] == case)]
+    if learned.empty:
+        return None
+    model = str(learned.loc[learned["E"].idxmin(), "model"])
+    folder = run_dir(output_dir, case, model, tables.PROPOSED, encoding)
+    seed = shown_seed(folder)
+    return (model, folder / f"seed{seed}") if seed is not None else None
+
+
+def write_beyond_figures(output_dir: Path | str, study: Study | None = None) -> list[Path]:
+    """F7 (the continuous walk through the NumPy controller of the best linear and the best periodic
+    model of Case 1, first seed) and figures/loso.png, each when its runs exist (STUDY.md 13-14)."""
+    from . import controller
+    from .walking import continuous_walk, walk_inputs
+
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    synthetic = tables.is_synthetic(output_dir)
+    written = []
+    walks = {}
+    for encoding in ("linear", "periodic"):
+        best = best_learned_run(output_dir, study, encoding)
+        if best is not None and (best[1] / "controller.npz").is_file():
+            name = f"{label(best[0])}, {encoding} phase ({best[1].name})"
+            walks[name] = continuous_walk(controller.load(best[1] / "controller.npz"), walk_inputs())
+    if walks:
+        title = synthetic_label("F7: a continuous walk through the NumPy controller, best linear and best "
+                                "periodic model by E in Case 1", synthetic)
+        fig = walk_figure(walks, study.joints, title)
+        written.append(write_figure(fig, output_dir / "figures" / "F7_continuous_walk.png"))
+        plt.close(fig)
+    table = tables.loso_table(output_dir, study)
+    if len(table):
+        title = synthetic_label("Leave one subject out: RMSE against the held-out subject (mean over subjects, "
+                                "95 % CI over subjects); dashed: the floor", synthetic)
+        fig = loso_figure(table, title)
+        written.append(write_figure(fig, output_dir / "figures" / "loso.png"))
+        plt.close(fig)
+    return written
 
 
 def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True) -> list[Path]:
@@ -277,4 +383,5 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
                 title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case} (mean over seeds)",
                                         synthetic)
                 save(g_heatmap_figure(mine, title, split="test"), f"heatmap_test_g_case{case}_{row.model}.png")
+    written += write_beyond_figures(output_dir, study)
     return written

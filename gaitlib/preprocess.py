@@ -90,30 +90,50 @@ class Targets:
         return cls(tasks, tuple(joints), mean, se, n_subjects, synthetic)
 
 
-def compute_targets(gait: GaitData, study: Study) -> Targets:
-    """Drop outliers from the pooled strides, average each subject, then across subjects."""
-    tasks = gait.tasks
-    n_phase = study.n_phase
-    shape = (len(tasks), n_phase, len(study.joints))
-    mean, se = np.zeros(shape), np.zeros(shape)
-    n_subjects = np.zeros(shape[::2], dtype=int)
-    for t, (speed, incline) in enumerate(tasks):
+def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[str, np.ndarray]]:
+    """{(task index, joint index): {subject: mean stride}}: outliers dropped from the pooled strides
+    of the subjects present, then each subject's kept strides averaged (STUDY.md section 2)."""
+    means = {}
+    for t, (speed, incline) in enumerate(gait.tasks):
         subjects = [s for s in gait.subjects if (s, speed, incline) in gait.strides]
         for j, joint in enumerate(study.joints):
             per_subject = [gait.strides[(s, speed, incline)][joint] for s in subjects]
             pooled = np.concatenate(per_subject)
             keep = outlier_mask(pooled, study.outlier_sd)
             bounds = np.cumsum([0] + [len(p) for p in per_subject])
-            subject_means = np.array([pooled[a:b][keep[a:b]].mean(axis=0)
-                                      for a, b in zip(bounds[:-1], bounds[1:]) if keep[a:b].any()])
-            if len(subject_means) < 2:
-                raise ValueError(f"{gait.source}: task (speed {speed} m/s, incline {incline} deg), joint "
-                                 f"{joint}: {len(subject_means)} subject(s) left after outlier removal; "
-                                 "the SE needs at least 2")
-            mean[t, :, j] = subject_means.mean(axis=0)
-            se[t, :, j] = subject_means.std(axis=0, ddof=1) / np.sqrt(len(subject_means))
-            n_subjects[t, j] = len(subject_means)
+            means[t, j] = {s: pooled[a:b][keep[a:b]].mean(axis=0)
+                           for s, a, b in zip(subjects, bounds[:-1], bounds[1:]) if keep[a:b].any()}
+    return means
+
+
+def compute_targets(gait: GaitData, study: Study) -> Targets:
+    """Drop outliers from the pooled strides, average each subject, then across subjects."""
+    tasks = gait.tasks
+    shape = (len(tasks), study.n_phase, len(study.joints))
+    mean, se = np.zeros(shape), np.zeros(shape)
+    n_subjects = np.zeros(shape[::2], dtype=int)
+    for (t, j), by_subject in _subject_means(gait, study).items():
+        if len(by_subject) < 2:
+            speed, incline = tasks[t]
+            raise ValueError(f"{gait.source}: task (speed {speed} m/s, incline {incline} deg), joint "
+                             f"{study.joints[j]}: {len(by_subject)} subject(s) left after outlier removal; "
+                             "the SE needs at least 2")
+        subject_means = np.array(list(by_subject.values()))
+        mean[t, :, j] = subject_means.mean(axis=0)
+        se[t, :, j] = subject_means.std(axis=0, ddof=1) / np.sqrt(len(subject_means))
+        n_subjects[t, j] = len(subject_means)
     return Targets(tasks, tuple(study.joints), mean, se, n_subjects, gait.synthetic)
+
+
+def subject_curves(gait: GaitData, study: Study) -> tuple[list[str], np.ndarray]:
+    """Each subject's own mean curve, (subjects, tasks, phase, joints) over ``gait.tasks``, after the
+    same stepsout and pooled-outlier steps as the targets; NaN where a subject has no kept stride."""
+    subjects = gait.subjects
+    curves = np.full((len(subjects), len(gait.tasks), study.n_phase, len(study.joints)), np.nan)
+    for (t, j), by_subject in _subject_means(gait, study).items():
+        for subject, curve in by_subject.items():
+            curves[subjects.index(subject), t, :, j] = curve
+    return subjects, curves
 
 
 def normalise(values: np.ndarray | float, name: str, study: Study) -> np.ndarray:
@@ -122,24 +142,56 @@ def normalise(values: np.ndarray | float, name: str, study: Study) -> np.ndarray
     return (np.asarray(values, dtype=float) - bounds["low"]) / (bounds["high"] - bounds["low"])
 
 
-def model_inputs(phase: np.ndarray, incline: np.ndarray, speed: np.ndarray, study: Study) -> np.ndarray:
-    """(N, 3) normalised inputs in the model's order: phase, incline, speed."""
+PHASE_ENCODINGS = ("linear", "periodic")
+
+
+def check_phase_encoding(encoding: str) -> str:
+    if encoding not in PHASE_ENCODINGS:
+        raise ValueError(f"phase_encoding={encoding!r}: valid encodings are {', '.join(PHASE_ENCODINGS)}")
+    return encoding
+
+
+def n_model_inputs(encoding: str = "linear") -> int:
+    """3 for the paper's (phase, incline, speed); 4 for (sin 2 pi phase, cos 2 pi phase, incline, speed)."""
+    return 3 if check_phase_encoding(encoding) == "linear" else 4
+
+
+def encode_phase(x: np.ndarray, encoding: str = "linear") -> np.ndarray:
+    """(..., 3) normalised (phase, incline, speed) -> the model's inputs under ``encoding`` (STUDY.md 14).
+
+    ``periodic`` replaces phase by sin 2 pi phase and cos 2 pi phase, so phase 0 and phase 1 are
+    the same input and a model cannot jump at heel strike.
+    """
+    x = np.asarray(x, dtype=float)
+    if check_phase_encoding(encoding) == "linear":
+        return x
+    angle = 2 * np.pi * x[..., :1]
+    return np.concatenate([np.sin(angle), np.cos(angle), x[..., 1:]], axis=-1)
+
+
+def model_inputs(phase: np.ndarray, incline: np.ndarray, speed: np.ndarray, study: Study,
+                 encoding: str = "linear") -> np.ndarray:
+    """(N, 3) normalised inputs in the model's order (phase, incline, speed), or (N, 4) if periodic."""
     phase, incline, speed = np.broadcast_arrays(np.asarray(phase, float), incline, speed)
-    return np.stack([phase, normalise(incline, "incline", study), normalise(speed, "speed", study)], axis=-1)
+    x = np.stack([phase, normalise(incline, "incline", study), normalise(speed, "speed", study)], axis=-1)
+    return encode_phase(x, encoding)
 
 
-def task_inputs(tasks: list[Task], study: Study) -> np.ndarray:
-    """(len(tasks) * 150, 3) inputs for every phase point of each task, task-major."""
+def task_inputs(tasks: list[Task], study: Study, encoding: str = "linear") -> np.ndarray:
+    """(len(tasks) * 150, 3 or 4) inputs for every phase point of each task, task-major."""
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
     speed, incline = np.array(tasks, dtype=float).reshape(-1, 2).T
-    return model_inputs(phase[None, :], incline[:, None], speed[:, None], study).reshape(-1, 3)
+    x = model_inputs(phase[None, :], incline[:, None], speed[:, None], study, encoding)
+    return x.reshape(-1, x.shape[-1])
 
 
-def training_arrays(targets: Targets, tasks: list[Task], study: Study) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inputs X (N, 3), target means Y (N, 3) and SEs (N, 3) for the given tasks."""
+def training_arrays(targets: Targets, tasks: list[Task], study: Study,
+                    encoding: str = "linear") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inputs X (N, 3 or 4), target means Y (N, 3) and SEs (N, 3) for the given tasks."""
     subset = targets.select(tasks)
     n_joints = len(targets.joints)
-    return task_inputs(tasks, study), subset.mean.reshape(-1, n_joints), subset.se.reshape(-1, n_joints)
+    return (task_inputs(tasks, study, encoding), subset.mean.reshape(-1, n_joints),
+            subset.se.reshape(-1, n_joints))
 
 
 def split_of(task: Task, train_tasks: list[Task]) -> str:

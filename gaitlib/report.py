@@ -155,7 +155,11 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
             "F3": "F3: every model's and baseline's prediction against the data at 1.0 m/s, 0 deg, Case 1",
             "F4": "F4: every model's and baseline's prediction against the data at 1.0 m/s, 0 deg, Case 2",
             "F5": "F5: predicted surfaces over phase and incline, single models",
-            "F6": "F6: predicted surfaces over phase and incline, combined models"}
+            "F6": "F6: predicted surfaces over phase and incline, combined models",
+            "F7": "F7: hip, knee and ankle over a 20-stride walk through the NumPy controller, best linear and best "
+                  "periodic model, stride boundaries marked, with a zoom on one heel strike",
+            "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
+                    "over subjects, the floor as dashed lines, both settings"}
 
 
 def _settings_html(output_dir: Path, study: Study, errors: pd.DataFrame) -> str:
@@ -196,6 +200,31 @@ def _basis_orders_html(output_dir: Path) -> str:
     table = table[["case", *[c for c in table.columns if c != "case"]]]
     return _frame_html(table, "Basis model: orders chosen by leave-one-task-out CV on each case's training tasks "
                               "(full table: baselines/case<k>/basis/cv.csv)", digits=3)
+
+
+def _beyond_html(output_dir: Path, study: Study, figures: Path) -> str:
+    """New people (leave one subject out) and the stride boundary (T9, F7): STUDY.md 13-14."""
+    parts = []
+    loso = tables.loso_table(output_dir, study)
+    if len(loso):
+        parts.append("<h3>New people: leave one subject out</h3><p>Each subject held out in turn; targets from the "
+                     "others; scored against the held-out subject's own mean curve. Floor: the other subjects' "
+                     "mean itself. CIs over subjects.</p>")
+        parts.append(_frame_html(loso[loso["joint"] == "all"], "Mean over joints (per joint: tables/loso.csv)"))
+        if (figures / "loso.png").is_file():
+            parts.append(_image(figures / "loso.png", _alt(figures / "loso.png")))
+    t9 = tables.continuity_table(output_dir, study)
+    if len(t9):
+        parts.append("<h3>Continuous walking: the stride boundary</h3>")
+        summary = t9.groupby(["model", "encoding", "case"], sort=False).agg(
+            E=("E", "first"), n_seeds=("n_seeds", "first"), wrap_max_deg=("wrap_max_deg", "max"),
+            slope_max_deg_per_cycle=("slope_max_deg_per_cycle", "max")).reset_index()
+        parts.append(_frame_html(summary, "T9 in short: E and the largest jumps over joints (per joint: "
+                                          "tables/T9_continuity.csv)"))
+        walk = figures / "F7_continuous_walk.png"
+        if walk.is_file():
+            parts.append(_image(walk, _alt(walk)))
+    return "\n".join(parts)
 
 
 def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], failed: dict[Path, str],
@@ -246,6 +275,7 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
     parts.append(_frame_html(tables.level_walking_table(errors, study), "T7: g at 1.0 m/s, 0 deg"))
     parts.append(_frame_html(tables.loss_ablation_table(errors, study), "T8: impact of the loss function (DNN)"))
     parts.append(_basis_orders_html(output_dir))
+    parts.append(_beyond_html(output_dir, study, figures))
     parts.append("<h3>Figures</h3>")
     shown = [path for prefix in EMBEDDED_FIGURES for path in _figures(figures, prefix)]
     parts += [_image(path, _alt(path)) for path in shown]
@@ -278,6 +308,7 @@ def build_reports(output_dir: Path | str, study: Study | None = None) -> Path:
         plots.write_figures(output_dir, study)
     else:
         plots.write_error_figure(output_dir, study)  # the headline: cheap, so always current
+        plots.write_beyond_figures(output_dir, study)  # F7 and LOSO: cheap too, and their runs come later
     exporter = _exporter()
     rendered: dict[Path, str] = {}
     failed: dict[Path, str] = {}

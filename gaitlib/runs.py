@@ -46,14 +46,33 @@ def data_dir(output_dir: Path | str) -> Path:
     return Path(output_dir) / "data"
 
 
-def run_dir(output_dir: Path | str, case: int | str, model: str, loss: str) -> Path:
+PERIODIC_SUFFIX = "-periodic"
+
+
+def run_folder_name(model: str, loss: str, encoding: str = "linear") -> str:
+    """'dnn-proposed' for the paper's linear phase input; 'dnn-proposed-periodic' for sin/cos (STUDY.md 14)."""
+    return f"{model}-{loss}" + (PERIODIC_SUFFIX if encoding == "periodic" else "")
+
+
+def parse_run_folder(name: str) -> tuple[str, str, str] | None:
+    """(model, loss, encoding) of a run folder name, or None if it is not one."""
+    encoding = "periodic" if name.endswith(PERIODIC_SUFFIX) else "linear"
+    stem = name.removesuffix(PERIODIC_SUFFIX)
+    if "-" not in stem:
+        return None
+    model, loss = stem.rsplit("-", 1)
+    return model, loss, encoding
+
+
+def run_dir(output_dir: Path | str, case: int | str, model: str, loss: str, encoding: str = "linear") -> Path:
     """A model x loss x case: its seed folders, errors_seeds.csv and the job's executed notebook."""
-    return Path(output_dir) / "runs" / f"case{case_number(case)}" / f"{model}-{loss}"
+    return Path(output_dir) / "runs" / f"case{case_number(case)}" / run_folder_name(model, loss, encoding)
 
 
-def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, seed: int) -> Path:
+def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, seed: int,
+             encoding: str = "linear") -> Path:
     """One trained seed: model, controller.npz, params.yaml, history, predictions, errors (section 11)."""
-    return run_dir(output_dir, case, model, loss) / f"seed{int(seed)}"
+    return run_dir(output_dir, case, model, loss, encoding) / f"seed{int(seed)}"
 
 
 def seed_of(folder: Path | str) -> int | None:
@@ -65,6 +84,29 @@ def seed_of(folder: Path | str) -> int | None:
 
 def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
     return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
+
+
+# Leave one subject out (STUDY.md 13): loso/<setting>/<model>/ (errors.csv) and its fold folders <subject>/
+LOSO_SETTINGS = {"new-person": "new person", "new-person-new-condition": "new person, new condition"}
+LOSO_BASELINES = ("basis", "interp")
+
+
+def check_setting(setting: str) -> str:
+    """The setting's folder name: 'new person' or 'new-person' -> 'new-person'."""
+    slug = str(setting).strip().lower().replace(",", "").replace(" ", "-")
+    if slug not in LOSO_SETTINGS:
+        raise ValueError(f"setting={setting!r}: valid settings are "
+                         + ", ".join(f"{name!r} ({slug})" for slug, name in LOSO_SETTINGS.items()))
+    return slug
+
+
+def loso_dir(output_dir: Path | str, setting: str, model: str) -> Path:
+    return Path(output_dir) / "loso" / check_setting(setting) / model
+
+
+def fold_dir(output_dir: Path | str, setting: str, model: str, subject: str) -> Path:
+    return loso_dir(output_dir, setting, model) / subject
+
 
 
 class Staging:

@@ -144,6 +144,15 @@ MAT_HEADER = (b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: gaitlib.synt
               b"HDF5 schema 1.00 .")
 
 
+def subject_name(number: int) -> str:
+    """The synthetic file's subject ids, as in the real file: AB01, AB02, ..."""
+    return f"AB{number:02d}"
+
+
+def subject_names(study: Study) -> list[str]:
+    return [subject_name(k) for k in range(1, int(study.synthetic["n_subjects"]) + 1)]
+
+
 def write_synthetic(path: Path | str, study: Study, seed: int | None = None) -> Path:
     """Write the synthetic file (all subjects, 27 trials, both legs); same seed, same bytes."""
     path = Path(path)
@@ -160,7 +169,7 @@ def write_synthetic(path: Path | str, study: Study, seed: int | None = None) -> 
         handle.create_group("Continuous")
         root = handle.create_group("Gaitcycle")
         for number in range(1, int(cfg["n_subjects"]) + 1):
-            subject = root.create_group(f"AB{number:02d}")
+            subject = root.create_group(subject_name(number))
             _write_matlab(subject, "subjectdetails", rng.normal([1.75, 70, 25], [0.08, 10, 4])[None, :])
             traits = {side: _subject_traits(rng, joints, phase) for side in ("left", "right")}
             for speed in study.speeds:

@@ -20,7 +20,20 @@ from .baselines import BASELINE_NAMES
 from .config import Study, list_cases, load_study, task_key
 from .labels import synthetic_label
 from .metrics import ERROR_COLUMNS
-from .runs import ERRORS_SEEDS, PROPOSED, baseline_dir, read_source, run_dir, study_runs, write_atomic, write_csv
+from .runs import (
+    ERRORS_SEEDS,
+    LOSO_BASELINES,
+    LOSO_SETTINGS,
+    PROPOSED,
+    baseline_dir,
+    loso_dir,
+    parse_run_folder,
+    read_source,
+    run_dir,
+    study_runs,
+    write_atomic,
+    write_csv,
+)
 from .statistics import Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
 
 BASELINES = BASELINE_NAMES
@@ -55,17 +68,19 @@ def _case_dirs(folder: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def find_runs(output_dir: Path | str) -> pd.DataFrame:
+def find_runs(output_dir: Path | str, encoding: str = "linear") -> pd.DataFrame:
     """Every run and baseline folder present: case, model, loss, kind ('model'/'baseline'), path.
 
-    A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds."""
+    A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds.
+    ``encoding``: the phase encoding of the model runs listed ('periodic': the ``-periodic``
+    ablation of STUDY.md 14); baselines are listed with either."""
     output_dir = Path(output_dir)
     rows = []
     for case, case_path in _case_dirs(output_dir / "runs"):
         for run in _visible_dirs(case_path):
-            if "-" in run.name:
-                model, loss = run.name.rsplit("-", 1)
-                rows.append((case, model, loss, "model", run))
+            parsed = parse_run_folder(run.name)
+            if parsed is not None and parsed[2] == encoding:
+                rows.append((case, parsed[0], parsed[1], "model", run))
     for case, case_path in _case_dirs(output_dir / "baselines"):
         for run in _visible_dirs(case_path):
             rows.append((case, run.name, "", "baseline", run))
@@ -114,13 +129,13 @@ def stale_seeds(run_folder: Path, gathered: pd.DataFrame) -> list[int]:
     return stale
 
 
-def collect_errors(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+def collect_errors(output_dir: Path | str, study: Study | None = None, encoding: str = "linear") -> pd.DataFrame:
     """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
     speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
     ``errors.csv`` with seed NaN (deterministic)."""
     study = study or load_study()
     frames = []
-    for run in find_runs(output_dir).itertuples():
+    for run in find_runs(output_dir, encoding).itertuples():
         if run.kind == "model":
             path = Path(run.path) / ERRORS_SEEDS
             if path.is_file():
@@ -460,4 +475,120 @@ def write_tables(output_dir: Path | str, study: Study | None = None) -> list[Pat
     text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
                    "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
     written += _write_table(comparisons_table(errors, study), folder, "comparisons", text)
+    text = caption("T9: the stride boundary per model, phase encoding and case: E (mean over seeds, 95 % CI) and "
+                   "the mean and largest wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per "
+                   "cycle) over all tasks and seeds, per joint; the data's own mean curves as a reference", synthetic)
+    written += _write_table(continuity_table(output_dir, study), folder, "T9_continuity", text)
+    text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
+                   "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
+                   "their ratio with a paired CI over subjects", synthetic)
+    written += _write_table(loso_table(output_dir, study), folder, "loso", text)
     return written
+
+
+# ---------------------------------------------------------------- beyond the paper: T9 and LOSO
+
+CONTINUITY_KEYS = ["model", "encoding", "case"]
+DATA_MEAN = "data (mean curve)"
+T9_COLUMNS = [*CONTINUITY_KEYS, "E", "ci_low", "ci_high", "n_seeds", "joint", "wrap_mean_deg", "wrap_max_deg",
+              "slope_mean_deg_per_cycle", "slope_max_deg_per_cycle"]
+
+
+def collect_continuity(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Every continuity.csv present (STUDY.md 14): learned runs per seed (both encodings), baselines, and
+    the data's own mean curves (model DATA_MEAN, case 0); columns model, encoding, case, seed, then the file's."""
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    frames = []
+    for encoding in ("linear", "periodic"):
+        runs = find_runs(output_dir, encoding)
+        for run in runs.itertuples():
+            if run.kind == "baseline" and encoding == "periodic":
+                continue
+            if run.kind == "baseline":
+                path = Path(run.path) / "continuity.csv"
+                if path.is_file():
+                    frames.append(pd.read_csv(path).assign(model=run.model, encoding="-", case=run.case, seed=np.nan))
+                continue
+            if run.loss != PROPOSED or not (Path(run.path) / ERRORS_SEEDS).is_file():
+                continue
+            for seed in sorted(set(pd.read_csv(Path(run.path) / ERRORS_SEEDS, usecols=["seed"])["seed"])):
+                path = Path(run.path) / f"seed{int(seed)}" / "continuity.csv"
+                if path.is_file():
+                    frames.append(pd.read_csv(path).assign(model=run.model, encoding=encoding, case=run.case,
+                                                           seed=int(seed)))
+    data = output_dir / "data" / "continuity.csv"
+    if data.is_file():
+        frames.append(pd.read_csv(data).assign(model=DATA_MEAN, encoding="-", case=0, seed=np.nan))
+    if not frames:
+        return pd.DataFrame(columns=[*CONTINUITY_KEYS, "seed", "speed", "incline", "split", "joint",
+                                     "wrap_jump_deg", "slope_jump_deg_per_cycle"])
+    return pd.concat(frames, ignore_index=True)
+
+
+def continuity_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
+    the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14)."""
+    study = study or load_study()
+    jumps = collect_continuity(output_dir, study)
+    if jumps.empty:
+        return pd.DataFrame(columns=T9_COLUMNS)
+    E = {}
+    for encoding in ("linear", "periodic"):
+        errors = collect_errors(output_dir, study, encoding)
+        for key, series in E_by_run(errors).items():
+            case, model, loss = key
+            if loss in (PROPOSED, ""):
+                E[(model, "-" if loss == "" else encoding, case)] = series
+    stats = jumps.groupby([*CONTINUITY_KEYS, "joint"], sort=False).agg(
+        wrap_mean_deg=("wrap_jump_deg", "mean"), wrap_max_deg=("wrap_jump_deg", "max"),
+        slope_mean_deg_per_cycle=("slope_jump_deg_per_cycle", "mean"),
+        slope_max_deg_per_cycle=("slope_jump_deg_per_cycle", "max")).reset_index()
+    intervals = {key: seed_mean(series.to_numpy()) for key, series in E.items()}
+    for column, attribute in (("E", "value"), ("ci_low", "ci_low"), ("ci_high", "ci_high"), ("n_seeds", "n_seeds")):
+        stats[column] = [getattr(intervals[k], attribute) if k in intervals else np.nan
+                         for k in zip(stats["model"], stats["encoding"], stats["case"])]
+    order = [*model_order(study), DATA_MEAN]
+    stats = stats.assign(rank=_rank(stats["model"], order), joint_rank=_rank(stats["joint"], list(study.joints)))
+    return stats.sort_values(["case", "rank", "encoding", "joint_rank"]).drop(columns=["rank", "joint_rank"])[
+        T9_COLUMNS].reset_index(drop=True)
+
+
+LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
+                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds"]
+
+
+def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Every loso/<setting>/<model>/errors.csv present, with columns setting and model added."""
+    study = study or load_study()
+    frames = []
+    for setting, name in LOSO_SETTINGS.items():
+        for model in (*study.model_names, *LOSO_BASELINES):
+            path = loso_dir(output_dir, setting, model) / "errors.csv"
+            if path.is_file():
+                frames.append(pd.read_csv(path).assign(setting=name, model=model))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["setting", "model"])
+
+
+def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Per setting, model and joint (and 'all': the mean over joints): the mean over held-out subjects of
+    their RMSE (over tasks and seeds) with a 95 % bootstrap CI over subjects, the floor's RMSE, and the
+    ratio of the two means with a paired-bootstrap CI over subjects (STUDY.md 13)."""
+    study = study or load_study()
+    rows_in = collect_loso(output_dir, study)
+    rows = []
+    if rows_in.empty:
+        return pd.DataFrame(columns=LOSO_TABLE_COLUMNS)
+    both = pd.concat([rows_in, rows_in.assign(joint="all")], ignore_index=True)
+    for (setting, model, joint), group in both.groupby(["setting", "model", "joint"], sort=False):
+        per_subject = group.groupby("subject")[["rmse", "floor_rmse"]].mean()
+        model_rmse = seed_mean(per_subject["rmse"].to_numpy())
+        ratio = reduction(per_subject["rmse"].to_numpy(), per_subject["floor_rmse"].to_numpy())
+        rows.append((setting, model, joint, model_rmse.value, model_rmse.ci_low, model_rmse.ci_high,
+                     float(per_subject["floor_rmse"].mean()), 1 - ratio.value, 1 - ratio.ci_high, 1 - ratio.ci_low,
+                     float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique())))
+    table = pd.DataFrame(rows, columns=LOSO_TABLE_COLUMNS)
+    table = table.assign(rank=_rank(table["model"], model_order(study)),
+                         joint_rank=_rank(table["joint"], [*study.joints, "all"]))
+    return table.sort_values(["setting", "rank", "joint_rank"]).drop(columns=["rank", "joint_rank"]).reset_index(
+        drop=True)

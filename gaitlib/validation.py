@@ -183,6 +183,27 @@ def search_block(value: Any) -> dict[str, Any]:
     return result
 
 
+def part_block(name: str, optional: tuple[str, ...]) -> Callable[[Any], dict[str, Any]]:
+    """A study part's own settings (``periodic``, ``loso``): its ``seeds``, and optionally its own
+    values of the training settings named in ``optional`` (the rest come from the profile)."""
+    def rule(value: Any) -> dict[str, Any]:
+        allowed = ("seeds", *optional)
+        if not isinstance(value, Mapping) or "seeds" not in value:
+            raise Invalid(f"a mapping with the key 'seeds' and optionally {', '.join(map(repr, optional))}")
+        unknown = [k for k in value if k not in allowed]
+        if unknown:
+            raise Invalid(f"a mapping with the keys {', '.join(allowed)} (unknown: {', '.join(map(repr, unknown))})")
+        result = {}
+        for key in allowed:
+            if key in value:
+                try:
+                    result[key] = (seed_list if key == "seeds" else RULES[key])(value[key])
+                except Invalid as err:
+                    raise Invalid(str(err), key=f"{name}.{key}", value=value[key]) from None
+        return result
+    return rule
+
+
 RULES: dict[str, Callable[[Any], Any]] = {
     "epochs": positive_int,
     "learning_rate": positive_real,
@@ -193,7 +214,13 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "tune": boolean,
     "validation_tasks": positive_int,
     "search": search_block,
+    # beyond the paper (STUDY.md 14 and 13): the seeds (and for LOSO the budget) of those parts
+    "periodic": part_block("periodic", ()),
+    "loso": part_block("loso", ("epochs", "learning_rate", "batch_size")),
+    "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
 }
+# Settings a profile may leave out, with the value they then take.
+OPTIONAL: dict[str, Any] = {"search_workers": 0}
 
 
 # ---------------------------------------------------------------- whole profiles
@@ -244,7 +271,7 @@ def validate_training(settings: Mapping[str, Any], origin: Mapping[str, str]) ->
             by_origin.setdefault(where(key), []).append(repr(key))
         found = "; ".join(f"{', '.join(keys)} (from {source})" for source, keys in by_origin.items())
         raise ParamsError(f"unknown training setting(s) {found}; known settings: {', '.join(RULES)}")
-    missing = [k for k in RULES if k not in settings]
+    missing = [k for k in RULES if k not in settings and k not in OPTIONAL]
     if missing:
         sources = sorted({where(k) for k in settings} - {OVERRIDE_ORIGIN}) or ["the profile"]
         raise ParamsError(f"missing training setting(s) {', '.join(map(repr, missing))} "
@@ -252,7 +279,7 @@ def validate_training(settings: Mapping[str, Any], origin: Mapping[str, str]) ->
     result: dict[str, Any] = {}
     for name, rule in RULES.items():
         try:
-            result[name] = rule(settings[name])
+            result[name] = rule(settings.get(name, OPTIONAL.get(name)))
         except Invalid as err:
-            raise _fail(name, settings[name], err, where(name)) from None
+            raise _fail(name, settings.get(name), err, where(name)) from None
     return result

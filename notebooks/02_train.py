@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 02 Training one gait model on one case, over seeds
 #
-# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts all 27 tasks and scores each with g, eq. 13 (STUDY.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed and `errors_seeds.csv` over them. A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
+# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts all 27 tasks and scores each with g, eq. 13 (STUDY.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed (`<model>-<loss>-periodic/` with `phase_encoding = "periodic"`) and `errors_seeds.csv` over them; each seed folder also holds `continuity.csv`, the jumps at the stride boundary (section 14). A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
 
 # %% tags=["parameters"]
 data_path = ""  # only recorded: the targets come from 01_preprocess
@@ -30,6 +30,7 @@ profile = "quick"
 seeds = None  # a list, e.g. [1, 2, 3]; None: the profile's seeds
 seed = None   # one seed, when seeds is None
 resume = True
+phase_encoding = "linear"  # "periodic": sin 2 pi phase, cos 2 pi phase in place of phase (STUDY.md 14)
 # Any profile value can be overridden; None keeps the profile's
 epochs = None
 learning_rate = None
@@ -44,7 +45,8 @@ from gaitlib import metrics, plots, tables
 from gaitlib.experiment import train_run
 
 overrides = dict(epochs=epochs, learning_rate=learning_rate, batch_size=batch_size, tune=tune, fast=fast)
-run = train_run(data_path, output_dir, case, model, loss, profile, seed, overrides, seeds=seeds, resume=resume)
+run = train_run(data_path, output_dir, case, model, loss, profile, seed, overrides, seeds=seeds, resume=resume,
+                phase_encoding=phase_encoding)
 print(f"wrote {run.folder}: seeds {[s.seed for s in run.seeds]} "
       f"({sum(s.reused for s in run.seeds)} reused)")
 {k: v for k, v in run.params.items() if k not in ("versions", "git")}
@@ -67,7 +69,7 @@ tables.error_table(frame).drop(columns=["kind"]).round(3)
 if run.history is not None:
     histories = pd.concat([s.history.assign(seed=s.seed) for s in run.seeds if s.history is not None])
     plots.learning_curves_figure(histories[histories["seed"] == run.seeds[0].seed].drop(columns="seed"),
-                                 plots.synthetic_label(f"{model}-{loss}, case {case}, seed {run.seeds[0].seed}: "
+                                 plots.synthetic_label(f"{run.folder.name}, case {case}, seed {run.seeds[0].seed}: "
                                                        "training loss", run.targets.synthetic))
 else:
     print(f"{model} is an ensemble: it is not trained itself; see its members' runs")
@@ -77,7 +79,7 @@ else:
 
 # %%
 mean_g = run.errors_seeds.groupby(["speed", "incline", "split", "joint"], as_index=False, sort=False)["g"].mean()
-plots.g_heatmap_figure(mean_g, plots.synthetic_label(f"{model}-{loss}, case {case}: g per task, mean over "
+plots.g_heatmap_figure(mean_g, plots.synthetic_label(f"{run.folder.name}, case {case}: g per task, mean over "
                                                      f"{len(run.seeds)} seed(s)", run.targets.synthetic));
 
 # %%

@@ -81,3 +81,15 @@ for name in ['T5_summary_case1', 'T6_summary_case2', 'T7_level_walking', 'T8_los
 for prefix in ['F2', 'F3', 'F4', 'F5', 'F6']:
     for path in sorted((output_dir / 'figures').glob(f'{prefix}_*.png')):
         display(Markdown(f'`{path.name}`'), Image(filename=str(path)))
+
+# %% [markdown]
+# ## Beyond the paper: the stride boundary (T9, F7) and new people (leave one subject out)
+#
+# T9: E and the jumps at heel strike (phase 1 -> 0) per model, phase encoding and case, against the data's own mean curves (STUDY.md 14). F7: a 20-stride walk through the NumPy controller. Leave one subject out: RMSE against the held-out subject and its ratio to the floor, CIs over subjects (STUDY.md 13). Each appears once its runs exist.
+
+# %%
+for name in ['T9_continuity', 'loso']:
+    display(Markdown((output_dir / 'tables' / f'{name}.md').read_text()))
+for name in ['F7_continuous_walk.png', 'loso.png']:
+    if (output_dir / 'figures' / name).is_file():
+        display(Markdown(f'`{name}`'), Image(filename=str(output_dir / 'figures' / name)))

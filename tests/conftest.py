@@ -94,12 +94,14 @@ def pytest_addoption(parser):
 
 
 def run_batch(output_dir, *args, timeout=900):
-    """``python -m gaitlib.batch`` with the smoke profile on Case 1, as a user would run it."""
+    """``python -m gaitlib.batch`` with the smoke profile on Case 1, as a user would run it; only the
+    paper's part (``--only main``) unless ``args`` name the parts."""
     import subprocess
     import sys
 
+    parts = [] if "--only" in args else ["--only", "main"]
     command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1",
-               "--output-dir", str(output_dir), "--kernel", KERNEL, *args]
+               "--output-dir", str(output_dir), "--kernel", KERNEL, *parts, *args]
     return subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 

@@ -8,8 +8,14 @@ shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2
 fast: true
 tune: false
 validation_tasks: 2
+search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (README "On a cluster")
 search:
   max_trials: 10
   epochs: [100, 500]
   learning_rate: [0.0001, 0.01]
   batch_size: [10, 32, 64]
+# Beyond the paper (STUDY.md 14, 13), in full: every seed, the profile's own training settings
+periodic:
+  seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
+loso:
+  seeds: [1]            # one seed per fold: the CI is over subjects

@@ -8,8 +8,16 @@ shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2
 fast: true
 tune: false
 validation_tasks: 2
+search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (README "On a cluster")
 search:
   max_trials: 5
   epochs: [50, 200]
   learning_rate: [0.0003, 0.01]
   batch_size: [10, 32, 64]
+# Beyond the paper (STUDY.md 14, 13), cut so that `make study` stays within 45 minutes on 2 cores:
+periodic:               # the periodic phase-encoding ablation of every learned model, both cases
+  seeds: [1, 2]         # 2 of the 5 seeds (the paper profile runs all 10)
+loso:                   # leave one subject out: 10 folds x 2 settings
+  seeds: [1]            # one seed per fold: the CI is over subjects
+  epochs: 60            # fewer epochs than the main runs (the paper profile runs its full 500)
+  batch_size: 64

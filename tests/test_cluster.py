@@ -1,0 +1,193 @@
+"""The batch on a real Dask cluster on loopback, and the search in KerasTuner's distributed mode.
+
+The module starts its own ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (no nanny: a
+killed worker stays dead, so its job must move to the other one) and stops them itself. dask.distributed
+is imported at the top on purpose: without it these tests fail, they do not skip.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import distributed  # noqa: F401 - a missing dask.distributed must fail this module, not skip it
+import numpy as np
+import pytest
+
+from conftest import KERNEL, REPO, run_batch
+
+DASK = Path(sys.executable).parent / "dask"
+BATCH_TIMEOUT = 420  # s, one smoke batch of 12 jobs on 2 cores takes about 2 minutes
+
+
+def _stop(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=15)
+
+
+def _wait(condition, timeout: float, what: str, step: float = 0.2):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(step)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class LoopbackCluster:
+    """A scheduler and two single-slot workers on 127.0.0.1, as a user would start them by hand."""
+
+    def __init__(self, folder: Path):
+        self.folder, self.processes, self.workers = folder, [], []
+        scheduler_file = folder / "scheduler.json"
+        self.scheduler = self._start("scheduler", [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                                   "--no-dashboard", "--scheduler-file", str(scheduler_file)])
+        info = _wait(lambda: scheduler_file.is_file() and json.loads(scheduler_file.read_text() or "{}"), 60,
+                     "the scheduler file")
+        self.address = info["address"]
+        for k in range(2):
+            self.workers.append(self._start(f"worker{k}", [str(DASK), "worker", self.address, "--nthreads", "1",
+                                                           "--nworkers", "1", "--no-nanny", "--host", "127.0.0.1",
+                                                           "--no-dashboard"]))
+        with self.client() as client:
+            client.wait_for_workers(2, timeout=60)
+
+    def _start(self, name: str, command: list[str]) -> subprocess.Popen:
+        log = open(self.folder / f"{name}.log", "w")
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+        log.close()
+        self.processes.append(process)
+        return process
+
+    def client(self):
+        return distributed.Client(self.address, timeout=30, set_as_default=False)
+
+    def stop(self) -> None:
+        for process in reversed(self.processes):  # workers first, then the scheduler
+            _stop(process)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("dask")
+    started = LoopbackCluster.__new__(LoopbackCluster)
+    started.processes = []
+    try:
+        started.__init__(folder)
+        yield started
+    finally:
+        started.stop()
+
+
+def _only_main() -> list[str]:
+    """``--only main`` where the batch has it (the main study's jobs only)."""
+    help_text = subprocess.run([sys.executable, "-m", "gaitlib.batch", "--help"], cwd=REPO, capture_output=True,
+                               text=True, timeout=120).stdout
+    return ["--only", "main"] if "--only" in help_text else []
+
+
+def _errors(output_dir: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(output_dir)): p.read_bytes() for p in sorted((output_dir / "runs").rglob("errors.csv"))}
+
+
+def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluster, tmp_path):
+    args = ["--cases", "1", "2", "--models", "dnn", "gru", "--seeds", "2", *_only_main()]
+    local = run_batch(tmp_path / "local", *args, "--jobs", "2", timeout=BATCH_TIMEOUT)
+    assert local.returncode == 0, local.stdout[-3000:] + local.stderr[-3000:]
+
+    out = tmp_path / "cluster"
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir", str(out), "--kernel",
+               KERNEL, *args, "--scheduler", cluster.address]
+    env = {k: v for k, v in os.environ.items() if k != "DASK_SCHEDULER_ADDRESS"}
+    with open(tmp_path / "cluster-batch.log", "w") as log:
+        batch = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        with cluster.client() as client:
+            def training_worker():
+                for worker, keys in client.processing().items():
+                    if any(str(key).startswith("train_case") for key in keys):
+                        return worker, [str(k) for k in keys]
+                return None
+
+            victim, keys = _wait(training_worker, 180, "a training job on a worker", step=0.5)
+            time.sleep(3)  # well inside the job: its papermill process is running
+            pids = client.run(os.getpid)
+        ours = {p.pid for p in cluster.workers}
+        assert pids[victim] in ours, (pids, ours)
+        os.kill(pids[victim], signal.SIGKILL)
+        batch.wait(timeout=BATCH_TIMEOUT)
+    finally:
+        _stop(batch)
+    text = (tmp_path / "cluster-batch.log").read_text()
+    assert batch.returncode == 0, text[-4000:]
+    survivor = next(w for w in pids if w != victim)
+    job = keys[0].rsplit("-", 1)[0].replace("_", " ")  # the key is '<slug>-<attempt id>'
+    lines = [line for line in text.replace("\r", "\n").splitlines() if f"ok  {job} in" in line]
+    assert lines and lines[0].endswith(f"on {survivor}"), (job, lines)  # rescheduled on the other worker
+    assert " failed  " not in text and "FAILED" not in text  # the rerun is not counted as a failure
+
+    expected, found = _errors(tmp_path / "local"), _errors(out)
+    assert len(expected) >= 2 * 4 * 2  # 2 cases x (dnn with its 3 losses, gru) x 2 seeds
+    assert found == expected
+
+
+def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
+    from gaitlib.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report
+
+    with cluster.client() as client:
+        expected = local_report(str(tmp_path))
+        assert len(check_workers(client, expected, tmp_path)) == 2
+        with pytest.raises(ClusterMismatch) as err:
+            check_workers(client, {**expected, "gaitlib": "9.9.9", "repository": "/elsewhere"}, tmp_path)
+        workers = list(client.nthreads())
+    message = str(err.value)
+    assert len(workers) == 2 and all(f"worker {w}: gaitlib" in message for w in workers), message
+    assert message.count("gaitlib expected '9.9.9', found '0.1.0'") == 2
+    assert "repository expected '/elsewhere'" in message and "tcp://127.0.0.1:" in message
+
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        closed = f"tcp://127.0.0.1:{probe.getsockname()[1]}"
+    with pytest.raises(ClusterError, match=f"cannot connect to the Dask scheduler at {closed}"):
+        connect(closed, timeout=3)
+    result = subprocess.run([sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir",
+                             str(tmp_path / "out"), "--scheduler", closed], cwd=REPO, capture_output=True, text=True,
+                            timeout=120, env={**os.environ, "GAITLIB_CLUSTER_TIMEOUT": "3"})
+    assert result.returncode == 2 and closed in result.stderr, result.stderr[-2000:]
+
+
+def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):
+    from gaitlib.losses import pack_targets
+    from gaitlib.tuning import bayesian_search
+
+    rng = np.random.default_rng(0)
+
+    def data(n):
+        return rng.normal(size=(n, 3)).astype("float32"), pack_targets(rng.normal(size=(n, 3)), np.ones((n, 3)))
+
+    search = {"max_trials": 4, "epochs": [1, 2], "learning_rate": [0.001, 0.01], "batch_size": [32, 64]}
+    project = tmp_path / "tuning" / "dnn-proposed"
+    start = time.monotonic()
+    best = bayesian_search("dnn", "proposed", (8, 8), search, data(300), data(100), project, seed=1,
+                           search_workers=2)
+    assert time.monotonic() - start < 180
+    assert best["trials"] == 4 and best["failed_trials"] == []
+    assert set(best["trials_by_tuner"]) == {"tuner0", "tuner1"}  # both tuner processes ran trials
+    assert sorted(t for ids in best["trials_by_tuner"].values() for t in ids) == ["0", "1", "2", "3"]
+    assert 1 <= best["epochs"] <= 2 and best["batch_size"] in (32, 64) and 0.001 <= best["learning_rate"] <= 0.01
+    scores = [json.loads(p.read_text())["score"] for p in project.glob("trial_*/trial.json")]
+    assert best["val_loss"] == min(scores)
+    for trial_id in best["trials_by_tuner"]["tuner1"]:
+        assert json.loads((project / f"trial_{trial_id}" / "ran_by.json").read_text())["tuner_id"] == "tuner1"
