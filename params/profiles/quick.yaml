@@ -19,5 +19,5 @@ periodic:               # the periodic phase-encoding ablation of every learned 
   seeds: [1, 2]         # 2 of the 5 seeds (the paper profile runs all 10)
 loso:                   # leave one subject out: 10 folds x 2 settings
   seeds: [1]            # one seed per fold: the CI is over subjects
-  epochs: 60            # fewer epochs than the main runs (the paper profile runs its full 500)
+  epochs: 30            # 30 of the main runs' 300 epochs (the paper profile runs its full 500)
   batch_size: 64
