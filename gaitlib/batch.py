@@ -127,8 +127,9 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
                             + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
                             [targets], wave=1))
     if "continuity" in parts:
-        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, settings["periodic"]["seeds"],
-                            "periodic", targets) for case in cases for model in models]
+        periodic_seeds = (settings["periodic"] or {"seeds": settings["seeds"]})["seeds"]  # none given: all
+        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, periodic_seeds, "periodic", targets)
+                 for case in cases for model in models]
     if "loso" in parts:
         loso_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)

@@ -5,14 +5,17 @@ as it is. ``gaitlib.export`` writes the ``.npz`` files it reads (one file per mo
 trained and normalisation ranges, joint names, architecture)::
 
     from gaitlib import controller
-    gait = controller.load("outputs/runs/case1/lstm_gru-proposed/controller.npz")
+    gait = controller.load("outputs/runs/case1/lstm_gru-proposed/seed1/controller.npz")
     gait(0.5, 0.0, 1.0)                        # (3,): hip, knee, ankle in degrees
     gait(np.linspace(0, 1, 150), 2.5, 1.1)     # (150, 3)
     gait(0.5, 0.0, 1.3)                        # ValueError: speed_mps ... outside the trained range
     gait(0.5, 0.0, 1.3, clamp=True)            # clamps speed to the trained range (1.2 m/s)
     gait(0.5, 0.0, 1.3, extrapolate=True)      # evaluated: inside the normalisation range
+    gait.velocity(0.5, 0.0, 1.0)               # (3,): joint velocities in deg/s at 1 stride/s
 
 Inputs: phase in [0, 1], incline in degrees, speed in m/s, scalars or arrays that broadcast.
+A model trained with the periodic phase encoding (the file's ``phase_encoding``) is fed
+sin 2 pi phase and cos 2 pi phase in place of phase; the call is the same.
 A file holds two ranges per input, kept apart:
 
 * the **trained range**: what the training tasks cover (the smallest and largest speed and

@@ -102,7 +102,7 @@ def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None =
     """The profile's training settings with its ``loso`` block applied (its seeds, and any epochs,
     learning rate or batch size of its own). The search is not run per fold: the fixed values are."""
     settings = load_profile(profile, study, overrides)
-    block = settings["loso"]
+    block = settings["loso"] or {"seeds": settings["seeds"][:1]}  # none given: the first seed, own values
     training = {k: v for k, v in settings.items() if k not in ("name", "periodic", "loso", "seeds")}
     training.update({k: v for k, v in block.items() if k != "seeds"}, tune=False)
     return {"profile": profile, "seeds": list(block["seeds"]), "training": training}

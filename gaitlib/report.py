@@ -27,7 +27,7 @@ from . import claims, plots, tables
 from .config import Study, load_study
 from .runs import read_source, write_atomic
 
-NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "tables")
+NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "tables")
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 KEY_FIGURES = ("F2", "F3", "F4", "F5", "F6")
 EMBEDDED_FIGURES = ("F2", "F3", "F4")            # small: inside index.html
@@ -96,7 +96,7 @@ def is_executed(ipynb: Path | str) -> bool:
 
 
 def find_notebooks(output_dir: Path | str) -> list[Path]:
-    """Notebooks under data/, runs/, baselines/, tables/, relative to output_dir; hidden/temporary folders skipped."""
+    """Notebooks under data/, runs/, baselines/, loso/, tables/, relative to output_dir; hidden/temporary folders skipped."""
     output_dir = Path(output_dir)
     found = []
     for top in NOTEBOOK_FOLDERS:
@@ -371,7 +371,80 @@ def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
     for row in claims.check_claims(errors, study).itertuples():
         lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
+    lines += _parts_markdown(record) + _loso_markdown(output_dir, study) + _continuity_markdown(output_dir, study)
     return "\n".join(lines)
+
+
+def _part_of(job: str) -> str:
+    if job.startswith("loso "):
+        return "loso"
+    if job.startswith("train ") and job.endswith("-periodic"):
+        return "continuity"
+    return "report" if job == "report" else "main"
+
+
+def _parts_markdown(record: dict) -> list[str]:
+    """Time per part of the study: the sum of its jobs' times (jobs run side by side, so the wall
+    time of the batch is less than the sum), from batch.json."""
+    seconds = record.get("job_seconds") or {}
+    if not seconds:
+        return []
+    parts: dict[str, list[float]] = {}
+    for job, value in seconds.items():
+        parts.setdefault(_part_of(job), []).append(value)
+    lines = [f"Time per part (sum of its jobs' times; the batch ran {record.get('jobs')} job(s) at a time and took "
+             f"{record['seconds'] / 60:.1f} min in all):", "", "| part | jobs | job time (min) |", "|---|---|---|"]
+    for part in ("main", "continuity", "loso", "report"):
+        if part in parts:
+            lines.append(f"| {part} | {len(parts[part])} | {sum(parts[part]) / 60:.1f} |")
+    return lines + [""]
+
+
+def _loso_markdown(output_dir: Path, study: Study) -> list[str]:
+    table = tables.loso_table(output_dir, study)
+    if table.empty:
+        return []
+    rows = table[table["joint"] == "all"]
+    lines = ["Leave one subject out (STUDY.md 13): RMSE against the held-out subject (deg, mean over joints, "
+             "tasks and subjects, 95 % CI over subjects) and its ratio to the floor (the other subjects' own mean "
+             f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold):", "",
+             "| model | " + " | ".join(f"{s}: RMSE | ratio to floor" for s in dict.fromkeys(rows["setting"])) + " |",
+             "|---|" + "---|---|" * rows["setting"].nunique()]
+    for model, mine in rows.groupby("model", sort=False):
+        cells = []
+        for setting in dict.fromkeys(rows["setting"]):
+            r = mine[mine["setting"] == setting]
+            if not len(r):
+                cells += ["-", "-"]
+                continue
+            r = r.iloc[0]
+            cells += [f"{r.rmse_deg:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]",
+                      f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"]
+        lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + " |")
+    floors = rows.groupby("setting", sort=False)["floor_rmse_deg"].first()
+    lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + ".", ""]
+    return lines
+
+
+def _continuity_markdown(output_dir: Path, study: Study) -> list[str]:
+    t9 = tables.continuity_table(output_dir, study)
+    if t9.empty:
+        return []
+    data = t9[t9["model"] == tables.DATA_MEAN]
+    runs = t9[t9["model"] != tables.DATA_MEAN]
+    lines = ["The stride boundary (STUDY.md 14): the largest wrap jump |q(1) - q(0)| over tasks, seeds and joints "
+             "(deg), and the mean over joints of the mean slope jump (deg per cycle), with E; Case 1 and Case 2. "
+             "The data's own mean curves: wrap jump at most "
+             f"{data['wrap_max_deg'].max():.3f} deg, mean slope jump {data['slope_mean_deg_per_cycle'].mean():.1f} "
+             "deg per cycle.", "", "| model | encoding | case | E | seeds | largest wrap jump (deg) | "
+             "mean slope jump (deg/cycle) |", "|---|---|---|---|---|---|---|"]
+    summary = runs.groupby(["case", "model", "encoding"], sort=False).agg(
+        E=("E", "first"), n=("n_seeds", "first"), wrap=("wrap_max_deg", "max"),
+        slope=("slope_mean_deg_per_cycle", "mean")).reset_index()
+    for r in summary.itertuples():
+        lines.append(f"| {plots.label(r.model)} | {r.encoding} | {r.case} | {r.E:.2f} | {r.n:.0f} | {r.wrap:.3f} | "
+                     f"{r.slope:.1f} |")
+    return lines + [""]
 
 
 def write_results_summary(output_dir: Path | str, study: Study | None = None) -> Path:

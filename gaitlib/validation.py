@@ -186,7 +186,9 @@ def search_block(value: Any) -> dict[str, Any]:
 def part_block(name: str, optional: tuple[str, ...]) -> Callable[[Any], dict[str, Any]]:
     """A study part's own settings (``periodic``, ``loso``): its ``seeds``, and optionally its own
     values of the training settings named in ``optional`` (the rest come from the profile)."""
-    def rule(value: Any) -> dict[str, Any]:
+    def rule(value: Any) -> dict[str, Any] | None:
+        if value is None:  # not given: the part takes the profile's own values
+            return None
         allowed = ("seeds", *optional)
         if not isinstance(value, Mapping) or "seeds" not in value:
             raise Invalid(f"a mapping with the key 'seeds' and optionally {', '.join(map(repr, optional))}")
@@ -220,7 +222,7 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
 }
 # Settings a profile may leave out, with the value they then take.
-OPTIONAL: dict[str, Any] = {"search_workers": 0}
+OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None}
 
 
 # ---------------------------------------------------------------- whole profiles

@@ -51,7 +51,9 @@ display(Markdown(f"Data: **{source}**. Wrote {len(table_files)} table files, {le
 # E = the mean over test tasks of g, averaged over hip, knee and ankle. The CI covers training randomness (seeds) on fixed data, not the sampling of subjects.
 
 # %%
-display(Image(filename=str(output_dir / 'figures' / 'E_per_model.png')))
+headline = output_dir / 'figures' / 'E_per_model.png'
+display(Image(filename=str(headline)) if headline.is_file()
+        else Markdown('_No learned run of the main study yet (e.g. a batch with `--only loso`): no E figure._'))
 display(Markdown((output_dir / 'tables' / 'E_summary.md').read_text()))
 
 # %% [markdown]

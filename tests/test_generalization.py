@@ -1,0 +1,195 @@
+"""New people and continuous walking (STUDY.md 13-14): leave-one-subject-out folds, the stride
+boundary, the periodic phase encoding, and both parts run by the batch (notebook 05 included)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from gaitlib import generalization, tables
+from gaitlib.data import load_incline_experiment
+from gaitlib.metrics import boundary_jumps
+
+from conftest import run_batch
+
+HELD_OUT = "AB03"
+
+
+@pytest.fixture(scope="module")
+def gait(synthetic_outputs, study):
+    output_dir, _ = synthetic_outputs
+    return load_incline_experiment(generalization.read_source(output_dir)["source"], side=study.side,
+                                   joints=study.joints)
+
+
+def _kept_mean(strides_by_subject: dict[str, np.ndarray], n_sd: float) -> dict[str, np.ndarray]:
+    """By hand: pool the strides, drop any stride beyond n_sd pooled SDs at some instant, average per subject."""
+    pooled = np.concatenate(list(strides_by_subject.values()))
+    centre, spread = pooled.mean(axis=0), pooled.std(axis=0, ddof=1)
+    means, start = {}, 0
+    for subject, strides in strides_by_subject.items():
+        rows = pooled[start:start + len(strides)]
+        start += len(strides)
+        keep = ~(np.abs(rows - centre) > n_sd * spread).any(axis=1)
+        if keep.any():
+            means[subject] = rows[keep].mean(axis=0)
+    return means
+
+
+def test_fold_targets_are_the_other_subjects_mean_and_se(gait, study):
+    fold = generalization.make_fold(gait, HELD_OUT, study)
+    others = [s for s in gait.subjects if s != HELD_OUT]
+    assert fold.targets.n_subjects.max() <= len(others)
+    for task in [(0.8, -10.0), (1.0, 2.5), (1.2, 10.0)]:
+        t = fold.targets.index(task)
+        for j, joint in enumerate(study.joints):
+            means = np.array(list(_kept_mean({s: gait.strides[(s, *task)][joint] for s in others},
+                                             study.outlier_sd).values()))
+            np.testing.assert_allclose(fold.targets.mean[t, :, j], means.mean(axis=0), rtol=0, atol=1e-12)
+            np.testing.assert_allclose(fold.targets.se[t, :, j], means.std(axis=0, ddof=1) / np.sqrt(len(means)),
+                                       rtol=0, atol=1e-12)
+
+
+def test_floor_rows_score_the_other_subjects_mean_against_the_held_out_subject(gait, study):
+    fold = generalization.make_fold(gait, HELD_OUT, study)
+    train, test = generalization.setting_tasks("new person, new condition", study)
+    assert len(train) == 14 and len(test) == 13 and not set(train) & set(test)
+    prediction = np.zeros((len(test), study.n_phase, len(study.joints)))
+    rows = generalization.score_fold(fold, prediction, test, seed=1)
+    assert list(rows.columns) == generalization.LOSO_COLUMNS
+    task = test[4]
+    for j, joint in enumerate(study.joints):
+        # the held-out subject's own curve: outliers judged on all N subjects' strides, as for the targets
+        own = _kept_mean({s: gait.strides[(s, *task)][joint] for s in gait.subjects}, study.outlier_sd)[HELD_OUT]
+        floor = fold.targets.mean[fold.targets.index(task), :, j]
+        row = rows[(rows["speed"] == task[0]) & (rows["incline"] == task[1]) & (rows["joint"] == joint)].iloc[0]
+        assert row["subject"] == HELD_OUT and row["seed"] == 1
+        assert row["floor_rmse"] == pytest.approx(np.sqrt(np.mean((floor - own) ** 2)), abs=1e-10)
+        assert row["floor_max_abs"] == pytest.approx(np.max(np.abs(floor - own)), abs=1e-10)
+        assert row["rmse"] == pytest.approx(np.sqrt(np.mean(own ** 2)), abs=1e-10)  # the prediction was 0
+
+
+def test_settings_and_models_are_checked(study):
+    assert generalization.check_setting("new person") == "new-person"
+    assert generalization.check_setting("new person, new condition") == "new-person-new-condition"
+    with pytest.raises(ValueError, match="valid settings"):
+        generalization.check_setting("new planet")
+    with pytest.raises(ValueError, match="unknown \\['fsm'\\]"):
+        generalization.check_models(["dnn", "fsm"], study)
+    assert generalization.check_models("all", study)[-2:] == ["basis", "interp"]
+
+
+def test_boundary_jumps_by_hand():
+    phase = np.arange(150) / 149
+    curves = np.stack([np.sin(2 * np.pi * phase), phase], axis=-1)[None]  # periodic; a ramp
+    wrap, slope = boundary_jumps(curves)
+    assert wrap[0, 0] == pytest.approx(0, abs=1e-12) and wrap[0, 1] == pytest.approx(1.0)
+    # one-sided differences over one sample: the ramp's slope is 1 per cycle at both ends
+    assert slope[0, 1] == pytest.approx(0, abs=1e-9)
+    expected = abs((np.sin(2 * np.pi) - np.sin(2 * np.pi * 148 / 149)) * 149 - np.sin(2 * np.pi / 149) * 149)
+    assert slope[0, 0] == pytest.approx(expected)
+
+
+def test_linear_dnn_wrap_jump_is_read_from_its_predictions(smoke_batch):
+    out, _ = smoke_batch
+    folder = out / "runs" / "case1" / "dnn-proposed" / "seed1"
+    predictions = pd.read_csv(folder / "predictions.csv")
+    continuity = pd.read_csv(folder / "continuity.csv")
+    assert len(continuity) == 27 * 3
+    ends = predictions[predictions["phase"].isin([0.0, 1.0])].pivot_table(
+        index=["speed", "incline", "joint"], columns="phase", values="pred")
+    by_hand = (ends[1.0] - ends[0.0]).abs()
+    got = continuity.set_index(["speed", "incline", "joint"])["wrap_jump_deg"]
+    np.testing.assert_allclose(got.loc[by_hand.index], by_hand, rtol=1e-9, atol=1e-9)
+    assert got.max() > 1e-3  # a linear phase input does not meet itself at heel strike
+
+
+@pytest.fixture(scope="module")
+def beyond_batch(tmp_path_factory):
+    """The two parts beyond the paper through the batch: the periodic DNN and GRU (Case 1) and their
+    ensemble-free LOSO folds for one held-out subject, both settings."""
+    out = tmp_path_factory.mktemp("beyond") / "outputs"
+    first = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT,
+                      "--jobs", "2")
+    return out, first
+
+
+def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
+    out, first = beyond_batch
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic",
+                 f"loso new-person {HELD_OUT}", f"loso new-person-new-condition {HELD_OUT}"):
+        assert f"ok  {name}" in first.stdout
+    assert "train case1 dnn-proposed " not in first.stdout  # --only: no linear runs
+    for seed in (1, 2):
+        folder = out / "runs" / "case1" / "dnn-proposed-periodic" / f"seed{seed}"
+        params = yaml.safe_load((folder / "params.yaml").read_text())
+        assert params["phase_encoding"] == "periodic"
+        assert pd.read_csv(folder / "continuity.csv")["wrap_jump_deg"].max() < 1e-4  # rounding only
+    for setting, n_tasks in (("new-person", 27), ("new-person-new-condition", 13)):
+        for model in ("dnn", "gru", "basis", "interp"):
+            combined = pd.read_csv(out / "loso" / setting / model / "errors.csv")
+            assert list(combined.columns) == generalization.LOSO_COLUMNS
+            assert len(combined) == n_tasks * 3 and set(combined["subject"]) == {HELD_OUT}
+            assert (combined["rmse"] >= 0).all() and (combined["max_abs"] >= combined["rmse"]).all()
+            assert (out / "loso" / setting / model / HELD_OUT / "params.yaml").is_file()
+            assert combined["seed"].isna().all() == (model in ("basis", "interp"))
+        assert (out / "loso" / setting / "folds" / f"{HELD_OUT}.ipynb").is_file()  # notebook 05, executed
+    # interpolation on the tasks it was fitted on reproduces the N-1 mean: exactly the floor
+    interp = pd.read_csv(out / "loso" / "new-person" / "interp" / "errors.csv")
+    np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
+
+
+def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):
+    out, _ = beyond_batch
+    t9 = pd.read_csv(out / "tables" / "T9_continuity.csv")
+    assert list(t9.columns) == tables.T9_COLUMNS
+    periodic = t9[(t9["encoding"] == "periodic") & (t9["model"] == "dnn")]
+    assert len(periodic) == 3 and (periodic["wrap_max_deg"] < 1e-4).all() and (periodic["n_seeds"] == 2).all()
+    assert (t9["model"] == tables.DATA_MEAN).sum() == 3
+    loso = pd.read_csv(out / "tables" / "loso.csv")
+    assert set(loso["setting"]) == {"new person", "new person, new condition"}
+    assert set(loso["joint"]) == {*study.joints, "all"} and (loso["n_subjects"] == 1).all()
+    for name in ("F7_continuous_walk.png", "loso.png"):
+        assert (out / "figures" / name).stat().st_size > 10_000
+    index = (out / "reports" / "index.html").read_text()
+    assert "leave one subject out" in index and "stride boundary" in index
+
+
+def test_rerun_of_both_parts_skips_everything(beyond_batch):
+    out, _ = beyond_batch
+    again = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "ok  " not in again.stdout.replace("skipped", "")
+
+
+def test_only_plans_the_parts_asked_for(tmp_path, study):
+    from gaitlib.batch import plan
+
+    def names(parts, subjects=None):
+        return [job.name for job in plan(tmp_path, "quick", "", [1, 2], list(study.model_names), [1, 2, 3, 4, 5],
+                                         parts=parts, subjects=subjects)]
+
+    loso = names(("loso",))
+    assert loso[0] == "preprocess" and loso[-1] == "report"
+    assert len(loso) == 2 + 2 * study.synthetic["n_subjects"] and all(n.startswith("loso ") for n in loso[1:-1])
+    continuity = names(("continuity",))[1:-1]
+    assert continuity == [f"train case{c} {m}-proposed-periodic" for c in (1, 2) for m in study.model_names]
+    assert names(("loso",), ["AB02"])[1:-1] == ["loso new-person AB02", "loso new-person-new-condition AB02"]
+    main = names(("main",))
+    assert not any("periodic" in n or n.startswith("loso") for n in main) and "baselines case2" in main
+    periodic = [j for j in plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",)) if "periodic" in j.name]
+    assert periodic[0].parameters["seeds"] == [1, 2] and periodic[0].parameters["phase_encoding"] == "periodic"
+
+
+def test_part_blocks_are_checked(study):
+    from gaitlib.config import ParamsError, load_profile
+
+    with pytest.raises(ParamsError, match=r"loso.epochs=0 \(from notebook/batch parameter\): expected an integer"):
+        load_profile("quick", study, {"loso": {"seeds": [1], "epochs": 0}})
+    with pytest.raises(ParamsError, match="unknown: 'shuffle'"):
+        load_profile("quick", study, {"periodic": {"seeds": [1], "shuffle": "none"}})
+    settings = generalization.loso_settings("quick", study)
+    assert settings["seeds"] == [1] and settings["training"]["epochs"] == 30 and settings["training"]["tune"] is False
