@@ -96,7 +96,8 @@ def is_executed(ipynb: Path | str) -> bool:
 
 
 def find_notebooks(output_dir: Path | str) -> list[Path]:
-    """Notebooks under data/, runs/, baselines/, loso/, tables/, relative to output_dir; hidden/temporary folders skipped."""
+    """Notebooks under data/, runs/, baselines/, loso/, tables/, relative to output_dir; hidden and temporary
+    folders skipped."""
     output_dir = Path(output_dir)
     found = []
     for top in NOTEBOOK_FOLDERS:

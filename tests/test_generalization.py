@@ -180,7 +180,8 @@ def test_only_plans_the_parts_asked_for(tmp_path, study):
     assert names(("loso",), ["AB02"])[1:-1] == ["loso new-person AB02", "loso new-person-new-condition AB02"]
     main = names(("main",))
     assert not any("periodic" in n or n.startswith("loso") for n in main) and "baselines case2" in main
-    periodic = [j for j in plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",)) if "periodic" in j.name]
+    jobs = plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",))
+    periodic = [j for j in jobs if "periodic" in j.name]
     assert periodic[0].parameters["seeds"] == [1, 2] and periodic[0].parameters["phase_encoding"] == "periodic"
 
 
