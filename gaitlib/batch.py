@@ -484,7 +484,8 @@ def main(argv: list[str] | None = None) -> int:
         if previous and previous.get("pid"):
             print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
                   "which is no longer running; its unfinished jobs rerun")
-        print(f"batch: profile {args.profile}, seeds {seeds}, {args.jobs} job(s) at a time, "
+        at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
+        print(f"batch: profile {args.profile}, seeds {seeds}, parts {', '.join(args.only)}, {at_once}, "
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
         start = time.perf_counter()
         runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)

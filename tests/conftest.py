@@ -107,8 +107,8 @@ def run_batch(output_dir, *args, timeout=900):
 
 @pytest.fixture(scope="session")
 def smoke_batch(tmp_path_factory):
-    """One smoke batch shared by the batch and browser tests: dnn (all three losses) and gru on Case 1 with
-    the smoke profile's 2 seeds, 2 jobs at a time, and a model that does not exist."""
+    """One smoke batch shared by the batch, browser and cluster tests: dnn (all three losses) and gru on both
+    cases with the smoke profile's 2 seeds, 2 jobs at a time, and a model that does not exist."""
     out = tmp_path_factory.mktemp("batch") / "outputs"
-    first = run_batch(out, "--models", "dnn", "gru", "nosuchmodel", "--jobs", "2")
+    first = run_batch(out, "--models", "dnn", "gru", "nosuchmodel", "--cases", "1", "2", "--jobs", "2")
     return out, first

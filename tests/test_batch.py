@@ -43,7 +43,7 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     assert "FAILED train case1 nosuchmodel-proposed" in first.stdout
     log = out / "logs" / "train_case1_nosuchmodel-proposed"
     assert "unknown model 'nosuchmodel'" in log.with_suffix(".log").read_text() + log.with_suffix(".ipynb").read_text()
-    assert "7 ok, 1 failed of 8 jobs" in first.stdout
+    assert "12 ok, 2 failed of 14 jobs" in first.stdout
     targets = pd.read_csv(out / "data" / "targets.csv")
     for run in ("dnn-proposed", "dnn-mae", "dnn-mse", "gru-proposed"):
         folder = out / "runs" / "case1" / run
@@ -66,7 +66,8 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     assert row.n_seeds == 2 and row.ci_low <= row.reduction <= row.ci_high
     claims = pd.read_csv(out / "tables" / "claims.csv", keep_default_na=False).set_index("id")
     assert set(claims["verdict"]) <= {"holds", "does not hold", "inconclusive", "not run"}
-    assert (claims["verdict"] == "not run").all()  # Case 2 and most models were not run
+    assert (claims.drop(index=4)["verdict"] == "not run").all()  # most models were not run
+    assert claims.loc[4, "verdict"] == "inconclusive"  # the loss ablation ran, on 2 seeds: too few to decide
     summary = pd.read_csv(out / "tables" / "T5_summary_case1.csv")
     assert (summary.loc[summary["kind"] == "model", "n_seeds"] == 2).all()
     index = (out / "reports" / "index.html").read_text()
@@ -82,15 +83,15 @@ def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
     seed_errors = out / "runs" / "case1" / "dnn-mae" / "seed2" / "errors.csv"
     model = out / "runs" / "case1" / "dnn-proposed" / "seed1" / "model.keras"
     before, model_time = seed_errors.read_text(), model.stat().st_mtime_ns
-    second = batch(out, "--models", "dnn", "gru", "nosuchmodel")
-    assert "7 skipped, 1 failed of 8 jobs" in second.stdout, second.stdout
+    second = batch(out, "--models", "dnn", "gru", "nosuchmodel", "--cases", "1", "2")
+    assert "12 skipped, 2 failed of 14 jobs" in second.stdout, second.stdout
     assert model.stat().st_mtime_ns == model_time and second.returncode == 1
     # An output edited by hand: that job reruns (only the changed seed retrains, to the same numbers).
     seed_errors.write_text(before.replace("test", "train", 1))
-    third = batch(out, "--models", "dnn", "gru", "nosuchmodel")
+    third = batch(out, "--models", "dnn", "gru", "nosuchmodel", "--cases", "1", "2")
     assert "ok  train case1 dnn-mae" in third.stdout and "outputs changed since the job finished" in third.stdout
     # The retrained seed gives back the very numbers, so nothing downstream (the report) reruns.
-    assert "1 ok, 6 skipped, 1 failed of 8 jobs" in third.stdout, third.stdout + third.stderr
+    assert "1 ok, 11 skipped, 2 failed of 14 jobs" in third.stdout, third.stdout + third.stderr
     assert seed_errors.read_text() == before
     executed = (out / "runs" / "case1" / "dnn-mae" / "02_train.ipynb").read_text()
     assert "seeds [1, 2] (1 reused)" in executed

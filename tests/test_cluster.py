@@ -20,7 +20,7 @@ import distributed  # noqa: F401 - a missing dask.distributed must fail this mod
 import numpy as np
 import pytest
 
-from conftest import KERNEL, REPO, run_batch
+from conftest import KERNEL, REPO
 
 DASK = Path(sys.executable).parent / "dask"
 BATCH_TIMEOUT = 600  # s; one smoke batch of 12 jobs on 2 idle cores takes about 2 minutes
@@ -102,10 +102,11 @@ def _errors(output_dir: Path) -> dict[str, bytes]:
     return {str(p.relative_to(output_dir)): p.read_bytes() for p in sorted((output_dir / "runs").rglob("errors.csv"))}
 
 
-def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluster, tmp_path):
+def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluster, smoke_batch, tmp_path):
+    # The local run to match is the shared smoke batch: the same profile, models (plus one that fails),
+    # both cases and seeds, with --jobs 2.
+    local, _ = smoke_batch
     args = ["--cases", "1", "2", "--models", "dnn", "gru", "--seeds", "2", *_only_main()]
-    local = run_batch(tmp_path / "local", *args, "--jobs", "2", timeout=BATCH_TIMEOUT)
-    assert local.returncode == 0, local.stdout[-3000:] + local.stderr[-3000:]
 
     out = tmp_path / "cluster"
     command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir", str(out), "--kernel",
@@ -138,9 +139,9 @@ def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluste
     assert lines and lines[0].endswith(f"on {survivor}"), (job, lines)  # rescheduled on the other worker
     assert " failed  " not in text and "FAILED" not in text  # the rerun is not counted as a failure
 
-    expected, found = _errors(tmp_path / "local"), _errors(out)
-    assert len(expected) >= 2 * 4 * 2  # 2 cases x (dnn with its 3 losses, gru) x 2 seeds
-    assert found == expected
+    expected, found = _errors(local), _errors(out)
+    assert len(found) == 2 * 4 * 2  # 2 cases x (dnn with its 3 losses, gru) x 2 seeds
+    assert found == {name: expected.get(name) for name in found}  # byte for byte
 
 
 def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
@@ -191,3 +192,21 @@ def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):
     assert best["val_loss"] == min(scores)
     for trial_id in best["trials_by_tuner"]["tuner1"]:
         assert json.loads((project / f"trial_{trial_id}" / "ran_by.json").read_text())["tuner_id"] == "tuner1"
+
+
+def test_a_tuned_run_records_which_tuner_ran_each_trial(outputs_copy):
+    """tune + search_workers through the training code: two local tuner processes, best values written."""
+    import yaml
+
+    from gaitlib.experiment import train_run
+
+    run = train_run("", outputs_copy, 1, "dnn", "proposed", "smoke", seeds=[1],
+                    overrides={"tune": True, "search_workers": 2})
+    folder = run.seeds[0].folder
+    tuned = yaml.safe_load((folder / "params.yaml").read_text())["tuned"]
+    best = yaml.safe_load((folder / "best_hyperparameters.yaml").read_text())
+    ran = sorted(t for ids in tuned["trials_by_tuner"].values() for t in ids)
+    assert set(tuned["trials_by_tuner"]) <= {"tuner0", "tuner1"} and len(ran) == tuned["trials"] == 2
+    assert tuned["search_workers"] == 2 and tuned["failed_trials"] == []
+    assert {k: best[k] for k in ("epochs", "learning_rate", "batch_size")} == {
+        k: tuned[k] for k in ("epochs", "learning_rate", "batch_size")}
