@@ -343,7 +343,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
     lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
     settings = [f"profile `{record['profile']}`" if "profile" in record else None,
                 f"{len(seeds)} seeds {seeds}" if seeds else None,
-                f"{record['seconds'] / 60:.0f} min for the batch with {record.get('jobs')} job(s) at a time"
+                f"the last batch ran {len(record.get('job_seconds') or {})} job(s) in "
+                f"{record['seconds'] / 60:.0f} min, {record.get('jobs')} at a time (the others were up to date)"
                 if "seconds" in record else None]
     lines += ["Written by `gaitlib.report.write_results_summary` from the runs under the output folder: "
               + "; ".join(s for s in settings if s) + ".", ""]
@@ -393,8 +394,9 @@ def _parts_markdown(record: dict) -> list[str]:
     parts: dict[str, list[float]] = {}
     for job, value in seconds.items():
         parts.setdefault(_part_of(job), []).append(value)
-    lines = [f"Time per part (sum of its jobs' times; the batch ran {record.get('jobs')} job(s) at a time and took "
-             f"{record['seconds'] / 60:.1f} min in all):", "", "| part | jobs | job time (min) |", "|---|---|---|"]
+    lines = [f"Time per part in the last batch (the sum of the times of the jobs it ran; {record.get('jobs')} job(s) "
+             f"at a time, {record['seconds'] / 60:.1f} min in all):", "", "| part | jobs | job time (min) |",
+             "|---|---|---|"]
     for part in ("main", "continuity", "loso", "report"):
         if part in parts:
             lines.append(f"| {part} | {len(parts[part])} | {sum(parts[part]) / 60:.1f} |")
