@@ -1,4 +1,4 @@
-# The default main job: the whole study on 2 CPU cores in about 20 minutes.
+# The default main job: the whole study on 2 CPU cores in about 48 minutes (README: Results).
 # Larger batches and fewer epochs than the paper; see the README for what it reaches.
 epochs: 300
 learning_rate: 0.003
@@ -14,7 +14,7 @@ search:
   epochs: [50, 200]
   learning_rate: [0.0003, 0.01]
   batch_size: [10, 32, 64]
-# Beyond the paper (STUDY.md 14, 13), cut so that `make study` stays within 45 minutes on 2 cores:
+# Beyond the paper (STUDY.md 14, 13), cut to keep `make study` near 45 minutes on 2 cores (measured: 47.7):
 periodic:               # the periodic phase-encoding ablation of every learned model, both cases
   seeds: [1, 2]         # 2 of the 5 seeds (the paper profile runs all 10)
 loso:                   # leave one subject out: 10 folds x 2 settings
