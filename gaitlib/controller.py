@@ -65,9 +65,9 @@ _TWO_PI = 2.0 * math.pi
 
 
 def encode_phase(x):
-    """(N, 3) normalised (phase, incline, speed) -> (N, 4) (sin 2 pi phase, cos 2 pi phase, incline, speed)."""
-    angle = _TWO_PI * x[:, :1]
-    return np.concatenate([np.sin(angle), np.cos(angle), x[:, 1:]], axis=1)
+    """(..., 3) normalised (phase, incline, speed) -> (..., 4) (sin 2 pi phase, cos 2 pi phase, incline, speed)."""
+    angle = _TWO_PI * x[..., :1]
+    return np.concatenate([np.sin(angle), np.cos(angle), x[..., 1:]], axis=-1)
 
 
 def _sigmoid(z, out=None):

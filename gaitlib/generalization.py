@@ -198,11 +198,10 @@ def combine(output_dir: Path | str, setting: str, model: str, subjects: list[str
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def load_gait(output_dir: Path | str, study: Study) -> GaitData:
-    """The strides the targets came from (data/source.json: the real file or the synthetic one)."""
+def load_gait(source: dict[str, Any], study: Study) -> GaitData:
+    """The strides the targets came from (``read_source``'s record: the real file or the synthetic one)."""
     from .data import load_incline_experiment
 
-    source = read_source(output_dir)
     return load_incline_experiment(source["source"], side=study.side, joints=study.joints)
 
 
@@ -231,12 +230,13 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     settings = loso_settings(profile, study, overrides)
     if seeds is not None:
         settings["seeds"] = check_seeds(seeds, "notebook/batch parameter")
-    gait = load_gait(output_dir, study)
+    source = read_source(output_dir)
+    gait = load_gait(source, study)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
     unknown = [s for s in wanted if s not in gait.subjects]
     if unknown:
         raise ValueError(f"subject={subject!r}: {unknown} not in the data ({', '.join(gait.subjects)})")
-    record = {"data_path": resolve_data_path(data_path), "data_source": read_source(output_dir)["source"],
+    record = {"data_path": resolve_data_path(data_path), "data_source": source["source"],
               "targets_sha256": file_sha256(data_dir(output_dir) / "targets.csv"),
               "gaitlib_source": source_digest(), "git": git_state(), "versions": _versions(),
               "synthetic": bool(gait.synthetic)}

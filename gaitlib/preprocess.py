@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 
 from .config import Study, Task, task_key
+from .controller import PHASE_ENCODINGS  # one definition of the encodings and their maths: the controller's
+from .controller import encode_phase as _periodic_inputs
 from .data import GaitData
 
 TARGET_COLUMNS = ["speed", "incline", "phase", "joint", "mean", "se", "n_subjects"]
@@ -142,7 +144,6 @@ def normalise(values: np.ndarray | float, name: str, study: Study) -> np.ndarray
     return (np.asarray(values, dtype=float) - bounds["low"]) / (bounds["high"] - bounds["low"])
 
 
-PHASE_ENCODINGS = ("linear", "periodic")
 
 
 def check_phase_encoding(encoding: str) -> str:
@@ -163,10 +164,7 @@ def encode_phase(x: np.ndarray, encoding: str = "linear") -> np.ndarray:
     the same input and a model cannot jump at heel strike.
     """
     x = np.asarray(x, dtype=float)
-    if check_phase_encoding(encoding) == "linear":
-        return x
-    angle = 2 * np.pi * x[..., :1]
-    return np.concatenate([np.sin(angle), np.cos(angle), x[..., 1:]], axis=-1)
+    return x if check_phase_encoding(encoding) == "linear" else _periodic_inputs(x)
 
 
 def model_inputs(phase: np.ndarray, incline: np.ndarray, speed: np.ndarray, study: Study,

@@ -33,17 +33,3 @@ def continuous_walk(controller: Controller, inputs: pd.DataFrame, stride_rate_hz
     columns |= {f"{joint}_velocity_deg_s": velocity[:, j] for j, joint in enumerate(controller.joints)}
     return inputs.assign(**columns)
 
-
-def boundary_steps(walk: pd.DataFrame, joints: tuple[str, ...]) -> pd.DataFrame:
-    """Per stride boundary and joint: the angle step across heel strike (last sample of one stride to the
-    first of the next) and, for comparison, the largest step between neighbouring samples within strides."""
-    stride = walk["stride"].to_numpy()
-    crossing = np.flatnonzero(np.diff(stride) != 0)
-    rows = []
-    for joint in joints:
-        steps = np.abs(np.diff(walk[joint].to_numpy()))
-        inside = np.delete(steps, crossing)
-        rows += [{"joint": joint, "boundary_time_s": float(walk["time_s"].iloc[k + 1]),
-                  "step_deg": float(steps[k]), "largest_step_within_strides_deg": float(inside.max())}
-                 for k in crossing]
-    return pd.DataFrame(rows)
