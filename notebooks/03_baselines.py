@@ -28,13 +28,17 @@ case = 1                # train/test split, params/cases/case<k>.yaml
 # %%
 import pandas as pd
 
-from gaitlib import baselines, metrics, plots, runs
-from gaitlib.config import load_case, load_study
-from gaitlib.plots import synthetic_label
+from gaitlib.common import runs
+from gaitlib.common.config import load_case, load_study
+from gaitlib.data.preprocess import load_targets
+from gaitlib.evaluation import metrics
+from gaitlib.report import plots
+from gaitlib.report.plots import synthetic_label
+from gaitlib.study.experiment import run_baselines
 
 study = load_study()
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
-targets = runs.load_targets(output_dir, study)  # raises, naming 01_preprocess, if absent
+targets = load_targets(output_dir, study)  # raises, naming 01_preprocess, if absent
 train_tasks = load_case(case, study)
 print(f"{len(targets.tasks)} tasks, {len(train_tasks)} training tasks (case {case}); "
       f"synthetic data: {targets.synthetic}")
@@ -43,7 +47,7 @@ print(f"{len(targets.tasks)} tasks, {len(train_tasks)} training tasks (case {cas
 # ## Fit, predict and score
 
 # %%
-errors = baselines.run_baselines(output_dir, case, study)
+errors = run_baselines(output_dir, case, study)
 for name, frame in errors.items():
     print(synthetic_label(f"{name}: g summary, case {case}", targets.synthetic))
     display(metrics.summary(frame))

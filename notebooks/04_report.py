@@ -28,9 +28,11 @@ output_dir = "outputs"
 # %%
 from IPython.display import Image, Markdown, display
 
-from gaitlib import claims, plots, report, tables
-from gaitlib.config import load_study
-from gaitlib.runs import resolve_path
+from gaitlib import report
+from gaitlib.common.config import load_study
+from gaitlib.common.runs import resolve_path
+from gaitlib.evaluation import claims, tables
+from gaitlib.report import plots
 
 study = load_study()
 output_dir = resolve_path(output_dir)
@@ -59,7 +61,7 @@ display(Markdown((output_dir / 'tables' / 'E_summary.md').read_text()))
 # %% [markdown]
 # ## Claims check (STUDY.md sections 10 and 12)
 #
-# The statistic, the rule and the ranges are in `gaitlib/claims.py`'s docstring; each verdict is computed from the comparisons below.
+# The statistic, the rule and the ranges are in `gaitlib/evaluation/claims.py`'s docstring; each verdict is computed from the comparisons below.
 
 # %%
 display(Markdown((output_dir / 'tables' / 'claims.md').read_text()))

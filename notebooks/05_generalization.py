@@ -30,8 +30,10 @@ seeds = None                # a list; None: the profile's loso seeds
 subject = ""                # "": every fold; a subject id (e.g. "AB03"): that fold only (the batch runs one per job)
 
 # %%
-from gaitlib import plots, runs, tables
-from gaitlib.generalization import run_loso
+from gaitlib.common import runs
+from gaitlib.evaluation import tables
+from gaitlib.report import plots
+from gaitlib.study.generalization import run_loso
 
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
 run = run_loso(data_path, output_dir, setting, model, profile, seeds, subject)

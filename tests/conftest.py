@@ -20,8 +20,8 @@ KERNEL = os.environ["GAITLIB_KERNEL"]
 def _fix_threads() -> None:
     """Training in this process (tests call train_run directly) uses the study's fixed thread count, as every
     notebook does; it must be set before TensorFlow's runtime starts, so here, at collection."""
-    from gaitlib.config import load_study
-    from gaitlib.training import configure_threads
+    from gaitlib.common.config import load_study
+    from gaitlib.models.training import configure_threads
 
     configure_threads(load_study().training_threads)
 
@@ -63,7 +63,7 @@ def make_small_file(path: Path, subjects: dict[str, dict[str, dict]], joints=("h
 
 @pytest.fixture(scope="session")
 def study():
-    from gaitlib.config import load_study
+    from gaitlib.common.config import load_study
 
     return load_study()
 
@@ -71,7 +71,7 @@ def study():
 @pytest.fixture(scope="session")
 def synthetic_outputs(tmp_path_factory, study):
     """One preprocessing run on the synthetic stand-in, shared by tests that only read it."""
-    from gaitlib.experiment import preprocess
+    from gaitlib.study.experiment import preprocess
 
     output_dir = tmp_path_factory.mktemp("synthetic")
     result = preprocess("", output_dir, study.seed, study)

@@ -163,7 +163,7 @@ def test_one_batch_per_output_folder(tmp_path):
 
 def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     """A job reruns when the gaitlib source, the data file's content or its outputs changed after it ran."""
-    from gaitlib import batch as runner
+    from gaitlib.study import batch as runner
 
     data = tmp_path / "InclineExperiment.mat"
     data.write_bytes(b"first content")
@@ -191,8 +191,8 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
 
 
 def test_seeds_option():
-    from gaitlib.batch import resolve_seeds
-    from gaitlib.config import ParamsError
+    from gaitlib.common.config import ParamsError
+    from gaitlib.study.batch import resolve_seeds
 
     assert resolve_seeds(None, [1, 2, 3]) == [1, 2, 3]
     assert resolve_seeds(["2"], [1, 2, 3]) == [1, 2]

@@ -145,7 +145,7 @@ def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluste
 
 
 def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
-    from gaitlib.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report
+    from gaitlib.study.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report
 
     with cluster.client() as client:
         expected = local_report(str(tmp_path))
@@ -170,8 +170,8 @@ def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
 
 
 def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):
-    from gaitlib.losses import pack_targets
-    from gaitlib.tuning import bayesian_search
+    from gaitlib.models.losses import pack_targets
+    from gaitlib.models.tuning import bayesian_search
 
     rng = np.random.default_rng(0)
 
@@ -198,7 +198,7 @@ def test_a_tuned_run_records_which_tuner_ran_each_trial(outputs_copy):
     """tune + search_workers through the training code: two local tuner processes, best values written."""
     import yaml
 
-    from gaitlib.experiment import train_run
+    from gaitlib.study.experiment import train_run
 
     run = train_run("", outputs_copy, 1, "dnn", "proposed", "smoke", seeds=[1],
                     overrides={"tune": True, "search_workers": 2})

@@ -29,9 +29,10 @@ def _spread_weights(model, seed: int, x) -> None:
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory, study):
     """All seven models (random weights, set_seed first), exported; with their Keras predictions."""
-    from gaitlib import export, models, training
-    from gaitlib.config import load_case
-    from gaitlib.preprocess import task_inputs
+    from gaitlib import models
+    from gaitlib.common.config import load_case
+    from gaitlib.data.preprocess import task_inputs
+    from gaitlib.models import export, training
 
     folder = tmp_path_factory.mktemp("controllers")
     train_tasks = load_case(1, study)
@@ -58,7 +59,7 @@ def _grid(study):
 
 @pytest.mark.parametrize("name", ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"])
 def test_matches_keras_on_all_tasks(exported, study, name):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     path, keras_pred = exported[name]
     assert np.abs(keras_pred).max() > 20, "outputs too small for a meaningful comparison"
@@ -72,7 +73,7 @@ def test_matches_keras_on_all_tasks(exported, study, name):
 
 
 def test_file_holds_architecture_ranges_and_joints(exported, study):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     spec, arrays = controller.read(exported["bilstm_bigru"][0])
     assert spec["kind"] == "keras" and spec["architecture"] == "ensemble"
@@ -102,7 +103,7 @@ def test_imports_and_runs_without_tensorflow(exported):
                     raise ImportError(f"{name} is blocked in this test")
                 return None
         sys.meta_path.insert(0, Block())
-        from gaitlib import controller
+        from gaitlib.deploy import controller
         for path in sys.argv[1:]:
             angles = controller.load(path)(0.5, 0.0, 1.0)
             assert angles.shape == (3,), angles.shape
@@ -116,7 +117,7 @@ def test_imports_and_runs_without_tensorflow(exported):
 
 
 def test_shapes_and_broadcasting(exported):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     evaluator = controller.load(exported["lstm_gru"][0])
     assert evaluator(0.5, 0.0, 1.0).shape == (3,)
@@ -132,7 +133,7 @@ def test_shapes_and_broadcasting(exported):
 
 
 def test_rejects_out_of_range_and_nan(exported):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     evaluator = controller.load(exported["gru"][0])
     for args, name in [((1.2, 0.0, 1.0), "phase"), ((-0.1, 0.0, 1.0), "phase"), ((0.5, 12.0, 1.0), "incline_deg"),
@@ -149,7 +150,7 @@ def test_rejects_out_of_range_and_nan(exported):
 
 
 def test_clamp(exported):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     path = exported["dnn"][0]
     strict, clamping = controller.load(path), controller.load(path, clamp=True)
@@ -164,12 +165,13 @@ def test_clamp(exported):
 
 
 def test_basis_export_matches_basis_model(tmp_path, study):
-    baselines = pytest.importorskip("gaitlib.baselines", reason="gaitlib/baselines.py is not there yet")
+    baselines = pytest.importorskip("gaitlib.baselines", reason="gaitlib/baselines/ is not there yet")
     if not hasattr(baselines, "BasisModel"):
         pytest.skip("gaitlib.baselines has no BasisModel yet")
-    from gaitlib import controller, export
-    from gaitlib.config import load_case
-    from gaitlib.preprocess import Targets
+    from gaitlib.common.config import load_case
+    from gaitlib.data.preprocess import Targets
+    from gaitlib.deploy import controller
+    from gaitlib.models import export
 
     # targets with structure in every direction, so the fit is far from trivial
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
@@ -200,7 +202,7 @@ def test_basis_export_matches_basis_model(tmp_path, study):
 
 
 def test_trained_range_is_checked_not_the_normalisation_range(exported):
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     path = exported["gru"][0]
     evaluator = controller.load(path)
@@ -236,7 +238,8 @@ def test_trained_range_is_checked_not_the_normalisation_range(exported):
 
 
 def _small_dnn(name="dnn"):
-    from gaitlib import models, training
+    from gaitlib import models
+    from gaitlib.models import training
 
     training.set_seed(3)
     return models.build_model(name, (8, 8, 4))
@@ -244,8 +247,9 @@ def _small_dnn(name="dnn"):
 
 @pytest.mark.parametrize("case, speed, incline", [(1, [0.8, 1.2], [-10.0, 10.0]), (2, [0.8, 1.2], [-10.0, 10.0])])
 def test_both_cases_record_their_training_tasks(tmp_path, study, case, speed, incline):
-    from gaitlib import controller, export
-    from gaitlib.config import load_case
+    from gaitlib.common.config import load_case
+    from gaitlib.deploy import controller
+    from gaitlib.models import export
 
     tasks = load_case(case, study)
     path = export.export_controller(_small_dnn(), tmp_path / "c.npz", study, train_tasks=tasks)
@@ -256,7 +260,8 @@ def test_both_cases_record_their_training_tasks(tmp_path, study, case, speed, in
 
 
 def test_a_narrower_training_set_narrows_the_trained_range(tmp_path, study):
-    from gaitlib import controller, export
+    from gaitlib.deploy import controller
+    from gaitlib.models import export
 
     path = export.export_controller(_small_dnn(), tmp_path / "c.npz", study,
                                     train_tasks=[(1.0, -5.0), (1.0, 5.0), (1.2, 0.0)])
@@ -270,7 +275,7 @@ def test_a_narrower_training_set_narrows_the_trained_range(tmp_path, study):
 
 
 def test_export_needs_valid_training_tasks(tmp_path, study):
-    from gaitlib import export
+    from gaitlib.models import export
 
     model = _small_dnn()
     with pytest.raises(TypeError, match="train_tasks"):
@@ -286,7 +291,7 @@ def test_version_1_files_still_load(tmp_path, exported):
     """Files from before the trained range: one "ranges" entry; its trained range is the normalisation range."""
     import json
 
-    from gaitlib import controller
+    from gaitlib.deploy import controller
 
     spec, arrays = controller.read(exported["lstm"][0])
     old = {k: v for k, v in spec.items() if k not in ("trained_ranges", "normalisation_ranges", "train_tasks",

@@ -9,10 +9,10 @@ import pytest
 @pytest.fixture(scope="module")
 def data(study):
     """Case 1 inputs and packed targets from the synthetic population-mean curves (cheap)."""
-    from gaitlib.config import load_case
-    from gaitlib.losses import pack_targets
-    from gaitlib.preprocess import task_inputs
-    from gaitlib.synth import mean_curve
+    from gaitlib.common.config import load_case
+    from gaitlib.data.preprocess import task_inputs
+    from gaitlib.data.synth import mean_curve
+    from gaitlib.models.losses import pack_targets
 
     tasks = load_case(1, study)
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
@@ -26,7 +26,8 @@ def data(study):
 
 @pytest.mark.parametrize("name", ["dnn", "lstm"])
 def test_losses_within_5_percent_of_plain_fit(study, data, name):
-    from gaitlib import fastfit, models, training
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
 
     # the paper's settings; both in Keras 3's own batch order (shuffle="keras"), so the updates agree
     x, y = data[0][:300], data[1][:300]
@@ -47,8 +48,9 @@ def test_same_updates_as_keras_train_on_batch(study, data, name):
     """Same batches in the same order: fit_fast's weights equal Keras' own train step + Adam."""
     import keras
 
-    from gaitlib import fastfit, models, training
-    from gaitlib.losses import get_loss
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+    from gaitlib.models.losses import get_loss
 
     x, y = data[0][:60], data[1][:60]
     training.set_seed(study.seed)
@@ -110,7 +112,8 @@ def test_keras_order_is_the_one_model_fit_uses():
 
 
 def test_deterministic_partial_batch_and_validation(study, data, capsys):
-    from gaitlib import fastfit, models, training
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
 
     x, y = data[0][:55], data[1][:55]  # 5 full batches and one of 5
     val = (data[0][100:140], data[1][100:140])
@@ -129,14 +132,14 @@ def test_deterministic_partial_batch_and_validation(study, data, capsys):
     printed = capsys.readouterr().out
     assert "dnn: epoch 1/4" in printed and "dnn: epoch 4/4" in printed and "val_loss" in printed
     # the model is trained in place and usable as usual: its predictions give the reported val loss
-    from gaitlib.losses import mae
+    from gaitlib.models.losses import mae
 
     pred = model.predict(val[0], verbose=0)
     np.testing.assert_allclose(float(np.mean(mae(val[1], pred))), second["val_loss"].iloc[-1], rtol=1e-4)
 
 
 def test_epoch_orders_fresh_each_epoch_and_fixed_by_the_seed():
-    from gaitlib import training
+    from gaitlib.models import training
 
     first, again, other = (training.epoch_orders(35, s) for s in (7, 7, 8))
     a = [next(first) for _ in range(3)]
@@ -149,8 +152,8 @@ def test_epoch_orders_fresh_each_epoch_and_fixed_by_the_seed():
 
 @pytest.mark.parametrize("shuffle", ["epoch", "keras", "none"])
 def test_plain_path_uses_the_shared_orders(shuffle):
-    from gaitlib import training
-    from gaitlib.losses import pack_targets
+    from gaitlib.models import training
+    from gaitlib.models.losses import pack_targets
 
     n, epochs = 35, 3
     x = np.zeros((n, 3), "float32")
@@ -174,7 +177,8 @@ def test_plain_path_uses_the_shared_orders(shuffle):
 
 def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch):
     """shuffle="epoch" with one seed: both paths take the same per-epoch orders, so make the same updates."""
-    from gaitlib import fastfit, models, training
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
 
     drawn = {"fast": [], "plain": []}
     shared = training.epoch_orders
@@ -209,7 +213,7 @@ def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch):
 
 
 def test_fit_passes_shuffle_and_seed_to_both_paths(monkeypatch):
-    from gaitlib import fastfit, training
+    from gaitlib.models import fastfit, training
 
     calls = []
     monkeypatch.setattr(training, "fit_plain", lambda model, x, y, **kw: calls.append(("plain", kw)))

@@ -8,9 +8,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from gaitlib import generalization, tables
 from gaitlib.data import load_incline_experiment
-from gaitlib.metrics import boundary_jumps
+from gaitlib.evaluation import tables
+from gaitlib.evaluation.metrics import boundary_jumps
+from gaitlib.study import generalization
 
 from conftest import run_batch
 
@@ -166,7 +167,7 @@ def test_rerun_of_both_parts_skips_everything(beyond_batch):
 
 
 def test_only_plans_the_parts_asked_for(tmp_path, study):
-    from gaitlib.batch import plan
+    from gaitlib.study.batch import plan
 
     def names(parts, subjects=None):
         return [job.name for job in plan(tmp_path, "quick", "", [1, 2], list(study.model_names), [1, 2, 3, 4, 5],
@@ -186,7 +187,7 @@ def test_only_plans_the_parts_asked_for(tmp_path, study):
 
 
 def test_part_blocks_are_checked(study):
-    from gaitlib.config import ParamsError, load_profile
+    from gaitlib.common.config import ParamsError, load_profile
 
     with pytest.raises(ParamsError, match=r"loso.epochs=0 \(from notebook/batch parameter\): expected an integer"):
         load_profile("quick", study, {"loso": {"seeds": [1], "epochs": 0}})

@@ -11,9 +11,16 @@ import pytest
 
 keras = pytest.importorskip("keras")
 
-from gaitlib import losses  # noqa: E402
-from gaitlib.models import MODEL_NAMES, SINGLE_MODELS, build_model, ensemble_model, load_model, save_model  # noqa: E402
-from gaitlib.training import configure_threads, fit, set_seed  # noqa: E402
+from gaitlib.models import (  # noqa: E402
+    MODEL_NAMES,
+    SINGLE_MODELS,
+    build_model,
+    ensemble_model,
+    load_model,
+    losses,  # noqa: E402
+    save_model,
+)
+from gaitlib.models.training import configure_threads, fit, set_seed  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -102,7 +109,7 @@ def test_training_learns_a_known_target(loss):
 
 
 def test_bayesian_search_runs_and_reports_best(tmp_path):
-    from gaitlib.tuning import bayesian_search
+    from gaitlib.models.tuning import bayesian_search
 
     rng = np.random.default_rng(0)
     x = rng.uniform(size=(120, 3)).astype("float32")
@@ -118,8 +125,8 @@ def test_bayesian_search_runs_and_reports_best(tmp_path):
 
 
 def test_validation_tasks_are_training_tasks(study):
-    from gaitlib.config import load_case
-    from gaitlib.tuning import validation_split
+    from gaitlib.common.config import load_case
+    from gaitlib.models.tuning import validation_split
 
     train = load_case(1, study)
     fitted, held = validation_split(train, 2, seed=4)
@@ -131,13 +138,14 @@ def test_validation_tasks_are_training_tasks(study):
 # (XLA) path. Its weights depend on TensorFlow's intra-op thread count unless it is fixed.
 THREADS_CHILD = textwrap.dedent("""
     import hashlib, sys
-    from gaitlib import training
+    from gaitlib.models import training
     threads = int(sys.argv[1])
     if threads:
         training.configure_threads(threads)
     import numpy as np
     import tensorflow as tf
-    from gaitlib import losses, models
+    from gaitlib.models import losses
+    from gaitlib import models
     training.set_seed(42)
     x = np.random.default_rng(0).uniform(size=(40, 3)).astype("float32")
     mean = np.stack([20 * np.sin(2 * np.pi * x[:, 0]), 30 * x[:, 1], 10 * x[:, 2]], axis=1)

@@ -4,9 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gaitlib.config import ParamsError, load_case
+from gaitlib.common.config import ParamsError, load_case
 from gaitlib.data import load_incline_experiment
-from gaitlib.preprocess import Targets, compute_targets, outlier_mask, task_inputs
+from gaitlib.data.preprocess import Targets, compute_targets, outlier_mask, task_inputs
 
 from conftest import make_small_file
 

@@ -13,11 +13,14 @@ import pandas as pd
 import pytest
 import yaml
 
-from gaitlib import claims, plots, report, tables
-from gaitlib.config import load_case, load_study
-from gaitlib.metrics import errors_frame, predictions_frame
-from gaitlib.preprocess import Targets
-from gaitlib.synth import mean_curve
+from gaitlib import report
+from gaitlib.common.config import load_case, load_study
+from gaitlib.data.preprocess import Targets
+from gaitlib.data.synth import mean_curve
+from gaitlib.evaluation import claims, tables
+from gaitlib.evaluation.metrics import errors_frame, predictions_frame
+from gaitlib.report import html as report_html
+from gaitlib.report import plots
 
 REPO = Path(__file__).resolve().parent.parent
 SE = 1.5
@@ -457,7 +460,7 @@ def test_rendered_pages_leave_out_tensorflow_chatter_only(tmp_path):
         nbformat.v4.new_output("stream", name="stdout", text="E0000 stays on stdout\n")]
     path = tmp_path / "run.ipynb"
     nbformat.write(nbformat.v4.new_notebook(cells=[cell]), path)
-    page = report.render_notebook_html(path, tmp_path / "run.html").read_text()
+    page = report_html.render_notebook_html(path, tmp_path / "run.html").read_text()
     assert "oneDNN" not in page and "NodeDef" not in page and "WARNING:tensorflow" not in page
     assert "member lstm seed 2 differs: retraining it" in page and "E0000 stays on stdout" in page
     assert nbformat.read(path, as_version=4).cells[0].outputs[0]["text"].startswith("I0000")  # file untouched

@@ -27,9 +27,9 @@ import pandas as pd
 import pytest
 
 from gaitlib import baselines
-from gaitlib.config import load_case
-from gaitlib.metrics import g_per_task
-from gaitlib.preprocess import outlier_mask
+from gaitlib.common.config import load_case
+from gaitlib.data.preprocess import outlier_mask
+from gaitlib.evaluation.metrics import g_per_task
 
 SNAPSHOTS = Path(__file__).resolve().parent / "snapshots"
 RTOL = ATOL = 1e-9

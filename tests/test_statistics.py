@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gaitlib import statistics as st
+from gaitlib.evaluation import statistics as st
 
 
 def test_mean_and_ci_cover_the_seed_mean():

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from gaitlib.synth import write_synthetic
+from gaitlib.data.synth import write_synthetic
 
 
 def digest(path):
@@ -108,7 +108,7 @@ def test_inter_subject_spread(synthetic_outputs):
 
 
 def test_outlier_removal_has_work_to_do(synthetic_outputs, study):
-    from gaitlib.preprocess import outlier_mask
+    from gaitlib.data.preprocess import outlier_mask
 
     _, result = synthetic_outputs
     gait = result.gait

@@ -1,4 +1,4 @@
-"""Issue 11.7: every training setting checked before any work (gaitlib.validation, config.load_profile)."""
+"""Issue 11.7: every training setting checked before any work (gaitlib.common.validation, config.load_profile)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import papermill
 import pytest
 import yaml
 
-from gaitlib import validation
-from gaitlib.config import ParamsError, load_profile
-from gaitlib.validation import (
+from gaitlib.common import validation
+from gaitlib.common.config import ParamsError, load_profile
+from gaitlib.common.validation import (
     OVERRIDE_ORIGIN,
     Invalid,
     check_seeds,
@@ -194,7 +194,8 @@ def test_missing_keys_name_the_file():
 
 
 def test_no_tensorflow_import():
-    code = "import sys, gaitlib.validation, gaitlib.config; assert 'tensorflow' not in sys.modules, 'tf imported'"
+    code = ("import sys, gaitlib.common.validation, gaitlib.common.config; "
+            "assert 'tensorflow' not in sys.modules, 'tf imported'")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=str(REPO))
 
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlib import controller, export, models, training
-from gaitlib.config import load_case
-from gaitlib.preprocess import model_inputs, n_model_inputs
+from gaitlib import models
+from gaitlib.common.config import load_case
+from gaitlib.data.preprocess import model_inputs, n_model_inputs
+from gaitlib.deploy import controller
+from gaitlib.models import export, training
 
 NAMES = ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"]
 ENCODINGS = ["linear", "periodic"]

@@ -1,0 +1,25 @@
+"""The finite-state-machine baseline (STUDY.md section 8): a task outside the trained set gets the
+trajectory of the nearest trained task."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .task_curves import _TaskCurveModel
+
+
+class FSMModel(_TaskCurveModel):
+    """Finite-state machine: discrete modes, each task gets the trained trajectory of the nearest trained task."""
+
+    name = "fsm"
+
+    def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
+        return self.curves[self._nearest(speed, incline)]
+
+    def get_params(self) -> dict[str, Any]:
+        return {"distance": "euclidean in normalised (speed, incline)",
+                "tie_break": "lower speed, then lower incline"}
+
+

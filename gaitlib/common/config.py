@@ -1,0 +1,159 @@
+"""The study's parameters, read from the YAML files under ``params/`` (each value checked by ``validation``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .validation import OVERRIDE_ORIGIN, ParamsError, validate_training
+
+PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
+
+Task = tuple[float, float]  # (speed m/s, incline deg)
+
+
+def load_yaml(path: Path | str) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ParamsError(f"{path}: params file not found")
+    try:
+        content = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ParamsError(f"{path}: not valid YAML ({err})") from err
+    if not isinstance(content, dict):
+        raise ParamsError(f"{path}: expected a mapping at the top level")
+    return content
+
+
+def task_key(speed: float, incline: float) -> Task:
+    """A task as a hashable key, rounded so that 1.0 and 1.0000001 agree."""
+    return (round(float(speed), 3), round(float(incline), 3))
+
+
+@dataclass(frozen=True)
+class Study:
+    seed: int
+    side: str
+    joints: tuple[str, ...]
+    n_phase: int
+    speeds: tuple[float, ...]
+    inclines: tuple[float, ...]
+    outlier_sd: float
+    training_threads: int
+    normalisation: dict[str, dict[str, float]]
+    hidden: tuple[int, ...]
+    model_names: tuple[str, ...]
+    ensembles: dict[str, tuple[str, ...]]
+    losses: tuple[str, ...]
+    synthetic: dict[str, Any]
+    params_dir: Path
+
+    @property
+    def tasks(self) -> list[Task]:
+        """The 3 x 9 task grid, speed-major, as (speed, incline) keys."""
+        return [task_key(s, i) for s in self.speeds for i in self.inclines]
+
+    def task_index(self, task: Task) -> tuple[int, int]:
+        """(speed index, incline index) of a task on the grid."""
+        speed, incline = task_key(*task)
+        return (list(map(float, self.speeds)).index(speed),
+                list(map(float, self.inclines)).index(incline))
+
+
+def load_study(params_dir: Path | str | None = None) -> Study:
+    params_dir = Path(params_dir) if params_dir else PARAMS_DIR
+    path = params_dir / "study.yaml"
+    raw = load_yaml(path)
+    try:
+        models = raw["models"]
+        return Study(
+            seed=int(raw["seed"]),
+            side=str(raw["side"]),
+            joints=tuple(raw["joints"]),
+            n_phase=int(raw["n_phase"]),
+            speeds=tuple(float(s) for s in raw["speeds"]),
+            inclines=tuple(float(i) for i in raw["inclines"]),
+            outlier_sd=float(raw["outlier_sd"]),
+            training_threads=int(raw["training_threads"]),
+            normalisation={k: {"low": float(v["low"]), "high": float(v["high"])}
+                           for k, v in raw["normalisation"].items()},
+            hidden=tuple(int(h) for h in models["hidden"]),
+            model_names=tuple(models["names"]),
+            ensembles={k: tuple(v) for k, v in models["ensembles"].items()},
+            losses=tuple(raw["losses"]),
+            synthetic=dict(raw["synthetic"]),
+            params_dir=params_dir,
+        )
+    except KeyError as err:
+        raise ParamsError(f"{path}: missing key {err}") from err
+
+
+def load_baseline_params(study: Study) -> dict[str, Any]:
+    """params/baselines.yaml of the study's params folder."""
+    return load_yaml(study.params_dir / "baselines.yaml")
+
+
+def case_number(case: int | str) -> int:
+    """1 from 1, '1' or 'case1'."""
+    text = str(case).strip().lower().removeprefix("case")
+    if not text.isdigit():
+        raise ParamsError(f"case {case!r}: expected a case number such as 1 or 'case1'")
+    return int(text)
+
+
+def list_cases(study: Study) -> list[int]:
+    """The case numbers that have a file params/cases/case<k>.yaml."""
+    stems = (p.stem.removeprefix("case") for p in (study.params_dir / "cases").glob("case*.yaml"))
+    return sorted(int(stem) for stem in stems if stem.isdigit())
+
+
+def load_case(case: int | str, study: Study) -> list[Task]:
+    """The training tasks of a case; every other grid task is a test task."""
+    number = case_number(case)
+    path = study.params_dir / "cases" / f"case{number}.yaml"
+    if not path.is_file():
+        known = ", ".join(f"case{k}" for k in list_cases(study))
+        raise ParamsError(f"case {case!r}: no file {path} (known cases: {known})")
+    raw = load_yaml(path)
+    if "train" not in raw or not isinstance(raw["train"], list):
+        raise ParamsError(f"{path}: missing key 'train' (a list of [speed, incline] tasks)")
+    grid = set(study.tasks)
+    train: list[Task] = []
+    for entry in raw["train"]:
+        if not (isinstance(entry, (list, tuple)) and len(entry) == 2):
+            raise ParamsError(f"{path}: train entry {entry!r} is not [speed, incline]")
+        task = task_key(*entry)
+        if task not in grid:
+            raise ParamsError(f"{path}: train task {list(task)} is not on the task grid "
+                              f"(speeds {list(study.speeds)}, inclines {list(study.inclines)})")
+        if task in train:
+            raise ParamsError(f"{path}: train task {list(task)} is listed twice")
+        train.append(task)
+    return train
+
+
+def list_profiles(study: Study) -> list[str]:
+    return sorted(p.stem for p in (study.params_dir / "profiles").glob("*.yaml"))
+
+
+def load_profile(name: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A training profile, with any non-None override taking precedence, every value checked.
+
+    The rules are gaitlib.common.validation's: a bad or unknown key, in the file or in an override,
+    raises ParamsError naming the parameter, its value, the valid range and where it came from.
+    """
+    path = study.params_dir / "profiles" / f"{name}.yaml"
+    if not path.is_file():
+        raise ParamsError(f"profile {name!r}: no file {path} "
+                          f"(known profiles: {', '.join(list_profiles(study))})")
+    settings = load_yaml(path)
+    origin = dict.fromkeys(settings, str(path))
+    for key, value in (overrides or {}).items():
+        if value is not None:
+            settings[key], origin[key] = value, OVERRIDE_ORIGIN
+    profile = validate_training(settings, origin)
+    profile["name"] = name
+    return profile

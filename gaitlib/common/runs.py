@@ -1,0 +1,183 @@
+"""Where runs write (STUDY.md section 11), and writing so that a failed run loses nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from .config import Study, case_number
+
+PROPOSED = "proposed"
+
+
+def study_runs(study: Study, cases: list[int], models: list[str] | None = None) -> list[tuple[int, str, str]]:
+    """(case, model, loss) of every trained run: each model with the proposed loss, and the DNN
+    with every other loss (the paper's Table 8 ablation)."""
+    models = list(study.model_names) if models is None else list(models)
+    ablation = [("dnn", loss) for loss in study.losses if loss != PROPOSED] if "dnn" in models else []
+    return [(case, model, loss) for case in cases for model, loss in [(m, PROPOSED) for m in models] + ablation]
+
+
+REPO = Path(__file__).resolve().parents[2]
+ERRORS_SEEDS = "errors_seeds.csv"
+
+
+def resolve_path(path: Path | str) -> Path:
+    """A relative path is taken from the repository root, the same for notebooks (whose kernel starts
+    in notebooks/), papermill and the batch; an absolute path is used as it is."""
+    path = Path(path).expanduser()
+    return path if path.is_absolute() else REPO / path
+
+
+def resolve_data_path(data_path: str | Path) -> str:
+    """'' (the synthetic stand-in) stays ''; any other path is resolved like ``resolve_path``."""
+    return str(resolve_path(data_path)) if str(data_path).strip() else ""
+
+
+def data_dir(output_dir: Path | str) -> Path:
+    return Path(output_dir) / "data"
+
+
+PERIODIC_SUFFIX = "-periodic"
+
+
+def run_folder_name(model: str, loss: str, encoding: str = "linear") -> str:
+    """'dnn-proposed' for the paper's linear phase input; 'dnn-proposed-periodic' for sin/cos (STUDY.md 14)."""
+    return f"{model}-{loss}" + (PERIODIC_SUFFIX if encoding == "periodic" else "")
+
+
+def parse_run_folder(name: str) -> tuple[str, str, str] | None:
+    """(model, loss, encoding) of a run folder name, or None if it is not one."""
+    encoding = "periodic" if name.endswith(PERIODIC_SUFFIX) else "linear"
+    stem = name.removesuffix(PERIODIC_SUFFIX)
+    if "-" not in stem:
+        return None
+    model, loss = stem.rsplit("-", 1)
+    return model, loss, encoding
+
+
+def run_dir(output_dir: Path | str, case: int | str, model: str, loss: str, encoding: str = "linear") -> Path:
+    """A model x loss x case: its seed folders, errors_seeds.csv and the job's executed notebook."""
+    return Path(output_dir) / "runs" / f"case{case_number(case)}" / run_folder_name(model, loss, encoding)
+
+
+def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, seed: int,
+             encoding: str = "linear") -> Path:
+    """One trained seed: model, controller.npz, params.yaml, history, predictions, errors (section 11)."""
+    return run_dir(output_dir, case, model, loss, encoding) / f"seed{int(seed)}"
+
+
+def seed_of(folder: Path | str) -> int | None:
+    """7 from '.../seed7'; None for any other folder name."""
+    name = Path(folder).name
+    number = name.removeprefix("seed")
+    return int(number) if name.startswith("seed") and number.isdigit() else None
+
+
+def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
+    return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
+
+
+# Leave one subject out (STUDY.md 13): loso/<setting>/<model>/ (errors.csv) and its fold folders <subject>/
+LOSO_SETTINGS = {"new-person": "new person", "new-person-new-condition": "new person, new condition"}
+LOSO_BASELINES = ("basis", "interp")
+
+
+def check_setting(setting: str) -> str:
+    """The setting's folder name: 'new person' or 'new-person' -> 'new-person'."""
+    slug = str(setting).strip().lower().replace(",", "").replace(" ", "-")
+    if slug not in LOSO_SETTINGS:
+        raise ValueError(f"setting={setting!r}: valid settings are "
+                         + ", ".join(f"{name!r} ({slug})" for slug, name in LOSO_SETTINGS.items()))
+    return slug
+
+
+def loso_dir(output_dir: Path | str, setting: str, model: str) -> Path:
+    return Path(output_dir) / "loso" / check_setting(setting) / model
+
+
+def fold_dir(output_dir: Path | str, setting: str, model: str, subject: str) -> Path:
+    return loso_dir(output_dir, setting, model) / subject
+
+
+
+class Staging:
+    """A scratch folder beside ``final`` that replaces it only on ``commit()``.
+
+    Use as ``with Staging(final) as tmp: ...`` and write into ``tmp``; an
+    exception inside the block deletes the scratch folder and leaves ``final`` as it was.
+    """
+
+    def __init__(self, final: Path | str):
+        self.final = Path(final)
+        self.path = self.final.with_name(f".{self.final.name}.tmp-{uuid.uuid4().hex[:8]}")
+
+    def __enter__(self) -> Path:
+        self.path.mkdir(parents=True)
+        return self.path
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+            return
+        self.commit()
+
+    def commit(self) -> None:
+        if not self.path.exists():
+            return
+        old = self.final.with_name(f".{self.final.name}.old-{uuid.uuid4().hex[:8]}")
+        if self.final.exists():
+            os.replace(self.final, old)
+        os.replace(self.path, self.final)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_atomic(path: Path | str, write) -> Path:
+    """Call ``write(tmp_path)``, then move the file into place; a failure leaves ``path`` untouched."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_csv(frame: pd.DataFrame, path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: frame.to_csv(tmp, index=False))
+
+
+def write_figure(figure, path: Path | str, dpi: int = 110) -> Path:
+    return write_atomic(path, lambda tmp: figure.savefig(tmp, dpi=dpi, bbox_inches="tight"))
+
+
+def write_yaml(content: dict[str, Any], path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(yaml.safe_dump(content, sort_keys=False)))
+
+
+def write_json(content: dict[str, Any], path: Path | str) -> Path:
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(content, indent=2)))
+
+
+def preprocessed_file(output_dir: Path | str, name: str) -> Path:
+    """A file that notebooks/01_preprocess.ipynb writes; a clear error when it has not run."""
+    path = data_dir(output_dir) / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found; run notebooks/01_preprocess.ipynb "
+                                f"with output_dir={str(output_dir)!r} first")
+    return path
+
+
+def read_source(output_dir: Path | str) -> dict[str, Any]:
+    """data/source.json: where the targets came from, and whether they are synthetic."""
+    return json.loads(preprocessed_file(output_dir, "source.json").read_text())
+

@@ -1,0 +1,595 @@
+"""The paper's tables T3-T8 (STUDY.md section 7), over seeds (section 12), from the files runs leave behind.
+
+Every table is a tidy DataFrame (one row per observation); T3/T4 also come wide
+(rows: tasks with their split; columns: model x joint), as the paper prints them.
+A learned model's numbers are means over its seeds (``errors_seeds.csv``) with the seed
+SD, and the summaries carry a 95 % bootstrap CI over seeds and ``n_seeds``; a baseline is
+deterministic, one run, so its CI is empty and ``n_seeds`` is 1. Models appear with the
+proposed loss; the baselines (basis, fsm, interp) appear as rows of T3-T7 with loss ''.
+Whatever runs are missing are simply absent, and ``missing_runs`` names them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gaitlib.baselines import BASELINE_NAMES
+from gaitlib.common.config import Study, list_cases, load_study, task_key
+from gaitlib.common.runs import (
+    ERRORS_SEEDS,
+    LOSO_BASELINES,
+    LOSO_SETTINGS,
+    PROPOSED,
+    baseline_dir,
+    loso_dir,
+    parse_run_folder,
+    read_source,
+    run_dir,
+    study_runs,
+    write_atomic,
+    write_csv,
+)
+
+from .labels import synthetic_label
+from .metrics import ERROR_COLUMNS
+from .statistics import Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
+
+BASELINES = BASELINE_NAMES
+LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
+STAT_COLUMNS = ["mean_train", "max_train", "mean_test", "max_test"]
+RUN_COLUMNS = ["case", "model", "loss", "kind", "path"]
+COLLECTED_COLUMNS = ["case", "model", "loss", "kind", "seed", *ERROR_COLUMNS]
+KEYS = ["case", "model", "loss", "kind"]
+CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
+E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS]
+COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds"]
+LEARNED_MEAN = "learned models (mean)"
+SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
+              "fixed data); baselines are deterministic (one run, no CI)")
+# Paper numbering: (per-task g table, summary table) per case.
+TABLE_IDS = {1: ("T3", "T5"), 2: ("T4", "T6")}
+
+
+def _visible_dirs(folder: Path) -> list[Path]:
+    """Sub-folders, skipping hidden ones: Staging writes '.<name>.tmp-*' scratch folders beside the real ones."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _case_dirs(folder: Path) -> list[tuple[int, Path]]:
+    found = []
+    for path in _visible_dirs(folder):
+        number = path.name.removeprefix("case")
+        if path.name.startswith("case") and number.isdigit():
+            found.append((int(number), path))
+    return sorted(found)
+
+
+def find_runs(output_dir: Path | str, encoding: str = "linear") -> pd.DataFrame:
+    """Every run and baseline folder present: case, model, loss, kind ('model'/'baseline'), path.
+
+    A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds.
+    ``encoding``: the phase encoding of the model runs listed ('periodic': the ``-periodic``
+    ablation of STUDY.md 14); baselines are listed with either."""
+    output_dir = Path(output_dir)
+    rows = []
+    for case, case_path in _case_dirs(output_dir / "runs"):
+        for run in _visible_dirs(case_path):
+            parsed = parse_run_folder(run.name)
+            if parsed is not None and parsed[2] == encoding:
+                rows.append((case, parsed[0], parsed[1], "model", run))
+    for case, case_path in _case_dirs(output_dir / "baselines"):
+        for run in _visible_dirs(case_path):
+            rows.append((case, run.name, "", "baseline", run))
+    return pd.DataFrame(rows, columns=RUN_COLUMNS)
+
+
+def model_order(study: Study) -> list[str]:
+    """Models in the study's order, then the baselines: the row order of every table."""
+    return [*study.model_names, *BASELINES]
+
+
+def _rank(values: pd.Series, order: list[str]) -> pd.Series:
+    """Position in ``order``; unknown names go last, alphabetically among themselves."""
+    positions = {name: k for k, name in enumerate(order)}
+    return values.map(lambda v: (positions.get(v, len(order)), str(v)))
+
+
+def _sorted(frame: pd.DataFrame, study: Study) -> pd.DataFrame:
+    keys = {"model": model_order(study), "loss": list(study.losses), "joint": list(study.joints)}
+    by = [c for c in ["case", "model", "loss", "seed", "speed", "incline", "split", "joint"] if c in frame.columns]
+
+    def key(column: pd.Series) -> pd.Series:
+        return _rank(column, keys[column.name]) if column.name in keys else column
+
+    return frame.sort_values(by, key=key, kind="stable").reset_index(drop=True)
+
+
+def read_errors(path: Path | str, with_seed: bool = False) -> pd.DataFrame:
+    """One errors.csv (or errors_seeds.csv, ``with_seed``), checked for the contract's columns."""
+    frame = pd.read_csv(path)
+    columns = [*ERROR_COLUMNS, "seed"] if with_seed else ERROR_COLUMNS
+    missing = set(columns) - set(frame.columns)
+    if missing:
+        raise ValueError(f"{path}: lacks columns {sorted(missing)} (expected {columns})")
+    return frame[columns]
+
+
+def stale_seeds(run_folder: Path, gathered: pd.DataFrame) -> list[int]:
+    """Seeds whose own ``seed<s>/errors.csv`` is missing or differs from their rows in errors_seeds.csv."""
+    stale = []
+    for seed, rows in gathered.groupby("seed", sort=True):
+        path = run_folder / f"seed{int(seed)}" / "errors.csv"
+        own = pd.read_csv(path) if path.is_file() else None
+        if own is None or len(own) != len(rows) or not np.array_equal(own["g"].to_numpy(), rows["g"].to_numpy()):
+            stale.append(int(seed))
+    return stale
+
+
+def collect_errors(output_dir: Path | str, study: Study | None = None, encoding: str = "linear") -> pd.DataFrame:
+    """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
+    speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
+    ``errors.csv`` with seed NaN (deterministic)."""
+    study = study or load_study()
+    frames = []
+    for run in find_runs(output_dir, encoding).itertuples():
+        if run.kind == "model":
+            path = Path(run.path) / ERRORS_SEEDS
+            if path.is_file():
+                gathered = read_errors(path, with_seed=True)
+                stale = stale_seeds(Path(run.path), gathered)
+                if stale:  # a later run replaced some seeds but did not finish: use neither, say so
+                    print(f"warning: {path} disagrees with seed folder(s) {stale}; run left out as stale")
+                    continue
+                frames.append(gathered.assign(case=run.case, model=run.model, loss=run.loss, kind=run.kind))
+        else:
+            path = Path(run.path) / "errors.csv"
+            if path.is_file():
+                frames.append(read_errors(path).assign(case=run.case, model=run.model, loss=run.loss,
+                                                       kind=run.kind, seed=np.nan))
+    if not frames:
+        return pd.DataFrame(columns=COLLECTED_COLUMNS)
+    return _sorted(pd.concat(frames, ignore_index=True)[COLLECTED_COLUMNS], study)
+
+
+def expected_runs(study: Study | None = None) -> pd.DataFrame:
+    """What the full study runs: every model with the proposed loss, DNN with every loss, every baseline; each case."""
+    study = study or load_study()
+    rows = []
+    for case in list_cases(study):
+        rows += [(case, model, loss, "model") for _, model, loss in study_runs(study, [case])]
+        rows += [(case, name, "", "baseline") for name in BASELINES]
+    return pd.DataFrame(rows, columns=RUN_COLUMNS[:-1])
+
+
+def run_label(case: int, model: str, loss: str, kind: str) -> str:
+    """A run's folder relative to output_dir, e.g. runs/case1/dnn-proposed."""
+    folder = baseline_dir("", case, model) if kind == "baseline" else run_dir("", case, model, loss)
+    return folder.as_posix()
+
+
+def missing_runs(output_dir: Path | str, study: Study | None = None) -> list[str]:
+    """Expected run folders with no errors.csv, as paths relative to output_dir."""
+    errors = collect_errors(output_dir, study)
+    have = set(zip(errors["case"], errors["model"], errors["loss"]))
+    return [run_label(*row) for row in expected_runs(study).itertuples(index=False)
+            if (row.case, row.model, row.loss) not in have]
+
+
+def _paper_rows(errors: pd.DataFrame, case: int | None = None) -> pd.DataFrame:
+    """The rows T3-T7 show: models with the proposed loss, and the baselines."""
+    rows = errors[(errors["kind"] == "baseline") | (errors["loss"] == PROPOSED)]
+    return rows if case is None else rows[rows["case"] == case]
+
+
+def _over_seeds(rows: pd.DataFrame, by: list[str], value: str) -> pd.DataFrame:
+    """Mean, SD (ddof=1; NaN for one seed) and count over seeds of ``value`` per ``by``."""
+    grouped = rows.groupby(by, sort=False, dropna=False)[value]
+    stats = grouped.agg(["mean", "std", "size"]).reset_index()
+    return stats.rename(columns={"mean": value, "std": f"{value}_sd", "size": "n_seeds"})
+
+
+def g_table(errors: pd.DataFrame, case: int, study: Study | None = None) -> pd.DataFrame:
+    """T3/T4 tidy: per-task g, mean over seeds with its SD, for every model (proposed loss) and
+    baseline and joint, in one case."""
+    study = study or load_study()
+    rows = _paper_rows(errors, case)
+    by = ["case", "speed", "incline", "split", "model", "kind", "joint"]
+    if rows.empty:
+        return pd.DataFrame(columns=[*by, "g", "g_sd", "n_seeds"])
+    return _sorted(_over_seeds(rows, by, "g"), study)
+
+
+def g_table_wide(tidy: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """T3/T4 as the paper prints them: index (speed, incline, split), columns (model, joint); g is the
+    mean over seeds."""
+    study = study or load_study()
+    if tidy.empty:
+        return pd.DataFrame(index=pd.MultiIndex.from_tuples([], names=["speed", "incline", "split"]),
+                            columns=pd.MultiIndex.from_tuples([], names=["model", "joint"]))
+    wide = tidy.pivot_table(index=["speed", "incline", "split"], columns=["model", "joint"], values="g",
+                            aggfunc="first")
+    models = [m for m in model_order(study) if m in set(tidy["model"])]
+    models += sorted(set(tidy["model"]) - set(models))
+    joints = [j for j in study.joints if j in set(tidy["joint"])]
+    return wide.reindex(columns=pd.MultiIndex.from_product([models, joints], names=["model", "joint"]))
+
+
+def flat_columns(wide: pd.DataFrame) -> pd.DataFrame:
+    """A wide table with 'model/joint' column names and its index as columns, for CSV and Markdown."""
+    flat = wide.copy()
+    flat.columns = [f"{model}/{joint}" for model, joint in flat.columns]
+    return flat.reset_index()
+
+
+def _per_seed_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Mean and max of g over train and over test tasks per run, seed and joint."""
+    keys = [*KEYS, "seed", "joint"]
+    stats = rows.groupby([*keys, "split"], sort=False, dropna=False)["g"].agg(["mean", "max"]).unstack("split")
+    stats.columns = [f"{stat}_{split}" for stat, split in stats.columns]
+    return stats.reindex(columns=STAT_COLUMNS).reset_index()
+
+
+def _interval_columns(values: pd.Series) -> pd.Series:
+    interval = seed_mean(values.dropna().to_numpy())
+    return pd.Series({"ci_low": interval.ci_low, "ci_high": interval.ci_high, "n_seeds": interval.n_seeds})
+
+
+def _summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per run and joint: the seed means of mean/max g over train and test tasks, the seed SD of
+    mean_test, and the 95 % CI over seeds of mean_test (the column the claims use)."""
+    keys = [*KEYS, "joint"]
+    per_seed = _per_seed_summary(rows)
+    grouped = per_seed.groupby(keys, sort=False, dropna=False)
+    means = grouped[STAT_COLUMNS].mean()
+    means["sd_test"] = grouped["mean_test"].std()
+    intervals = grouped["mean_test"].apply(_interval_columns).unstack()
+    out = means.join(intervals).reset_index()
+    out["n_seeds"] = out["n_seeds"].astype(int)
+    return out
+
+
+def summary_table(errors: pd.DataFrame, case: int, study: Study | None = None) -> pd.DataFrame:
+    """T5/T6: mean and max of g over train and over test tasks (means over seeds), with the seed SD and
+    95 % CI of mean_test, per model (proposed loss) / baseline and joint."""
+    study = study or load_study()
+    rows = _paper_rows(errors, case)
+    if rows.empty:
+        return pd.DataFrame(columns=["case", "model", "kind", "joint", *STAT_COLUMNS, "sd_test", *CI_COLUMNS])
+    return _sorted(_summary(rows), study).drop(columns="loss")
+
+
+def level_walking_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """T7: g at 1.0 m/s, 0 deg per model (proposed loss) / baseline and joint (mean over seeds), one
+    g (and split) column per case."""
+    study = study or load_study()
+    rows = _paper_rows(errors)
+    at_task = [task_key(s, i) == task_key(*LEVEL_TASK) for s, i in zip(rows["speed"], rows["incline"])]
+    rows = rows[np.asarray(at_task, dtype=bool)]
+    if rows.empty:
+        return pd.DataFrame(columns=["model", "kind", "joint"])
+    rows = _over_seeds(rows, ["case", "model", "kind", "joint", "split"], "g")
+    wide = rows.pivot_table(index=["model", "kind", "joint"], columns="case", values=["g", "split"],
+                            aggfunc="first")
+    wide.columns = [f"{value}_case{case}" for value, case in wide.columns]
+    cases = sorted(set(rows["case"]))
+    wide = wide.reindex(columns=[f"{v}_case{c}" for c in cases for v in ("split", "g")]).reset_index()
+    return _sorted(wide, study)
+
+
+def loss_ablation_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """T8: DNN with each loss (proposed, mae, mse): mean and max of g over train and test tasks (means over
+    seeds), with the 95 % CI of mean_test, per case and joint."""
+    study = study or load_study()
+    rows = errors[(errors["kind"] == "model") & (errors["model"] == "dnn")]
+    if rows.empty:
+        return pd.DataFrame(columns=["case", "model", "loss", "joint", *STAT_COLUMNS, "sd_test", *CI_COLUMNS])
+    return _sorted(_summary(rows), study).drop(columns="kind")
+
+
+# ---------------------------------------------------------------- E over seeds, and comparisons
+
+def seed_errors(errors: pd.DataFrame, tasks: list | None = None) -> pd.DataFrame:
+    """E per run and seed (STUDY.md section 12): the mean over test tasks of g, averaged over the joints.
+    ``tasks`` restricts the test tasks (claim 5 uses the tasks both cases test)."""
+    rows = errors[errors["split"] == "test"]
+    if tasks is not None:
+        wanted = {task_key(*t) for t in tasks}
+        keep = [task_key(s, i) in wanted for s, i in zip(rows["speed"], rows["incline"])]
+        rows = rows[np.asarray(keep, dtype=bool)]
+    if rows.empty:
+        return pd.DataFrame(columns=[*KEYS, "seed", "E"])
+    per_joint = rows.groupby([*KEYS, "seed", "joint"], sort=False, dropna=False)["g"].mean()
+    return per_joint.groupby([*KEYS, "seed"], sort=False, dropna=False).mean().rename("E").reset_index()
+
+
+def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.Series]:
+    """{(case, model, loss): E per seed, indexed by seed}; a baseline's Series has one value."""
+    per_seed = seed_errors(errors, tasks)
+    return {key: group.set_index("seed")["E"].sort_index()
+            for key, group in per_seed.groupby(["case", "model", "loss"], sort=False)}
+
+
+def error_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds."""
+    study = study or load_study()
+    per_seed = seed_errors(errors)
+    rows = []
+    for key, group in per_seed.groupby(KEYS, sort=False, dropna=False):
+        interval = seed_mean(group["E"].to_numpy())
+        rows.append((*key, interval.value, seed_sd(group["E"].to_numpy()), interval.ci_low, interval.ci_high,
+                     interval.n_seeds))
+    return _sorted(pd.DataFrame(rows, columns=E_COLUMNS), study)
+
+
+def run_name(model: str, loss: str) -> str:
+    """'lstm-proposed' for a learned run, 'basis' for a baseline (loss '')."""
+    return f"{model}-{loss}" if loss else model
+
+
+def paired(a: pd.Series, b: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+    """The two runs' E on the seeds they share; a baseline (one deterministic run) pairs with every seed."""
+    if a.index.isna().all() or b.index.isna().all():
+        return a.to_numpy(), b.to_numpy()
+    common = a.index.intersection(b.index)
+    return a.loc[common].to_numpy(), b.loc[common].to_numpy()
+
+
+def compare(a: pd.Series | np.ndarray, b: pd.Series) -> tuple[Interval, float]:
+    """Reduction of A vs B with its paired CI, and the probability of improvement."""
+    if isinstance(a, np.ndarray):  # (models, seeds) already aligned with b
+        return mean_reduction(a, b.to_numpy()), probability_of_improvement(a.mean(axis=0), b.to_numpy())
+    x, y = paired(a, b)
+    return reduction(x, y), probability_of_improvement(x, y)
+
+
+def shared_test_tasks(study: Study, cases: tuple[int, int] = (1, 2)) -> list:
+    """The test tasks both cases share (claim 5): 11 for Case 1 and Case 2."""
+    from gaitlib.common.config import load_case
+
+    train = [set(load_case(c, study)) for c in cases]
+    return [t for t in study.tasks if all(t not in tr for tr in train)]
+
+
+def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, list[str]] | None:
+    """(models, seeds) E of the learned models (proposed loss) on their common seeds, for the mean over models."""
+    series = [E[(case, m, PROPOSED)] for m in models if (case, m, PROPOSED) in E]
+    if not series:
+        return None
+    common = series[0].index
+    for s in series[1:]:
+        common = common.intersection(s.index)
+    if not len(common):
+        return None
+    return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
+
+
+def comparisons_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
+    """tables/comparisons.csv: every pair the claims use, and every learned model against the DNN and
+    against each baseline: reduction r = 1 - E_A / E_B, its paired 95 % CI, P(E_A < E_B), n_seeds."""
+    study = study or load_study()
+    E = E_by_run(errors)
+    rows = []
+
+    def add(case, a_name, b_name, result):
+        interval, p = result
+        rows.append((case, a_name, b_name, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds))
+
+    models = list(study.model_names)
+    cases = sorted({key[0] for key in E})
+    for case in cases:
+        have = [m for m in models if (case, m, PROPOSED) in E]
+        pairs = [(m, "dnn") for m in have if m != "dnn"]                            # against the DNN (claim 1)
+        pairs += [("lstm_gru", m) for m in have if m not in ("lstm_gru", "dnn")]    # claim 2
+        for a, b in pairs:
+            if (case, b, PROPOSED) in E and (case, a, PROPOSED) in E:
+                add(case, run_name(a, PROPOSED), run_name(b, PROPOSED), compare(E[(case, a, PROPOSED)],
+                                                                                E[(case, b, PROPOSED)]))
+        for baseline in BASELINES:                                                  # claim 3, and each model
+            if (case, baseline, "") not in E:
+                continue
+            for m in have:
+                add(case, run_name(m, PROPOSED), baseline, compare(E[(case, m, PROPOSED)], E[(case, baseline, "")]))
+            matrix = learned_matrix(E, case, have)
+            if matrix is not None and len(have) > 1:
+                add(case, LEARNED_MEAN, baseline, compare(matrix[0], E[(case, baseline, "")]))
+        for a, b in ((PROPOSED, "mae"), (PROPOSED, "mse"), ("mae", "mse")):         # claim 4
+            if (case, "dnn", a) in E and (case, "dnn", b) in E:
+                add(case, run_name("dnn", a), run_name("dnn", b), compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
+    shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
+    for m in models:                                                                # claim 5
+        if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
+            add("2 vs 1 (shared test tasks)", f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}",
+                compare(shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)]))
+    return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
+
+
+def is_synthetic(output_dir: Path | str) -> bool:
+    """Whether the targets are the synthetic stand-in; without data/source.json, assume so rather than pass as real."""
+    try:
+        return bool(read_source(output_dir).get("synthetic", True))
+    except FileNotFoundError:
+        return True
+
+
+def caption(title: str, synthetic: bool, note: str = "") -> str:
+    return synthetic_label(title, synthetic) + (f". {note}" if note else "")
+
+
+def _write_markdown(frame: pd.DataFrame, path: Path, text: str) -> Path:
+    body = frame.to_markdown(index=False, floatfmt=".2f") if len(frame) else "_No runs found for this table._"
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
+
+
+def styled_g_table(wide: pd.DataFrame, text: str) -> "pd.io.formats.style.Styler":
+    """T3/T4 as a Styler: test-task rows in bold, as the paper marks them."""
+    def bold_test(row: pd.Series) -> list[str]:
+        return ["font-weight: bold" if row.name[2] == "test" else ""] * len(row)
+
+    return (wide.style.apply(bold_test, axis=1).format(precision=2, na_rep="-")
+            .set_caption(text + " (bold: test tasks)")
+            .set_table_styles([{"selector": "td, th", "props": "padding: 2px 6px; border: 1px solid #ccc;"},
+                               {"selector": "", "props": "border-collapse: collapse;"}]))
+
+
+def _write_table(frame: pd.DataFrame, folder: Path, name: str, text: str) -> list[Path]:
+    return [write_csv(frame, folder / f"{name}.csv"), _write_markdown(frame, folder / f"{name}.md", text)]
+
+
+def write_tables(output_dir: Path | str, study: Study | None = None) -> list[Path]:
+    """Write T3-T8 (CSV + Markdown; T3/T4 also wide CSV, tidy CSV and styled HTML) and missing_runs.csv to tables/."""
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    folder = output_dir / "tables"
+    synthetic = is_synthetic(output_dir)
+    errors = collect_errors(output_dir, study)
+    missing = missing_runs(output_dir, study)
+    note = f"{len(missing)} expected run(s) missing, see missing_runs.csv" if missing else ""
+    written = [write_csv(pd.DataFrame({"missing": missing}), folder / "missing_runs.csv")]
+    cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
+    for case in cases:
+        g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
+        tidy = g_table(errors, case, study)
+        wide = g_table_wide(tidy, study)
+        text = caption(f"{g_id}: maximum error statistic g per task (mean over seeds), Case {case}", synthetic,
+                       note)
+        name = f"{g_id}_g_case{case}"
+        written += _write_table(flat_columns(wide), folder, name, text)
+        written.append(write_csv(tidy, folder / f"{name}_tidy.csv"))
+        html = styled_g_table(wide, text).to_html(doctype_html=True)
+        written.append(write_atomic(folder / f"{name}.html", lambda tmp, page=html: Path(tmp).write_text(page)))
+        text = caption(f"{summary_id}: summary statistic (mean, max of g over train / test tasks), Case {case}",
+                       synthetic, note or SEEDS_NOTE)
+        written += _write_table(summary_table(errors, case, study), folder, f"{summary_id}_summary_case{case}", text)
+    text = caption("T7: g at 1.0 m/s, 0 deg, Case 1 and Case 2", synthetic, note)
+    written += _write_table(level_walking_table(errors, study), folder, "T7_level_walking", text)
+    text = caption("T8: impact of the loss function (DNN; mean, max of g over train / test tasks)", synthetic,
+                   note or SEEDS_NOTE)
+    written += _write_table(loss_ablation_table(errors, study), folder, "T8_loss_ablation", text)
+    text = caption("E per model, loss and case: mean over seeds of the mean test-task g (averaged over joints)",
+                   synthetic, SEEDS_NOTE)
+    written += _write_table(error_table(errors, study), folder, "E_summary", text)
+    text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
+                   "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
+    written += _write_table(comparisons_table(errors, study), folder, "comparisons", text)
+    text = caption("T9: the stride boundary per model, phase encoding and case: E (mean over seeds, 95 % CI) and "
+                   "the mean and largest wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per "
+                   "cycle) over all tasks and seeds, per joint; the data's own mean curves as a reference", synthetic)
+    written += _write_table(continuity_table(output_dir, study), folder, "T9_continuity", text)
+    text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
+                   "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
+                   "their ratio with a paired CI over subjects", synthetic)
+    written += _write_table(loso_table(output_dir, study), folder, "loso", text)
+    return written
+
+
+# ---------------------------------------------------------------- beyond the paper: T9 and LOSO
+
+CONTINUITY_KEYS = ["model", "encoding", "case"]
+DATA_MEAN = "data (mean curve)"
+T9_COLUMNS = [*CONTINUITY_KEYS, "E", "ci_low", "ci_high", "n_seeds", "joint", "wrap_mean_deg", "wrap_max_deg",
+              "slope_mean_deg_per_cycle", "slope_max_deg_per_cycle"]
+
+
+def collect_continuity(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Every continuity.csv present (STUDY.md 14): learned runs per seed (both encodings), baselines, and
+    the data's own mean curves (model DATA_MEAN, case 0); columns model, encoding, case, seed, then the file's."""
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    frames = []
+    for encoding in ("linear", "periodic"):
+        runs = find_runs(output_dir, encoding)
+        for run in runs.itertuples():
+            if run.kind == "baseline" and encoding == "periodic":
+                continue
+            if run.kind == "baseline":
+                path = Path(run.path) / "continuity.csv"
+                if path.is_file():
+                    frames.append(pd.read_csv(path).assign(model=run.model, encoding="-", case=run.case, seed=np.nan))
+                continue
+            if run.loss != PROPOSED or not (Path(run.path) / ERRORS_SEEDS).is_file():
+                continue
+            for seed in sorted(set(pd.read_csv(Path(run.path) / ERRORS_SEEDS, usecols=["seed"])["seed"])):
+                path = Path(run.path) / f"seed{int(seed)}" / "continuity.csv"
+                if path.is_file():
+                    frames.append(pd.read_csv(path).assign(model=run.model, encoding=encoding, case=run.case,
+                                                           seed=int(seed)))
+    data = output_dir / "data" / "continuity.csv"
+    if data.is_file():
+        frames.append(pd.read_csv(data).assign(model=DATA_MEAN, encoding="-", case=0, seed=np.nan))
+    if not frames:
+        return pd.DataFrame(columns=[*CONTINUITY_KEYS, "seed", "speed", "incline", "split", "joint",
+                                     "wrap_jump_deg", "slope_jump_deg_per_cycle"])
+    return pd.concat(frames, ignore_index=True)
+
+
+def continuity_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
+    the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14)."""
+    study = study or load_study()
+    jumps = collect_continuity(output_dir, study)
+    if jumps.empty:
+        return pd.DataFrame(columns=T9_COLUMNS)
+    E = {}
+    for encoding in ("linear", "periodic"):
+        errors = collect_errors(output_dir, study, encoding)
+        for key, series in E_by_run(errors).items():
+            case, model, loss = key
+            if loss in (PROPOSED, ""):
+                E[(model, "-" if loss == "" else encoding, case)] = series
+    stats = jumps.groupby([*CONTINUITY_KEYS, "joint"], sort=False).agg(
+        wrap_mean_deg=("wrap_jump_deg", "mean"), wrap_max_deg=("wrap_jump_deg", "max"),
+        slope_mean_deg_per_cycle=("slope_jump_deg_per_cycle", "mean"),
+        slope_max_deg_per_cycle=("slope_jump_deg_per_cycle", "max")).reset_index()
+    intervals = {key: seed_mean(series.to_numpy()) for key, series in E.items()}
+    for column, attribute in (("E", "value"), ("ci_low", "ci_low"), ("ci_high", "ci_high"), ("n_seeds", "n_seeds")):
+        stats[column] = [getattr(intervals[k], attribute) if k in intervals else np.nan
+                         for k in zip(stats["model"], stats["encoding"], stats["case"])]
+    order = [*model_order(study), DATA_MEAN]
+    stats = stats.assign(rank=_rank(stats["model"], order), joint_rank=_rank(stats["joint"], list(study.joints)))
+    return stats.sort_values(["case", "rank", "encoding", "joint_rank"]).drop(columns=["rank", "joint_rank"])[
+        T9_COLUMNS].reset_index(drop=True)
+
+
+LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
+                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds"]
+
+
+def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Every loso/<setting>/<model>/errors.csv present, with columns setting and model added."""
+    study = study or load_study()
+    frames = []
+    for setting, name in LOSO_SETTINGS.items():
+        for model in (*study.model_names, *LOSO_BASELINES):
+            path = loso_dir(output_dir, setting, model) / "errors.csv"
+            if path.is_file():
+                frames.append(pd.read_csv(path).assign(setting=name, model=model))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["setting", "model"])
+
+
+def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+    """Per setting, model and joint (and 'all': the mean over joints): the mean over held-out subjects of
+    their RMSE (over tasks and seeds) with a 95 % bootstrap CI over subjects, the floor's RMSE, and the
+    ratio of the two means with a paired-bootstrap CI over subjects (STUDY.md 13)."""
+    study = study or load_study()
+    rows_in = collect_loso(output_dir, study)
+    rows = []
+    if rows_in.empty:
+        return pd.DataFrame(columns=LOSO_TABLE_COLUMNS)
+    both = pd.concat([rows_in, rows_in.assign(joint="all")], ignore_index=True)
+    for (setting, model, joint), group in both.groupby(["setting", "model", "joint"], sort=False):
+        per_subject = group.groupby("subject")[["rmse", "floor_rmse"]].mean()
+        model_rmse = seed_mean(per_subject["rmse"].to_numpy())
+        ratio = reduction(per_subject["rmse"].to_numpy(), per_subject["floor_rmse"].to_numpy())
+        rows.append((setting, model, joint, model_rmse.value, model_rmse.ci_low, model_rmse.ci_high,
+                     float(per_subject["floor_rmse"].mean()), 1 - ratio.value, 1 - ratio.ci_high, 1 - ratio.ci_low,
+                     float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique())))
+    table = pd.DataFrame(rows, columns=LOSO_TABLE_COLUMNS)
+    table = table.assign(rank=_rank(table["model"], model_order(study)),
+                         joint_rank=_rank(table["joint"], [*study.joints, "all"]))
+    return table.sort_values(["setting", "rank", "joint_rank"]).drop(columns=["rank", "joint_rank"]).reset_index(
+        drop=True)

@@ -1,0 +1,400 @@
+"""The fast training path: the same updates as ``model.fit``, far fewer wasted cycles.
+
+What ``fit_fast`` does, and why the result is the same model as Keras' plain ``fit``:
+
+* The same model, data, loss, Adam (Keras' own update rule and constants, the given learning
+  rate), batch size, epochs, updates per epoch (a partial last batch included) and the same
+  batch order as the plain path given the same ``shuffle`` and ``seed`` (below).
+* A whole epoch runs as one XLA-compiled ``tf.function`` (``jit_compile=True``): a loop over
+  the batches, with the data kept on the device as tensors and the batches gathered from a
+  per-epoch permutation, so Python, ``tf.data`` and Keras' callbacks run once per epoch, not
+  once per batch.
+* The gait models see exactly one time step with zero initial state, so for every recurrent
+  layer ``h0 @ recurrent_kernel`` is exactly zero and so is the recurrent kernel's gradient;
+  for an LSTM, ``f * c0`` is exactly zero, so the forget gate's kernel columns and bias get a
+  zero gradient too. Adam turns an exactly zero gradient (with zero moments) into an update of
+  exactly zero, so in plain ``fit`` those weights never change. The fast path therefore
+  computes neither that matmul nor those updates: it trains only the weights that can move
+  (packed into a few contiguous tensors), with the cell's maths written out as Keras 3 does
+  (LSTM gates i, f, c, o; GRU z, r, h with ``reset_after``), and writes them back into the
+  model at the end. The model's maths and its saved weights are those Keras would give.
+* A model it does not recognise (any layer other than Dense, Reshape, LSTM, GRU,
+  Bidirectional) falls back to a compiled epoch loop around ``model(x, training=True)``; the
+  recognised plan is also checked against ``model(x)`` before training and falls back on any
+  mismatch.
+
+Batch order (``shuffle``, the same meaning as on the plain path, see ``gaitlib.models.training``): by
+default ("epoch") a fresh seeded permutation per epoch, ``training.epoch_orders(n, seed)``, the
+very orders ``training.fit_plain(shuffle="epoch", seed=seed)`` uses; "keras" is exactly the one
+order Keras 3's ``model.fit(shuffle=True)`` uses (in Keras 3.16 one fixed ``stateless_shuffle``
+permutation, reused every epoch), so the two paths make the same updates in the same order
+either way. Deterministic given the seed (``seed=None``: drawn from NumPy's global generator,
+which ``training.set_seed`` seeds).
+
+Threads: the compiled epoch runs on TensorFlow's intra-op thread pool, so
+``training.configure_threads`` (called before TensorFlow starts) fixes its thread count too.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import keras
+import numpy as np
+import pandas as pd
+import tensorflow as tf
+
+from .architectures import UnsupportedModel, one_step_layers
+from .fitting import check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .losses import get_loss
+
+BETA_1, BETA_2, EPSILON = 0.9, 0.999, 1e-7  # keras.optimizers.Adam defaults
+
+ACTIVATIONS: dict[str, Callable] = {
+    "relu": tf.nn.relu, "sigmoid": tf.sigmoid, "tanh": tf.tanh, "linear": lambda t: t,
+}
+
+
+def _activation_name(fn) -> str:
+    name = getattr(fn, "__name__", str(fn))
+    if name not in ACTIVATIONS:
+        raise NotImplementedError(f"activation {name!r}")
+    return name
+
+
+# ---------------------------------------------------------------------------------------------
+# A plan: the model's forward pass written over packed, trainable-only parameters.
+
+
+@dataclass
+class Param:
+    """One packed trainable tensor: where it comes from in the model and how it goes back."""
+
+    variable: keras.Variable
+    extract: Callable[[np.ndarray], np.ndarray]
+    insert: Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+    def initial(self) -> np.ndarray:
+        return np.ascontiguousarray(self.extract(np.asarray(self.variable.numpy())))
+
+
+def _whole() -> tuple[Callable, Callable]:
+    return (lambda full: full), (lambda full, packed: packed)
+
+
+def _columns(blocks: list[tuple[int, int]]) -> tuple[Callable, Callable]:
+    """Keep only these [start, stop) ranges of the last axis."""
+    def extract(full):
+        return np.concatenate([full[..., a:b] for a, b in blocks], axis=-1)
+
+    def insert(full, packed):
+        out, at = full.copy(), 0
+        for a, b in blocks:
+            out[..., a:b] = packed[..., at:at + b - a]
+            at += b - a
+        return out
+    return extract, insert
+
+
+@dataclass
+class Plan:
+    params: list[Param] = field(default_factory=list)
+    steps: list[Callable] = field(default_factory=list)  # each: (h, params list) -> h
+    description: list[str] = field(default_factory=list)
+    skipped_weights: int = 0  # weights whose gradient is exactly zero, left as they are
+    forward_macs: int = 0     # multiply-accumulates per sample the plan computes
+
+    def add(self, variable, packing=None) -> int:
+        extract, insert = packing or _whole()
+        self.params.append(Param(variable, extract, insert))
+        return len(self.params) - 1
+
+    def forward(self, x, params):
+        h = x
+        for step in self.steps:
+            h = step(h, params)
+        return h
+
+
+def _dense_step(layer, plan: Plan, n_in: int) -> int:
+    act = ACTIVATIONS[_activation_name(layer.activation)]
+    k = plan.add(layer.kernel)
+    b = plan.add(layer.bias) if layer.use_bias else None
+    units = layer.units
+
+    def step(h, p):
+        z = tf.matmul(h, p[k])
+        if b is not None:
+            z = z + p[b]
+        return act(z)
+    plan.steps.append(step)
+    plan.forward_macs += n_in * units
+    plan.description.append(f"Dense({units}, {_activation_name(layer.activation)})")
+    return units
+
+
+def _check_rnn(layer) -> None:
+    cell = layer.cell
+    if getattr(cell, "dropout", 0) or getattr(cell, "recurrent_dropout", 0):
+        raise NotImplementedError(f"{layer.name}: dropout")
+    if getattr(cell, "use_bias", True) is False:
+        raise NotImplementedError(f"{layer.name}: no bias")
+
+
+def _lstm_cell(layer, plan: Plan, n_in: int) -> Callable:
+    """h = o * act(i * act(x Kc + bc)), i/o = ract(x K + b); c0 = h0 = 0, forget gate unused."""
+    _check_rnn(layer)
+    cell, u = layer.cell, layer.cell.units
+    act = ACTIVATIONS[_activation_name(cell.activation)]
+    ract = ACTIVATIONS[_activation_name(cell.recurrent_activation)]
+    ico = _columns([(0, u), (2 * u, 4 * u)])  # gates i, c, o (Keras order i, f, c, o)
+    k = plan.add(cell.kernel, ico)
+    b = plan.add(cell.bias, ico)
+    plan.skipped_weights += int(np.prod(cell.recurrent_kernel.shape)) + (n_in + 1) * u
+    plan.forward_macs += n_in * 3 * u
+
+    def run(h, p):
+        z = tf.matmul(h, p[k]) + p[b]
+        i = ract(z[:, :u])
+        c = i * act(z[:, u:2 * u])
+        o = ract(z[:, 2 * u:])
+        return o * act(c)
+    plan.description.append(f"LSTM({u}, {_activation_name(cell.activation)})")
+    return run
+
+
+def _gru_cell(layer, plan: Plan, n_in: int) -> Callable:
+    """Keras 3 GRU, one step from h0 = 0: h = (1 - z) * act(x_h + r * rb_h) (reset_after)."""
+    _check_rnn(layer)
+    cell, u = layer.cell, layer.cell.units
+    act = ACTIVATIONS[_activation_name(cell.activation)]
+    ract = ACTIVATIONS[_activation_name(cell.recurrent_activation)]
+    k = plan.add(cell.kernel)
+    plan.skipped_weights += int(np.prod(cell.recurrent_kernel.shape))
+    plan.forward_macs += n_in * 3 * u
+    if cell.reset_after:
+        bias = plan.add(cell.bias)  # (2, 3u): input bias, recurrent bias
+
+        def run(h, p):
+            mx = tf.matmul(h, p[k]) + p[bias][0]
+            rb = p[bias][1]
+            z = ract(mx[:, :u] + rb[:u])
+            r = ract(mx[:, u:2 * u] + rb[u:2 * u])
+            hh = act(mx[:, 2 * u:] + r * rb[2 * u:])
+            return (1 - z) * hh
+    else:
+        bias = plan.add(cell.bias)  # (3u,)
+
+        def run(h, p):
+            mx = tf.matmul(h, p[k]) + p[bias]
+            z = ract(mx[:, :u])
+            return (1 - z) * act(mx[:, 2 * u:])
+    plan.description.append(f"GRU({u}, {_activation_name(cell.activation)}, reset_after={cell.reset_after})")
+    return run
+
+
+def _rnn_cell(layer, plan, n_in):
+    if isinstance(layer, keras.layers.LSTM):
+        return _lstm_cell(layer, plan, n_in)
+    if isinstance(layer, keras.layers.GRU):
+        return _gru_cell(layer, plan, n_in)
+    raise NotImplementedError(f"{layer.name}: recurrent layer {type(layer).__name__}")
+
+
+def build_plan(model: keras.Model) -> Plan:
+    """The model's forward pass over trainable-only parameters; NotImplementedError if unknown."""
+    try:
+        stack = one_step_layers(model)
+    except UnsupportedModel as err:
+        raise NotImplementedError(str(err)) from err
+    plan = Plan()
+    width = int(model.inputs[0].shape[-1])
+    for kind, group in stack:
+        if kind == "dense":
+            width = _dense_step(group[0], plan, width)
+        elif len(group) == 1:
+            plan.steps.append(_rnn_cell(group[0], plan, width))
+            width = group[0].cell.units
+        else:
+            fwd = _rnn_cell(group[0], plan, width)
+            bwd = _rnn_cell(group[1], plan, width)  # one step: same maths, own weights
+            plan.steps.append(lambda h, p, fwd=fwd, bwd=bwd: tf.concat([fwd(h, p), bwd(h, p)], axis=-1))
+            plan.description[-2:] = [f"Bidirectional({plan.description[-2]})"]
+            width = group[0].cell.units + group[1].cell.units
+    return plan
+
+
+def training_flops_per_sample(plan: Plan) -> float:
+    """Forward + backward FLOPs per sample of the fast path: ~3 x 2 x forward MACs."""
+    return 6.0 * plan.forward_macs
+
+
+# ---------------------------------------------------------------------------------------------
+# The compiled epoch.
+
+
+class _Trainer:
+    def __init__(self, model: keras.Model, loss_fn, learning_rate: float, batch_size: int,
+                 use_plan: bool = True, jit_compile: bool = True):
+        self.model, self.loss_fn, self.batch_size = model, loss_fn, int(batch_size)
+        self.plan, self.reason = None, "generic path (asked for)"
+        if use_plan:
+            try:
+                self.plan = build_plan(model)
+            except NotImplementedError as err:
+                self.reason = f"generic path ({err})"
+        if self.plan is not None:
+            self.values = [tf.Variable(p.initial(), trainable=True) for p in self.plan.params]
+            self.reason = "packed plan"
+        else:
+            self.values = list(model.trainable_variables)
+        self.m = [tf.Variable(tf.zeros_like(v), trainable=False) for v in self.values]
+        self.v = [tf.Variable(tf.zeros_like(v), trainable=False) for v in self.values]
+        self.iterations = tf.Variable(0, dtype=tf.int64, trainable=False)
+        self.lr = tf.constant(learning_rate, tf.float32)
+        self.epoch_fn = tf.function(self._epoch, jit_compile=jit_compile, reduce_retracing=True)
+        self.eval_fn = tf.function(self._evaluate, jit_compile=jit_compile, reduce_retracing=True)
+
+    def _forward(self, xb, training: bool):
+        if self.plan is not None:
+            return self.plan.forward(xb, self.values)
+        return self.model(xb, training=training)
+
+    def _batch_loss(self, xb, yb, training=False):
+        return tf.reduce_mean(self.loss_fn(yb, self._forward(xb, training)))
+
+    def _adam(self, grads):
+        self.iterations.assign_add(1)
+        step = tf.cast(self.iterations, tf.float32)
+        alpha = self.lr * tf.sqrt(1 - tf.pow(tf.constant(BETA_2, tf.float32), step)) / (
+            1 - tf.pow(tf.constant(BETA_1, tf.float32), step))
+        for var, m, v, g in zip(self.values, self.m, self.v, grads):
+            m.assign_add((g - m) * (1 - BETA_1))
+            v.assign_add((tf.square(g) - v) * (1 - BETA_2))
+            var.assign_sub((m * alpha) / (tf.sqrt(v) + EPSILON))
+
+    def _train_batch(self, xb, yb):
+        with tf.GradientTape() as tape:
+            loss = self._batch_loss(xb, yb, training=True)
+        grads = tape.gradient(loss, self.values)
+        self._adam(grads)
+        return loss
+
+    def _epoch(self, x, y, order):
+        """All full batches of one epoch, then the partial last one if any: summed loss."""
+        n, b = x.shape[0], self.batch_size
+        full, rest = divmod(n, b)
+        total = tf.constant(0.0, tf.float32)
+        if full:
+            batches = tf.reshape(order[:full * b], (full, b))
+            for s in tf.range(full):
+                idx = batches[s]
+                total += self._train_batch(tf.gather(x, idx), tf.gather(y, idx)) * b
+        if rest:
+            idx = order[full * b:]
+            total += self._train_batch(tf.gather(x, idx), tf.gather(y, idx)) * rest
+        return total / n
+
+    def _evaluate(self, x, y):
+        return self._batch_loss(x, y, training=False)
+
+    def write_back(self) -> None:
+        if self.plan is None:
+            return
+        for param, value in zip(self.plan.params, self.values):
+            full = np.asarray(param.variable.numpy())
+            param.variable.assign(param.insert(full, value.numpy()).astype(full.dtype))
+
+
+def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
+    """Fall back to the generic path if the plan's forward pass differs from the model's."""
+    if trainer.plan is None:
+        return
+    sample = tf.constant(x[: min(len(x), 64)])
+    ours = trainer.plan.forward(sample, trainer.values).numpy()
+    theirs = np.asarray(trainer.model(sample, training=False))
+    scale = max(1.0, float(np.abs(theirs).max()))
+    if ours.shape != theirs.shape or not np.allclose(ours, theirs, rtol=1e-4, atol=1e-4 * scale):
+        warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
+                      "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
+        trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
+                         use_plan=False)
+
+
+def _log_line(label, done, epochs, logs, start):
+    metrics = "  ".join(f"{k} {v:.4g}" for k, v in logs.items())
+    print(f"{label}epoch {done}/{epochs}  {metrics}  ({time.perf_counter() - start:.1f} s)", flush=True)
+
+
+def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning_rate: float,
+             batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
+             label: str = "", shuffle: str = "epoch", seed: int | None = None, jit_compile: bool = True,
+             use_plan: bool = True) -> pd.DataFrame:
+    """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
+
+    ``shuffle``: "epoch" (default) a fresh permutation each epoch from ``seed``
+    (``training.epoch_orders``; ``seed=None``: drawn from NumPy's global generator, which
+    ``training.set_seed`` seeds), the same orders as ``fit_plain(shuffle="epoch", seed=seed)``;
+    "keras" the very batch order of Keras 3's ``model.fit(..., shuffle=True)`` on arrays: Keras
+    3.16 draws ``stateless_shuffle(range(n), seed=[0, 0])`` once and, as its dataset is traced
+    once, reuses it in every epoch, whatever the seed; "none" keeps the data order.
+    ``jit_compile`` and ``use_plan`` exist for benchmarks.
+    """
+    loss_fn = get_loss(loss) if isinstance(loss, str) else loss
+    if isinstance(loss, str):
+        compile_model(model, loss, learning_rate)  # as fit_plain leaves it: compiled, ready to evaluate
+    x = np.asarray(x, dtype="float32")
+    y = np.asarray(y, dtype="float32")
+    if len(x) != len(y) or len(x) == 0:
+        raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same, non-zero number")
+    check_shuffle(shuffle)
+    fixed_order, orders = None, None
+    if shuffle == "epoch":
+        orders = epoch_orders(len(x), order_seed(seed))
+    elif shuffle == "keras":
+        fixed_order = tf.constant(keras_order(len(x)).astype("int32"))
+    else:
+        fixed_order = tf.range(len(x), dtype=tf.int32)
+    trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile)
+    _check_plan(trainer, x)
+    xt, yt = tf.constant(x), tf.constant(y)
+    val = None
+    if validation_data is not None:
+        vx, vy = validation_data[:2]
+        val = (tf.constant(np.asarray(vx, "float32")), tf.constant(np.asarray(vy, "float32")))
+    every = max(1, epochs // 20)
+    history: dict[str, list[float]] = {"loss": []}
+    if val is not None:
+        history["val_loss"] = []
+    seconds: list[float] = []
+    start = time.perf_counter()
+    try:
+        for epoch in range(epochs):
+            began = time.perf_counter()
+            order = fixed_order if fixed_order is not None else tf.constant(next(orders).astype("int32"))
+            history["loss"].append(float(trainer.epoch_fn(xt, yt, order)))
+            if val is not None:
+                history["val_loss"].append(float(trainer.eval_fn(*val)))
+            seconds.append(time.perf_counter() - began)
+            done = epoch + 1
+            if verbose and (done % every == 0 or done == epochs or done == 1):
+                _log_line(label, done, epochs, {k: v[-1] for k, v in history.items()}, start)
+    finally:
+        trainer.write_back()  # the model holds what was trained, even after an interruption
+    frame = pd.DataFrame(history)
+    frame.insert(0, "epoch", np.arange(1, len(frame) + 1))
+    frame.attrs.update(epoch_seconds=seconds, path=trainer.reason)  # the first epoch includes compiling
+    return frame
+
+
+def describe(model: keras.Model) -> str:
+    """How fit_fast would train this model (for logs and the benchmark)."""
+    try:
+        plan = build_plan(model)
+    except NotImplementedError as err:
+        return f"generic compiled path ({err})"
+    return (" -> ".join(plan.description) + f"; {plan.skipped_weights} weights with exactly zero "
+            f"gradient skipped; {plan.forward_macs} forward MACs/sample")

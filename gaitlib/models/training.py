@@ -1,0 +1,144 @@
+"""Training a gait model: threads, seeding, batch order, the plain ``model.fit`` path, readable progress.
+
+Before building each model: ``configure_threads(study.training_threads)`` (once per process, before
+TensorFlow runs its first op; the same count again is a no-op), then ``set_seed(seed)``. Then
+``fit(model, x, y, fast=..., loss=..., learning_rate=..., batch_size=..., epochs=..., label=...,
+shuffle=..., seed=...)``.
+
+Batch order (``shuffle``, the same on the plain and the fast path):
+
+* ``"epoch"`` (default): a fresh permutation every epoch, as Keras 2 (the paper's) ``fit`` did,
+  drawn from ``numpy.random.default_rng(seed)``: epoch k uses the k-th ``rng.permutation(n)``
+  (``epoch_orders``), so the order is fixed by the seed and identical on both paths.
+  ``seed=None`` draws the order seed from NumPy's global generator (which ``set_seed`` seeds).
+* ``"keras"``: Keras 3's own ``model.fit(shuffle=True)`` order: in Keras 3.16 one fixed
+  permutation (``stateless_shuffle`` with seed ``[0, 0]``), reused every epoch, whatever the
+  seed (``keras_order``). Kept for the fast-vs-plain equivalence tests.
+* ``"none"``: the data order.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import keras
+import numpy as np
+import pandas as pd
+
+from .fitting import SHUFFLES, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+
+__all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_order", "order_seed",
+           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog"]
+
+def configure_threads(threads: int) -> None:
+    """Fix TensorFlow's intra-op and inter-op thread pools to ``threads`` threads each.
+
+    Floating-point sums (and so trained weights) depend on how work is split over threads, so
+    every training uses the same count (``training_threads`` in params/study.yaml), whatever
+    the machine, ``--jobs`` or environment (``TF_NUM_INTRAOP_THREADS`` etc. are overridden). The
+    XLA-compiled fast path runs on the same intra-op pool. Must be called before TensorFlow
+    initialises its runtime (its first op); calling it again with the same count is a no-op.
+    RuntimeError if the runtime already runs with other thread settings.
+    """
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads={threads}: need at least 1 thread")
+    import tensorflow as tf
+
+    current = (tf.config.threading.get_intra_op_parallelism_threads(),
+               tf.config.threading.get_inter_op_parallelism_threads())
+    if current == (threads, threads):
+        return
+    try:
+        tf.config.threading.set_intra_op_parallelism_threads(threads)
+        tf.config.threading.set_inter_op_parallelism_threads(threads)
+    except RuntimeError as err:
+        shown = ", ".join(f"{kind}-op {n if n else 'default (0)'}" for kind, n in zip(("intra", "inter"), current))
+        raise RuntimeError(
+            f"configure_threads({threads}): TensorFlow's runtime is already initialised with {shown} threads "
+            f"and its thread pools cannot change now ({err}). Restart the kernel / process and call "
+            f"gaitlib.models.training.configure_threads({threads}) before running any TensorFlow op (e.g. first thing "
+            "after importing gaitlib.models.training), so that every training uses the same threads.") from err
+
+
+def set_seed(seed: int) -> None:
+    """Seed Python, NumPy and TensorFlow and make TensorFlow's ops deterministic."""
+    import tensorflow as tf
+
+    os.environ.setdefault("TF_DETERMINISTIC_OPS", "1")
+    keras.utils.set_random_seed(int(seed))
+    tf.config.experimental.enable_op_determinism()
+
+
+class EpochLog(keras.callbacks.Callback):
+    """Prints about twenty lines per fit, not one per batch, so a notebook stays readable."""
+
+    def __init__(self, epochs: int, lines: int = 20, label: str = ""):
+        super().__init__()
+        self.epochs, self.every, self.label = epochs, max(1, epochs // lines), label
+        self.start = time.perf_counter()
+
+    def on_epoch_end(self, epoch, logs=None):
+        done = epoch + 1
+        if done % self.every == 0 or done == self.epochs or done == 1:
+            metrics = "  ".join(f"{k} {v:.4g}" for k, v in (logs or {}).items())
+            print(f"{self.label}epoch {done}/{self.epochs}  {metrics}  "
+                  f"({time.perf_counter() - self.start:.1f} s)", flush=True)
+
+
+def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, learning_rate: float,
+              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
+              label: str = "", shuffle: str = "epoch", seed: int | None = None) -> pd.DataFrame:
+    """Keras' own ``model.fit``: the reference path. Returns the history, one row per epoch.
+
+    ``shuffle``/``seed``: the batch order (module docstring). "epoch" runs one ``model.fit``
+    epoch per permutation of ``epoch_orders`` (``shuffle=False`` on the permuted arrays; the
+    optimizer state carries over), "keras" one ``model.fit(shuffle=True)``, "none" one
+    ``model.fit(shuffle=False)``.
+    """
+    check_shuffle(shuffle)
+    compile_model(model, loss, learning_rate)
+    callbacks = [EpochLog(epochs, label=label)] if verbose else []
+    options = {"batch_size": batch_size, "validation_data": validation_data, "verbose": 0, "callbacks": callbacks}
+    if shuffle != "epoch":
+        history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras", **options)
+        return history_frame(history.history)
+    x, y = np.asarray(x), np.asarray(y)
+    if len(x) != len(y):
+        raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same number")
+    orders = epoch_orders(len(x), order_seed(seed))
+    merged: dict[str, list[float]] = {}
+    for epoch in range(epochs):
+        order = next(orders)
+        history = model.fit(x[order], y[order], epochs=epoch + 1, initial_epoch=epoch, shuffle=False, **options)
+        for key, values in history.history.items():
+            merged.setdefault(key, []).extend(values)
+    return history_frame(merged)
+
+
+def history_frame(history: dict[str, list[float]]) -> pd.DataFrame:
+    frame = pd.DataFrame(history)
+    frame.insert(0, "epoch", np.arange(1, len(frame) + 1))
+    return frame
+
+
+def fit(model: keras.Model, x: np.ndarray, y: np.ndarray, *, fast: bool = True, loss: str, learning_rate: float,
+        batch_size: int, epochs: int, validation_data=None, verbose: bool = True, label: str = "",
+        shuffle: str = "epoch", seed: int | None = None, **fast_options) -> pd.DataFrame:
+    """Train with the fast path (same updates, fewer wasted cycles) or Keras' plain fit.
+
+    ``shuffle`` and ``seed`` mean the same on both paths (module docstring): with the same
+    values both make their updates over the same batches in the same order. ``fast_options``
+    (``jit_compile``, ``use_plan``) go to ``fastfit.fit_fast`` only.
+    """
+    options = {"loss": loss, "learning_rate": learning_rate, "batch_size": batch_size, "epochs": epochs,
+               "validation_data": validation_data, "verbose": verbose, "label": label,
+               "shuffle": check_shuffle(shuffle), "seed": seed}
+    if fast:
+        from .fastfit import fit_fast
+
+        return fit_fast(model, x, y, **options, **fast_options)
+    if fast_options:
+        raise TypeError(f"fit(fast=False): {', '.join(fast_options)} only apply to the fast path")
+    return fit_plain(model, x, y, **options)

@@ -1,0 +1,157 @@
+"""The results summary written by the code, never typed: tables/results.md, and the README's results block."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gaitlib.common.config import Study, load_study
+from gaitlib.common.runs import write_atomic
+from gaitlib.evaluation import claims, tables
+from gaitlib.report import plots
+
+
+def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
+    """A short Markdown summary of the measured results, written by the code (never typed): E per model
+    and case with its 95 % CI over seeds, and the claims' verdicts."""
+    import json
+
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    errors = tables.collect_errors(output_dir, study)
+    E_table = tables.error_table(errors, study)
+    synthetic = tables.is_synthetic(output_dir)
+    record = json.loads((output_dir / "batch.json").read_text()) if (output_dir / "batch.json").is_file() else {}
+    seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
+    lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
+    settings = [f"profile `{record['profile']}`" if "profile" in record else None,
+                f"{len(seeds)} seeds {seeds}" if seeds else None,
+                f"the last batch ran {len(record.get('job_seconds') or {})} job(s) in "
+                f"{record['seconds'] / 60:.0f} min, {record.get('jobs')} at a time (the others were up to date)"
+                if "seconds" in record else None]
+    lines += ["Written by `gaitlib.report.write_results_summary` from the runs under the output folder: "
+              + "; ".join(s for s in settings if s) + ".", ""]
+    lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
+              "over seeds with its 95 % bootstrap CI over seeds (training randomness on fixed data, not the "
+              "sampling of subjects); baselines: one deterministic run.", ""]
+    cases = sorted(set(E_table["case"]))
+    header = "| run | " + " | ".join(f"Case {c}" for c in cases) + " |"
+    lines += [header, "|" + "---|" * (len(cases) + 1)]
+    for (model, loss), rows in E_table.groupby(["model", "loss"], sort=False):
+        cells = []
+        for case in cases:
+            row = rows[rows["case"] == case]
+            if not len(row):
+                cells.append("-")
+                continue
+            r = row.iloc[0]
+            if np.isfinite(r.ci_low):
+                cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]")
+            else:
+                cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
+        lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
+                     + " | ".join(cells) + " |")
+    lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
+    lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
+    for row in claims.check_claims(errors, study).itertuples():
+        lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
+    lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
+    lines += _parts_markdown(record) + _loso_markdown(output_dir, study) + _continuity_markdown(output_dir, study)
+    return "\n".join(lines)
+
+
+def _part_of(job: str) -> str:
+    if job.startswith("loso "):
+        return "loso"
+    if job.startswith("train ") and job.endswith("-periodic"):
+        return "continuity"
+    return "report" if job == "report" else "main"
+
+
+def _parts_markdown(record: dict) -> list[str]:
+    """Time per part of the study: the sum of its jobs' times (jobs run side by side, so the wall
+    time of the batch is less than the sum), from batch.json."""
+    seconds = record.get("job_seconds") or {}
+    if not seconds:
+        return []
+    parts: dict[str, list[float]] = {}
+    for job, value in seconds.items():
+        parts.setdefault(_part_of(job), []).append(value)
+    lines = [f"Time per part in the last batch (the sum of the times of the jobs it ran; {record.get('jobs')} job(s) "
+             f"at a time, {record['seconds'] / 60:.1f} min in all):", "", "| part | jobs | job time (min) |",
+             "|---|---|---|"]
+    for part in ("main", "continuity", "loso", "report"):
+        if part in parts:
+            lines.append(f"| {part} | {len(parts[part])} | {sum(parts[part]) / 60:.1f} |")
+    return lines + [""]
+
+
+def _loso_markdown(output_dir: Path, study: Study) -> list[str]:
+    table = tables.loso_table(output_dir, study)
+    if table.empty:
+        return []
+    rows = table[table["joint"] == "all"]
+    lines = ["Leave one subject out (STUDY.md 13): RMSE against the held-out subject (deg, mean over joints, "
+             "tasks and subjects, 95 % CI over subjects) and its ratio to the floor (the other subjects' own mean "
+             f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold):", "",
+             "| model | " + " | ".join(f"{s}: RMSE | ratio to floor" for s in dict.fromkeys(rows["setting"])) + " |",
+             "|---|" + "---|---|" * rows["setting"].nunique()]
+    for model, mine in rows.groupby("model", sort=False):
+        cells = []
+        for setting in dict.fromkeys(rows["setting"]):
+            r = mine[mine["setting"] == setting]
+            if not len(r):
+                cells += ["-", "-"]
+                continue
+            r = r.iloc[0]
+            cells += [f"{r.rmse_deg:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]",
+                      f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"]
+        lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + " |")
+    floors = rows.groupby("setting", sort=False)["floor_rmse_deg"].first()
+    lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + ".", ""]
+    return lines
+
+
+def _continuity_markdown(output_dir: Path, study: Study) -> list[str]:
+    t9 = tables.continuity_table(output_dir, study)
+    if t9.empty:
+        return []
+    data = t9[t9["model"] == tables.DATA_MEAN]
+    runs = t9[t9["model"] != tables.DATA_MEAN]
+    lines = ["The stride boundary (STUDY.md 14): the largest wrap jump |q(1) - q(0)| over tasks, seeds and joints "
+             "(deg), and the mean over joints of the mean slope jump (deg per cycle), with E; Case 1 and Case 2. "
+             "The data's own mean curves: wrap jump at most "
+             f"{data['wrap_max_deg'].max():.3f} deg, mean slope jump {data['slope_mean_deg_per_cycle'].mean():.1f} "
+             "deg per cycle.", "", "| model | encoding | case | E | seeds | largest wrap jump (deg) | "
+             "mean slope jump (deg/cycle) |", "|---|---|---|---|---|---|---|"]
+    summary = runs.groupby(["case", "model", "encoding"], sort=False).agg(
+        E=("E", "first"), n=("n_seeds", "first"), wrap=("wrap_max_deg", "max"),
+        slope=("slope_mean_deg_per_cycle", "mean")).reset_index()
+    for r in summary.itertuples():
+        lines.append(f"| {plots.label(r.model)} | {r.encoding} | {r.case} | {r.E:.2f} | {r.n:.0f} | {r.wrap:.3f} | "
+                     f"{r.slope:.1f} |")
+    return lines + [""]
+
+
+def write_results_summary(output_dir: Path | str, study: Study | None = None) -> Path:
+    """tables/results.md (see ``results_markdown``); `make study` copies it to docs/results_<profile>.md."""
+    text = results_markdown(output_dir, study)
+    return write_atomic(Path(output_dir) / "tables" / "results.md", lambda tmp: Path(tmp).write_text(text))
+
+
+RESULTS_BEGIN, RESULTS_END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def include_results(readme: Path | str, results: Path | str) -> Path:
+    """Put a results summary (``write_results_summary``'s file) between the README's results markers, so the
+    README shows the numbers the code wrote, never typed ones. `make study` calls it."""
+    readme, text = Path(readme), Path(results).read_text()
+    page = readme.read_text()
+    if RESULTS_BEGIN not in page or RESULTS_END not in page:
+        raise ValueError(f"{readme}: no {RESULTS_BEGIN} ... {RESULTS_END} markers to put the results between")
+    body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
+    head, rest = page.split(RESULTS_BEGIN, 1)
+    _, tail = rest.split(RESULTS_END, 1)
+    return write_atomic(readme, lambda tmp: Path(tmp).write_text(f"{head}{RESULTS_BEGIN}\n{body.strip()}\n"
+                                                                 f"{RESULTS_END}{tail}"))

@@ -1,0 +1,536 @@
+"""The batch runner: every notebook of the study as a papermill job, resumable and fault-tolerant.
+
+    python -m gaitlib.batch --profile quick            # the whole study (what `make study` runs)
+    python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke --seeds 2
+
+Jobs run in waves (preprocessing; single models and baselines; ensembles; report), up to
+``--jobs`` papermill processes at a time (default: one per core). Every training job uses the
+same fixed thread count (``training_threads`` in params/study.yaml), so results never depend
+on ``--jobs``. A job is skipped only when its stamp matches: its notebook, parameters, the
+params files, the ``gaitlib`` source, its inputs' content (the data file's for preprocessing)
+and its outputs' content as they were when it finished; so an interrupted batch resumes, and
+a code fix, a replaced data file or a hand-edited output reruns what depends on it. Each job
+executes into a scratch notebook and moves it next to its outputs only when it succeeds; a
+failing job does not stop the others, and the batch ends with a summary and a non-zero exit.
+One batch at a time may use an output folder (a lock in ``<output_dir>/.batch/lock``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from gaitlib.baselines import BASELINE_NAMES
+from gaitlib.common.config import ParamsError, load_profile, load_study
+from gaitlib.common.provenance import data_identity, environment_digest, files_digest, source_digest
+from gaitlib.common.runs import (
+    ERRORS_SEEDS,
+    PROPOSED,
+    REPO,
+    resolve_data_path,
+    resolve_path,
+    run_dir,
+    seed_dir,
+    study_runs,
+)
+
+NOTEBOOKS = REPO / "notebooks"
+SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
+
+
+@dataclass
+class Job:
+    name: str                 # e.g. "train case1 dnn-proposed"
+    notebook: str             # file under notebooks/
+    parameters: dict
+    executed: Path            # where the executed notebook goes on success
+    outputs: list[Path]       # files that must exist for the job to count as done
+    inputs: list[Path] = field(default_factory=list)  # files whose content the job depends on
+    wave: int = 0
+    data_file: str = ""       # the data file whose identity the job depends on (preprocessing)
+    status: str = "pending"
+    seconds: float = 0.0
+    log: Path | None = None
+    why: str = ""             # why it ran: what changed since its last success
+    stamp: dict | None = None  # what it ran with, taken before it started
+
+    @property
+    def slug(self) -> str:
+        return self.name.replace(" ", "_").replace("/", "_")
+
+
+PARTS = ("main", "continuity", "loso")  # --only: the paper's study; the periodic ablation; leave one subject out
+
+
+def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],
+               encoding: str, targets: Path) -> Job:
+    """One model x loss x case (x phase encoding) over its seeds; ensembles wait for their members."""
+    folder = run_dir(out, case, model, loss, encoding)
+    members = study.ensembles.get(model, ())
+    outputs = [folder / ERRORS_SEEDS] + [seed_dir(out, case, model, loss, s, encoding) / name
+                                         for s in seeds for name in SEED_OUTPUTS]
+    member_inputs = [run_dir(out, case, m, loss, encoding) / ERRORS_SEEDS for m in members]
+    member_inputs += [seed_dir(out, case, m, loss, s, encoding) / name for m in members
+                      for s in seeds for name in ("params.yaml", "model.keras")]
+    parameters = {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seeds": list(seeds)}
+    if encoding != "linear":
+        parameters["phase_encoding"] = encoding
+    return Job(f"train case{case} {folder.name}", "02_train.ipynb", parameters, folder / "02_train.ipynb", outputs,
+               [targets, *member_inputs], wave=2 if members else 1)
+
+
+def loso_subjects(data_path: str, study) -> list[str]:
+    """The held-out subjects, one fold job each: the data file's subjects, or the synthetic file's."""
+    from gaitlib.data import DataFileError, subject_names
+    from gaitlib.data.synth import subject_names as synthetic_subjects
+
+    if not data_path:
+        return synthetic_subjects(study)
+    try:
+        return subject_names(data_path)
+    except (DataFileError, OSError) as err:  # the preprocessing job reports the file's fault
+        print(f"warning: no leave-one-subject-out jobs: {err}", file=sys.stderr)
+        return []
+
+
+def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], models: list[str],
+         seeds: list[int], data_seed: int | None = None, parts: tuple[str, ...] = PARTS,
+         subjects: list[str] | None = None) -> list[Job]:
+    """The study's jobs: preprocessing; ``main``: every model x case x loss (all seeds in one job) and
+    the baselines; ``continuity``: every learned model with the periodic phase encoding (the
+    profile's ``periodic`` seeds); ``loso``: one job per setting and held-out subject (notebook 05;
+    ``subjects``: only those folds, default every subject of the data); then the report."""
+    from gaitlib.common.runs import LOSO_BASELINES, fold_dir
+    from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
+
+    study = load_study()
+    out = Path(output_dir)
+    targets = out / "data" / "targets.csv"
+    common = {"output_dir": str(out), "data_path": data_path}
+    data_seed = study.seed if data_seed is None else data_seed
+    jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": data_seed},
+                out / "data" / "01_preprocess.ipynb",
+                [targets, out / "data" / "source.json", out / "data" / "continuity.csv"], wave=0,
+                data_file=data_path)]
+    settings = load_profile(profile, study)
+    if "main" in parts:
+        jobs += [_train_job(out, common, study, case, model, loss, profile, seeds, "linear", targets)
+                 for case, model, loss in study_runs(study, cases, models)]
+        for case in cases:
+            folder = out / "baselines" / f"case{case}"
+            jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
+                            folder / "03_baselines.ipynb",
+                            [folder / b / "errors.csv" for b in BASELINE_NAMES]
+                            + [folder / b / "continuity.csv" for b in BASELINE_NAMES]
+                            + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
+                            [targets], wave=1))
+    if "continuity" in parts:
+        periodic_seeds = (settings["periodic"] or {"seeds": settings["seeds"]})["seeds"]  # none given: all
+        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, periodic_seeds, "periodic", targets)
+                 for case in cases for model in models]
+    if "loso" in parts:
+        loso_models = [*models, *LOSO_BASELINES]
+        folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
+        for setting in SETTINGS:
+            for subject in folds:
+                outputs = [fold_dir(out, setting, m, subject) / "errors.csv" for m in loso_models]
+                jobs.append(Job(f"loso {setting} {subject}", "05_generalization.ipynb",
+                                {**common, "setting": SETTINGS[setting], "model": loso_models, "profile": profile,
+                                 "subject": subject}, out / "loso" / setting / "folds" / f"{subject}.ipynb",
+                                outputs, [targets, out / "data" / "source.json"], wave=1))
+    results = [o for job in jobs[1:] for o in job.outputs if o.suffix == ".csv"] + [out / "data" / "continuity.csv"]
+    jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
+                    [out / "tables" / "claims.csv"], [targets, *results], wave=3))
+    return jobs
+
+
+class BatchLocked(RuntimeError):
+    """Another batch holds the output folder's lock."""
+
+
+class BatchLock:
+    """An OS lock (``fcntl.flock``) on ``<output_dir>/.batch/lock`` for the whole batch.
+
+    The file records the holder's PID and start time. The OS drops the lock when its process
+    dies, so a lock left by a killed batch is simply taken over, and the batch says whose it was.
+    """
+
+    def __init__(self, output_dir: Path):
+        self.path = Path(output_dir) / ".batch" / "lock"
+        self.handle = None
+        self.previous: dict | None = None
+
+    def _read(self) -> dict | None:
+        try:
+            text = self.path.read_text()
+            return json.loads(text) if text.strip() else None
+        except (OSError, ValueError):
+            return None
+
+    def acquire(self) -> "BatchLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = {}
+            for _ in range(20):  # the holder may be between truncating the file and writing its PID
+                holder = self._read() or {}
+                if holder:
+                    break
+                time.sleep(0.05)
+            handle.close()
+            raise BatchLocked(f"{self.path}: another batch is running on this output folder "
+                              f"(PID {holder.get('pid', '?')}, started {holder.get('started', '?')}); "
+                              "wait for it to finish or use another --output-dir") from None
+        self.previous = self._read()
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps({"pid": os.getpid(), "started": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+                                 "argv": sys.argv}))
+        handle.flush()
+        self.handle = handle
+        return self
+
+    def release(self) -> None:
+        if self.handle is not None:
+            self.handle.seek(0)
+            self.handle.truncate()  # an empty file: released cleanly, nothing to take over
+            self.handle.flush()
+            fcntl.flock(self.handle, fcntl.LOCK_UN)
+            self.handle.close()
+            self.handle = None
+
+    def __enter__(self) -> "BatchLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+class Runner:
+    def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
+                 scheduler: str | None = None):
+        self.output_dir, self.kernel, self.parallel, self.force = Path(output_dir), kernel, max(1, jobs), force
+        # With a Dask client every job is a task on the cluster (gaitlib.study.cluster); without, a local process.
+        self.client, self.scheduler = client, scheduler
+        self.workers: dict[str, str] = {}  # job name -> the Dask worker it ran on
+        self.state = self.output_dir / ".batch"
+        self.logs = self.output_dir / "logs"
+        self.scratch = self.state / f"running-{os.getpid()}"
+        self.study = load_study()
+        self.data_cache = self.state / "data_hashes.json"
+        self.lock_fds: tuple[int, ...] = ()
+        # The same for every job of this batch: read once, when the batch starts.
+        self.params_digest = files_digest(sorted(self.study.params_dir.rglob("*.yaml")))
+        self.environment = environment_digest()
+
+    def _stamp(self, job: Job) -> dict:
+        """What the job's result depends on, part by part, so a rerun can say what changed."""
+        return {"notebook": files_digest([NOTEBOOKS / job.notebook]),
+                "parameters": json.dumps(job.parameters, sort_keys=True, default=str),
+                "params files": self.params_digest, "gaitlib source": source_digest(),
+                "inputs": files_digest(list(job.inputs)),
+                "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
+                              if job.data_file and Path(job.data_file).is_file() else job.data_file),
+                "environment": self.environment}
+
+    def _state_file(self, job: Job) -> Path:
+        return self.state / f"{job.slug}.json"
+
+    def why(self, job: Job) -> str:
+        """'' when the job can be skipped, else what changed since its last success."""
+        job.stamp = self._stamp(job)
+        if self.force:
+            return "--force"
+        if not all(p.is_file() for p in job.outputs) or not job.executed.is_file():
+            return "outputs missing"
+        try:
+            state = json.loads(self._state_file(job).read_text())
+        except (OSError, ValueError):
+            return "no record of a finished run"
+        changed = [k for k, v in job.stamp.items() if state.get("stamp", {}).get(k) != v]
+        if changed:
+            return ", ".join(changed) + " changed"
+        if state.get("outputs") != files_digest(job.outputs):
+            return "outputs changed since the job finished"
+        return ""
+
+    def record(self, job: Job) -> None:
+        """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
+        state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs),
+                 "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
+        self.state.mkdir(parents=True, exist_ok=True)
+        self._state_file(job).write_text(json.dumps(state, indent=1))
+
+    def _environment(self) -> dict:
+        env = dict(os.environ)
+        # Every job, on any --jobs, gets the same thread counts: floating-point sums, and so the
+        # trained weights, depend on them. Parallelism comes from running jobs side by side.
+        threads = str(self.study.training_threads)
+        env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
+                   OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
+        env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+        return env
+
+    def run_job(self, job: Job) -> Job:
+        job.why = self.why(job)
+        if not job.why:
+            job.status = "skipped"
+            return job
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.scratch.mkdir(parents=True, exist_ok=True)
+        scratch = self.scratch / f"{job.slug}.ipynb"
+        job.log = self.logs / f"{job.slug}.log"
+        command = [sys.executable, "-m", "papermill", str(NOTEBOOKS / job.notebook), str(scratch),
+                   "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "-y", json.dumps(job.parameters)]
+        start = time.perf_counter()
+        ran = None  # on a cluster: the seconds the job ran on its worker, not counting its wait for a slot
+        if self.client is not None:
+            returncode, scratch, ran = self._run_on_cluster(job, command)
+        else:
+            with open(job.log, "w") as log:
+                # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
+                result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
+                                        pass_fds=self.lock_fds)
+            returncode = result.returncode
+        job.seconds = time.perf_counter() - start if ran is None else ran
+        if returncode == 0 and all(p.is_file() for p in job.outputs):
+            job.executed.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(scratch, job.executed)
+            self.record(job)
+            job.status = "ok"
+        else:
+            failed = self.logs / f"{job.slug}.ipynb"
+            if scratch.exists():
+                os.replace(scratch, failed)
+            job.executed = failed
+            job.status = "failed"
+        return job
+
+    def _run_on_cluster(self, job: Job, command: list[str]) -> tuple[int, Path, float | None]:
+        """The job's command as a Dask task (gaitlib.study.cluster.run_job): its return code, scratch notebook, seconds.
+
+        The worker runs its own interpreter, with its own environment plus what ours sets for jobs (the thread
+        counts, the scheduler's address for a distributed search); a remote process cannot hold our lock.
+        """
+        from .cluster import ADDRESS_VARIABLE, ClusterError, submit_job
+
+        env = {k: v for k, v in self._environment().items() if os.environ.get(k) != v}
+        env[ADDRESS_VARIABLE] = self.scheduler or ""
+        here = str(self.scratch / f"{job.slug}.ipynb")  # the worker makes its own, unique per attempt
+        argv = ["{scratch}" if part == here else part for part in command[1:]]
+        try:
+            result = submit_job(self.client, job.slug, argv, env, job.log, self.scratch, job.slug, REPO)
+        except ClusterError as err:
+            with open(job.log, "a") as log:
+                log.write(f"\n# {err}\n")
+            return -1, self.scratch / f"{job.slug}.ipynb", None
+        self.workers[job.name] = result["worker"]
+        return result["returncode"], Path(result["scratch"]), result["seconds"]
+
+    def run(self, jobs: list[Job]) -> list[Job]:
+        bar = tqdm(total=len(jobs), unit="job", desc="study", file=sys.stdout)
+        try:
+            for wave in sorted({job.wave for job in jobs}):
+                batch = [job for job in jobs if job.wave == wave]
+                if wave == 0:
+                    for job in batch:
+                        self._finish(self.run_job(job), bar)
+                    if any(job.status == "failed" for job in batch):  # nothing can run without targets
+                        for job in jobs:
+                            if job.status == "pending":
+                                job.status = "not run"
+                                bar.update(1)
+                        break
+                    continue
+                # On a cluster the scheduler decides how many run at once (one per worker slot).
+                with ThreadPoolExecutor(self.parallel if self.client is None else max(1, len(batch))) as pool:
+                    for future in as_completed([pool.submit(self.run_job, job) for job in batch]):
+                        self._finish(future.result(), bar)
+        finally:
+            bar.close()
+            shutil.rmtree(self.scratch, ignore_errors=True)
+        return jobs
+
+    def _finish(self, job: Job, bar) -> None:
+        detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why})"
+        if job.name in self.workers:
+            detail += f" on {self.workers[job.name]}"
+        bar.write(f"{job.status:>7}  {job.name}{detail}")
+        bar.update(1)
+
+    def render_reports(self, jobs: list[Job]) -> None:
+        """HTML for every executed notebook, and the index page (after the report notebook)."""
+        report_jobs = [job for job in jobs if job.wave == max(j.wave for j in jobs)]
+        fresh = any(job.status == "ok" for job in jobs)
+        if not fresh and (self.output_dir / "reports" / "index.html").is_file():
+            return
+        if not any(job.status in ("ok", "skipped") for job in report_jobs):
+            return
+        from gaitlib.report import build_reports
+
+        index = build_reports(self.output_dir, self.study)
+        print(f"report: {index}")
+
+
+def summary(jobs: list[Job], seconds: float | None = None) -> str:
+    counts = {s: sum(j.status == s for j in jobs) for s in ("ok", "skipped", "failed", "not run")}
+    took = f" in {seconds / 60:.1f} min" if seconds is not None else ""
+    lines = [", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(jobs)} jobs{took}"]
+    for job in jobs:
+        if job.status == "failed":
+            lines.append(f"FAILED {job.name}: executed notebook {job.executed}, log {job.log}")
+        elif job.status == "not run":
+            lines.append(f"NOT RUN {job.name} (the preprocessing failed)")
+    return "\n".join(lines)
+
+
+def resolve_seeds(values: list[str] | None, profile_seeds: list[int]) -> list[int]:
+    """``--seeds N`` takes the profile's first N; ``--seeds 1 2 3`` or ``--seeds 7,`` lists them."""
+    from gaitlib.common.validation import check_seeds
+
+    if not values:
+        return list(profile_seeds)
+    parts = [p for value in values for p in str(value).split(",") if p.strip()]
+    try:
+        numbers = [int(p) for p in parts]
+    except ValueError:
+        raise ParamsError(f"--seeds {' '.join(values)}: expected a count or a list of integers") from None
+    if len(values) == 1 and "," not in values[0]:
+        count = numbers[0]
+        if not 1 <= count <= len(profile_seeds):
+            raise ParamsError(f"--seeds {count}: a count must be between 1 and the profile's "
+                              f"{len(profile_seeds)} seeds {profile_seeds}; give a list (e.g. --seeds 1 2 3 "
+                              "or --seeds 7,) for other seeds")
+        return list(profile_seeds[:count])
+    return check_seeds(numbers, "--seeds")
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    study = load_study()
+    parser = argparse.ArgumentParser(prog="python -m gaitlib.batch", description=__doc__.split("\n")[0])
+    parser.add_argument("--profile", default="quick", help="params/profiles/<name>.yaml (default: quick)")
+    parser.add_argument("--data-path", default="", help="InclineExperiment.mat; empty: the synthetic stand-in")
+    parser.add_argument("--output-dir", default="outputs", help="relative paths start at the repository root")
+    parser.add_argument("--cases", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--models", nargs="+", default=list(study.model_names),
+                        help="models to train (default: all seven); the DNN also runs the mae/mse ablation")
+    parser.add_argument("--seeds", nargs="+", default=None,
+                        help="N: the profile's first N seeds; or a list, e.g. --seeds 1 2 3 (--seeds 7, for one)")
+    parser.add_argument("--jobs", type=int, default=_cores(),
+                        help=f"papermill processes at once (default: one per core, here {_cores()})")
+    parser.add_argument("--data-seed", type=int, default=study.seed, help="seed of the synthetic data")
+    parser.add_argument("--force", action="store_true", help="rerun jobs even if their outputs are complete")
+    parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
+    parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
+                        help="main: the paper's study (runs, baselines); continuity: the periodic phase-encoding "
+                             "ablation (T9, F7); loso: leave one subject out (default: all three; preprocessing "
+                             "and the report always run)")
+    parser.add_argument("--loso-subjects", nargs="+", default=None, metavar="SUBJECT",
+                        help="leave-one-subject-out: only these held-out subjects' folds (default: every subject)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run every job on this Dask scheduler's workers, e.g. tcp://10.0.0.5:8786 (default: "
+                             "$DASK_SCHEDULER_ADDRESS; unset: local processes); they need a shared filesystem")
+    args = parser.parse_args(argv)
+    output_dir = resolve_path(args.output_dir)
+    data_path = resolve_data_path(args.data_path)
+    models = [m for part in args.models for m in part.split(",") if m]
+    try:
+        seeds = resolve_seeds(args.seeds, load_profile(args.profile, study)["seeds"])
+    except ParamsError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    jobs = plan(output_dir, args.profile, data_path, args.cases, models, seeds, args.data_seed, tuple(args.only),
+                args.loso_subjects)
+    client, scheduler = None, None
+    try:
+        client, scheduler = _connect_cluster(args.scheduler, output_dir)
+    except RuntimeError as err:  # gaitlib.common.processes.ClusterError: unreachable, no workers, a mismatched worker
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    lock = BatchLock(output_dir)
+    try:
+        lock.acquire()
+    except BatchLocked as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3
+    try:
+        previous = lock.previous
+        if previous and previous.get("pid"):
+            print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
+                  "which is no longer running; its unfinished jobs rerun")
+        at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
+        print(f"batch: profile {args.profile}, seeds {seeds}, parts {', '.join(args.only)}, {at_once}, "
+              f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
+        start = time.perf_counter()
+        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)
+        runner.lock_fds = (lock.handle.fileno(),)
+        runner.run(jobs)
+        seconds = time.perf_counter() - start
+        _write_batch_record(output_dir, args.profile, seeds, data_path, args.jobs, seconds, jobs)
+        runner.render_reports(jobs)
+    finally:
+        lock.release()
+        if client is not None:
+            client.close()
+    print(summary(jobs, seconds))
+    return 1 if any(job.status in ("failed", "not run") for job in jobs) else 0
+
+
+def _connect_cluster(option: str | None, output_dir: Path):
+    """(client, address) for ``--scheduler`` / $DASK_SCHEDULER_ADDRESS, its workers checked; (None, None) for local."""
+    from .cluster import scheduler_address
+
+    address = scheduler_address(option)
+    if address is None:
+        return None, None
+    from .cluster import check_workers, connect, local_report
+
+    client = connect(address, timeout=float(os.environ.get("GAITLIB_CLUSTER_TIMEOUT", "30")))
+    try:
+        reports = check_workers(client, local_report(str(output_dir)), output_dir)
+    except RuntimeError:
+        client.close()
+        raise
+    threads = client.nthreads()
+    print(f"cluster: scheduler {address}, {len(reports)} worker(s), {sum(threads.values())} job slot(s): "
+          + ", ".join(f"{w} ({n})" for w, n in sorted(threads.items())), flush=True)
+    return client, address
+
+
+def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_path: str, parallel: int,
+                        seconds: float, jobs: list[Job]) -> None:
+    """The settings and timing of the last batch that ran anything, for the report's summary."""
+    from gaitlib.common.runs import write_json
+
+    if not any(job.status in ("ok", "failed") for job in jobs):
+        return
+
+    write_json({"profile": profile, "seeds": seeds, "data_path": data_path or "(synthetic stand-in)",
+                "jobs": parallel, "seconds": round(seconds, 1), "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+                "status": {job.name: job.status for job in jobs},
+                "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"}},
+               output_dir / "batch.json")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

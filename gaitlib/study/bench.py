@@ -1,0 +1,432 @@
+"""Benchmark: plain ``model.fit`` vs ``fastfit.fit_fast``, Keras vs the NumPy controller.
+
+    python -m gaitlib.bench [--quick] [--models dnn lstm ...] [--output-dir outputs]
+
+In one process, side by side on the same data (synthetic Case 1 training data) and seed, for
+each model it measures:
+
+* training: seconds per epoch at batch size 10 of Keras' plain ``model.fit`` and of
+  ``fit_fast`` (each after one warm-up epoch that includes tracing / XLA compiling), their
+  ratio, and the estimated wall time of the ``paper`` profile both ways (500 epochs per
+  training; dnn, lstm, gru, bilstm, bigru with the proposed loss on Cases 1 and 2, plus dnn
+  with MAE and MSE on both cases: 14 trainings; Case 2 epochs scaled by its sample count);
+* the achieved FLOP/s of the fast path: forward multiply-accumulates per sample counted
+  analytically from the layers it computes, training FLOPs = 3 x 2 x MACs, times samples
+  per second; ``fast_gflops_keras_equiv`` counts instead every matmul Keras itself runs
+  (recurrent kernels and forget gates included). The machine's peak is estimated in the
+  same run by timing a 2048 x 2048 float32 matmul with TensorFlow (and NumPy; the larger);
+* latency of one query and of one 150-point stride: Keras ``model(x, training=False)`` on a
+  tf tensor (in this process) vs the NumPy evaluator of ``gaitlib.deploy.controller`` (median and
+  99th percentile), timed in a child process that never imports TensorFlow, as a controller
+  runs it, with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, the setting to use in a controller:
+  on a loaded machine several BLAS threads wait for each other for milliseconds), and again
+  with the default BLAS threads (``numpy_*_blas_threads_*`` columns).
+
+Ensembles (lstm_gru, bilstm_bigru) are never trained: their training columns are the sums of
+their members' (seconds, FLOPs) and their paper-profile hours are 0 (counted in the members'
+rows). ``--quick`` measures one epoch after the warm-up on a 700-sample subset (per-epoch
+figures are scaled to the full 2100-sample Case 1 epoch; the per-step cost does not depend on
+the data) and fewer calls; without a preprocessed ``<output-dir>/data`` it builds the training
+arrays from the synthetic population-mean curves (``synth.mean_curve``, SE 1.5 deg) instead of
+writing a synthetic file (that takes ~10 s), which changes the numbers trained on, not the work.
+Writes ``<output-dir>/bench/bench.csv`` and ``bench.md``. Timings on a shared machine are
+noisy: the ratios, measured side by side, are the figures to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+import numpy as np
+import pandas as pd
+
+PAPER_EPOCHS = 500
+QUICK_SAMPLES = 300
+BATCH_SIZE = 10
+LEARNING_RATE = 1e-2
+CASE_SAMPLES = {1: 14 * 150, 2: 16 * 150}
+# the paper profile's trainings per model: (case, loss) pairs
+PAPER_TRAININGS = {"dnn": [(c, loss) for c in (1, 2) for loss in ("proposed", "mae", "mse")],
+                   **{m: [(1, "proposed"), (2, "proposed")] for m in ("lstm", "gru", "bilstm", "bigru")}}
+COLUMNS = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "paper_profile_hours_plain",
+           "paper_profile_hours_fast", "keras_query_us", "keras_query_p99_us", "numpy_query_us",
+           "numpy_query_p99_us", "query_speedup", "keras_stride_us", "keras_stride_p99_us", "numpy_stride_us",
+           "numpy_stride_p99_us", "stride_speedup", "fast_gflops", "fast_gflops_keras_equiv", "peak_gflops",
+           "fast_peak_fraction", "train_flops_per_sample", "keras_train_flops_per_sample", "plain_first_epoch_s",
+           "fast_first_epoch_s", "plain_loss", "fast_loss", "n_samples_measured", "epochs_measured",
+           "controller_max_abs_diff_deg", "controller_kb", "numpy_query_blas_threads_us",
+           "numpy_query_blas_threads_p99_us", "numpy_stride_blas_threads_us", "numpy_stride_blas_threads_p99_us"]
+
+
+def _data(output_dir: Path, quick: bool, study):
+    """Case 1 training inputs (N, 3) and packed targets (N, 6), and where they came from."""
+    from gaitlib.common.config import load_case
+    from gaitlib.data.preprocess import Targets, compute_targets, training_arrays
+    from gaitlib.models.losses import pack_targets
+
+    tasks = load_case(1, study)
+    try:
+        from gaitlib.data.preprocess import load_targets
+
+        targets, source = load_targets(output_dir, study), f"{output_dir}/data/targets.csv (synthetic)"
+        if not targets.synthetic:
+            raise FileNotFoundError("not synthetic")  # the benchmark runs on the synthetic stand-in
+    except FileNotFoundError:
+        if quick:
+            from gaitlib.data.synth import mean_curve
+
+            phase = np.arange(study.n_phase) / (study.n_phase - 1)
+            mean = np.array([[mean_curve(j, s, i, phase) for j in study.joints] for s, i in study.tasks])
+            mean = mean.transpose(0, 2, 1)
+            targets = Targets(list(study.tasks), tuple(study.joints), mean, np.full_like(mean, 1.5),
+                              np.full((len(study.tasks), len(study.joints)), 10), synthetic=True)
+            source = "synthetic population-mean curves (quick)"
+        else:
+            from gaitlib.data import load_incline_experiment
+            from gaitlib.data.synth import write_synthetic
+
+            with tempfile.TemporaryDirectory() as tmp:
+                path = write_synthetic(Path(tmp) / "synthetic.mat", study)
+                targets = compute_targets(load_incline_experiment(path), study)
+            source = "synthetic stand-in (written for this run)"
+    x, y, se = training_arrays(targets, tasks, study)
+    return x.astype("float32"), pack_targets(y, se), source
+
+
+def peak_gflops(repeats: int = 5, n: int = 2048) -> tuple[float, str]:
+    """Best of a few timed n x n float32 matmuls, TensorFlow and NumPy: an estimate of the peak."""
+    import tensorflow as tf
+
+    a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+    ta = tf.constant(a)
+    results = {}
+    matmul = tf.function(tf.matmul, autograph=False)
+    for name, run in (("tensorflow", lambda: matmul(ta, ta).numpy()), ("numpy", lambda: a @ a)):
+        run()
+        best = min(_timed(run) for _ in range(repeats))
+        results[name] = 2 * n ** 3 / best / 1e9
+    name = max(results, key=results.get)
+    return results[name], f"{n}x{n} float32 matmul, best of {repeats}: " + ", ".join(
+        f"{k} {v:.1f} GFLOP/s" for k, v in results.items())
+
+
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def _latencies(fn, calls: int, budget_s: float, warmup: int = 3) -> tuple[float, float]:
+    """Median and 99th percentile (microseconds) of ``calls`` calls, fewer if over ``budget_s``."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    deadline = time.perf_counter() + budget_s
+    for _ in range(calls):
+        start = time.perf_counter()
+        fn()
+        end = time.perf_counter()
+        times.append(end - start)
+        if end > deadline and len(times) >= 10:
+            break
+    times = np.array(times)
+    return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
+
+
+# The NumPy evaluator is timed in a child process that never imports TensorFlow, as a robot
+# controller would run it: in the parent, TensorFlow's spinning thread pools and the machine's
+# other load make OpenBLAS' threads wait for each other (milliseconds, not microseconds).
+CHILD = r"""
+import json, sys, time
+import numpy as np
+from gaitlib.deploy import controller
+assert "tensorflow" not in sys.modules
+jobs = json.loads(sys.argv[1])
+def lat(fn, calls, budget):
+    for _ in range(3):
+        fn()
+    times, deadline = [], time.perf_counter() + budget
+    for _ in range(calls):
+        t0 = time.perf_counter(); fn(); t1 = time.perf_counter()
+        times.append(t1 - t0)
+        if t1 > deadline and len(times) >= 10:
+            break
+    return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
+phase = np.arange(150) / 149
+out = {}
+for name, path in jobs["paths"].items():
+    ev = controller.load(path)
+    q = lat(lambda: ev(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
+    s = lat(lambda: ev(phase, 2.5, 1.1), max(20, jobs["calls"] // 10), jobs["budget"])
+    out[name] = {"query": q, "stride": s, "stride_values": ev(phase, 2.5, 1.1).tolist()}
+print("RESULT " + json.dumps(out))
+"""
+
+
+def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, threads: int | None = None) -> dict:
+    """{model: {'query': (median, p99), 'stride': (median, p99), 'stride_values': ...}} from a TF-free child."""
+    import json
+    import subprocess
+
+    env = dict(os.environ)
+    if threads:
+        for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[key] = str(threads)
+    repo = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
+    args = json.dumps({"paths": {k: str(v) for k, v in paths.items()}, "calls": calls, "budget": budget_s})
+    done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, env=env, timeout=600,
+                          check=False)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    if done.returncode != 0 or not lines:
+        raise RuntimeError(f"controller latency child failed ({done.returncode}): {done.stderr[-2000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def _plain_epochs(model, x, y, epochs: int) -> tuple[list[float], list[float]]:
+    """Keras' own fit (as training.fit_plain), with each epoch's wall time recorded."""
+    import keras
+
+    from gaitlib.models.training import compile_model
+
+    class Clock(keras.callbacks.Callback):
+        def on_epoch_begin(self, epoch, logs=None):
+            self.start = time.perf_counter()
+
+        def on_epoch_end(self, epoch, logs=None):
+            seconds.append(time.perf_counter() - self.start)
+
+    seconds: list[float] = []
+    compile_model(model, "proposed", LEARNING_RATE)
+    history = model.fit(x, y, batch_size=BATCH_SIZE, epochs=epochs, shuffle=True, verbose=0, callbacks=[Clock()])
+    return seconds, history.history["loss"]
+
+
+def keras_macs(model) -> int:
+    """Multiply-accumulates per sample of every matmul Keras runs: the sizes of all 2-D kernels."""
+    return int(sum(np.prod(w.shape) for w in model.weights if len(w.shape) == 2))
+
+
+def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -> dict:
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+
+    scale = full_samples / len(x)
+    training.set_seed(seed)
+    plain_model = models.build_model(name)
+    plain_seconds, plain_loss = _plain_epochs(plain_model, x, y, 1 + epochs)
+    training.set_seed(seed)
+    fast_model = models.build_model(name)
+    history = fastfit.fit_fast(fast_model, x, y, loss="proposed", learning_rate=LEARNING_RATE,
+                               batch_size=BATCH_SIZE, epochs=1 + epochs, verbose=False,
+                               shuffle="keras")  # the order of _plain_epochs' model.fit(shuffle=True)
+    fast_seconds = history.attrs["epoch_seconds"]
+    plan = fastfit.build_plan(fast_model)
+    plain = float(np.mean(plain_seconds[1:])) * scale
+    fast = float(np.mean(fast_seconds[1:])) * scale
+    return {"model": name, "plain_s_per_epoch": plain, "fast_s_per_epoch": fast, "train_speedup": plain / fast,
+            "plain_first_epoch_s": plain_seconds[0], "fast_first_epoch_s": fast_seconds[0],
+            "plain_loss": float(plain_loss[-1]), "fast_loss": float(history["loss"].iloc[-1]),
+            "train_flops_per_sample": fastfit.training_flops_per_sample(plan),
+            "keras_train_flops_per_sample": 6.0 * keras_macs(fast_model),
+            "n_samples_measured": len(x), "epochs_measured": epochs, "fast_path": history.attrs["path"],
+            "_model": fast_model}
+
+
+def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path) -> dict:
+    """Keras latency of one query and one stride, in this process; exports the controller file."""
+    import tensorflow as tf
+
+    from gaitlib.common.config import load_case
+    from gaitlib.data.preprocess import model_inputs
+    from gaitlib.models import export
+
+    path = export.export_controller(model, workdir / f"{model.name}.npz", study, train_tasks=load_case(1, study))
+    one = tf.constant(model_inputs(0.5, 0.0, 1.0, study).reshape(1, 3).astype("float32"))
+    phase = np.arange(study.n_phase) / (study.n_phase - 1)
+    stride = tf.constant(model_inputs(phase, 2.5, 1.1, study).astype("float32"))
+    keras_q, keras_q99 = _latencies(lambda: model(one, training=False), calls, budget_s)
+    keras_s, keras_s99 = _latencies(lambda: model(stride, training=False), calls, budget_s)
+    return {"keras_query_us": keras_q, "keras_query_p99_us": keras_q99, "keras_stride_us": keras_s,
+            "keras_stride_p99_us": keras_s99, "controller_kb": path.stat().st_size / 1024,
+            "_path": path, "_keras_stride": np.asarray(model(stride, training=False), dtype=np.float64)}
+
+
+def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
+    paths = {name: row.pop("_path") for name, row in rows.items()}
+    default = controller_latencies(paths, calls, budget_s)
+    single = controller_latencies(paths, calls, budget_s, threads=1)
+    for name, row in rows.items():
+        s, d = single[name], default[name]
+        row.update(numpy_query_us=s["query"][0], numpy_query_p99_us=s["query"][1],
+                   numpy_stride_us=s["stride"][0], numpy_stride_p99_us=s["stride"][1],
+                   numpy_query_blas_threads_us=d["query"][0], numpy_query_blas_threads_p99_us=d["query"][1],
+                   numpy_stride_blas_threads_us=d["stride"][0], numpy_stride_blas_threads_p99_us=d["stride"][1])
+        row["query_speedup"] = row["keras_query_us"] / row["numpy_query_us"]
+        row["stride_speedup"] = row["keras_stride_us"] / row["numpy_stride_us"]
+        row["controller_max_abs_diff_deg"] = float(np.max(np.abs(np.array(d["stride_values"])
+                                                                  - row.pop("_keras_stride"))))
+
+
+def paper_hours(name: str, s_per_epoch: float) -> float:
+    """Hours of this model's trainings in the paper profile (Case 2 scaled by its sample count)."""
+    trainings = PAPER_TRAININGS.get(name, [])
+    return sum(s_per_epoch * CASE_SAMPLES[case] / CASE_SAMPLES[1] * PAPER_EPOCHS for case, _ in trainings) / 3600
+
+
+def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epochs: int | None = None,
+        log=print) -> pd.DataFrame:
+    from gaitlib import models
+    from gaitlib.common.config import load_study
+
+    study = load_study()
+    started = time.perf_counter()
+    epochs = epochs or (1 if quick else 3)
+    keras_calls, keras_budget = (100, 0.5) if quick else (1000, 3.0)
+    numpy_calls, numpy_budget = (3000, 0.3) if quick else (20000, 2.0)
+    x, y, source = _data(output_dir, quick, study)
+    full = len(x)
+    if quick:
+        keep = np.random.default_rng(seed).permutation(len(x))[:QUICK_SAMPLES]
+        x, y = x[keep], y[keep]
+    peak, peak_note = peak_gflops(3 if quick else 5)
+    log(f"peak estimate: {peak_note}")
+    log(f"data: {source}; {len(x)} of {full} Case 1 samples, batch size {BATCH_SIZE}, "
+        f"{epochs} epoch(s) timed after 1 warm-up epoch, both ways")
+    singles = [m for m in models.SINGLE_MODELS
+               if m in models_wanted or any(m in models.ENSEMBLES[e] for e in models_wanted if e in models.ENSEMBLES)]
+    rows, trained = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in singles:
+            log(f"[{time.perf_counter() - started:5.0f} s] {name}: training both ways ...")
+            row = bench_training(name, x, y, epochs, seed, full)
+            trained[name] = row.pop("_model")
+            row.update(bench_keras_latency(trained[name], study, keras_calls, keras_budget, Path(tmp)))
+            rows[name] = row
+            log(f"    plain {row['plain_s_per_epoch']:.2f} s/epoch, fast {row['fast_s_per_epoch']:.3f} s/epoch "
+                f"({row['train_speedup']:.1f}x); keras query {row['keras_query_us']:.0f} us")
+        for name, members in models.ENSEMBLES.items():
+            if name not in models_wanted:
+                continue
+            log(f"[{time.perf_counter() - started:5.0f} s] {name}: latency ...")
+            ensemble = models.ensemble_model(name, [trained[m] for m in members])
+            parts = [rows[m] for m in members]
+            row = {"model": name, "fast_path": "members"}
+            for key in ("plain_s_per_epoch", "fast_s_per_epoch", "plain_first_epoch_s", "fast_first_epoch_s",
+                        "train_flops_per_sample", "keras_train_flops_per_sample", "plain_loss", "fast_loss"):
+                row[key] = float(sum(p[key] for p in parts))
+            row.update(train_speedup=row["plain_s_per_epoch"] / row["fast_s_per_epoch"],
+                       n_samples_measured=len(x), epochs_measured=epochs)
+            row.update(bench_keras_latency(ensemble, study, keras_calls, keras_budget, Path(tmp)))
+            rows[name] = row
+        log(f"[{time.perf_counter() - started:5.0f} s] NumPy controller latencies (TF-free child process) ...")
+        add_controller_latencies(rows, numpy_calls, numpy_budget)
+    frame = pd.DataFrame([rows[m] for m in models.MODEL_NAMES if m in rows and m in models_wanted])
+    per_second = full / frame["fast_s_per_epoch"]
+    frame["fast_gflops"] = frame["train_flops_per_sample"] * per_second / 1e9
+    frame["fast_gflops_keras_equiv"] = frame["keras_train_flops_per_sample"] * per_second / 1e9
+    frame["peak_gflops"] = peak
+    frame["fast_peak_fraction"] = frame["fast_gflops"] / peak
+    frame["paper_profile_hours_plain"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["plain_s_per_epoch"])]
+    frame["paper_profile_hours_fast"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["fast_s_per_epoch"])]
+    frame = frame[COLUMNS + [c for c in frame.columns if c not in COLUMNS]]
+    write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
+          seconds=time.perf_counter() - started)
+    return frame
+
+
+def _markdown_table(frame: pd.DataFrame, columns: list[str], formats: dict[str, str]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for _, row in frame.iterrows():
+        lines.append("| " + " | ".join(formats.get(c, "{}").format(row[c]) for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float) -> Path:
+    from gaitlib.common.runs import write_atomic, write_csv
+
+    folder = Path(output_dir) / "bench"
+    write_csv(frame, folder / "bench.csv")
+    singles = frame[frame["model"].isin(PAPER_TRAININGS)]
+    complete = set(PAPER_TRAININGS) <= set(frame["model"])
+    total = (f"{singles['paper_profile_hours_plain'].sum():.1f} h plain vs "
+             f"{singles['paper_profile_hours_fast'].sum():.2f} h fast"
+             + ("" if complete else " (only the models benchmarked here)"))
+    text = "\n".join([
+        f"# Benchmark{' (quick)' if quick else ''}",
+        "",
+        (f"Python {sys.version.split()[0]}, {os.cpu_count()} CPU cores (shared; timings are noisy, ratios are "
+         f"measured side by side in one process). Data: {source}. Batch size {BATCH_SIZE}; "
+         f"{int(frame['epochs_measured'].iloc[0])} epoch(s) timed after a warm-up epoch on "
+         f"{int(frame['n_samples_measured'].iloc[0])} samples, per-epoch times for the 2100-sample Case 1 epoch. "
+         f"Run took {seconds:.0f} s."),
+        "",
+        "## Training: plain `model.fit` vs `fastfit.fit_fast`",
+        "",
+        _markdown_table(frame, ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup",
+                                "fast_gflops", "fast_gflops_keras_equiv", "paper_profile_hours_plain",
+                                "paper_profile_hours_fast"],
+                        {"plain_s_per_epoch": "{:.2f}", "fast_s_per_epoch": "{:.3f}", "train_speedup": "{:.1f}x",
+                         "fast_gflops": "{:.2f}", "fast_gflops_keras_equiv": "{:.2f}",
+                         "paper_profile_hours_plain": "{:.2f}", "paper_profile_hours_fast": "{:.3f}"}),
+        "",
+        (f"Paper profile (14 trainings x {PAPER_EPOCHS} epochs): {total}. Ensembles are not trained: their "
+         "training columns are the sums of their members' and their profile hours 0."),
+        "",
+        (f"Peak estimate: {peak_note} (peak_gflops = {frame['peak_gflops'].iloc[0]:.1f}). fast_gflops counts the "
+         "FLOPs the fast path computes (3 x 2 x forward MACs per sample; it skips the recurrent kernels and the "
+         "LSTM forget gate, which only ever multiply the zero initial state); fast_gflops_keras_equiv counts "
+         "every matmul Keras runs. At batch size 10 the steps are small: memory traffic (Adam reads and "
+         "writes every weight every step) rather than arithmetic bounds them."),
+        "",
+        "## One query and one 150-point stride: Keras `model(x, training=False)` vs NumPy controller",
+        "",
+        _markdown_table(frame, ["model", "keras_query_us", "numpy_query_us", "numpy_query_p99_us", "query_speedup",
+                                "keras_stride_us", "numpy_stride_us", "stride_speedup",
+                                "controller_max_abs_diff_deg"],
+                        {"keras_query_us": "{:.0f}", "numpy_query_us": "{:.0f}", "numpy_query_p99_us": "{:.0f}",
+                         "query_speedup": "{:.0f}x", "keras_stride_us": "{:.0f}", "numpy_stride_us": "{:.0f}",
+                         "stride_speedup": "{:.0f}x", "controller_max_abs_diff_deg": "{:.1e}"}),
+        "",
+        ("Latencies in microseconds, medians (99th percentiles in bench.csv). Keras is timed in this process; "
+         "the NumPy evaluator (`gaitlib.deploy.controller.load(path)`, float32 by default) in a child process that "
+         "never imports TensorFlow, as a controller would run it, with one BLAS thread (OPENBLAS_NUM_THREADS=1; "
+         "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
+         "machine wait for each other for milliseconds)."),
+        "",
+    ])
+    write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
+    return folder
+
+
+def main(argv: list[str] | None = None) -> int:
+    from gaitlib.models import MODEL_NAMES
+
+    parser = argparse.ArgumentParser(prog="python -m gaitlib.bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer epochs and calls, a data subset (< 2 min)")
+    parser.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=list(MODEL_NAMES), metavar="MODEL",
+                        help=f"models to benchmark (default: all of {', '.join(MODEL_NAMES)})")
+    parser.add_argument("--output-dir", default="outputs", type=Path, help="writes <output-dir>/bench/")
+    parser.add_argument("--epochs", type=int, default=None, help="epochs timed after the warm-up (default 3, quick 1)")
+    parser.add_argument("--seed", type=int, default=None, help="default: the study's seed")
+    args = parser.parse_args(argv)
+    from gaitlib.common.config import load_study
+
+    seed = load_study().seed if args.seed is None else args.seed
+    frame = run(args.models, args.output_dir, args.quick, seed, args.epochs)
+    with pd.option_context("display.width", 200, "display.max_columns", 12):
+        print(frame[["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "keras_query_us",
+                     "numpy_query_us", "query_speedup", "fast_gflops", "peak_gflops"]].round(3).to_string(index=False))
+    print(f"wrote {args.output_dir / 'bench' / 'bench.csv'} and bench.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,144 @@
+"""The batch on a Dask distributed cluster: connecting, checking the workers, and running one job on a worker.
+
+Dask does the scheduling: each job is one task that holds one worker thread while its papermill process
+runs, so a worker started with ``--nthreads N`` runs N jobs at a time; a task on a worker that dies is
+rescheduled on another by the scheduler itself (``distributed.scheduler.allowed-failures``). The workers
+must see the repository and the output folder at the same paths as the batch (a shared filesystem):
+``check_workers`` stops the batch before any job runs when one does not.
+
+``dask.distributed`` is imported only here and only when a scheduler is used, so the local batch never
+needs it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from gaitlib.common.processes import (  # noqa: F401 - connect and the errors are this module's API too
+    ADDRESS_VARIABLE,
+    ClusterError,
+    connect,
+    die_with_parent,
+    scheduler_address,
+    worker_address,
+)
+
+
+class ClusterMismatch(ClusterError):
+    """A worker does not see the batch's repository, environment or output folder."""
+
+
+def local_report(output_dir: str) -> dict[str, Any]:
+    """What the batch's own process has, the reference every worker is compared with."""
+    from gaitlib import __version__
+    from gaitlib.common.provenance import environment_digest
+    from gaitlib.common.runs import REPO
+
+    return {"repository": str(REPO), "gaitlib": __version__, "environment": environment_digest(),
+            "output folder writable": True, "output_dir": str(output_dir)}
+
+
+def worker_report(output_dir: str) -> dict[str, Any]:
+    """Run on each worker (``client.run``): its repository path, gaitlib version, environment digest, and
+    whether it can really write the output folder (a temporary file made and deleted there)."""
+    import gaitlib
+    from gaitlib.common.provenance import environment_digest
+    from gaitlib.common.runs import REPO
+
+    writable, why = True, ""
+    try:
+        Path(output_dir).mkdir(parents=True, exist_ok=True)
+        handle, name = tempfile.mkstemp(prefix=".worker-write-test-", dir=output_dir)
+        os.close(handle)
+        os.unlink(name)
+    except OSError as err:
+        writable, why = False, str(err)
+    return {"repository": str(REPO), "gaitlib": gaitlib.__version__, "environment": environment_digest(),
+            "output folder writable": writable, "output_dir": str(output_dir), "write error": why,
+            "host": socket.gethostname(), "pid": os.getpid()}
+
+
+def _environment_difference(expected: str, found: str) -> str:
+    """The packages whose versions differ between two environment digests, e.g. 'keras 3.16.0 vs 3.15.0'."""
+    try:
+        a, b = json.loads(expected), json.loads(found)
+    except ValueError:
+        return f"expected {expected}, found {found}"
+    parts = [f"{key} {a.get(key, '(missing)')} vs {b.get(key, '(missing)')}"
+             for key in sorted(set(a) | set(b)) if a.get(key) != b.get(key)]
+    return "expected vs found: " + "; ".join(parts)
+
+
+def mismatches(expected: dict[str, Any], reports: dict[str, dict[str, Any]]) -> list[str]:
+    """One line per worker and field that differs from ``expected``, naming the worker."""
+    lines = []
+    for worker, report in sorted(reports.items()):
+        for key in ("repository", "gaitlib", "environment", "output folder writable"):
+            if report.get(key) == expected[key]:
+                continue
+            if key == "environment":
+                difference = _environment_difference(expected[key], report.get(key, ""))
+                lines.append(f"worker {worker}: environment differs ({difference})")
+            elif key == "output folder writable":
+                lines.append(f"worker {worker}: cannot write the output folder {report.get('output_dir')} "
+                             f"({report.get('write error') or 'no reason given'})")
+            else:
+                lines.append(f"worker {worker}: {key} expected {expected[key]!r}, found {report.get(key)!r}")
+    return lines
+
+
+def check_workers(client, expected: dict[str, Any], output_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """Every worker's report; ClusterMismatch naming each worker and field at fault when one differs."""
+    try:
+        reports = client.run(worker_report, str(output_dir))
+    except Exception as err:  # noqa: BLE001 - e.g. gaitlib not importable on a worker
+        raise ClusterMismatch(f"the workers could not report their set-up ({type(err).__name__}: {err}); "
+                              "each worker must run in this repository's environment, on a shared filesystem") from None
+    if not reports:
+        raise ClusterError("the scheduler has no workers")
+    lines = mismatches(expected, reports)
+    if lines:
+        raise ClusterMismatch("the cluster does not match this batch (the workers need the same repository, "
+                              "environment and output folder, on a shared filesystem):\n  " + "\n  ".join(lines))
+    return reports
+
+
+def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, slug: str, cwd: str) -> dict[str, Any]:
+    """One job on a worker: ``python <argv...>`` with the scratch notebook ``{scratch}`` made unique per attempt.
+
+    Submitted by the batch as a Dask task; it holds its worker thread (its slot) while the process runs. A
+    rerun after a worker died gets a fresh scratch file, so nothing of the dead attempt is moved into place.
+    """
+    worker = worker_address()
+    Path(scratch_dir).mkdir(parents=True, exist_ok=True)
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    scratch = str(Path(scratch_dir) / f"{slug}.{uuid.uuid4().hex[:8]}.ipynb")
+    command = [sys.executable] + [scratch if part == "{scratch}" else part for part in argv]
+    start = time.perf_counter()
+    with open(log, "w") as handle:
+        handle.write(f"# on Dask worker {worker} (host {socket.gethostname()}, PID {os.getpid()})\n")
+        handle.flush()
+        result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, cwd=cwd,
+                                env={**os.environ, **env}, preexec_fn=die_with_parent)
+    return {"returncode": result.returncode, "seconds": time.perf_counter() - start, "worker": worker,
+            "scratch": scratch}
+
+
+def submit_job(client, key: str, argv: list[str], env: dict[str, str], log: Path, scratch_dir: Path, slug: str,
+               cwd: Path) -> dict[str, Any]:
+    """Run ``run_job`` on the cluster and wait for it; a job whose workers kept dying raises ClusterError."""
+    future = client.submit(run_job, argv, env, str(log), str(scratch_dir), slug, str(cwd),
+                           key=f"{key}-{uuid.uuid4().hex[:8]}", pure=False, retries=0)
+    try:
+        return future.result()
+    except Exception as err:  # noqa: BLE001 - KilledWorker, a lost scheduler: the job failed, the batch goes on
+        raise ClusterError(f"{key}: the cluster could not run it ({type(err).__name__}: {err})") from None

@@ -1,0 +1,260 @@
+"""New people: leave one subject out (STUDY.md section 13).
+
+For each held-out subject s, the targets (mean, SE) come from the other N-1 subjects, every model
+is trained on them as usual, and is scored against s's own mean curve per task: RMSE over the
+150 phase points and the largest absolute error, in degrees. The floor is the N-1 subjects' own
+mean scored the same way: what a perfect population model would get. Two settings:
+
+* ``new-person``: trained on all 27 tasks of the N-1, tested on all 27 of s;
+* ``new-person-new-condition``: trained on Case 1's training tasks of the N-1, tested on
+  Case 1's test tasks of s.
+
+A fold writes ``loso/<setting>/<model>/<subject>/errors.csv`` (and ``params.yaml``) for every
+model; ``loso/<setting>/<model>/errors.csv`` gathers the folds present (rewritten under a lock
+after each fold, so folds can run as parallel jobs).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from gaitlib.common.config import Study, Task, load_case, load_profile, load_study, task_key
+from gaitlib.common.runs import LOSO_BASELINES as BASELINES
+from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
+from gaitlib.common.runs import (
+    Staging,
+    check_setting,
+    fold_dir,
+    loso_dir,
+    read_source,
+    resolve_path,
+    write_csv,
+    write_yaml,
+)
+from gaitlib.data import GaitData
+from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, task_inputs, training_arrays
+
+LOSO_COLUMNS = ["subject", "speed", "incline", "joint", "seed", "rmse", "max_abs", "floor_rmse", "floor_max_abs"]
+NEW_CONDITION_CASE = 1  # the split of the `new person, new condition` setting
+
+
+def loso_models(study: Study) -> tuple[str, ...]:
+    return (*study.model_names, *BASELINES)
+
+
+def check_models(model: str | list[str], study: Study) -> list[str]:
+    """'all' (every learned model and the two baselines), one name, or a list of them."""
+    names = list(loso_models(study)) if model in ("all", "", None) else (
+        [model] if isinstance(model, str) else list(model))
+    unknown = [m for m in names if m not in loso_models(study)]
+    if unknown:
+        raise ValueError(f"model={model!r}: unknown {unknown}; valid: 'all' or any of {', '.join(loso_models(study))}")
+    return names
+
+
+def setting_tasks(setting: str, study: Study) -> tuple[list[Task], list[Task]]:
+    """(training tasks, test tasks) of a setting."""
+    if check_setting(setting) == "new-person":
+        return list(study.tasks), list(study.tasks)
+    train = load_case(NEW_CONDITION_CASE, study)
+    keys = {task_key(*t) for t in train}
+    return train, [t for t in study.tasks if t not in keys]
+
+
+@dataclass
+class Fold:
+    """One held-out subject: the N-1 subjects' targets and s's own mean curves (tasks, phase, joints)."""
+
+    subject: str
+    targets: Targets       # from the other N-1 subjects
+    held_out: np.ndarray   # subject s's mean curve per task of ``targets.tasks`` (NaN where s lacks it)
+
+
+def make_fold(gait: GaitData, subject: str, study: Study, curves: tuple[list[str], np.ndarray] | None = None) -> Fold:
+    """The fold of ``subject``: targets from everyone else; the held-out curves after the same
+    stepsout and outlier steps as the study's targets (outliers judged on all N subjects' strides)."""
+    subjects, all_curves = curves if curves is not None else subject_curves(gait, study)
+    targets = compute_targets(gait.without(subject), study)
+    own = all_curves[subjects.index(subject)]
+    order = [gait.tasks.index(t) for t in targets.tasks]
+    return Fold(subject, targets, own[order])
+
+
+def score_fold(fold: Fold, predictions: np.ndarray, tasks: list[Task], seed: int | None) -> pd.DataFrame:
+    """errors.csv rows of one model in one fold: RMSE and max |error| (deg) against the held-out
+    subject per task and joint, and the floor (the N-1 mean) scored the same way."""
+    rows = [fold.targets.index(t) for t in tasks]
+    truth, floor = fold.held_out[rows], fold.targets.mean[rows]
+    error, floor_error = np.asarray(predictions) - truth, floor - truth
+    frame = pd.DataFrame({
+        "subject": fold.subject,
+        "speed": np.repeat([t[0] for t in tasks], len(fold.targets.joints)),
+        "incline": np.repeat([t[1] for t in tasks], len(fold.targets.joints)),
+        "joint": np.tile(fold.targets.joints, len(tasks)),
+        "seed": np.nan if seed is None else int(seed),
+        "rmse": np.sqrt(np.mean(error ** 2, axis=1)).ravel(),
+        "max_abs": np.max(np.abs(error), axis=1).ravel(),
+        "floor_rmse": np.sqrt(np.mean(floor_error ** 2, axis=1)).ravel(),
+        "floor_max_abs": np.max(np.abs(floor_error), axis=1).ravel(),
+    })
+    return frame[np.isfinite(frame["floor_rmse"])][LOSO_COLUMNS].reset_index(drop=True)
+
+
+def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The profile's training settings with its ``loso`` block applied (its seeds, and any epochs,
+    learning rate or batch size of its own). The search is not run per fold: the fixed values are."""
+    settings = load_profile(profile, study, overrides)
+    block = settings["loso"] or {"seeds": settings["seeds"][:1]}  # none given: the first seed, own values
+    training = {k: v for k, v in settings.items() if k not in ("name", "periodic", "loso", "seeds")}
+    training.update({k: v for k, v in block.items() if k != "seeds"}, tune=False)
+    return {"profile": profile, "seeds": list(block["seeds"]), "training": training}
+
+
+def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
+                     settings: dict[str, Any], seeds: list[int], study: Study, label: str,
+                     ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float]]:
+    """{(model, seed): (test tasks, phase, joints)} for the learned models asked for: each single
+    model trained once per seed, each ensemble the mean of its members' predictions."""
+    from gaitlib.models.training import configure_threads, set_seed
+
+    from .experiment import fit_model
+
+    configure_threads(study.training_threads)
+    singles = sorted({m for name in names for m in study.ensembles.get(name, (name,))},
+                     key=list(study.model_names).index)
+    arrays = training_arrays(fold.targets, train_tasks, study)
+    x_test = task_inputs(test_tasks, study)
+    shape = (len(test_tasks), study.n_phase, len(study.joints))
+    predictions, seconds = {}, {}
+    for name in singles:
+        start = time.perf_counter()
+        for seed in seeds:
+            set_seed(seed)
+            model, _ = fit_model(name, "proposed", arrays, settings["training"], seed, study,
+                                 label=f"{label}{name} seed {seed} ", verbose=False)
+            predictions[name, seed] = model.predict(x_test, batch_size=4096, verbose=0).reshape(shape)
+        seconds[name] = round(time.perf_counter() - start, 1)
+    for name in names:
+        if name in study.ensembles:
+            for seed in seeds:
+                predictions[name, seed] = np.mean([predictions[m, seed] for m in study.ensembles[name]], axis=0)
+    return {key: value for key, value in predictions.items() if key[0] in names}, seconds
+
+
+def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
+                      study: Study) -> tuple[np.ndarray, dict[str, Any]]:
+    from gaitlib.baselines import fit_baseline
+
+    model = fit_baseline(name, fold.targets, train_tasks, study)  # basis: orders by CV on these tasks
+    speed, incline = np.array(test_tasks, dtype=float).T
+    pred = model.predict(fold.targets.phase[None, :], incline[:, None], speed[:, None])
+    return pred, model.get_params()
+
+
+def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str, models: list[str],
+             settings: dict[str, Any], study: Study, curves=None, record: dict[str, Any] | None = None,
+             ) -> dict[str, pd.DataFrame]:
+    """Train and score every model of one fold; write each model's fold folder; return its rows."""
+    setting = check_setting(setting)
+    train_tasks, test_tasks = setting_tasks(setting, study)
+    fold = make_fold(gait, subject, study, curves)
+    label = f"[loso {setting} without {subject}] "
+    print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks, "
+          f"{len(test_tasks)} test tasks", flush=True)
+    learned = [m for m in models if m not in BASELINES]
+    predictions, seconds = _predict_learned(learned, fold, train_tasks, test_tasks, settings, settings["seeds"],
+                                            study, label) if learned else ({}, {})
+    results, extra = {}, {}
+    for name in models:
+        if name in BASELINES:
+            pred, extra[name] = _predict_baseline(name, fold, train_tasks, test_tasks, study)
+            results[name] = score_fold(fold, pred, test_tasks, None)
+        else:
+            results[name] = pd.concat([score_fold(fold, predictions[name, seed], test_tasks, seed)
+                                       for seed in settings["seeds"]], ignore_index=True)
+    for name, frame in results.items():  # written only once every model of the fold is done
+        with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
+            write_csv(frame, tmp / "errors.csv")
+            write_yaml({"setting": SETTINGS[setting], "model": name, "held_out": subject,
+                        "train_subjects": [s for s in gait.subjects if s != subject],
+                        "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],
+                        **({"baseline_params": extra[name]} if name in extra else
+                           {"profile": settings["profile"], "seeds": settings["seeds"],
+                            "training": settings["training"], "seconds": seconds.get(name)}),
+                        **(record or {})}, tmp / "params.yaml")
+    return results
+
+
+def combine(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> Path | None:
+    """loso/<setting>/<model>/errors.csv from the folds of ``subjects`` present, under a lock so that
+    parallel fold jobs each leave it complete; None (and nothing written) while no fold is done."""
+    folder = loso_dir(output_dir, setting, model)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder.parent / ".combine.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            frames = [pd.read_csv(folder / s / "errors.csv") for s in subjects if (folder / s / "errors.csv").is_file()]
+            if not frames:
+                return None
+            return write_csv(pd.concat(frames, ignore_index=True)[LOSO_COLUMNS], folder / "errors.csv")
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def load_gait(source: dict[str, Any], study: Study) -> GaitData:
+    """The strides the targets came from (``read_source``'s record: the real file or the synthetic one)."""
+    from gaitlib.data import load_incline_experiment
+
+    return load_incline_experiment(source["source"], side=study.side, joints=study.joints)
+
+
+@dataclass
+class LosoRun:
+    setting: str
+    subjects: list[str]
+    errors: dict[str, pd.DataFrame]   # per model: the combined errors.csv (every fold present)
+    files: list[Path]
+
+
+def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: str = "new person",
+             model: str | list[str] = "all", profile: str = "quick", seeds: list[int] | None = None,
+             subject: str | list[str] = "", overrides: dict[str, Any] | None = None) -> LosoRun:
+    """Leave-one-subject-out for the models asked for: every fold (``subject=''``) or only the
+    named held-out subject(s) (one batch job per fold); then each model's combined errors.csv."""
+    from gaitlib.common.provenance import file_sha256, git_state, source_digest
+    from gaitlib.common.runs import data_dir, resolve_data_path
+    from gaitlib.common.validation import check_seeds
+
+    from .experiment import _versions
+
+    study = load_study()
+    output_dir = resolve_path(output_dir)
+    setting = check_setting(setting)
+    names = check_models(model, study)
+    settings = loso_settings(profile, study, overrides)
+    if seeds is not None:
+        settings["seeds"] = check_seeds(seeds, "notebook/batch parameter")
+    source = read_source(output_dir)
+    gait = load_gait(source, study)
+    wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
+    unknown = [s for s in wanted if s not in gait.subjects]
+    if unknown:
+        raise ValueError(f"subject={subject!r}: {unknown} not in the data ({', '.join(gait.subjects)})")
+    record = {"data_path": resolve_data_path(data_path), "data_source": source["source"],
+              "targets_sha256": file_sha256(data_dir(output_dir) / "targets.csv"),
+              "gaitlib_source": source_digest(), "git": git_state(), "versions": _versions(),
+              "synthetic": bool(gait.synthetic)}
+    curves = subject_curves(gait, study)
+    for number, held_out in enumerate(wanted, 1):
+        print(f"fold {number} of {len(wanted)}: {SETTINGS[setting]}, {held_out} held out", flush=True)
+        run_fold(output_dir, gait, setting, held_out, names, settings, study, curves, record)
+    files = [combine(output_dir, setting, name, gait.subjects) for name in names]
+    errors = {name: pd.read_csv(path) for name, path in zip(names, files) if path is not None}
+    return LosoRun(setting, gait.subjects, errors, [f for f in files if f is not None])
