@@ -31,19 +31,14 @@ from IPython.display import Image, Markdown, display
 from gaitlib import report
 from gaitlib.common.config import load_study
 from gaitlib.common.runs import resolve_path
-from gaitlib.evaluation import claims, tables
-from gaitlib.report import plots
 
 study = load_study()
 output_dir = resolve_path(output_dir)
-table_files = tables.write_tables(output_dir, study)
-claims_frame = claims.write_claims(output_dir, study)
-figure_files = plots.write_figures(output_dir, study)
-summary_file = report.write_results_summary(output_dir, study)
-missing = tables.missing_runs(output_dir, study)
-source = 'SYNTHETIC DATA (the stand-in)' if tables.is_synthetic(output_dir) else 'the real recordings'
-display(Markdown(f"Data: **{source}**. Wrote {len(table_files)} table files, {len(figure_files)} figures and "
-                 f"`{summary_file.name}`.\n\n"
+built = report.write_report_files(output_dir, study)  # every table built once; tables, summary and figures read it
+built.save(output_dir)  # the batch's HTML step of this job reuses it
+missing = built.missing
+source = 'SYNTHETIC DATA (the stand-in)' if built.synthetic else 'the real recordings'
+display(Markdown(f"Data: **{source}**. Wrote tables/, figures/ and `tables/results.md`.\n\n"
                  + (f"Missing runs ({len(missing)}): " + ', '.join(f'`{m}`' for m in missing)
                     if missing else 'No expected run is missing.')))
 

@@ -17,7 +17,7 @@ from gaitlib import report
 from gaitlib.common.config import load_case, load_study
 from gaitlib.data.preprocess import Targets
 from gaitlib.data.synth import mean_curve
-from gaitlib.evaluation import claims, tables
+from gaitlib.evaluation import claims, study_tables, tables
 from gaitlib.evaluation.metrics import errors_frame, predictions_frame
 from gaitlib.report import html as report_html
 from gaitlib.report import plots
@@ -205,12 +205,12 @@ def test_collect_errors(full, study):
     assert set(baselines["model"]) == set(tables.BASELINES) and (baselines["loss"] == "").all()
     assert baselines["seed"].isna().all() and set(errors.loc[errors["kind"] == "model", "seed"]) == set(SEEDS)
     assert errors["g"].max() < 999  # the scratch folder was skipped
-    assert tables.missing_runs(full, study) == []
+    assert tables.missing_runs(tables.collect_errors(full, study), study) == []
 
 
 def test_g_tables_are_seed_means_of_the_errors_files(full, study):
     raw = raw_errors(full)
-    tables.write_tables(full, study)
+    study_tables.write_tables(full, study)
     for case, name in ((1, "T3_g_case1"), (2, "T4_g_case2")):
         wide = pd.read_csv(full / "tables" / f"{name}.csv")
         tidy = pd.read_csv(full / "tables" / f"{name}_tidy.csv", keep_default_na=False, na_values=[""])
@@ -236,7 +236,7 @@ def test_g_tables_are_seed_means_of_the_errors_files(full, study):
 
 def test_summary_tables_match_errors_files(full, study):
     raw = raw_errors(full)
-    tables.write_tables(full, study)
+    study_tables.write_tables(full, study)
     for case, name in ((1, "T5_summary_case1"), (2, "T6_summary_case2")):
         summary = pd.read_csv(full / "tables" / f"{name}.csv", keep_default_na=False, na_values=[""])
         assert set(summary["model"]) == set(OFFSETS) and len(summary) == len(OFFSETS) * 3
@@ -255,7 +255,7 @@ def test_summary_tables_match_errors_files(full, study):
 
 def test_E_table_and_comparisons(full, study):
     raw = raw_errors(full)
-    tables.write_tables(full, study)
+    study_tables.write_tables(full, study)
     E = pd.read_csv(full / "tables" / "E_summary.csv")
     E["loss"] = E["loss"].fillna("")
     assert list(E.columns) == tables.E_COLUMNS
@@ -281,7 +281,7 @@ def test_E_table_and_comparisons(full, study):
 
 def test_level_walking_and_loss_ablation(full, study):
     raw = raw_errors(full)
-    tables.write_tables(full, study)
+    study_tables.write_tables(full, study)
     level = pd.read_csv(full / "tables" / "T7_level_walking.csv", keep_default_na=False)
     assert set(level["model"]) == set(OFFSETS) and len(level) == len(OFFSETS) * 3
     for r in level.itertuples():
@@ -300,7 +300,8 @@ def test_level_walking_and_loss_ablation(full, study):
 
 
 def test_claims_verdicts_by_construction(full, study):
-    frame = claims.write_claims(full, study).set_index("id")
+    study_tables.write_tables(full, study)
+    frame = pd.read_csv(full / "tables" / "claims.csv").set_index("id")
     assert frame.loc[1, "verdict"] == "holds"          # LSTM 40 %, GRU 37 % below DNN, CIs inside 25-55 %
     assert frame.loc[2, "verdict"] == "holds"          # LSTM+GRU has the smallest offset
     # 3: the learned mean beats basis by about 41 % (inside 20-50 %) but FSM by about 58 %: size fails.
@@ -347,14 +348,15 @@ def test_claims_follow_the_data(full, study):
 
 
 def test_missing_runs_give_not_run(reduced, study):
-    missing = tables.missing_runs(reduced, study)
+    missing = tables.missing_runs(tables.collect_errors(reduced, study), study)
     assert "runs/case1/lstm_gru-proposed" in missing and "baselines/case2/fsm" in missing
     assert "runs/case1/dnn-proposed" not in missing
-    frame = claims.write_claims(reduced, study).set_index("id")
+    study_tables.write_tables(reduced, study)
+    frame = pd.read_csv(reduced / "tables" / "claims.csv").set_index("id")
     assert (frame.loc[[1, 2, 3, 4, 5], "verdict"] == "not run").all()  # claim 1 also needs Case 2
     assert "runs/case2/gru-proposed" in frame.loc[1, "missing"]
     assert "case 1: lstm-proposed vs dnn-proposed" in frame.loc[1, "numbers"]  # what exists is still shown
-    written = tables.write_tables(reduced, study)
+    written = study_tables.write_tables(reduced, study)
     assert all(p.is_file() for p in written)
     assert "No runs found" in (reduced / "tables" / "T6_summary_case2.md").read_text()
     assert pd.read_csv(reduced / "tables" / "T8_loss_ablation.csv")["loss"].tolist() == ["proposed"] * 3
@@ -437,7 +439,7 @@ def test_a_half_rerun_run_is_left_out_not_mixed(full, study, tmp_path):
     frame.to_csv(seed2, index=False)
     errors = tables.collect_errors(root, study)
     assert not ((errors["case"] == 1) & (errors["model"] == "gru")).any()
-    assert "runs/case1/gru-proposed" in tables.missing_runs(root, study)
+    assert "runs/case1/gru-proposed" in tables.missing_runs(errors, study)
     assert claims.check_claims(errors, study).set_index("id").loc[1, "verdict"] == "not run"
 
 

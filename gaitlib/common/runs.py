@@ -74,13 +74,6 @@ def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, see
     return run_dir(output_dir, case, model, loss, encoding) / f"seed{int(seed)}"
 
 
-def seed_of(folder: Path | str) -> int | None:
-    """7 from '.../seed7'; None for any other folder name."""
-    name = Path(folder).name
-    number = name.removeprefix("seed")
-    return int(number) if name.startswith("seed") and number.isdigit() else None
-
-
 def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
     return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
 

@@ -31,28 +31,22 @@ The ranges, where the paper says "about":
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import write_atomic, write_csv
 
 from .statistics import Interval, combine_verdicts, verdict_in_range
 from .tables import (
-    BASELINES,
     LEARNED_MEAN,
     PROPOSED,
+    SHARED_CASES,
+    Compared,
     E_by_run,
-    caption,
-    collect_errors,
-    compare,
-    is_synthetic,
-    learned_matrix,
+    compare_pairs,
     run_label,
     run_name,
-    shared_test_tasks,
 )
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
@@ -89,16 +83,13 @@ class Check:
             return "> 0" if low == 0 else f">= {100 * low:.0f} %"
         return f"[{100 * low:.0f} %, {100 * high:.0f} %]"
 
-    def text(self) -> str:
-        return (f"case {self.case}: {self.a} vs {self.b}: r = {self.interval.text(percent=True)} "
-                f"({self.kind} {self.range_text()}: {self.verdict})")
-
 
 class _Claim:
-    """Collects one claim's checks and the runs it needed but did not find."""
+    """Collects one claim's checks, read from the study's comparisons, and the runs it needed but did not find."""
 
-    def __init__(self, E: dict):
-        self.E = E
+    def __init__(self, E: dict, compared: Compared, cases: list[int], learned: list[str]):
+        self.E, self.compared = E, compared
+        self.cases, self.learned = cases, learned
         self.checks: list[Check] = []
         self.missing: list[str] = []
 
@@ -108,8 +99,14 @@ class _Claim:
         self.missing.append(run_label(case, model, loss, "baseline" if not loss else "model"))
         return False
 
-    def add(self, case, a_name, b_name, result, *ranges: tuple[str, tuple[float, float]]) -> None:
-        interval, p = result
+    def add(self, case, a_name: str, b_name: str, *ranges: tuple[str, tuple[float, float]]) -> None:
+        """The checks on comparison (case, a_name, b_name) of ``compare_pairs``."""
+        if (case, a_name, b_name) not in self.compared:
+            self.missing.append(f"case {case}: {a_name} vs {b_name} was not compared")
+            return
+        interval, p = self.compared[(case, a_name, b_name)]
+        if interval.n_seeds == 0:
+            self.missing.append(f"case {case}: {a_name} and {b_name} share no seed")
         for kind, bounds in ranges:
             self.checks.append(Check(case, a_name, b_name, kind, bounds, interval, p))
 
@@ -129,65 +126,53 @@ class _Claim:
 def _pair(claim: _Claim, case: int, a: tuple[str, str], b: tuple[str, str], *ranges) -> None:
     (ma, la), (mb, lb) = a, b
     if claim.need(case, ma, la) & claim.need(case, mb, lb):
-        result = compare(claim.E[(case, ma, la)], claim.E[(case, mb, lb)])
-        if result[0].n_seeds == 0:
-            claim.missing.append(f"case {case}: {run_name(ma, la)} and {run_name(mb, lb)} share no seed")
-        claim.add(case, run_name(ma, la), run_name(mb, lb), result, *ranges)
+        claim.add(case, run_name(ma, la), run_name(mb, lb), *ranges)
 
 
-def _claim1(E, cases, learned) -> _Claim:
-    claim = _Claim(E)
-    for case in cases:
+def _claim1(claim: _Claim) -> _Claim:
+    for case in claim.cases:
         for model in ("lstm", "gru"):
             _pair(claim, case, (model, PROPOSED), ("dnn", PROPOSED), ("direction", POSITIVE), ("size", ABOUT_40))
     return claim
 
 
-def _claim2(E, cases, learned) -> _Claim:
-    claim = _Claim(E)
-    for case in cases:
-        for other in learned:
+def _claim2(claim: _Claim) -> _Claim:
+    for case in claim.cases:
+        for other in claim.learned:
             if other != "lstm_gru":
                 _pair(claim, case, ("lstm_gru", PROPOSED), (other, PROPOSED), ("direction", POSITIVE))
     return claim
 
 
-def _claim3(E, cases, learned) -> _Claim:
-    claim = _Claim(E)
-    for case in cases:
-        present = [m for m in learned if claim.need(case, m, PROPOSED)]
+def _claim3(claim: _Claim) -> _Claim:
+    for case in claim.cases:
+        present = [m for m in claim.learned if claim.need(case, m, PROPOSED)]
         for baseline in ("basis", "fsm"):
             if not claim.need(case, baseline, "") or not present:
                 continue
-            matrix = learned_matrix(E, case, present)
-            if matrix is None:
+            if (case, LEARNED_MEAN, baseline) not in claim.compared:
                 claim.missing.append(f"case {case}: the learned models share no seed")
                 continue
-            claim.add(case, LEARNED_MEAN, baseline, compare(matrix[0], E[(case, baseline, "")]),
-                      ("direction", POSITIVE), ("size", BASELINE_RANGE))
+            claim.add(case, LEARNED_MEAN, baseline, ("direction", POSITIVE), ("size", BASELINE_RANGE))
     return claim
 
 
-def _claim4(E, cases, learned) -> _Claim:
-    claim = _Claim(E)
-    for case in cases:
+def _claim4(claim: _Claim) -> _Claim:
+    for case in claim.cases:
         _pair(claim, case, ("dnn", PROPOSED), ("dnn", "mae"), ("direction", POSITIVE), ("size", (MAE_MIN, np.inf)))
         _pair(claim, case, ("dnn", PROPOSED), ("dnn", "mse"), ("direction", POSITIVE))
         _pair(claim, case, ("dnn", "mae"), ("dnn", "mse"), ("size", POSITIVE))
     return claim
 
 
-def _claim5(E, shared, learned) -> _Claim:
-    """``E`` says which runs exist; ``shared`` holds their E on the test tasks both cases share."""
-    claim = _Claim(E)
-    for model in learned:
+def _claim5(claim: _Claim) -> _Claim:
+    for model in claim.learned:
         if claim.need(1, model, PROPOSED) & claim.need(2, model, PROPOSED):
-            if (1, model, PROPOSED) not in shared or (2, model, PROPOSED) not in shared:
+            key = (SHARED_CASES, f"case2 {run_name(model, PROPOSED)}", f"case1 {run_name(model, PROPOSED)}")
+            if key not in claim.compared:
                 claim.missing.append(f"{model}: no results on the shared test tasks")
                 continue
-            claim.add("2 vs 1 (shared test tasks)", f"case2 {run_name(model, PROPOSED)}",
-                      f"case1 {run_name(model, PROPOSED)}",
-                      compare(shared[(2, model, PROPOSED)], shared[(1, model, PROPOSED)]), ("direction", POSITIVE))
+            claim.add(*key, ("direction", POSITIVE))
     return claim
 
 
@@ -206,14 +191,14 @@ CLAIMS = [
 ]
 
 
-def _judge(errors: pd.DataFrame, study: Study) -> list[tuple[int, str, str, _Claim]]:
-    E = E_by_run(errors)
+JUDGES = {1: _claim1, 2: _claim2, 3: _claim3, 4: _claim4, 5: _claim5}
+
+
+def judge(E: dict, compared: Compared, study: Study) -> list[tuple[int, str, str, _Claim]]:
+    """Every claim judged on ``E`` (``E_by_run``: which runs exist) and the study's comparisons (``compare_pairs``)."""
     cases = sorted({key[0] for key in E} | {1, 2})
     learned = list(study.model_names)
-    shared = E_by_run(errors, shared_test_tasks(study))
-    built = {1: _claim1(E, cases, learned), 2: _claim2(E, cases, learned), 3: _claim3(E, cases, learned),
-             4: _claim4(E, cases, learned), 5: _claim5(E, shared, learned)}
-    return [(number, text, rule, built[number]) for number, text, rule in CLAIMS]
+    return [(number, text, rule, JUDGES[number](_Claim(E, compared, cases, learned))) for number, text, rule in CLAIMS]
 
 
 def _numbers(checks: list[Check]) -> str:
@@ -228,7 +213,9 @@ def _numbers(checks: list[Check]) -> str:
     return "; ".join(parts) or "-"
 
 
-def _claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
+def claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
+    """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
+    verdicts, and the runs it needed but did not find (tables/claims.csv)."""
     rows = []
     for number, text, rule, claim in judged:
         direction, size, overall = claim.verdicts()
@@ -239,7 +226,8 @@ def _claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
 
-def _detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
+def detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
+    """One row per check of every claim (tables/claims_detail.csv)."""
     rows = [(number, c.case, c.a, c.b, c.kind, c.range_text(), c.interval.value, c.interval.ci_low,
              c.interval.ci_high, c.p_improvement, c.interval.n_seeds, c.verdict)
             for number, _, _, claim in judged for c in claim.checks]
@@ -247,29 +235,6 @@ def _detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
 
 
 def check_claims(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
-    verdicts, and the runs it needed but did not find."""
-    return _claim_table(_judge(errors, study or load_study()))
-
-
-def claim_details(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """One row per check of every claim (tables/claims_detail.csv)."""
-    return _detail_table(_judge(errors, study or load_study()))
-
-
-def write_claims(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
-    """Check the claims on the runs under output_dir; write tables/claims.csv, claims.md and claims_detail.csv."""
+    """The claims table for a frame of errors (``collect_errors``'), e.g. one changed by hand."""
     study = study or load_study()
-    folder = Path(output_dir) / "tables"
-    judged = _judge(collect_errors(output_dir, study), study)  # the bootstraps, once for both tables
-    frame = _claim_table(judged)
-    write_csv(frame, folder / "claims.csv")
-    write_csv(_detail_table(judged), folder / "claims_detail.csv")
-    text = caption("Claims check (STUDY.md sections 10 and 12)", is_synthetic(output_dir),
-                   f"Statistic: {STATISTIC}. Rule: {RULE}")
-    body = frame.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once
-    write_atomic(folder / "claims.md", lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
-    return frame
-
-
-__all__ = ["BASELINES", "CLAIM_COLUMNS", "STATISTIC", "RULE", "check_claims", "claim_details", "write_claims"]
+    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study), study))

@@ -87,8 +87,6 @@ def reduction(errors_a: np.ndarray | list[float], errors_b: np.ndarray | list[fl
         a = np.full_like(b, a.item())
     if a.shape != b.shape:
         raise ValueError(f"paired comparison needs one E per seed on both sides, got {a.size} and {b.size}")
-    if a.size == 0:
-        return Interval(np.nan, np.nan, np.nan, 0)
 
     def statistic(x, y, axis=-1):
         return 1.0 - np.mean(x, axis=axis) / np.mean(y, axis=axis)

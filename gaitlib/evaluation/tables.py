@@ -29,8 +29,6 @@ from gaitlib.common.runs import (
     read_source,
     run_dir,
     study_runs,
-    write_atomic,
-    write_csv,
 )
 
 from .labels import synthetic_label
@@ -47,10 +45,12 @@ CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
 E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS]
 COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds"]
 LEARNED_MEAN = "learned models (mean)"
+SHARED_CASES = "2 vs 1 (shared test tasks)"  # claim 5's "case"
 SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
               "fixed data); baselines are deterministic (one run, no CI)")
 # Paper numbering: (per-task g table, summary table) per case.
 TABLE_IDS = {1: ("T3", "T5"), 2: ("T4", "T6")}
+ENCODINGS = ("linear", "periodic")  # the phase encodings of STUDY.md 14
 
 
 def _visible_dirs(folder: Path) -> list[Path]:
@@ -172,9 +172,8 @@ def run_label(case: int, model: str, loss: str, kind: str) -> str:
     return folder.as_posix()
 
 
-def missing_runs(output_dir: Path | str, study: Study | None = None) -> list[str]:
-    """Expected run folders with no errors.csv, as paths relative to output_dir."""
-    errors = collect_errors(output_dir, study)
+def missing_runs(errors: pd.DataFrame, study: Study | None = None) -> list[str]:
+    """Expected run folders with no results in ``errors`` (``collect_errors``'), as paths relative to output_dir."""
     have = set(zip(errors["case"], errors["model"], errors["loss"]))
     return [run_label(*row) for row in expected_runs(study).itertuples(index=False)
             if (row.case, row.model, row.loss) not in have]
@@ -368,17 +367,18 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
     return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
 
 
-def comparisons_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """tables/comparisons.csv: every pair the claims use, and every learned model against the DNN and
-    against each baseline: reduction r = 1 - E_A / E_B, its paired 95 % CI, P(E_A < E_B), n_seeds."""
+Compared = dict[tuple, tuple[Interval, float]]
+
+
+def compare_pairs(errors: pd.DataFrame, study: Study | None = None) -> Compared:
+    """The one list of comparisons the study makes, each computed once: {(case, a, b): (r with its paired 95 %
+    CI, P(E_A < E_B))}, in the order of comparisons.csv. The claims read their pairs from it: every learned
+    model against the DNN (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their
+    mean against each baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test
+    tasks (claim 5)."""
     study = study or load_study()
     E = E_by_run(errors)
-    rows = []
-
-    def add(case, a_name, b_name, result):
-        interval, p = result
-        rows.append((case, a_name, b_name, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds))
-
+    compared: Compared = {}
     models = list(study.model_names)
     cases = sorted({key[0] for key in E})
     for case in cases:
@@ -387,24 +387,34 @@ def comparisons_table(errors: pd.DataFrame, study: Study | None = None) -> pd.Da
         pairs += [("lstm_gru", m) for m in have if m not in ("lstm_gru", "dnn")]    # claim 2
         for a, b in pairs:
             if (case, b, PROPOSED) in E and (case, a, PROPOSED) in E:
-                add(case, run_name(a, PROPOSED), run_name(b, PROPOSED), compare(E[(case, a, PROPOSED)],
-                                                                                E[(case, b, PROPOSED)]))
+                compared[(case, run_name(a, PROPOSED), run_name(b, PROPOSED))] = compare(E[(case, a, PROPOSED)],
+                                                                                         E[(case, b, PROPOSED)])
         for baseline in BASELINES:                                                  # claim 3, and each model
             if (case, baseline, "") not in E:
                 continue
             for m in have:
-                add(case, run_name(m, PROPOSED), baseline, compare(E[(case, m, PROPOSED)], E[(case, baseline, "")]))
+                compared[(case, run_name(m, PROPOSED), baseline)] = compare(E[(case, m, PROPOSED)],
+                                                                            E[(case, baseline, "")])
             matrix = learned_matrix(E, case, have)
-            if matrix is not None and len(have) > 1:
-                add(case, LEARNED_MEAN, baseline, compare(matrix[0], E[(case, baseline, "")]))
+            if matrix is not None:
+                compared[(case, LEARNED_MEAN, baseline)] = compare(matrix[0], E[(case, baseline, "")])
         for a, b in ((PROPOSED, "mae"), (PROPOSED, "mse"), ("mae", "mse")):         # claim 4
             if (case, "dnn", a) in E and (case, "dnn", b) in E:
-                add(case, run_name("dnn", a), run_name("dnn", b), compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
+                compared[(case, run_name("dnn", a), run_name("dnn", b))] = compare(E[(case, "dnn", a)],
+                                                                                   E[(case, "dnn", b)])
     shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
     for m in models:                                                                # claim 5
         if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
-            add("2 vs 1 (shared test tasks)", f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}",
-                compare(shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)]))
+            compared[(SHARED_CASES, f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}")] = compare(
+                shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)])
+    return compared
+
+
+def comparisons_table(compared: Compared) -> pd.DataFrame:
+    """tables/comparisons.csv: per comparison, the reduction r = 1 - E_A / E_B, its paired 95 % CI,
+    P(E_A < E_B) and n_seeds."""
+    rows = [(case, a, b, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds)
+            for (case, a, b), (interval, p) in compared.items()]
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
@@ -420,11 +430,6 @@ def caption(title: str, synthetic: bool, note: str = "") -> str:
     return synthetic_label(title, synthetic) + (f". {note}" if note else "")
 
 
-def _write_markdown(frame: pd.DataFrame, path: Path, text: str) -> Path:
-    body = frame.to_markdown(index=False, floatfmt=".2f") if len(frame) else "_No runs found for this table._"
-    return write_atomic(path, lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
-
-
 def styled_g_table(wide: pd.DataFrame, text: str) -> "pd.io.formats.style.Styler":
     """T3/T4 as a Styler: test-task rows in bold, as the paper marks them."""
     def bold_test(row: pd.Series) -> list[str]:
@@ -436,57 +441,6 @@ def styled_g_table(wide: pd.DataFrame, text: str) -> "pd.io.formats.style.Styler
                                {"selector": "", "props": "border-collapse: collapse;"}]))
 
 
-def _write_table(frame: pd.DataFrame, folder: Path, name: str, text: str) -> list[Path]:
-    return [write_csv(frame, folder / f"{name}.csv"), _write_markdown(frame, folder / f"{name}.md", text)]
-
-
-def write_tables(output_dir: Path | str, study: Study | None = None) -> list[Path]:
-    """Write T3-T8 (CSV + Markdown; T3/T4 also wide CSV, tidy CSV and styled HTML) and missing_runs.csv to tables/."""
-    study = study or load_study()
-    output_dir = Path(output_dir)
-    folder = output_dir / "tables"
-    synthetic = is_synthetic(output_dir)
-    errors = collect_errors(output_dir, study)
-    missing = missing_runs(output_dir, study)
-    note = f"{len(missing)} expected run(s) missing, see missing_runs.csv" if missing else ""
-    written = [write_csv(pd.DataFrame({"missing": missing}), folder / "missing_runs.csv")]
-    cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
-    for case in cases:
-        g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
-        tidy = g_table(errors, case, study)
-        wide = g_table_wide(tidy, study)
-        text = caption(f"{g_id}: maximum error statistic g per task (mean over seeds), Case {case}", synthetic,
-                       note)
-        name = f"{g_id}_g_case{case}"
-        written += _write_table(flat_columns(wide), folder, name, text)
-        written.append(write_csv(tidy, folder / f"{name}_tidy.csv"))
-        html = styled_g_table(wide, text).to_html(doctype_html=True)
-        written.append(write_atomic(folder / f"{name}.html", lambda tmp, page=html: Path(tmp).write_text(page)))
-        text = caption(f"{summary_id}: summary statistic (mean, max of g over train / test tasks), Case {case}",
-                       synthetic, note or SEEDS_NOTE)
-        written += _write_table(summary_table(errors, case, study), folder, f"{summary_id}_summary_case{case}", text)
-    text = caption("T7: g at 1.0 m/s, 0 deg, Case 1 and Case 2", synthetic, note)
-    written += _write_table(level_walking_table(errors, study), folder, "T7_level_walking", text)
-    text = caption("T8: impact of the loss function (DNN; mean, max of g over train / test tasks)", synthetic,
-                   note or SEEDS_NOTE)
-    written += _write_table(loss_ablation_table(errors, study), folder, "T8_loss_ablation", text)
-    text = caption("E per model, loss and case: mean over seeds of the mean test-task g (averaged over joints)",
-                   synthetic, SEEDS_NOTE)
-    written += _write_table(error_table(errors, study), folder, "E_summary", text)
-    text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
-                   "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
-    written += _write_table(comparisons_table(errors, study), folder, "comparisons", text)
-    text = caption("T9: the stride boundary per model, phase encoding and case: E (mean over seeds, 95 % CI) and "
-                   "the mean and largest wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per "
-                   "cycle) over all tasks and seeds, per joint; the data's own mean curves as a reference", synthetic)
-    written += _write_table(continuity_table(output_dir, study), folder, "T9_continuity", text)
-    text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
-                   "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
-                   "their ratio with a paired CI over subjects", synthetic)
-    written += _write_table(loso_table(output_dir, study), folder, "loso", text)
-    return written
-
-
 # ---------------------------------------------------------------- beyond the paper: T9 and LOSO
 
 CONTINUITY_KEYS = ["model", "encoding", "case"]
@@ -495,13 +449,12 @@ T9_COLUMNS = [*CONTINUITY_KEYS, "E", "ci_low", "ci_high", "n_seeds", "joint", "w
               "slope_mean_deg_per_cycle", "slope_max_deg_per_cycle"]
 
 
-def collect_continuity(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+def collect_continuity(output_dir: Path | str) -> pd.DataFrame:
     """Every continuity.csv present (STUDY.md 14): learned runs per seed (both encodings), baselines, and
     the data's own mean curves (model DATA_MEAN, case 0); columns model, encoding, case, seed, then the file's."""
-    study = study or load_study()
     output_dir = Path(output_dir)
     frames = []
-    for encoding in ("linear", "periodic"):
+    for encoding in ENCODINGS:
         runs = find_runs(output_dir, encoding)
         for run in runs.itertuples():
             if run.kind == "baseline" and encoding == "periodic":
@@ -527,17 +480,19 @@ def collect_continuity(output_dir: Path | str, study: Study | None = None) -> pd
     return pd.concat(frames, ignore_index=True)
 
 
-def continuity_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
+def continuity_table(output_dir: Path | str, study: Study | None = None,
+                     errors: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
-    the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14)."""
+    the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14). ``errors``:
+    ``collect_errors``' frame per encoding, when the caller has them."""
     study = study or load_study()
-    jumps = collect_continuity(output_dir, study)
+    jumps = collect_continuity(output_dir)
     if jumps.empty:
         return pd.DataFrame(columns=T9_COLUMNS)
+    errors = errors or {encoding: collect_errors(output_dir, study, encoding) for encoding in ENCODINGS}
     E = {}
-    for encoding in ("linear", "periodic"):
-        errors = collect_errors(output_dir, study, encoding)
-        for key, series in E_by_run(errors).items():
+    for encoding in ENCODINGS:
+        for key, series in E_by_run(errors[encoding]).items():
             case, model, loss = key
             if loss in (PROPOSED, ""):
                 E[(model, "-" if loss == "" else encoding, case)] = series

@@ -5,7 +5,7 @@ Takes in: an output folder's runs and the evaluation stage's tables. Gives out: 
 every executed notebook rendered, and tables/results.md (copied into the README by `make study`).
 """
 
-from .html import build_reports
+from .html import build_reports, write_report_files
 from .results import include_results, results_markdown, write_results_summary
 
-__all__ = ["build_reports", "include_results", "results_markdown", "write_results_summary"]
+__all__ = ["build_reports", "write_report_files", "include_results", "results_markdown", "write_results_summary"]

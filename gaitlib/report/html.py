@@ -25,6 +25,7 @@ from nbconvert import HTMLExporter
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import read_source, write_atomic
 from gaitlib.evaluation import claims, tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, write_tables
 
 from . import plots
 from .results import write_results_summary
@@ -165,7 +166,7 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
                     "over subjects, the floor as dashed lines, both settings"}
 
 
-def _settings_html(output_dir: Path, study: Study, errors: pd.DataFrame) -> str:
+def _settings_html(output_dir: Path, errors: pd.DataFrame) -> str:
     """The run's settings: profile, seeds, data file, time taken (from batch.json and source.json)."""
     import json
 
@@ -205,10 +206,10 @@ def _basis_orders_html(output_dir: Path) -> str:
                               "(full table: baselines/case<k>/basis/cv.csv)", digits=3)
 
 
-def _beyond_html(output_dir: Path, study: Study, figures: Path) -> str:
+def _beyond_html(built: StudyTables, figures: Path) -> str:
     """New people (leave one subject out) and the stride boundary (T9, F7): STUDY.md 13-14."""
     parts = []
-    loso = tables.loso_table(output_dir, study)
+    loso = built.loso
     if len(loso):
         parts.append("<h3>New people: leave one subject out</h3><p>Each subject held out in turn; targets from the "
                      "others; scored against the held-out subject's own mean curve. Floor: the other subjects' "
@@ -216,7 +217,7 @@ def _beyond_html(output_dir: Path, study: Study, figures: Path) -> str:
         parts.append(_frame_html(loso[loso["joint"] == "all"], "Mean over joints (per joint: tables/loso.csv)"))
         if (figures / "loso.png").is_file():
             parts.append(_image(figures / "loso.png", _alt(figures / "loso.png")))
-    t9 = tables.continuity_table(output_dir, study)
+    t9 = built.continuity
     if len(t9):
         parts.append("<h3>Continuous walking: the stride boundary</h3>")
         summary = t9.groupby(["model", "encoding", "case"], sort=False).agg(
@@ -230,12 +231,11 @@ def _beyond_html(output_dir: Path, study: Study, figures: Path) -> str:
     return "\n".join(parts)
 
 
-def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], failed: dict[Path, str],
-                skipped: list[Path], folder: Path) -> str:
-    synthetic = tables.is_synthetic(output_dir)
+def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: dict[Path, str],
+                failed: dict[Path, str], skipped: list[Path], folder: Path) -> str:
+    synthetic = built.synthetic
     title = plots.synthetic_label("Gait-model study: report", synthetic)
-    errors = tables.collect_errors(output_dir, study)
-    missing = tables.missing_runs(output_dir, study)
+    errors, missing = built.errors, built.missing
     figures = output_dir / "figures"
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
              f"<meta name='viewport' content='width=device-width, initial-scale=1'><title>{html.escape(title)}</title>"
@@ -245,16 +245,15 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
                      "stand-in, not from the Embry et al. recordings.</div>")
     parts.append(f"<h1>{html.escape(title)}</h1>")
     parts.append("<h2>Summary</h2>")
-    parts.append(_settings_html(output_dir, study, errors))
+    parts.append(_settings_html(output_dir, errors))
     headline = figures / "E_per_model.png"
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))
     parts.append(f"<h3>The paper's claims</h3><p>Statistic: {html.escape(claims.STATISTIC)}. "
                  f"Rule: {html.escape(claims.RULE)}. Ranges: gaitlib/evaluation/claims.py.</p>")
-    verdicts = claims.check_claims(errors, study)
+    verdicts = built.claims
     parts.append(_frame_html(verdicts[["id", "claim", "direction", "size", "verdict", "rule"]], "Verdicts"))
-    parts.append(_frame_html(tables.error_table(errors, study), "E per model, loss and case (mean over seeds, "
-                                                                 "seed SD, 95 % CI, n_seeds)"))
+    parts.append(_frame_html(built.E, "E per model, loss and case (mean over seeds, seed SD, 95 % CI, n_seeds)"))
     if missing:
         parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no results; "
                      "the tables and claims use what exists.</p><ul>")
@@ -265,20 +264,18 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
                  + _frame_html(verdicts[["id", "numbers", "missing"]], "Claims: each comparison's r and CI")
                  + "</details>")
     parts.append("<details><summary>Comparisons (tables/comparisons.csv)</summary>"
-                 + _frame_html(tables.comparisons_table(errors, study), "Comparisons") + "</details>")
+                 + _frame_html(built.comparisons, "Comparisons") + "</details>")
     parts.append("<h3>Summary statistics</h3>")
-    for case in sorted(set(tables.expected_runs(study)["case"]) | set(errors["case"])):
+    for case in built.cases:
         g_id, summary_id = tables.TABLE_IDS.get(case, ("Tg", "Tsummary"))
-        parts.append(_frame_html(tables.summary_table(errors, case, study),
-                                 f"{summary_id}: summary statistic, Case {case}"))
-        tidy = tables.g_table(errors, case, study)
-        if len(tidy):
-            styled = tables.styled_g_table(tables.g_table_wide(tidy, study), f"{g_id}: g per task, Case {case}")
+        parts.append(_frame_html(built.summary[case], f"{summary_id}: summary statistic, Case {case}"))
+        if len(built.g_tidy[case]):
+            styled = tables.styled_g_table(built.g_wide[case], f"{g_id}: g per task, Case {case}")
             parts.append(f"<details><summary>{g_id}: g per task, Case {case}</summary>{styled.to_html()}</details>")
-    parts.append(_frame_html(tables.level_walking_table(errors, study), "T7: g at 1.0 m/s, 0 deg"))
-    parts.append(_frame_html(tables.loss_ablation_table(errors, study), "T8: impact of the loss function (DNN)"))
+    parts.append(_frame_html(built.level_walking, "T7: g at 1.0 m/s, 0 deg"))
+    parts.append(_frame_html(built.loss_ablation, "T8: impact of the loss function (DNN)"))
     parts.append(_basis_orders_html(output_dir))
-    parts.append(_beyond_html(output_dir, study, figures))
+    parts.append(_beyond_html(built, figures))
     parts.append("<h3>Figures</h3>")
     shown = [path for prefix in EMBEDDED_FIGURES for path in _figures(figures, prefix)]
     parts += [_image(path, _alt(path)) for path in shown]
@@ -299,19 +296,32 @@ def _index_html(output_dir: Path, study: Study, rendered: dict[Path, str], faile
     return "\n".join(parts)
 
 
-def build_reports(output_dir: Path | str, study: Study | None = None) -> Path:
-    """Render every executed notebook into reports/, write reports/index.html; return its path."""
+def write_report_files(output_dir: Path | str, study: Study | None = None, all_figures: bool = True) -> StudyTables:
+    """Build the report's tables once and write what reads them: tables/ (with the claims), tables/results.md
+    and the figures (``all_figures=False``: F3-F6 and the heat maps only if figures/ has none yet; the headline,
+    F7 and LOSO figures always, being cheap). What notebooks/04_report.ipynb runs; returns the tables."""
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    built = build_tables(output_dir, study)
+    write_tables(output_dir, study, built)
+    write_results_summary(output_dir, study, built)
+    if all_figures or not any(_figures(output_dir / "figures", prefix) for prefix in KEY_FIGURES[1:]):
+        plots.write_figures(output_dir, study, built=built)
+    else:
+        plots.write_error_figure(output_dir, built, study)
+        plots.write_beyond_figures(output_dir, built, study)
+    return built
+
+
+def build_reports(output_dir: Path | str, study: Study | None = None, built: StudyTables | None = None) -> Path:
+    """Render every executed notebook into reports/, write reports/index.html; return its path. ``built``: the
+    tables the report notebook just built and wrote (the batch passes them); without it, the tables, summary and
+    figures are built and written here first (``write_report_files`` with ``all_figures=False``)."""
     study = study or load_study()
     output_dir = Path(output_dir)
     folder = output_dir / "reports"
-    tables.write_tables(output_dir, study)
-    claims.write_claims(output_dir, study)
-    write_results_summary(output_dir, study)
-    if not any(_figures(output_dir / "figures", prefix) for prefix in KEY_FIGURES[1:]):
-        plots.write_figures(output_dir, study)
-    else:
-        plots.write_error_figure(output_dir, study)  # the headline: cheap, so always current
-        plots.write_beyond_figures(output_dir, study)  # F7 and LOSO: cheap too, and their runs come later
+    if built is None:
+        built = write_report_files(output_dir, study, all_figures=False)
     exporter = _exporter()
     rendered: dict[Path, str] = {}
     failed: dict[Path, str] = {}
@@ -326,5 +336,5 @@ def build_reports(output_dir: Path | str, study: Study | None = None) -> Path:
             rendered[notebook] = name
         except Exception as err:  # one broken notebook must not cost the reader the rest of the report
             failed[notebook] = f"{type(err).__name__}: {err}"
-    page = _index_html(output_dir, study, rendered, failed, skipped, folder)
+    page = _index_html(output_dir, study, built, rendered, failed, skipped, folder)
     return write_atomic(folder / "index.html", lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))

@@ -14,8 +14,9 @@ import seaborn as sns
 from gaitlib.common.config import Study, load_study, task_key
 from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, write_figure
 from gaitlib.data.preprocess import Targets, load_targets
-from gaitlib.evaluation import tables
+from gaitlib.evaluation import study_tables, tables
 from gaitlib.evaluation.labels import LABELS, label, synthetic_label
+from gaitlib.evaluation.study_tables import StudyTables
 
 UNITS = {"hip": "hip flexion (deg)", "knee": "knee flexion (deg)", "ankle": "ankle dorsiflexion (deg)"}
 FIGURE_IDS = {1: "F3", 2: "F4"}  # prediction figures per case, as the paper numbers them
@@ -270,27 +271,25 @@ def shown_seed(run_folder: Path) -> int | None:
     return int(seeds.iloc[0]) if len(seeds) else None
 
 
-def write_error_figure(output_dir: Path | str, study: Study | None = None,
-                       errors: pd.DataFrame | None = None) -> Path | None:
-    """figures/E_per_model.png, the report's headline figure; None when no learned run exists.
-    ``errors``: ``tables.collect_errors(output_dir)``, when the caller has it already."""
+def write_error_figure(output_dir: Path | str, built: StudyTables, study: Study | None = None) -> Path | None:
+    """figures/E_per_model.png, the report's headline figure; None when no learned run exists."""
     study = study or load_study()
-    errors = tables.collect_errors(output_dir, study) if errors is None else errors
-    E_table = tables.error_table(errors, study)
+    E_table = built.E
     if not (E_table["kind"] == "model").any():
         return None
     title = synthetic_label("E per model, Case 1 and Case 2 (learned: mean and 95 % CI over seeds; lines: "
-                            "baselines)", tables.is_synthetic(output_dir))
+                            "baselines)", built.synthetic)
     models = [m for m in study.model_names if m in set(E_table["model"])]
-    fig = error_figure(E_table, tables.seed_errors(errors), title, models)
+    fig = error_figure(E_table, built.E_per_seed, title, models)
     path = write_figure(fig, Path(output_dir) / "figures" / "E_per_model.png")
     plt.close(fig)
     return path
 
 
-def best_learned_run(output_dir: Path | str, study: Study, encoding: str, case: int = 1) -> tuple[str, Path] | None:
-    """(model, its first seed's folder) of the learned model (proposed loss) with the lowest E in ``case``."""
-    E_table = tables.error_table(tables.collect_errors(output_dir, study, encoding), study)
+def best_learned_run(output_dir: Path | str, E_table: pd.DataFrame, encoding: str,
+                     case: int = 1) -> tuple[str, Path] | None:
+    """(model, its first seed's folder) of the learned model (proposed loss) with the lowest E in ``case``;
+    ``E_table``: ``tables.error_table`` of the runs with that phase encoding."""
     learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == tables.PROPOSED) & (E_table["case"] == case)]
     if learned.empty:
         return None
@@ -300,7 +299,7 @@ def best_learned_run(output_dir: Path | str, study: Study, encoding: str, case: 
     return (model, folder / f"seed{seed}") if seed is not None else None
 
 
-def write_beyond_figures(output_dir: Path | str, study: Study | None = None) -> list[Path]:
+def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Study | None = None) -> list[Path]:
     """F7 (the continuous walk through the NumPy controller of the best linear and the best periodic
     model of Case 1, first seed) and figures/loso.png, each when its runs exist (STUDY.md 13-14)."""
     from gaitlib.deploy import controller
@@ -308,11 +307,11 @@ def write_beyond_figures(output_dir: Path | str, study: Study | None = None) -> 
 
     study = study or load_study()
     output_dir = Path(output_dir)
-    synthetic = tables.is_synthetic(output_dir)
+    synthetic = built.synthetic
     written = []
     walks = {}
-    for encoding in ("linear", "periodic"):
-        best = best_learned_run(output_dir, study, encoding)
+    for encoding in tables.ENCODINGS:
+        best = best_learned_run(output_dir, built.E_by_encoding[encoding], encoding)
         if best is not None and (best[1] / "controller.npz").is_file():
             name = f"{label(best[0])}, {encoding} phase ({best[1].name})"
             walks[name] = continuous_walk(controller.load(best[1] / "controller.npz"), walk_inputs())
@@ -322,7 +321,7 @@ def write_beyond_figures(output_dir: Path | str, study: Study | None = None) -> 
         fig = walk_figure(walks, study.joints, title)
         written.append(write_figure(fig, output_dir / "figures" / "F7_continuous_walk.png"))
         plt.close(fig)
-    table = tables.loso_table(output_dir, study)
+    table = built.loso
     if len(table):
         title = synthetic_label("Leave one subject out: RMSE against the held-out subject (mean over subjects, "
                                 "95 % CI over subjects); dashed: the floor", synthetic)
@@ -332,22 +331,25 @@ def write_beyond_figures(output_dir: Path | str, study: Study | None = None) -> 
     return written
 
 
-def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True) -> list[Path]:
-    """The headline E figure, F2 (only if absent), F3/F4, F5/F6 and (unless heatmaps=False: they are the slow
-    part) test-g heat maps per model and baseline, as PNGs in <output_dir>/figures/. Learned models are drawn
-    from the first seed of their errors_seeds.csv; the heat maps show g averaged over seeds."""
+def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True,
+                  built: StudyTables | None = None) -> list[Path]:
+    """The headline E figure, F2 (only if absent), F3/F4, F5/F6, F7 and LOSO and (unless heatmaps=False: they are
+    the slow part) test-g heat maps per model and baseline, as PNGs in <output_dir>/figures/. Learned models are
+    drawn from the first seed of their errors_seeds.csv; the heat maps show g averaged over seeds. ``built``: the
+    report's tables, when the caller has built them."""
     study = study or load_study()
     output_dir = Path(output_dir)
+    built = study_tables.build_tables(output_dir, study) if built is None else built
     folder = output_dir / "figures"
-    synthetic = tables.is_synthetic(output_dir)
+    synthetic = built.synthetic
     written: list[Path] = []
 
     def save(fig: plt.Figure, name: str) -> None:
         written.append(write_figure(fig, folder / name))
         plt.close(fig)
 
-    errors = tables.collect_errors(output_dir, study)
-    headline = write_error_figure(output_dir, study, errors)
+    errors = built.errors
+    headline = write_error_figure(output_dir, built, study)
     if headline is not None:
         written.append(headline)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
@@ -383,5 +385,5 @@ def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: 
                 title = synthetic_label(f"Test-task g of {label(row.model)}, Case {case} (mean over seeds)",
                                         synthetic)
                 save(g_heatmap_figure(mine, title, split="test"), f"heatmap_test_g_case{case}_{row.model}.png")
-    written += write_beyond_figures(output_dir, study)
+    written += write_beyond_figures(output_dir, built, study)
     return written

@@ -2,26 +2,27 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import write_atomic
 from gaitlib.evaluation import claims, tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables
 from gaitlib.report import plots
 
 
-def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
+def results_markdown(output_dir: Path | str, study: Study | None = None, built: StudyTables | None = None) -> str:
     """A short Markdown summary of the measured results, written by the code (never typed): E per model
-    and case with its 95 % CI over seeds, and the claims' verdicts."""
-    import json
-
+    and case with its 95 % CI over seeds, and the claims' verdicts. ``built``: the report's tables, when the
+    caller has built them."""
     study = study or load_study()
     output_dir = Path(output_dir)
-    errors = tables.collect_errors(output_dir, study)
-    E_table = tables.error_table(errors, study)
-    synthetic = tables.is_synthetic(output_dir)
+    built = build_tables(output_dir, study) if built is None else built
+    errors, E_table, synthetic = built.errors, built.E, built.synthetic
     record = json.loads((output_dir / "batch.json").read_text()) if (output_dir / "batch.json").is_file() else {}
     seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
     lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
@@ -54,10 +55,10 @@ def results_markdown(output_dir: Path | str, study: Study | None = None) -> str:
                      + " | ".join(cells) + " |")
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
-    for row in claims.check_claims(errors, study).itertuples():
+    for row in built.claims.itertuples():
         lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
-    lines += _parts_markdown(record) + _loso_markdown(output_dir, study) + _continuity_markdown(output_dir, study)
+    lines += _parts_markdown(record) + _loso_markdown(built.loso) + _continuity_markdown(built.continuity)
     return "\n".join(lines)
 
 
@@ -87,8 +88,7 @@ def _parts_markdown(record: dict) -> list[str]:
     return lines + [""]
 
 
-def _loso_markdown(output_dir: Path, study: Study) -> list[str]:
-    table = tables.loso_table(output_dir, study)
+def _loso_markdown(table: pd.DataFrame) -> list[str]:
     if table.empty:
         return []
     rows = table[table["joint"] == "all"]
@@ -113,8 +113,7 @@ def _loso_markdown(output_dir: Path, study: Study) -> list[str]:
     return lines
 
 
-def _continuity_markdown(output_dir: Path, study: Study) -> list[str]:
-    t9 = tables.continuity_table(output_dir, study)
+def _continuity_markdown(t9: pd.DataFrame) -> list[str]:
     if t9.empty:
         return []
     data = t9[t9["model"] == tables.DATA_MEAN]
@@ -134,9 +133,10 @@ def _continuity_markdown(output_dir: Path, study: Study) -> list[str]:
     return lines + [""]
 
 
-def write_results_summary(output_dir: Path | str, study: Study | None = None) -> Path:
+def write_results_summary(output_dir: Path | str, study: Study | None = None,
+                          built: StudyTables | None = None) -> Path:
     """tables/results.md (see ``results_markdown``); `make study` copies it to docs/results_<profile>.md."""
-    text = results_markdown(output_dir, study)
+    text = results_markdown(output_dir, study, built)
     return write_atomic(Path(output_dir) / "tables" / "results.md", lambda tmp: Path(tmp).write_text(text))
 
 

@@ -379,9 +379,12 @@ class Runner:
             return
         if not any(job.status in ("ok", "skipped") for job in report_jobs):
             return
+        from gaitlib.evaluation.study_tables import load_tables
         from gaitlib.report import build_reports
 
-        index = build_reports(self.output_dir, self.study)
+        # The report notebook of this batch has just built every table; its HTML step reuses them.
+        built = load_tables(self.output_dir) if all(job.status == "ok" for job in report_jobs) else None
+        index = build_reports(self.output_dir, self.study, built)
         print(f"report: {index}")
 
 

@@ -1,0 +1,165 @@
+"""Every table of one report, built once: ``build_tables`` reads the runs under an output folder and computes the
+paper's T3-T8, E with its CIs, the comparisons and the claims, T9 and the LOSO table; ``write_tables`` writes
+them to tables/ (CSV and Markdown). The figures, the results summary and the HTML index read the same object.
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from gaitlib.common.config import Study, load_study
+from gaitlib.common.runs import write_atomic, write_csv
+
+from . import claims as claims_check
+from .tables import (
+    ENCODINGS,
+    SEEDS_NOTE,
+    TABLE_IDS,
+    E_by_run,
+    caption,
+    collect_errors,
+    compare_pairs,
+    comparisons_table,
+    continuity_table,
+    error_table,
+    expected_runs,
+    flat_columns,
+    g_table,
+    g_table_wide,
+    is_synthetic,
+    level_walking_table,
+    loso_table,
+    loss_ablation_table,
+    missing_runs,
+    seed_errors,
+    styled_g_table,
+    summary_table,
+)
+
+PICKLE = "study_tables.pkl"  # tables/: what the report notebook built, for the batch's HTML step of the same job
+
+
+@dataclass
+class StudyTables:
+    """The report's tables, each computed once from the runs under one output folder."""
+
+    synthetic: bool
+    errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
+    errors_by_encoding: dict[str, pd.DataFrame]
+    missing: list[str]
+    cases: list[int]
+    g_tidy: dict[int, pd.DataFrame]           # T3/T4, tidy
+    g_wide: dict[int, pd.DataFrame]           # T3/T4 as the paper prints them
+    summary: dict[int, pd.DataFrame]          # T5/T6
+    level_walking: pd.DataFrame               # T7
+    loss_ablation: pd.DataFrame               # T8
+    E: pd.DataFrame                           # E per run with its CI over seeds
+    E_per_seed: pd.DataFrame
+    comparisons: pd.DataFrame
+    claims: pd.DataFrame
+    claim_details: pd.DataFrame
+    continuity: pd.DataFrame                  # T9
+    loso: pd.DataFrame
+    E_by_encoding: dict[str, pd.DataFrame] = field(default_factory=dict)
+
+    def save(self, output_dir: Path | str) -> Path:
+        """tables/study_tables.pkl, so that the batch's HTML step reuses what the report notebook built."""
+        return write_atomic(Path(output_dir) / "tables" / PICKLE,
+                            lambda tmp: Path(tmp).write_bytes(pickle.dumps(self)))
+
+
+def load_tables(output_dir: Path | str) -> StudyTables | None:
+    """The tables the report notebook saved (``StudyTables.save``), or None when there are none."""
+    path = Path(output_dir) / "tables" / PICKLE
+    if not path.is_file():
+        return None
+    try:
+        built = pickle.loads(path.read_bytes())
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError):
+        return None
+    return built if isinstance(built, StudyTables) else None
+
+
+def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTables:
+    """Read the runs under ``output_dir`` once and compute every table of the report."""
+    study = study or load_study()
+    output_dir = Path(output_dir)
+    errors_by_encoding = {encoding: collect_errors(output_dir, study, encoding) for encoding in ENCODINGS}
+    errors = errors_by_encoding["linear"]
+    cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
+    g_tidy = {case: g_table(errors, case, study) for case in cases}
+    compared = compare_pairs(errors, study)
+    judged = claims_check.judge(E_by_run(errors), compared, study)
+    return StudyTables(
+        synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,
+        missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
+        g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
+        summary={case: summary_table(errors, case, study) for case in cases},
+        level_walking=level_walking_table(errors, study), loss_ablation=loss_ablation_table(errors, study),
+        E=error_table(errors, study), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
+        claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
+        continuity=continuity_table(output_dir, study, errors_by_encoding), loso=loso_table(output_dir, study),
+        E_by_encoding={encoding: error_table(frame, study) for encoding, frame in errors_by_encoding.items()})
+
+
+def _write_markdown(frame: pd.DataFrame, path: Path, text: str) -> Path:
+    body = frame.to_markdown(index=False, floatfmt=".2f") if len(frame) else "_No runs found for this table._"
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))
+
+
+def _write_table(frame: pd.DataFrame, folder: Path, name: str, text: str) -> list[Path]:
+    return [write_csv(frame, folder / f"{name}.csv"), _write_markdown(frame, folder / f"{name}.md", text)]
+
+
+def write_tables(output_dir: Path | str, study: Study | None = None, built: StudyTables | None = None) -> list[Path]:
+    """Write every table to tables/: T3-T8 (CSV + Markdown; T3/T4 also wide CSV, tidy CSV and styled HTML), E,
+    the comparisons, T9, LOSO, missing_runs.csv, and the claims (claims.csv, claims.md, claims_detail.csv).
+    ``built``: the report's tables, when the caller has built them; otherwise built here."""
+    built = build_tables(output_dir, study) if built is None else built
+    output_dir = Path(output_dir)
+    folder = output_dir / "tables"
+    synthetic = built.synthetic
+    note = f"{len(built.missing)} expected run(s) missing, see missing_runs.csv" if built.missing else ""
+    written = [write_csv(pd.DataFrame({"missing": built.missing}), folder / "missing_runs.csv")]
+    for case in built.cases:
+        g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
+        text = caption(f"{g_id}: maximum error statistic g per task (mean over seeds), Case {case}", synthetic,
+                       note)
+        name = f"{g_id}_g_case{case}"
+        written += _write_table(flat_columns(built.g_wide[case]), folder, name, text)
+        written.append(write_csv(built.g_tidy[case], folder / f"{name}_tidy.csv"))
+        html = styled_g_table(built.g_wide[case], text).to_html(doctype_html=True)
+        written.append(write_atomic(folder / f"{name}.html", lambda tmp, page=html: Path(tmp).write_text(page)))
+        text = caption(f"{summary_id}: summary statistic (mean, max of g over train / test tasks), Case {case}",
+                       synthetic, note or SEEDS_NOTE)
+        written += _write_table(built.summary[case], folder, f"{summary_id}_summary_case{case}", text)
+    text = caption("T7: g at 1.0 m/s, 0 deg, Case 1 and Case 2", synthetic, note)
+    written += _write_table(built.level_walking, folder, "T7_level_walking", text)
+    text = caption("T8: impact of the loss function (DNN; mean, max of g over train / test tasks)", synthetic,
+                   note or SEEDS_NOTE)
+    written += _write_table(built.loss_ablation, folder, "T8_loss_ablation", text)
+    text = caption("E per model, loss and case: mean over seeds of the mean test-task g (averaged over joints)",
+                   synthetic, SEEDS_NOTE)
+    written += _write_table(built.E, folder, "E_summary", text)
+    text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
+                   "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
+    written += _write_table(built.comparisons, folder, "comparisons", text)
+    text = caption("T9: the stride boundary per model, phase encoding and case: E (mean over seeds, 95 % CI) and "
+                   "the mean and largest wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per "
+                   "cycle) over all tasks and seeds, per joint; the data's own mean curves as a reference", synthetic)
+    written += _write_table(built.continuity, folder, "T9_continuity", text)
+    text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
+                   "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
+                   "their ratio with a paired CI over subjects", synthetic)
+    written += _write_table(built.loso, folder, "loso", text)
+    written.append(write_csv(built.claims, folder / "claims.csv"))
+    written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))
+    text = caption("Claims check (STUDY.md sections 10 and 12)", synthetic,
+                   f"Statistic: {claims_check.STATISTIC}. Rule: {claims_check.RULE}")
+    body = built.claims.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once
+    written.append(write_atomic(folder / "claims.md", lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n")))
+    return written
