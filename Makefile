@@ -1,6 +1,6 @@
 # Two commands do everything on a fresh machine with only Python 3.10+:
 #   make study   set up .venv, then run the whole study (profile quick) on the synthetic data
-#   make test    set up .venv, then run the test suite
+#   make test    set up .venv, then run the test suite (make test-fast: the unit tests only, for the inner loop)
 VENV ?= .venv
 PYTHON ?= python3
 PROFILE ?= quick
@@ -9,7 +9,7 @@ DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
 
-.PHONY: setup study test lint browser bench clean-outputs notebooks
+.PHONY: setup study test test-fast lint browser bench clean-outputs notebooks
 
 # GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see README "On a cluster".
 GPU ?=
@@ -36,6 +36,10 @@ study: setup
 
 test: setup
 	$(PY) -m pytest -q
+
+# The inner loop: the unit tests without papermill, batches, servers or training (tests/conftest.py: SLOW_*).
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
 
 lint: setup
 	$(VENV)/bin/ruff check gaitlib tests

@@ -87,6 +87,24 @@ def outputs_copy(synthetic_outputs, tmp_path):
     return target
 
 
+# `make test-fast` (pytest -m "not slow"): the unit tests, without papermill, batches, servers or model training.
+SLOW_MODULES = {"test_batch", "test_bench", "test_browser", "test_cluster", "test_controller", "test_fastfit",
+                "test_generalization", "test_models", "test_notebooks", "test_report", "test_velocity"}
+SLOW_TESTS = {"test_train_notebook_refuses_bad_parameter_and_keeps_good_run",  # papermill
+              "test_same_seed_same_bytes_other_seed_other_bytes",              # writes the stand-in three times
+              "test_entry_points_answer_help"}                                 # imports TensorFlow in children
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: runs papermill, a batch, a server or trains models (not in test-fast)")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rpartition(".")[2] in SLOW_MODULES or item.originalname in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_addoption(parser):
     """``--update-snapshots``: tests/test_snapshots.py rewrites tests/snapshots/ instead of comparing."""
     parser.addoption("--update-snapshots", action="store_true", default=False,
