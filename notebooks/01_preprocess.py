@@ -29,7 +29,7 @@ seed = 42  # of the synthetic data
 from IPython.display import Image, Markdown, display
 
 from gaitlib.common.runs import resolve_path
-from gaitlib.study.experiment import preprocess
+from gaitlib.study.preprocessing import preprocess
 
 output_dir = resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
 result = preprocess(data_path, output_dir, seed)

@@ -43,7 +43,7 @@ import pandas as pd
 
 from gaitlib.evaluation import metrics, tables
 from gaitlib.report import plots
-from gaitlib.study.experiment import train_run
+from gaitlib.study.training import train_run
 
 overrides = dict(epochs=epochs, learning_rate=learning_rate, batch_size=batch_size, tune=tune, fast=fast)
 run = train_run(data_path, output_dir, case, model, loss, profile, seed, overrides, seeds=seeds, resume=resume,

@@ -34,7 +34,7 @@ from gaitlib.data.preprocess import load_targets
 from gaitlib.evaluation import metrics
 from gaitlib.report import plots
 from gaitlib.report.plots import synthetic_label
-from gaitlib.study.experiment import run_baselines
+from gaitlib.study.baseline_runs import run_baselines
 
 study = load_study()
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch

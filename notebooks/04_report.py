@@ -20,7 +20,7 @@
 #
 # Reads what the other notebooks left under `output_dir` (targets, runs with their seeds, baselines) and writes `tables/` (E per model with 95 % CIs over seeds, the comparisons, T3-T8 and the claims check, CSV + Markdown, T3/T4 also HTML) and `figures/` (the headline E figure, F2-F6 and heat maps of test-task g). Whatever runs are missing are listed, and the tables and claims use what exists. Relative paths start at the repository root.
 #
-# The HTML reports (`reports/index.html` and every executed notebook without its code) are built by `gaitlib.report.build_reports(output_dir)`, which the batch runner calls *after* this notebook: it renders this notebook too, and from inside it would render an unfinished copy.
+# The HTML reports (`reports/index.html` and every executed notebook without its code) are built by `gaitlib.report.html.build_reports(output_dir)`, which the batch runner calls *after* this notebook: it renders this notebook too, and from inside it would render an unfinished copy.
 
 # %% tags=["parameters"]
 output_dir = "outputs"
@@ -28,13 +28,13 @@ output_dir = "outputs"
 # %%
 from IPython.display import Image, Markdown, display
 
-from gaitlib import report
+from gaitlib.report.html import write_report_files
 from gaitlib.common.config import load_study
 from gaitlib.common.runs import resolve_path
 
 study = load_study()
 output_dir = resolve_path(output_dir)
-built = report.write_report_files(output_dir, study)  # every table built once; tables, summary and figures read it
+built = write_report_files(output_dir, study)  # every table built once; tables, summary and figures read it
 built.save(output_dir)  # the batch's HTML step of this job reuses it
 missing = built.missing
 source = 'SYNTHETIC DATA (the stand-in)' if built.synthetic else 'the real recordings'

@@ -71,7 +71,7 @@ def study():
 @pytest.fixture(scope="session")
 def synthetic_outputs(tmp_path_factory, study):
     """One preprocessing run on the synthetic stand-in, shared by tests that only read it."""
-    from gaitlib.study.experiment import preprocess
+    from gaitlib.study.preprocessing import preprocess
 
     output_dir = tmp_path_factory.mktemp("synthetic")
     result = preprocess("", output_dir, study.seed, study)

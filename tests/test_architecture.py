@@ -1,6 +1,7 @@
 """The package's structure: stage subpackages whose imports flow one way, and no import cycles.
 
-Read from the source with ``ast`` (every import, module-level or inside a function), so nothing is imported.
+Read from the source with ``ast`` (``gaitlib.common.provenance.import_graph``, which the batch's code digests use
+too: every import, module-level or inside a function, but none under ``if TYPE_CHECKING:``), so nothing is imported.
 Stages, bottom to top (README "Layout"): common and deploy, data, models, baselines, evaluation, report, study,
 then the entry points ``gaitlib.batch`` and ``gaitlib.bench``. ``common`` imports nothing of ours but itself and
 ``deploy`` nothing at all but itself, so a controller can be vendored alone.
@@ -16,46 +17,13 @@ from pathlib import Path
 
 import pytest
 
+from gaitlib.common.provenance import import_graph
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "gaitlib"
 RANKS = {"root": -1, "common": 0, "deploy": 0, "data": 1, "models": 2, "baselines": 2, "evaluation": 3,
          "report": 4, "study": 5, "": 6}  # root: gaitlib/__init__.py (no imports); "": the entry points
 SELF_CONTAINED = ("common", "deploy")  # import no other stage
-
-
-def module_name(path: Path, root: Path) -> str:
-    parts = list(path.relative_to(root.parent).with_suffix("").parts)
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-
-def import_graph(root: Path) -> dict[str, dict[str, int]]:
-    """{module: {imported module of the package: line}}; ``from pkg import name`` counts as importing
-    pkg.name when that is a module, else pkg."""
-    top = root.name
-    files = {module_name(p, root): p for p in root.rglob("*.py")}
-    graph: dict[str, dict[str, int]] = {}
-    for name, path in files.items():
-        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-        edges = graph.setdefault(name, {})
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            if isinstance(node, ast.Import):
-                targets = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")
-                    base = base[:len(base) - node.level + 1]
-                    base = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    base = node.module or ""
-                targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in files else base for alias in node.names]
-            else:
-                continue
-            for target in targets:
-                while target and target not in files:  # gaitlib.models.fastfit.fit_fast -> its module
-                    target = target.rpartition(".")[0]
-                if target and target.split(".")[0] == top and target != name:
-                    edges.setdefault(target, node.lineno)
-    return graph
 
 
 def cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:

@@ -18,7 +18,7 @@ from gaitlib.common.runs import baseline_dir
 from gaitlib.data.preprocess import Targets, normalise
 from gaitlib.data.synth import mean_curve
 from gaitlib.evaluation.metrics import g_per_task
-from gaitlib.study import experiment
+from gaitlib.study import baseline_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOK = ROOT / "notebooks" / "03_baselines.ipynb"
@@ -154,13 +154,13 @@ def test_unknown_baseline_lists_valid_names(study, train, tmp_path):
     with pytest.raises(ValueError, match="valid names: basis, fsm, interp"):
         baselines.fit_baseline("spline", targets, train, study)
     with pytest.raises(ValueError, match="valid names"):
-        experiment.run_baselines(tmp_path, 1, study, names=["basis", "spline"], targets=targets)
+        baseline_runs.run_baselines(tmp_path, 1, study, names=["basis", "spline"], targets=targets)
     assert not (tmp_path / "baselines").exists()  # checked before anything is written
 
 
 def test_run_baselines_writes_folders(study, tmp_path):
     targets = smooth_targets(study)
-    errors = experiment.run_baselines(tmp_path, 1, study, params=SMALL_GRID, targets=targets)
+    errors = baseline_runs.run_baselines(tmp_path, 1, study, params=SMALL_GRID, targets=targets)
     assert set(errors) == set(baselines.BASELINE_NAMES)
     for name in baselines.BASELINE_NAMES:
         folder = baseline_dir(tmp_path, 1, name)
@@ -185,7 +185,7 @@ def test_run_baselines_writes_folders(study, tmp_path):
     assert {k: saved[k] for k in baselines.ORDER_KEYS} == errors.selection.orders
     pd.testing.assert_frame_equal(errors.cv, cv, check_dtype=False)
     assert errors.orders == orders
-    table, read_orders = experiment.load_basis_selection(tmp_path, 1)
+    table, read_orders = baseline_runs.load_basis_selection(tmp_path, 1)
     pd.testing.assert_frame_equal(table, cv)
     assert read_orders == orders
     # The basis baseline exports a controller file that the NumPy evaluator answers like the model.
@@ -201,21 +201,21 @@ def test_run_baselines_writes_folders(study, tmp_path):
 def test_run_baselines_refuses_fixed_orders_and_bad_grids(study, tmp_path):
     targets = smooth_targets(study)
     with pytest.raises(ParamsError, match="orders are chosen by cross-validation in every run"):
-        experiment.run_baselines(tmp_path, 1, study, params={**SMALL_GRID, **SMALL_BASIS}, targets=targets)
+        baseline_runs.run_baselines(tmp_path, 1, study, params={**SMALL_GRID, **SMALL_BASIS}, targets=targets)
     bad = {"cv": {**SMALL_GRID["cv"], "speed_degree": [0, -1]}}
     with pytest.raises(ParamsError, match=r"cv\.speed_degree': expected a non-empty list of distinct integers"):
-        experiment.run_baselines(tmp_path, 1, study, params=bad, targets=targets)
+        baseline_runs.run_baselines(tmp_path, 1, study, params=bad, targets=targets)
     no_tolerance = {"cv": {k: v for k, v in SMALL_GRID["cv"].items() if k != "tolerance"}}
     with pytest.raises(ParamsError, match="missing key 'tolerance'"):
-        experiment.run_baselines(tmp_path, 1, study, params=no_tolerance, targets=targets)
+        baseline_runs.run_baselines(tmp_path, 1, study, params=no_tolerance, targets=targets)
     assert not (tmp_path / "baselines").exists()  # checked before anything is written
     # FSM and interpolation alone need no grid
-    experiment.run_baselines(tmp_path, 1, study, names=["fsm"], params={}, targets=targets)
+    baseline_runs.run_baselines(tmp_path, 1, study, names=["fsm"], params={}, targets=targets)
 
 
 def test_failed_basis_run_keeps_the_good_outputs(study, tmp_path, monkeypatch):
     targets = smooth_targets(study)
-    experiment.run_baselines(tmp_path, 1, study, names=["basis"], params=SMALL_GRID, targets=targets)
+    baseline_runs.run_baselines(tmp_path, 1, study, names=["basis"], params=SMALL_GRID, targets=targets)
     folder = baseline_dir(tmp_path, 1, "basis")
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
     assert {"cv.csv", "orders.yaml", "errors.csv", "predictions.csv", "controller.npz"} <= set(before)
@@ -223,10 +223,10 @@ def test_failed_basis_run_keeps_the_good_outputs(study, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(experiment, "write_yaml", broken)  # fails after cv.csv is written to the scratch folder
+    monkeypatch.setattr(baseline_runs, "write_yaml", broken)  # fails after cv.csv is written to the scratch folder
     wider = {"cv": {**SMALL_GRID["cv"], "fourier_order": [4]}}
     with pytest.raises(RuntimeError, match="disk full"):
-        experiment.run_baselines(tmp_path, 1, study, names=["basis"], params=wider, targets=targets)
+        baseline_runs.run_baselines(tmp_path, 1, study, names=["basis"], params=wider, targets=targets)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
     assert [p.name for p in folder.parent.iterdir()] == ["basis"]  # no scratch folder left behind
 
@@ -235,9 +235,9 @@ def test_failed_baseline_leaves_no_folder(study, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(experiment, "surface_frame", broken)
+    monkeypatch.setattr(baseline_runs, "surface_frame", broken)
     with pytest.raises(RuntimeError, match="disk full"):
-        experiment.run_baselines(tmp_path, 1, study, names=["fsm"], targets=smooth_targets(study))
+        baseline_runs.run_baselines(tmp_path, 1, study, names=["fsm"], targets=smooth_targets(study))
     assert list((tmp_path / "baselines" / "case1").iterdir()) == []
 
 

@@ -198,7 +198,7 @@ def test_a_tuned_run_records_which_tuner_ran_each_trial(outputs_copy):
     """tune + search_workers through the training code: two local tuner processes, best values written."""
     import yaml
 
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     run = train_run("", outputs_copy, 1, "dnn", "proposed", "smoke", seeds=[1],
                     overrides={"tune": True, "search_workers": 2})

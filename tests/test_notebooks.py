@@ -82,7 +82,7 @@ def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
 
 
 def test_seeds_resume_one_seed_at_a_time(outputs_copy):
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     first = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seeds=[3, 4])
     assert [s.seed for s in first.seeds] == [3, 4] and not any(s.reused for s in first.seeds)
@@ -102,7 +102,7 @@ def test_seeds_resume_one_seed_at_a_time(outputs_copy):
 
 
 def test_ensemble_never_averages_mismatched_members(outputs_copy, capfd):
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     train_run(output_dir=outputs_copy, model="lstm", profile="smoke", seeds=[2], overrides={"epochs": 1})
     train_run(output_dir=outputs_copy, model="gru", profile="smoke", seeds=[2])
@@ -155,7 +155,7 @@ def test_relative_output_dir_starts_at_the_repository_root(synthetic_outputs):
     (dict(seed=0), "seed=0"),
 ])
 def test_bad_names_fail_clearly_and_keep_outputs(outputs_copy, parameters, message):
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     folder = outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed1"
     folder.mkdir(parents=True)
@@ -169,7 +169,7 @@ def test_bad_names_fail_clearly_and_keep_outputs(outputs_copy, parameters, messa
 
 
 def test_case_naming_a_task_the_data_lack(outputs_copy, study):
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     targets = pd.read_csv(outputs_copy / "data" / "targets.csv")
     targets[~((targets["speed"] == 0.8) & (targets["incline"] == -10))].to_csv(
@@ -186,7 +186,7 @@ def test_bad_name_through_papermill(outputs_copy):
 
 
 def test_tuned_run_writes_its_best_values(outputs_copy):
-    from gaitlib.study.experiment import train_run
+    from gaitlib.study.training import train_run
 
     run = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seed=3, overrides={"tune": True})
     best = yaml.safe_load((run.seeds[0].folder / "best_hyperparameters.yaml").read_text())

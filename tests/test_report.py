@@ -13,7 +13,6 @@ import pandas as pd
 import pytest
 import yaml
 
-from gaitlib import report
 from gaitlib.common.config import load_case, load_study
 from gaitlib.data.preprocess import Targets
 from gaitlib.data.synth import mean_curve
@@ -365,7 +364,7 @@ def test_missing_runs_give_not_run(reduced, study):
 @pytest.fixture(scope="module")
 def figures(full, study) -> list[Path]:
     # Heat maps (seaborn redraws the figure per panel: seconds each) are checked on the reduced folder instead.
-    return plots.write_figures(full, study, heatmaps=False)
+    return plots.write_figures(full, study_tables.build_tables(full, study), study, heatmaps=False)
 
 
 def test_figures_exist(full, figures):
@@ -378,7 +377,7 @@ def test_figures_exist(full, figures):
 
 
 def test_build_reports(full, figures):
-    index = report.build_reports(full)
+    index = report_html.build_reports(full)
     assert index == full / "reports" / "index.html"
     page = index.read_text()
     assert "<title>SYNTHETIC DATA" in page and "class='banner'" in page
@@ -417,7 +416,7 @@ def test_report_notebook_runs_with_papermill(reduced, study):
     assert not list((reduced / "figures").glob("F6_*.png"))  # no combined model was run
     executed = nbformat.read(out, as_version=4)
     assert any(o.get("data", {}).get("image/png") for c in executed.cells for o in c.get("outputs", []))
-    index = report.build_reports(reduced, study)
+    index = report_html.build_reports(reduced, study)
     assert "href='tables.html'" in index.read_text()
 
 

@@ -1,4 +1,4 @@
-"""What a result depends on, as digests: the package source, a data file's content, the git state.
+"""What a result depends on, as digests: the source a stage runs, a data file's content, the git state.
 
 The batch's stamps and every run's ``params.yaml`` use these, so that a fix in ``gaitlib``,
 a replaced data file or a folder rewritten by hand is seen, never silently reused.
@@ -6,6 +6,7 @@ a replaced data file or a folder rewritten by hand is seen, never silently reuse
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import subprocess
@@ -26,14 +27,114 @@ def file_sha256(path: Path | str) -> str:
     return digest.hexdigest()
 
 
-@lru_cache(maxsize=1)
-def source_digest() -> str:
-    """sha256 over every ``gaitlib/**/*.py`` (relative path and content), computed once per process."""
+def _module_name(path: Path, package: Path) -> str:
+    parts = list(path.relative_to(package.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _runtime_nodes(tree: ast.AST):
+    """Every node of ``tree`` but those under ``if TYPE_CHECKING:`` (imports for type hints never run)."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        for child in ast.iter_child_nodes(node):
+            test = child.test if isinstance(child, ast.If) else None
+            if test is not None and (getattr(test, "id", None) == "TYPE_CHECKING"
+                                     or getattr(test, "attr", None) == "TYPE_CHECKING"):
+                todo += child.orelse
+                continue
+            todo.append(child)
+
+
+def import_graph(package: Path = PACKAGE) -> dict[str, dict[str, int]]:
+    """{module: {module of the same package it imports: line}}, read from the source with ``ast`` (every import,
+    module-level or inside a function). ``from pkg import name`` counts as importing pkg.name when that is a
+    module, else pkg; importing a module runs its package's ``__init__`` too."""
+    top = package.name
+    files = {_module_name(path, package): path for path in package.rglob("*.py")}
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in files.items():
+        here = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        edges = graph.setdefault(name, {})
+        for node in _runtime_nodes(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base_parts = here.split(".")[:len(here.split(".")) - node.level + 1]
+                    base = ".".join(base_parts + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in files else base for alias in node.names]
+            else:
+                continue
+            for target in targets:
+                while target and target not in files:  # gaitlib.models.fastfit.fit_fast -> its module
+                    target = target.rpartition(".")[0]
+                if target and target.split(".")[0] == top and target != name:
+                    edges.setdefault(target, node.lineno)
+                    parent = target.rpartition(".")[0]
+                    while parent and parent != top and parent in files and not name.startswith(parent + "."):
+                        edges.setdefault(parent, node.lineno)  # from outside, a package's __init__ runs first
+                        parent = parent.rpartition(".")[0]
+    return graph
+
+
+def module_closure(roots: tuple[str, ...], package: Path = PACKAGE) -> list[Path]:
+    """The source files of ``roots`` and of every module they import, directly or not (and the package's
+    ``__init__``): the code a job that imports ``roots`` can run."""
+    graph = import_graph(package)
+    seen: set[str] = set()
+    todo = [root for root in roots if root in graph]
+    unknown = [root for root in roots if root not in graph]
+    if unknown:
+        raise ValueError(f"source_digest: no module {unknown} in {package}")
+    while todo:
+        module = todo.pop()
+        if module not in seen:
+            seen.add(module)
+            todo += graph[module]
+    seen.add(package.name)
+    paths = []
+    for module in seen:
+        relative = Path(*module.split(".")[1:])
+        folder = package / relative
+        paths.append(folder / "__init__.py" if folder.is_dir() else package / relative.with_suffix(".py"))
+    return sorted(paths)
+
+
+@lru_cache(maxsize=None)
+def source_digest(roots: tuple[str, ...] | None = None, package: Path = PACKAGE) -> str:
+    """sha256 over the ``gaitlib`` source a stage runs (relative path and content of each file): the modules
+    ``roots`` import, found from the import graph; every ``gaitlib/**/*.py`` when ``roots`` is None. Computed
+    once per process and roots."""
+    paths = sorted(package.rglob("*.py")) if roots is None else module_closure(tuple(roots), package)
     digest = hashlib.sha256()
-    for path in sorted(PACKAGE.rglob("*.py")):
-        digest.update(path.relative_to(PACKAGE).as_posix().encode())
+    for path in paths:
+        digest.update(path.relative_to(package).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
+
+
+def notebook_modules(notebook: Path | str, package: Path = PACKAGE) -> tuple[str, ...]:
+    """The ``gaitlib`` modules a notebook's code cells import (its stage's roots for ``source_digest``)."""
+    import nbformat
+
+    top = package.name
+    found = set()
+    for cell in nbformat.read(str(notebook), as_version=4).cells:
+        if cell.cell_type != "code":
+            continue
+        source = "\n".join(line for line in cell.source.splitlines() if not line.lstrip().startswith(("%", "!")))
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Import):
+                found |= {alias.name for alias in node.names if alias.name.split(".")[0] == top}
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == top:
+                known = import_graph(package)
+                found |= {f"{node.module}.{alias.name}" if f"{node.module}.{alias.name}" in known else node.module
+                          for alias in node.names}
+    return tuple(sorted(found))
 
 
 def data_identity(path: Path | str, cache_file: Path | str | None = None) -> dict:
@@ -59,11 +160,15 @@ def data_identity(path: Path | str, cache_file: Path | str | None = None) -> dic
     return {"path": str(path), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns, "sha256": sha}
 
 
-def files_digest(paths: list[Path]) -> str:
-    """sha256 over the paths and contents of files (a missing file counts as '<missing>')."""
+def files_digest(paths: list[Path], root: Path | str | None = None) -> str:
+    """sha256 over the paths and contents of files (a missing file counts as '<missing>'); paths under ``root``
+    are hashed relative to it, so moving the folder changes nothing."""
     digest = hashlib.sha256()
     for path in sorted(Path(p) for p in paths):
-        digest.update(str(path).encode())
+        name = path
+        if root is not None and path.is_relative_to(root):
+            name = path.relative_to(root)
+        digest.update(name.as_posix().encode())
         digest.update(file_sha256(path).encode() if path.is_file() else b"<missing>")
     return digest.hexdigest()
 

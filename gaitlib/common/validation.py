@@ -224,6 +224,9 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
 }
 # Settings a profile may leave out, with the value they then take.
+# How a run is spread over processes, never what it computes: no fingerprint or stamp includes these.
+PARALLELISM_SETTINGS = ("search_workers",)
+
 OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None}
 
 

@@ -306,7 +306,7 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
     write_tables(output_dir, study, built)
     write_results_summary(output_dir, study, built)
     if all_figures or not any(_figures(output_dir / "figures", prefix) for prefix in KEY_FIGURES[1:]):
-        plots.write_figures(output_dir, study, built=built)
+        plots.write_figures(output_dir, built, study)
     else:
         plots.write_error_figure(output_dir, built, study)
         plots.write_beyond_figures(output_dir, built, study)

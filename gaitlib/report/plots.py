@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 # No backend is forced here: in a notebook the inline backend must stay; scripts and
 # tests without a display get Agg from matplotlib's own fallback (or MPLBACKEND).
@@ -14,9 +15,11 @@ import seaborn as sns
 from gaitlib.common.config import Study, load_study, task_key
 from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, write_figure
 from gaitlib.data.preprocess import Targets, load_targets
-from gaitlib.evaluation import study_tables, tables
+from gaitlib.evaluation import tables
 from gaitlib.evaluation.labels import LABELS, label, synthetic_label
-from gaitlib.evaluation.study_tables import StudyTables
+
+if TYPE_CHECKING:  # built by the evaluation stage and handed in, never imported at run time
+    from gaitlib.evaluation.study_tables import StudyTables
 
 UNITS = {"hip": "hip flexion (deg)", "knee": "knee flexion (deg)", "ankle": "ankle dorsiflexion (deg)"}
 FIGURE_IDS = {1: "F3", 2: "F4"}  # prediction figures per case, as the paper numbers them
@@ -331,15 +334,14 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
     return written
 
 
-def write_figures(output_dir: Path | str, study: Study | None = None, heatmaps: bool = True,
-                  built: StudyTables | None = None) -> list[Path]:
+def write_figures(output_dir: Path | str, built: StudyTables, study: Study | None = None,
+                  heatmaps: bool = True) -> list[Path]:
     """The headline E figure, F2 (only if absent), F3/F4, F5/F6, F7 and LOSO and (unless heatmaps=False: they are
     the slow part) test-g heat maps per model and baseline, as PNGs in <output_dir>/figures/. Learned models are
     drawn from the first seed of their errors_seeds.csv; the heat maps show g averaged over seeds. ``built``: the
-    report's tables, when the caller has built them."""
+    report's tables (``gaitlib.evaluation.study_tables.build_tables``)."""
     study = study or load_study()
     output_dir = Path(output_dir)
-    built = study_tables.build_tables(output_dir, study) if built is None else built
     folder = output_dir / "figures"
     synthetic = built.synthetic
     written: list[Path] = []

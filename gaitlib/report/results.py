@@ -31,7 +31,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 f"the last batch ran {len(record.get('job_seconds') or {})} job(s) in "
                 f"{record['seconds'] / 60:.0f} min, {record.get('jobs')} at a time (the others were up to date)"
                 if "seconds" in record else None]
-    lines += ["Written by `gaitlib.report.write_results_summary` from the runs under the output folder: "
+    lines += ["Written by `gaitlib.report.results.write_results_summary` from the runs under the output folder: "
               + "; ".join(s for s in settings if s) + ".", ""]
     lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
               "over seeds with its 95 % bootstrap CI over seeds (training randomness on fixed data, not the "

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from gaitlib.baselines import BASELINE_NAMES
 from gaitlib.common.config import ParamsError, load_profile, load_study
-from gaitlib.common.provenance import data_identity, environment_digest, files_digest, source_digest
+from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import (
     ERRORS_SEEDS,
     PROPOSED,
@@ -44,8 +44,10 @@ from gaitlib.common.runs import (
     seed_dir,
     study_runs,
 )
+from gaitlib.common.validation import PARALLELISM_SETTINGS
 
 NOTEBOOKS = REPO / "notebooks"
+LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
 SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
 
 
@@ -233,15 +235,33 @@ class Runner:
         self.data_cache = self.state / "data_hashes.json"
         self.lock_fds: tuple[int, ...] = ()
         # The same for every job of this batch: read once, when the batch starts.
-        self.params_digest = files_digest(sorted(self.study.params_dir.rglob("*.yaml")))
+        self.params_digests: dict[str, str] = {}
         self.environment = environment_digest()
 
+    def _params_digest(self, profile: str | None) -> str:
+        """The params a job reads: study.yaml, the cases, baselines.yaml, and its profile's settings as resolved,
+        without the parallelism ones (other profiles, and how a run is spread, never rerun it)."""
+        key = profile or ""
+        if key not in self.params_digests:
+            folder = self.study.params_dir
+            read = [folder / "study.yaml", folder / "baselines.yaml", *sorted(folder.glob("cases/*.yaml"))]
+            files = files_digest(read, root=folder)
+            settings = {}
+            if profile:
+                settings = {k: v for k, v in load_profile(profile, self.study).items() if k not in PARALLELISM_SETTINGS}
+            self.params_digests[key] = json.dumps({"files": files, "profile": settings}, sort_keys=True, default=str)
+        return self.params_digests[key]
+
     def _stamp(self, job: Job) -> dict:
-        """What the job's result depends on, part by part, so a rerun can say what changed."""
-        return {"notebook": files_digest([NOTEBOOKS / job.notebook]),
-                "parameters": json.dumps(job.parameters, sort_keys=True, default=str),
-                "params files": self.params_digest, "gaitlib source": source_digest(),
-                "inputs": files_digest(list(job.inputs)),
+        """What the job's result depends on, part by part, so a rerun can say what changed. Paths are hashed
+        relative to the repository or the output folder, so moving either reruns nothing."""
+        notebook = NOTEBOOKS / job.notebook
+        return {"notebook": files_digest([notebook], root=REPO),
+                "parameters": json.dumps({k: v for k, v in job.parameters.items() if k not in LOCATIONS},
+                                         sort_keys=True, default=str),
+                "params files": self._params_digest(job.parameters.get("profile")),
+                "gaitlib source": source_digest(notebook_modules(notebook)),
+                "inputs": files_digest(list(job.inputs), root=self.output_dir),
                 "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
                               if job.data_file and Path(job.data_file).is_file() else job.data_file),
                 "environment": self.environment}
@@ -263,13 +283,13 @@ class Runner:
         changed = [k for k, v in job.stamp.items() if state.get("stamp", {}).get(k) != v]
         if changed:
             return ", ".join(changed) + " changed"
-        if state.get("outputs") != files_digest(job.outputs):
+        if state.get("outputs") != files_digest(job.outputs, root=self.output_dir):
             return "outputs changed since the job finished"
         return ""
 
     def record(self, job: Job) -> None:
         """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
-        state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs),
+        state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs, root=self.output_dir),
                  "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
         self.state.mkdir(parents=True, exist_ok=True)
         self._state_file(job).write_text(json.dumps(state, indent=1))
@@ -380,7 +400,7 @@ class Runner:
         if not any(job.status in ("ok", "skipped") for job in report_jobs):
             return
         from gaitlib.evaluation.study_tables import load_tables
-        from gaitlib.report import build_reports
+        from gaitlib.report.html import build_reports
 
         # The report notebook of this batch has just built every table; its HTML step reuses them.
         built = load_tables(self.output_dir) if all(job.status == "ok" for job in report_jobs) else None

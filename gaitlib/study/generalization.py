@@ -45,6 +45,9 @@ LOSO_COLUMNS = ["subject", "speed", "incline", "joint", "seed", "rmse", "max_abs
 NEW_CONDITION_CASE = 1  # the split of the `new person, new condition` setting
 
 
+LOSO_STAGE = ("gaitlib.study.generalization",)  # the code a fold's result depends on
+
+
 def loso_models(study: Study) -> tuple[str, ...]:
     return (*study.model_names, *BASELINES)
 
@@ -124,7 +127,7 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test
     model trained once per seed, each ensemble the mean of its members' predictions."""
     from gaitlib.models.training import configure_threads, set_seed
 
-    from .experiment import fit_model
+    from .training import fit_model
 
     configure_threads(study.training_threads)
     singles = sorted({m for name in names for m in study.ensembles.get(name, (name,))},
@@ -232,7 +235,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     from gaitlib.common.runs import data_dir, resolve_data_path
     from gaitlib.common.validation import check_seeds
 
-    from .experiment import _versions
+    from .training import _versions
 
     study = load_study()
     output_dir = resolve_path(output_dir)
@@ -249,7 +252,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
         raise ValueError(f"subject={subject!r}: {unknown} not in the data ({', '.join(gait.subjects)})")
     record = {"data_path": resolve_data_path(data_path), "data_source": source["source"],
               "targets_sha256": file_sha256(data_dir(output_dir) / "targets.csv"),
-              "gaitlib_source": source_digest(), "git": git_state(), "versions": _versions(),
+              "gaitlib_source": source_digest(LOSO_STAGE), "git": git_state(), "versions": _versions(),
               "synthetic": bool(gait.synthetic)}
     curves = subject_curves(gait, study)
     for number, held_out in enumerate(wanted, 1):

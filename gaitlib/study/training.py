@@ -1,51 +1,36 @@
-"""What the notebooks run: preprocessing a data file, and training and scoring one model on one case."""
+"""What notebooks/02_train runs: one model x loss x case trained (or an ensemble combined) over its seeds,
+each seed's folder reused only when its fingerprint matches, and scored."""
 
 from __future__ import annotations
 
 import platform
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from gaitlib.baselines import (
-    BASELINE_NAMES,
-    BasisModel,
-    BasisSelection,
-    check_baseline_name,
-    cv_tolerance,
-    default_cv_grid,
-    fit_baseline,
-    predict_targets,
-)
 from gaitlib.common.config import (
     ParamsError,
     Study,
     Task,
     case_number,
-    load_baseline_params,
     load_case,
     load_profile,
     load_study,
-    load_yaml,
 )
 from gaitlib.common.runs import (
     Staging,
-    baseline_dir,
     data_dir,
     run_dir,
     seed_dir,
     write_csv,
-    write_figure,
-    write_json,
     write_yaml,
 )
-from gaitlib.data import GaitData, load_incline_experiment
+from gaitlib.common.validation import PARALLELISM_SETTINGS
 from gaitlib.data.preprocess import (
     Targets,
-    compute_targets,
     load_targets,
     model_inputs,
     surface_frame,
@@ -54,67 +39,6 @@ from gaitlib.data.preprocess import (
 )
 from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_frame
 
-# ---------------------------------------------------------------- preprocessing
-
-def synthetic_path(output_dir: Path | str, seed: int) -> Path:
-    return data_dir(output_dir) / f"InclineExperiment_synthetic_seed{seed}.mat"
-
-
-def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int) -> GaitData:
-    """The real file when a path is given, else the synthetic stand-in (written, then read back)."""
-    if data_path:
-        return load_incline_experiment(data_path, side=study.side, joints=study.joints)
-    from gaitlib.data.synth import write_synthetic
-
-    path = write_synthetic(synthetic_path(output_dir, seed), study, seed=seed)
-    return load_incline_experiment(path, side=study.side, joints=study.joints)
-
-
-@dataclass
-class Preprocessed:
-    gait: GaitData
-    targets: Targets
-    files: list[Path]
-
-
-def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: int | None = None,
-               study: Study | None = None) -> Preprocessed:
-    """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""
-    from gaitlib.common.provenance import data_identity, git_state
-    from gaitlib.common.runs import resolve_data_path, resolve_path
-    from gaitlib.report import plots
-
-    study = study or load_study()
-    seed = study.seed if seed is None else int(seed)
-    output_dir = resolve_path(output_dir)
-    data_path = resolve_data_path(data_path)
-    gait = load_gait_data(data_path, output_dir, study, seed)
-    targets = compute_targets(gait, study)
-    missing = sorted(set(study.tasks) - set(targets.tasks))
-    if missing:
-        print(f"warning: {gait.source} lacks tasks {missing}; they are left out of the targets")
-    # Everything is computed before anything is written, so a failure leaves old outputs alone.
-    f2 = plots.mean_se_figure(targets, (1.0, 0.0)) if (1.0, 0.0) in targets.tasks else None
-    overview = plots.task_overview_figure(targets)
-    out = data_dir(output_dir)
-    figures = Path(output_dir) / "figures"
-    files = [write_csv(targets.to_frame(), out / "targets.csv"),
-             # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
-             write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
-             write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
-                         "side": study.side, "subjects": gait.subjects,
-                         "seed": None if data_path else seed,
-                         "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
-                                       if data_path else None),
-                         "git": git_state()},
-                        out / "source.json"),
-             write_figure(overview, figures / "tasks_overview.png")]
-    if f2 is not None:
-        files.append(write_figure(f2, figures / "F2_mean_se.png"))
-    return Preprocessed(gait, targets, files)
-
-
-# ---------------------------------------------------------------- training
 
 @dataclass
 class TrainedSeed:
@@ -197,15 +121,24 @@ def _check_tasks(targets: Targets, tasks: list[Task], case: int, study: Study) -
 
 
 def _versions() -> dict[str, str]:
+    from importlib import metadata
+
     import keras
     import tensorflow as tf
 
     return {"python": platform.python_version(), "tensorflow": tf.__version__, "keras": keras.__version__,
-            "numpy": np.__version__, "machine": platform.machine()}
+            "keras_tuner": metadata.version("keras-tuner"), "numpy": np.__version__, "machine": platform.machine()}
+
+
+TRAINING_STAGE = ("gaitlib.study.training",)  # the code a seed's result depends on: this module and its imports
 
 
 def fingerprint(params: dict[str, Any]) -> dict[str, Any]:
-    return {key: params.get(key) for key in FINGERPRINT_KEYS}
+    """What a seed folder's result depends on; how the run was spread over processes is left out."""
+    found = {key: params.get(key) for key in FINGERPRINT_KEYS}
+    if isinstance(found.get("training"), dict):
+        found["training"] = {k: v for k, v in found["training"].items() if k not in PARALLELISM_SETTINGS}
+    return found
 
 
 def _differences(expected: dict[str, Any], found: dict[str, Any]) -> list[str]:
@@ -283,8 +216,8 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     # The study's facts (sizes, ranges, joints) and the case's split decide the model as much as the profile.
     study_files = [study.params_dir / "study.yaml", study.params_dir / "cases" / f"case{base['case']}.yaml"]
     base.update(data_path=resolve_data_path(data_path), train_tasks=[list(t) for t in train_tasks],
-                study_params=files_digest(study_files), targets_sha256=file_sha256(targets_path),
-                gaitlib_source=source_digest(), git=git_state(), versions=_versions(),
+                study_params=files_digest(study_files, root=study.params_dir), targets_sha256=file_sha256(targets_path),
+                gaitlib_source=source_digest(TRAINING_STAGE), git=git_state(), versions=_versions(),
                 synthetic=targets.synthetic)
     folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
@@ -456,84 +389,3 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
     return TrainedSeed(folder, int(params["seed"]), params, history, predictions, errors)
 
 
-# --------------------------------------------------------------------------- the baselines' run folders
-
-class BaselineResults(dict):
-    """What ``run_baselines`` returns: ``{name: errors frame}`` (as before), plus the basis model's CV.
-
-    ``selection``: the BasisSelection (None when the basis model was not run); ``cv``: its
-    table (as written to cv.csv); ``orders``: the chosen orders (as in orders.yaml).
-    """
-
-    def __init__(self, errors: dict[str, pd.DataFrame], selection: BasisSelection | None = None):
-        super().__init__(errors)
-        self.selection = selection
-
-    @property
-    def cv(self) -> pd.DataFrame | None:
-        return None if self.selection is None else self.selection.table
-
-    @property
-    def orders(self) -> dict[str, Any] | None:
-        return None if self.selection is None else self.selection.summary()
-
-
-def run_baselines(output_dir: Path | str, case: int | str, study: Study,
-                  names: Iterable[str] = BASELINE_NAMES, params: dict[str, Any] | None = None,
-                  targets: Targets | None = None) -> BaselineResults:
-    """Fit each baseline on the case's training tasks; write baselines/case<k>/<name>/; return errors frames.
-
-    The basis model's orders are cross-validated on this case's training tasks within
-    params' ``cv`` grid in every run (``select_basis_orders``); its folder also gets
-    ``cv.csv`` (the CV table, ``chosen`` marking the pick) and ``orders.yaml``. Each folder
-    is written through a scratch folder that replaces the old one only when complete.
-    """
-    names = list(names)
-    for name in names:
-        check_baseline_name(name)  # fail before writing anything
-    params = load_baseline_params(study) if params is None else params
-    if "basis" in names:
-        if "basis" in params:
-            raise ParamsError("baseline params: fixed 'basis' orders are no longer read; the orders are chosen "
-                              "by cross-validation in every run within the 'cv' grid (give one value per "
-                              "list there to fix them)")
-        default_cv_grid(params)  # fail on a bad grid or tolerance before writing anything
-        cv_tolerance(params)
-    targets = load_targets(output_dir, study) if targets is None else targets
-    train_tasks = load_case(case, study)
-    errors, selection = {}, None
-    for name in names:
-        model = fit_baseline(name, targets, train_tasks, study, params)
-        predictions = predict_targets(model, targets)
-        errors[name] = errors_frame(targets, predictions, train_tasks)
-        final = baseline_dir(output_dir, case, name)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        with Staging(final) as tmp:
-            write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
-            write_csv(errors[name], tmp / "errors.csv")
-            write_csv(continuity_frame(targets, predictions, train_tasks), tmp / "continuity.csv")
-            write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
-            run_params = model.get_params()
-            if isinstance(model, BasisModel):
-                # Imported here: gaitlib.models.export needs Keras, this module otherwise does not.
-                from gaitlib.models.export import export_basis
-
-                selection = model.selection
-                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks)
-                write_csv(selection.table, tmp / "cv.csv")
-                write_yaml(selection.summary(), tmp / "orders.yaml")
-                run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}
-            write_yaml({"baseline": name, "case": str(case), "synthetic": bool(targets.synthetic),
-                        "train_tasks": [list(t) for t in train_tasks], "params": run_params},
-                       tmp / "params.yaml")
-    return BaselineResults(errors, selection)
-
-
-def load_basis_selection(output_dir: Path | str, case: int | str) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """A finished run's basis-model CV: (cv.csv as a frame, orders.yaml as a dict)."""
-    folder = baseline_dir(output_dir, case, "basis")
-    for name in ("cv.csv", "orders.yaml"):
-        if not (folder / name).is_file():
-            raise FileNotFoundError(f"{folder / name}: not found; run notebooks/03_baselines.ipynb "
-                                    f"with output_dir={str(output_dir)!r}, case={case!r} first")
-    return pd.read_csv(folder / "cv.csv"), load_yaml(folder / "orders.yaml")

@@ -1,0 +1,120 @@
+"""What notebooks/03_baselines runs: every baseline fitted on a case's training tasks, written to
+baselines/case<k>/<name>/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable
+
+import pandas as pd
+
+from gaitlib.baselines import (
+    BASELINE_NAMES,
+    BasisModel,
+    BasisSelection,
+    check_baseline_name,
+    cv_tolerance,
+    default_cv_grid,
+    fit_baseline,
+    predict_targets,
+)
+from gaitlib.common.config import (
+    ParamsError,
+    Study,
+    load_baseline_params,
+    load_case,
+    load_yaml,
+)
+from gaitlib.common.runs import (
+    Staging,
+    baseline_dir,
+    write_csv,
+    write_yaml,
+)
+from gaitlib.data.preprocess import (
+    Targets,
+    load_targets,
+    surface_frame,
+)
+from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_frame
+
+
+class BaselineResults(dict):
+    """What ``run_baselines`` returns: ``{name: errors frame}`` (as before), plus the basis model's CV.
+
+    ``selection``: the BasisSelection (None when the basis model was not run); ``cv``: its
+    table (as written to cv.csv); ``orders``: the chosen orders (as in orders.yaml).
+    """
+
+    def __init__(self, errors: dict[str, pd.DataFrame], selection: BasisSelection | None = None):
+        super().__init__(errors)
+        self.selection = selection
+
+    @property
+    def cv(self) -> pd.DataFrame | None:
+        return None if self.selection is None else self.selection.table
+
+    @property
+    def orders(self) -> dict[str, Any] | None:
+        return None if self.selection is None else self.selection.summary()
+
+
+def run_baselines(output_dir: Path | str, case: int | str, study: Study,
+                  names: Iterable[str] = BASELINE_NAMES, params: dict[str, Any] | None = None,
+                  targets: Targets | None = None) -> BaselineResults:
+    """Fit each baseline on the case's training tasks; write baselines/case<k>/<name>/; return errors frames.
+
+    The basis model's orders are cross-validated on this case's training tasks within
+    params' ``cv`` grid in every run (``select_basis_orders``); its folder also gets
+    ``cv.csv`` (the CV table, ``chosen`` marking the pick) and ``orders.yaml``. Each folder
+    is written through a scratch folder that replaces the old one only when complete.
+    """
+    names = list(names)
+    for name in names:
+        check_baseline_name(name)  # fail before writing anything
+    params = load_baseline_params(study) if params is None else params
+    if "basis" in names:
+        if "basis" in params:
+            raise ParamsError("baseline params: fixed 'basis' orders are no longer read; the orders are chosen "
+                              "by cross-validation in every run within the 'cv' grid (give one value per "
+                              "list there to fix them)")
+        default_cv_grid(params)  # fail on a bad grid or tolerance before writing anything
+        cv_tolerance(params)
+    targets = load_targets(output_dir, study) if targets is None else targets
+    train_tasks = load_case(case, study)
+    errors, selection = {}, None
+    for name in names:
+        model = fit_baseline(name, targets, train_tasks, study, params)
+        predictions = predict_targets(model, targets)
+        errors[name] = errors_frame(targets, predictions, train_tasks)
+        final = baseline_dir(output_dir, case, name)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        with Staging(final) as tmp:
+            write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
+            write_csv(errors[name], tmp / "errors.csv")
+            write_csv(continuity_frame(targets, predictions, train_tasks), tmp / "continuity.csv")
+            write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
+            run_params = model.get_params()
+            if isinstance(model, BasisModel):
+                # Imported here: gaitlib.models.export needs Keras, this module otherwise does not.
+                from gaitlib.models.export import export_basis
+
+                selection = model.selection
+                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks)
+                write_csv(selection.table, tmp / "cv.csv")
+                write_yaml(selection.summary(), tmp / "orders.yaml")
+                run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}
+            write_yaml({"baseline": name, "case": str(case), "synthetic": bool(targets.synthetic),
+                        "train_tasks": [list(t) for t in train_tasks], "params": run_params},
+                       tmp / "params.yaml")
+    return BaselineResults(errors, selection)
+
+
+def load_basis_selection(output_dir: Path | str, case: int | str) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """A finished run's basis-model CV: (cv.csv as a frame, orders.yaml as a dict)."""
+    folder = baseline_dir(output_dir, case, "basis")
+    for name in ("cv.csv", "orders.yaml"):
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder / name}: not found; run notebooks/03_baselines.ipynb "
+                                    f"with output_dir={str(output_dir)!r}, case={case!r} first")
+    return pd.read_csv(folder / "cv.csv"), load_yaml(folder / "orders.yaml")

@@ -1,0 +1,83 @@
+"""What notebooks/01_preprocess runs: a data file (or the synthetic stand-in) to data/targets.csv."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from gaitlib.common.config import (
+    Study,
+    load_study,
+)
+from gaitlib.common.runs import (
+    data_dir,
+    write_csv,
+    write_figure,
+    write_json,
+)
+from gaitlib.data import GaitData, load_incline_experiment
+from gaitlib.data.preprocess import (
+    Targets,
+    compute_targets,
+)
+from gaitlib.evaluation.metrics import continuity_frame
+
+
+def synthetic_path(output_dir: Path | str, seed: int) -> Path:
+    return data_dir(output_dir) / f"InclineExperiment_synthetic_seed{seed}.mat"
+
+
+def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int) -> GaitData:
+    """The real file when a path is given, else the synthetic stand-in (written, then read back)."""
+    if data_path:
+        return load_incline_experiment(data_path, side=study.side, joints=study.joints)
+    from gaitlib.data.synth import write_synthetic
+
+    path = write_synthetic(synthetic_path(output_dir, seed), study, seed=seed)
+    return load_incline_experiment(path, side=study.side, joints=study.joints)
+
+
+@dataclass
+class Preprocessed:
+    gait: GaitData
+    targets: Targets
+    files: list[Path]
+
+
+def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: int | None = None,
+               study: Study | None = None) -> Preprocessed:
+    """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""
+    from gaitlib.common.provenance import data_identity, git_state
+    from gaitlib.common.runs import resolve_data_path, resolve_path
+    from gaitlib.report import plots
+
+    study = study or load_study()
+    seed = study.seed if seed is None else int(seed)
+    output_dir = resolve_path(output_dir)
+    data_path = resolve_data_path(data_path)
+    gait = load_gait_data(data_path, output_dir, study, seed)
+    targets = compute_targets(gait, study)
+    missing = sorted(set(study.tasks) - set(targets.tasks))
+    if missing:
+        print(f"warning: {gait.source} lacks tasks {missing}; they are left out of the targets")
+    # Everything is computed before anything is written, so a failure leaves old outputs alone.
+    f2 = plots.mean_se_figure(targets, (1.0, 0.0)) if (1.0, 0.0) in targets.tasks else None
+    overview = plots.task_overview_figure(targets)
+    out = data_dir(output_dir)
+    figures = Path(output_dir) / "figures"
+    files = [write_csv(targets.to_frame(), out / "targets.csv"),
+             # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
+             write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
+             write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
+                         "side": study.side, "subjects": gait.subjects,
+                         "seed": None if data_path else seed,
+                         "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
+                                       if data_path else None),
+                         "git": git_state()},
+                        out / "source.json"),
+             write_figure(overview, figures / "tasks_overview.png")]
+    if f2 is not None:
+        files.append(write_figure(f2, figures / "F2_mean_se.png"))
+    return Preprocessed(gait, targets, files)
+
+
