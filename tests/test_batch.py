@@ -184,7 +184,7 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     data.write_bytes(b"other content")                              # new content at the same path
     assert run.why(job) == "data file changed"
     run.record(job)
-    monkeypatch.setattr(runner, "source_digest", lambda: "a fix in gaitlib")
+    monkeypatch.setattr(runner, "source_digest", lambda roots=None: "a fix in gaitlib")
     assert run.why(job) == "gaitlib source changed"
     cache = json.loads((tmp_path / "out" / ".batch" / "data_hashes.json").read_text())
     assert len(cache) == 1 and next(iter(cache.values())) == runner.data_identity(data)["sha256"]

@@ -1,0 +1,152 @@
+"""A change reruns exactly what it affects: code digests per stage from the import graph, params digests of what a
+job reads, paths relative to the repository or the output folder, and no parallelism setting in a fingerprint."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from gaitlib.common.provenance import PACKAGE, files_digest, module_closure, notebook_modules, source_digest
+
+from conftest import KERNEL, REPO
+
+TRAINING = ("gaitlib.study.training",)
+LOSO = ("gaitlib.study.generalization",)
+REPORT = ("gaitlib.report.html",)
+
+
+@pytest.fixture
+def package_copy(tmp_path):
+    """A copy of gaitlib to edit, and a function that appends a comment line to one of its modules."""
+    copy = tmp_path / "gaitlib"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+
+    def touch(relative: str) -> None:
+        path = copy / relative
+        path.write_text(path.read_text() + "\n# a one-line change\n")
+
+    return copy, touch
+
+
+def digests(package: Path) -> dict[str, str]:
+    return {name: source_digest.__wrapped__(roots, package) for name, roots in
+            (("training", TRAINING), ("loso", LOSO), ("report", REPORT))}
+
+
+def test_a_copy_has_the_same_digests(package_copy):
+    copy, _ = package_copy
+    assert digests(copy) == digests(PACKAGE)  # relative paths: moving the checkout changes nothing
+
+
+@pytest.mark.parametrize("module, changed", [
+    ("report/html.py", {"report"}),                        # the report's code: only the report
+    ("report/results.py", {"report"}),
+    ("models/training.py", {"training", "loso"}),          # training code: training and what trains (LOSO)
+    ("models/architectures.py", {"training", "loso"}),
+    ("study/generalization.py", {"loso"}),                 # a LOSO-only module: only LOSO
+    ("evaluation/claims.py", {"report"}),
+    ("deploy/controller.py", {"training", "loso", "report"}),
+])
+def test_a_change_reaches_exactly_the_stages_that_import_it(package_copy, module, changed):
+    copy, touch = package_copy
+    before = digests(copy)
+    touch(module)
+    after = digests(copy)
+    assert {name for name in before if before[name] != after[name]} == changed
+
+
+def test_training_stage_leaves_report_code_out():
+    names = {path.relative_to(PACKAGE).as_posix() for path in module_closure(TRAINING)}
+    assert "study/training.py" in names and "models/fastfit.py" in names and "models/tuning.py" in names
+    assert not {"report/html.py", "report/results.py", "report/plots.py", "evaluation/claims.py"} & names
+
+
+def test_notebooks_name_their_stage():
+    assert "gaitlib.study.training" in notebook_modules(REPO / "notebooks" / "02_train.ipynb")
+    assert "gaitlib.report.html" in notebook_modules(REPO / "notebooks" / "04_report.ipynb")
+    assert "gaitlib.study.generalization" in notebook_modules(REPO / "notebooks" / "05_generalization.ipynb")
+
+
+def test_files_digest_is_relative_to_its_root(tmp_path):
+    for folder in ("a", "b"):
+        (tmp_path / folder / "data").mkdir(parents=True)
+        (tmp_path / folder / "data" / "targets.csv").write_text("x\n1\n")
+    one = files_digest([tmp_path / "a" / "data" / "targets.csv"], root=tmp_path / "a")
+    assert one == files_digest([tmp_path / "b" / "data" / "targets.csv"], root=tmp_path / "b")
+    (tmp_path / "b" / "data" / "targets.csv").write_text("x\n2\n")
+    assert one != files_digest([tmp_path / "b" / "data" / "targets.csv"], root=tmp_path / "b")
+
+
+def test_fingerprint_leaves_out_parallelism_and_has_keras_tuner():
+    from gaitlib.study.training import fingerprint
+
+    base = {"case": 1, "model": "dnn", "training": {"epochs": 2, "search_workers": 0}}
+    assert fingerprint(base) == fingerprint({**base, "training": {"epochs": 2, "search_workers": 4}})
+    assert fingerprint(base) != fingerprint({**base, "training": {"epochs": 3, "search_workers": 0}})
+
+
+def test_versions_include_keras_tuner():
+    from gaitlib.study.training import _versions
+
+    assert _versions()["keras_tuner"]
+
+
+def test_batch_params_digest_reads_only_the_jobs_profile(tmp_path):
+    from gaitlib.study import batch as runner
+
+    run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
+    smoke = run._params_digest("smoke")
+    assert smoke != run._params_digest("quick") and smoke != run._params_digest(None)
+    assert "search_workers" not in json.loads(smoke)["profile"]
+
+
+def _repository_copy(target: Path) -> Path:
+    for name in ("gaitlib", "notebooks", "params"):
+        shutil.copytree(REPO / name, target / name, ignore=shutil.ignore_patterns("__pycache__", ".ipynb_checkpoints"))
+    return target
+
+
+def _batch(repo: Path, output_dir: Path) -> tuple[subprocess.CompletedProcess, list[str]]:
+    """The smoke batch, the DNN on Case 1, run from ``repo``; with the names of the jobs that ran."""
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1", "--models", "dnn",
+               "--only", "main", "--jobs", "2", "--output-dir", str(output_dir), "--kernel", KERNEL]
+    env = {**os.environ, "PYTHONPATH": f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    done = subprocess.run(command, cwd=repo, capture_output=True, text=True, timeout=1800, env=env)
+    assert done.returncode == 0, done.stdout + done.stderr
+    ran = [line.split(" in ")[0].split("ok", 1)[1].strip() for line in done.stdout.splitlines()
+           if line.strip().startswith("ok ")]
+    return done, ran
+
+
+def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report(tmp_path):
+    """A batch, then its output folder and a copy of the repository both moved: nothing reruns. Then a one-line
+    change to the report code: the report alone reruns, no errors.csv is rewritten, index.html is."""
+    first_out = tmp_path / "outputs"
+    first, ran = _batch(REPO, first_out)
+    assert "report" in ran and any(name.startswith("train") for name in ran), first.stdout
+    out = tmp_path / "moved" / "outputs"
+    shutil.copytree(first_out, out, symlinks=True)
+    repo = _repository_copy(tmp_path / "moved" / "repo")
+    moved, ran = _batch(repo, out)
+    assert ran == [], moved.stdout + moved.stderr
+    errors = sorted(out.glob("runs/case*/*/seed*/errors.csv")) + sorted(out.glob("baselines/case*/*/errors.csv"))
+    assert len(errors) >= 3 * 2 + 3
+    before = {path: path.stat().st_mtime_ns for path in errors}
+    index = out / "reports" / "index.html"
+    index_before = index.stat().st_mtime_ns
+    html = repo / "gaitlib" / "report" / "html.py"
+    html.write_text(html.read_text() + "\n# a one-line change to the report code\n")
+    fixed, ran = _batch(repo, out)
+    assert ran == ["report"], fixed.stdout + fixed.stderr
+    assert "gaitlib source changed" in fixed.stdout
+    assert {path: path.stat().st_mtime_ns for path in errors} == before  # no errors.csv rewritten
+    assert index.stat().st_mtime_ns > index_before                     # index.html is
+    pd.testing.assert_frame_equal(pd.read_csv(out / "tables" / "E_summary.csv"),
+                                  pd.read_csv(first_out / "tables" / "E_summary.csv"))
