@@ -309,7 +309,7 @@ def test_claims_verdicts_by_construction(full, study):
     assert frame.loc[4, "size"] == "does not hold"    # only about 3 % better than MAE
     assert frame.loc[4, "verdict"] == "does not hold"
     assert frame.loc[5, "verdict"] == "holds"          # Case 2 offsets are 0.8 x Case 1
-    assert frame.loc[2, "size"] == "-" and (frame["missing"] == "").all()
+    assert frame.loc[2, "size"] == "-" and (frame["missing"].fillna("") == "").all()
     raw = raw_errors(full)
     lstm, dnn = E_of(raw[(1, "lstm", "proposed")], study), E_of(raw[(1, "dnn", "proposed")], study)
     assert f"r = {100 * (1 - lstm.mean() / dnn.mean()):.1f} %, 95 % CI" in frame.loc[1, "numbers"]
@@ -353,6 +353,8 @@ def test_missing_runs_give_not_run(reduced, study):
     study_tables.write_tables(reduced, study)
     frame = pd.read_csv(reduced / "tables" / "claims.csv").set_index("id")
     assert (frame.loc[[1, 2, 3, 4, 5], "verdict"] == "not run").all()  # claim 1 also needs Case 2
+    assert (frame.loc[[1, 3, 4], "size"] == "not run").all()  # a sized claim with a missing run: its size too
+    assert (frame.loc[[2, 5], "size"] == "-").all()           # direction-only claims have no size
     assert "runs/case2/gru-proposed" in frame.loc[1, "missing"]
     assert "case 1: lstm-proposed vs dnn-proposed" in frame.loc[1, "numbers"]  # what exists is still shown
     written = study_tables.write_tables(reduced, study)

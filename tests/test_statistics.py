@@ -97,3 +97,12 @@ def test_too_few_seeds_never_decide():
 def test_nothing_to_pair_gives_no_statistic():
     r = st.reduction([], [1.0, 2.0])
     assert r.n_seeds == 0 and np.isnan(r.value) and st.verdict_in_range(r, 0) == "not run"
+
+
+def test_a_direction_claim_needs_the_whole_ci_above_zero():
+    """r > 0 is not shown by a CI that reaches 0; a CI wholly at or below 0 shows it does not hold."""
+    touching = st.Interval(0.05, 0.0, 0.1, 5)
+    assert st.verdict_in_range(touching, 0) == "holds"                      # r >= 0: the closed range
+    assert st.verdict_in_range(touching, 0, open_low=True) == "inconclusive"  # r > 0
+    assert st.verdict_in_range(st.Interval(0.01, 0.001, 0.1, 5), 0, open_low=True) == "holds"
+    assert st.verdict_in_range(st.Interval(-0.05, -0.1, 0.0, 5), 0, open_low=True) == "does not hold"

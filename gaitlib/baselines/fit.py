@@ -9,7 +9,7 @@ import numpy as np
 from gaitlib.common.config import ParamsError, Study, Task, load_baseline_params
 from gaitlib.data.preprocess import Targets
 
-from .basis import ORDER_KEYS, BasisModel, select_basis_orders
+from .basis import ORDER_KEYS, BasisModel, cv_tolerance, default_cv_grid, select_basis_orders
 from .fsm import FSMModel
 from .interpolation import InterpModel
 
@@ -55,3 +55,14 @@ def predict_targets(model: Baseline, targets: Targets) -> np.ndarray:
     """The model's predictions for every task and phase point of the targets: (tasks, n_phase, joints)."""
     speed, incline = np.array(targets.tasks, dtype=float).T
     return model.predict(targets.phase[None, :], incline[:, None], speed[:, None])
+
+
+def check_study_baseline_params(params: dict[str, Any]) -> None:
+    """What every part of the study (the main runs, leave one subject out) needs of baselines.yaml: no fixed
+    'basis' orders (they are chosen by CV in every run), and a valid CV grid and tolerance; ParamsError if not."""
+    if "basis" in params:
+        raise ParamsError("baseline params: fixed 'basis' orders are no longer read; the orders are chosen "
+                          "by cross-validation in every run within the 'cv' grid (give one value per "
+                          "list there to fix them)")
+    default_cv_grid(params)
+    cv_tolerance(params)

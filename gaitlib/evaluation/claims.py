@@ -50,7 +50,7 @@ from .tables import (
 )
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
-POSITIVE = (0.0, np.inf)
+POSITIVE = (0.0, np.inf)  # r > 0: the CI must lie above 0, not touch it
 ABOUT_40 = (0.25, 0.55)
 BASELINE_RANGE = (0.20, 0.50)
 MAE_MIN = 0.15
@@ -75,7 +75,7 @@ class Check:
 
     @property
     def verdict(self) -> str:
-        return verdict_in_range(self.interval, *self.bounds)
+        return verdict_in_range(self.interval, *self.bounds, open_low=self.bounds == POSITIVE)
 
     def range_text(self) -> str:
         low, high = self.bounds
@@ -87,9 +87,10 @@ class Check:
 class _Claim:
     """Collects one claim's checks, read from the study's comparisons, and the runs it needed but did not find."""
 
-    def __init__(self, E: dict, compared: Compared, cases: list[int], learned: list[str]):
+    def __init__(self, E: dict, compared: Compared, cases: list[int], learned: list[str], sized: bool = False):
         self.E, self.compared = E, compared
         self.cases, self.learned = cases, learned
+        self.sized = sized  # the claim has a size as well as a direction
         self.checks: list[Check] = []
         self.missing: list[str] = []
 
@@ -118,7 +119,7 @@ class _Claim:
             return combine_verdicts(mine)
 
         direction = of("direction")
-        size = of("size") if any(c.kind == "size" for c in self.checks) else "-"
+        size = of("size") if self.sized else "-"
         overall = combine_verdicts([direction] + ([size] if size != "-" else []))
         return direction, size, overall
 
@@ -192,13 +193,15 @@ CLAIMS = [
 
 
 JUDGES = {1: _claim1, 2: _claim2, 3: _claim3, 4: _claim4, 5: _claim5}
+SIZED = {1, 3, 4}  # the claims with a size ("about 40 %", "20-50 %", "more than about 20 %")
 
 
 def judge(E: dict, compared: Compared, study: Study) -> list[tuple[int, str, str, _Claim]]:
     """Every claim judged on ``E`` (``E_by_run``: which runs exist) and the study's comparisons (``compare_pairs``)."""
     cases = sorted({key[0] for key in E} | {1, 2})
     learned = list(study.model_names)
-    return [(number, text, rule, JUDGES[number](_Claim(E, compared, cases, learned))) for number, text, rule in CLAIMS]
+    return [(number, text, rule, JUDGES[number](_Claim(E, compared, cases, learned, number in SIZED)))
+            for number, text, rule in CLAIMS]
 
 
 def _numbers(checks: list[Check]) -> str:

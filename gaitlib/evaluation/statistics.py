@@ -110,16 +110,19 @@ def probability_of_improvement(errors_a: np.ndarray | list[float], errors_b: np.
     return float(np.mean((a < b) + 0.5 * (a == b)))
 
 
-def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.inf) -> str:
-    """``holds`` when the whole CI lies in [low, high], ``does not hold`` when wholly outside,
-    ``inconclusive`` otherwise, including when there is no CI (one seed) or fewer than MIN_SEEDS seeds."""
+def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.inf, open_low: bool = False) -> str:
+    """``holds`` when the whole CI lies in [low, high] ((low, high] with ``open_low``: a claim "r > 0" is not
+    shown by a CI that reaches 0), ``does not hold`` when wholly outside, ``inconclusive`` otherwise, including
+    when there is no CI (one seed) or fewer than MIN_SEEDS seeds."""
     if not np.isfinite(interval.value):
         return "not run"
     if not interval.has_ci or interval.n_seeds < MIN_SEEDS:
         return "inconclusive"
-    if low <= interval.ci_low and interval.ci_high <= high:
+    above = interval.ci_low > low if open_low else interval.ci_low >= low
+    if above and interval.ci_high <= high:
         return "holds"
-    if interval.ci_high < low or interval.ci_low > high:
+    below = interval.ci_high <= low if open_low else interval.ci_high < low
+    if below or interval.ci_low > high:
         return "does not hold"
     return "inconclusive"
 

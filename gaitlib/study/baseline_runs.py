@@ -13,13 +13,11 @@ from gaitlib.baselines import (
     BasisModel,
     BasisSelection,
     check_baseline_name,
-    cv_tolerance,
-    default_cv_grid,
+    check_study_baseline_params,
     fit_baseline,
     predict_targets,
 )
 from gaitlib.common.config import (
-    ParamsError,
     Study,
     load_baseline_params,
     load_case,
@@ -74,12 +72,7 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
         check_baseline_name(name)  # fail before writing anything
     params = load_baseline_params(study) if params is None else params
     if "basis" in names:
-        if "basis" in params:
-            raise ParamsError("baseline params: fixed 'basis' orders are no longer read; the orders are chosen "
-                              "by cross-validation in every run within the 'cv' grid (give one value per "
-                              "list there to fix them)")
-        default_cv_grid(params)  # fail on a bad grid or tolerance before writing anything
-        cv_tolerance(params)
+        check_study_baseline_params(params)  # fail on fixed orders, a bad grid or tolerance before writing anything
     targets = load_targets(output_dir, study) if targets is None else targets
     train_tasks = load_case(case, study)
     errors, selection = {}, None

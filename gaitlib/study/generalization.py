@@ -241,6 +241,11 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     output_dir = resolve_path(output_dir)
     setting = check_setting(setting)
     names = check_models(model, study)
+    if any(name in BASELINES for name in names):
+        from gaitlib.baselines import check_study_baseline_params
+        from gaitlib.common.config import load_baseline_params
+
+        check_study_baseline_params(load_baseline_params(study))  # as in the main study: no fixed basis orders
     settings = loso_settings(profile, study, overrides)
     if seeds is not None:
         settings["seeds"] = check_seeds(seeds, "notebook/batch parameter")

@@ -104,8 +104,12 @@ def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int 
     if loss not in LOSS_NAMES:
         raise ValueError(f"unknown loss {loss!r}; valid losses: {', '.join(LOSS_NAMES)}")
     number = case_number(case)
-    load_case(number, study)  # raises with the file at fault
+    train_tasks = load_case(number, study)  # raises with the file at fault
     settings = load_profile(profile, study, overrides)
+    if settings.get("tune") and not 0 < settings["validation_tasks"] < len(train_tasks):
+        # Held back from the case's training tasks to score the search: at least one must be left to fit.
+        raise ParamsError(f"validation_tasks = {settings['validation_tasks']} (profile {profile!r}): must be between "
+                          f"1 and {len(train_tasks) - 1}, the case {number} training tasks less one")
     run_seeds = resolve_seeds(seed, seeds, settings["seeds"])
     # The parts beyond the paper keep their own settings: changing them never retrains these runs.
     training = {k: v for k, v in settings.items() if k not in ("seeds", "name", *PART_SETTINGS)}

@@ -1,0 +1,37 @@
+"""Smaller rules of the study's trust: fixed basis orders refused in LOSO as in the main study, the search's
+validation tasks bounded when a run is resolved, and a walk that carries its own stride rate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gaitlib.common import config
+from gaitlib.common.config import ParamsError
+from gaitlib.deploy.walking import walk_inputs
+from gaitlib.study.training import resolve_run
+
+
+def test_loso_refuses_fixed_basis_orders_before_writing(tmp_path, monkeypatch):
+    from gaitlib.study import generalization
+
+    fixed = {"basis": {"fourier_order": 3, "speed_degree": 1, "incline_degree": 3}}
+    monkeypatch.setattr(config, "load_baseline_params", lambda study: fixed)
+    with pytest.raises(ParamsError, match="fixed 'basis' orders"):
+        generalization.run_loso("", tmp_path / "out", model="basis", profile="smoke")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("held", [14, 20])
+def test_validation_tasks_are_bounded_when_the_run_is_resolved(held):
+    with pytest.raises(ParamsError, match=f"validation_tasks = {held} .* between 1 and 13"):
+        resolve_run(1, "dnn", "proposed", "smoke", overrides={"tune": True, "validation_tasks": held})
+    assert resolve_run(1, "dnn", "proposed", "smoke", overrides={"tune": True, "validation_tasks": 13})
+    # Without the search the setting is not used, so it is not held against the run.
+    assert resolve_run(1, "dnn", "proposed", "smoke", overrides={"tune": False, "validation_tasks": 14})
+
+
+def test_a_walk_carries_its_stride_rate():
+    slow, fast = walk_inputs(strides=4, stride_rate_hz=1.0), walk_inputs(strides=4, stride_rate_hz=2.0)
+    assert (slow["stride_rate_hz"] == 1.0).all() and (fast["stride_rate_hz"] == 2.0).all()
+    np.testing.assert_allclose(fast["time_s"].to_numpy() * 2, slow["time_s"].to_numpy())
