@@ -89,7 +89,8 @@ def outputs_copy(synthetic_outputs, tmp_path):
 
 # `make test-fast` (pytest -m "not slow"): the unit tests, without papermill, batches, servers or model training.
 SLOW_MODULES = {"test_batch", "test_bench", "test_browser", "test_cluster", "test_controller", "test_fastfit",
-                "test_generalization", "test_models", "test_notebooks", "test_report", "test_velocity"}
+                "test_generalization", "test_like_with_like", "test_models", "test_notebooks", "test_report",
+                "test_velocity"}
 SLOW_TESTS = {"test_train_notebook_refuses_bad_parameter_and_keeps_good_run",  # papermill
               "test_same_seed_same_bytes_other_seed_other_bytes",              # writes the stand-in three times
               "test_entry_points_answer_help",                                 # imports TensorFlow in children

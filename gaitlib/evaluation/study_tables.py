@@ -35,6 +35,7 @@ from .tables import (
     loso_table,
     loss_ablation_table,
     missing_runs,
+    run_settings,
     seed_errors,
     styled_g_table,
     summary_table,
@@ -50,6 +51,7 @@ class StudyTables:
     synthetic: bool
     errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
     errors_by_encoding: dict[str, pd.DataFrame]
+    settings: dict[tuple, dict]               # how each run was made (tables.run_settings)
     missing: list[str]
     cases: list[int]
     g_tidy: dict[int, pd.DataFrame]           # T3/T4, tidy
@@ -72,6 +74,15 @@ class StudyTables:
                             lambda tmp: Path(tmp).write_bytes(pickle.dumps(self)))
 
 
+def profiles_present(built: StudyTables) -> dict[str, list[str]]:
+    """{profile: the learned runs made with it ('case1 dnn-proposed')}, from each run's own params.yaml."""
+    found: dict[str, list[str]] = {}
+    for (case, model, loss), made in built.settings.items():
+        if made.get("kind") == "model":
+            found.setdefault(str(made.get("profile") or "(unknown)"), []).append(f"case{case} {model}-{loss}")
+    return {profile: sorted(runs) for profile, runs in sorted(found.items())}
+
+
 def load_tables(output_dir: Path | str) -> StudyTables | None:
     """The tables the report notebook saved (``StudyTables.save``), or None when there are none."""
     path = Path(output_dir) / "tables" / PICKLE
@@ -90,12 +101,13 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     output_dir = Path(output_dir)
     errors_by_encoding = {encoding: collect_errors(output_dir, study, encoding) for encoding in ENCODINGS}
     errors = errors_by_encoding["linear"]
+    settings = run_settings(output_dir)
     cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
     g_tidy = {case: g_table(errors, case, study) for case in cases}
-    compared = compare_pairs(errors, study)
+    compared = compare_pairs(errors, study, settings)
     judged = claims_check.judge(E_by_run(errors), compared, study)
     return StudyTables(
-        synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,
+        synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},

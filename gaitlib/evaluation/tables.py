@@ -43,7 +43,7 @@ COLLECTED_COLUMNS = ["case", "model", "loss", "kind", "seed", *ERROR_COLUMNS]
 KEYS = ["case", "model", "loss", "kind"]
 CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
 E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS]
-COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds"]
+COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds", "comparable"]
 LEARNED_MEAN = "learned models (mean)"
 SHARED_CASES = "2 vs 1 (shared test tasks)"  # claim 5's "case"
 SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
@@ -154,6 +154,69 @@ def collect_errors(output_dir: Path | str, study: Study | None = None, encoding:
     if not frames:
         return pd.DataFrame(columns=COLLECTED_COLUMNS)
     return _sorted(pd.concat(frames, ignore_index=True)[COLLECTED_COLUMNS], study)
+
+
+# ---------------------------------------------------------------- how each run was made (like with like)
+
+MADE_FIELDS = ("profile", "training", "code", "targets")  # what two learned runs must share to be compared
+PARALLELISM = ("search_workers",)  # how a run was spread over processes: never a difference
+
+
+def _made(params: dict) -> dict:
+    """The fields of MADE_FIELDS from one seed's (or baseline's) params.yaml; absent ones are None."""
+    training = params.get("training")
+    if isinstance(training, dict):
+        training = {k: v for k, v in training.items() if k not in PARALLELISM}
+    return {"profile": params.get("profile"), "training": training, "code": params.get("gaitlib_source"),
+            "targets": params.get("targets_sha256")}
+
+
+def _read_yaml(path: Path) -> dict | None:
+    import yaml
+
+    try:
+        content = yaml.safe_load(path.read_text()) if path.is_file() else None
+    except (OSError, yaml.YAMLError):
+        return None
+    return content if isinstance(content, dict) else None
+
+
+def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple, dict]:
+    """{(case, model, loss): how the run was made} from its seeds' params.yaml (a baseline's own): the profile,
+    the training settings (without parallelism), the code digest of its stage and the targets' sha256. A run
+    whose seeds disagree gets the field ``mixed`` naming what differs between them."""
+    found: dict[tuple, dict] = {}
+    for run in find_runs(output_dir, encoding).itertuples():
+        key = (run.case, run.model, run.loss)
+        if run.kind == "baseline":
+            params = _read_yaml(Path(run.path) / "params.yaml")
+            found[key] = {**dict.fromkeys(MADE_FIELDS), "targets": (params or {}).get("targets_sha256"),
+                          "kind": "baseline"}
+            continue
+        gathered = Path(run.path) / ERRORS_SEEDS
+        if not gathered.is_file():
+            continue
+        seeds = sorted(set(pd.read_csv(gathered, usecols=["seed"])["seed"]))
+        made = [_made(_read_yaml(Path(run.path) / f"seed{int(s)}" / "params.yaml") or {}) for s in seeds]
+        if not made:
+            continue
+        mixed = [f for f in MADE_FIELDS if any(m[f] != made[0][f] for m in made[1:])]
+        found[key] = {**made[0], "kind": "model", "mixed": ", ".join(mixed)}
+    return found
+
+
+def made_differently(settings: dict[tuple, dict], keys: list[tuple]) -> str:
+    """The fields in which the runs ``keys`` were made differently ('' when alike, or when a run's record is
+    unknown); learned runs are held to every field, a baseline only to the targets."""
+    records = [settings[k] for k in keys if k in settings]
+    fields = [r["mixed"] for r in records if r.get("mixed")]
+    learned = [r for r in records if r.get("kind") == "model"]
+    for field in MADE_FIELDS:
+        among = learned if field != "targets" else records
+        values = {repr(r[field]) for r in among if r.get(field) is not None}
+        if len(values) > 1:
+            fields.append(field)
+    return ", ".join(dict.fromkeys(f for part in fields for f in part.split(", ")))
 
 
 def expected_runs(study: Study | None = None) -> pd.DataFrame:
@@ -367,18 +430,25 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
     return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
 
 
-Compared = dict[tuple, tuple[Interval, float]]
+Compared = dict[tuple, tuple[Interval, float, str]]
 
 
-def compare_pairs(errors: pd.DataFrame, study: Study | None = None) -> Compared:
+def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None
+                  ) -> Compared:
     """The one list of comparisons the study makes, each computed once: {(case, a, b): (r with its paired 95 %
     CI, P(E_A < E_B))}, in the order of comparisons.csv. The claims read their pairs from it: every learned
     model against the DNN (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their
     mean against each baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test
-    tasks (claim 5)."""
+    tasks (claim 5). The third value names the fields in which the runs were made differently (``settings``:
+    ``run_settings``); such a pair is ``not comparable`` and gets no verdict."""
     study = study or load_study()
+    settings = settings or {}
     E = E_by_run(errors)
     compared: Compared = {}
+
+    def put(key: tuple, runs: list[tuple], result: tuple[Interval, float]) -> None:
+        compared[key] = (*result, made_differently(settings, runs))
+
     models = list(study.model_names)
     cases = sorted({key[0] for key in E})
     for case in cases:
@@ -387,34 +457,36 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None) -> Compared:
         pairs += [("lstm_gru", m) for m in have if m not in ("lstm_gru", "dnn")]    # claim 2
         for a, b in pairs:
             if (case, b, PROPOSED) in E and (case, a, PROPOSED) in E:
-                compared[(case, run_name(a, PROPOSED), run_name(b, PROPOSED))] = compare(E[(case, a, PROPOSED)],
-                                                                                         E[(case, b, PROPOSED)])
+                put((case, run_name(a, PROPOSED), run_name(b, PROPOSED)), [(case, a, PROPOSED), (case, b, PROPOSED)],
+                    compare(E[(case, a, PROPOSED)], E[(case, b, PROPOSED)]))
         for baseline in BASELINES:                                                  # claim 3, and each model
             if (case, baseline, "") not in E:
                 continue
             for m in have:
-                compared[(case, run_name(m, PROPOSED), baseline)] = compare(E[(case, m, PROPOSED)],
-                                                                            E[(case, baseline, "")])
+                put((case, run_name(m, PROPOSED), baseline), [(case, m, PROPOSED), (case, baseline, "")],
+                    compare(E[(case, m, PROPOSED)], E[(case, baseline, "")]))
             matrix = learned_matrix(E, case, have)
             if matrix is not None:
-                compared[(case, LEARNED_MEAN, baseline)] = compare(matrix[0], E[(case, baseline, "")])
+                put((case, LEARNED_MEAN, baseline), [*((case, m, PROPOSED) for m in have), (case, baseline, "")],
+                    compare(matrix[0], E[(case, baseline, "")]))
         for a, b in ((PROPOSED, "mae"), (PROPOSED, "mse"), ("mae", "mse")):         # claim 4
             if (case, "dnn", a) in E and (case, "dnn", b) in E:
-                compared[(case, run_name("dnn", a), run_name("dnn", b))] = compare(E[(case, "dnn", a)],
-                                                                                   E[(case, "dnn", b)])
+                put((case, run_name("dnn", a), run_name("dnn", b)), [(case, "dnn", a), (case, "dnn", b)],
+                    compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
     shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
     for m in models:                                                                # claim 5
         if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
-            compared[(SHARED_CASES, f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}")] = compare(
-                shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)])
+            put((SHARED_CASES, f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}"),
+                [(2, m, PROPOSED), (1, m, PROPOSED)], compare(shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)]))
     return compared
 
 
 def comparisons_table(compared: Compared) -> pd.DataFrame:
     """tables/comparisons.csv: per comparison, the reduction r = 1 - E_A / E_B, its paired 95 % CI,
-    P(E_A < E_B) and n_seeds."""
-    rows = [(case, a, b, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds)
-            for (case, a, b), (interval, p) in compared.items()]
+    P(E_A < E_B), n_seeds, and ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently)."""
+    rows = [(case, a, b, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds,
+             f"not comparable ({differs})" if differs else "yes")
+            for (case, a, b), (interval, p, differs) in compared.items()]
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
@@ -511,7 +583,23 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
 
 
 LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
-                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds"]
+                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds", "made_with"]
+
+
+def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> str:
+    """How a model's LOSO folds were made: the profile they share (a baseline: '-'), or 'not comparable
+    (<fields>)' when its folds were made with different profiles, settings or code."""
+    folder_name = next((k for k, v in LOSO_SETTINGS.items() if v == setting), setting)
+    records = [_read_yaml(loso_dir(output_dir, folder_name, model) / subject / "params.yaml") or {}
+               for subject in subjects]
+    records = [r for r in records if r]
+    if not records:
+        return "?"
+    made = [_made(r) for r in records]
+    differs = [f for f in ("profile", "training", "code") if any(m[f] != made[0][f] for m in made[1:])]
+    if differs:
+        return f"not comparable ({', '.join(differs)})"
+    return str(made[0]["profile"]) if made[0]["profile"] is not None else "-"
 
 
 def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
@@ -536,13 +624,17 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
     if rows_in.empty:
         return pd.DataFrame(columns=LOSO_TABLE_COLUMNS)
     both = pd.concat([rows_in, rows_in.assign(joint="all")], ignore_index=True)
+    made = {}
+    for (setting, model), group in rows_in.groupby(["setting", "model"], sort=False):
+        made[setting, model] = loso_made(output_dir, setting, model, sorted(set(group["subject"])))
     for (setting, model, joint), group in both.groupby(["setting", "model", "joint"], sort=False):
         per_subject = group.groupby("subject")[["rmse", "floor_rmse"]].mean()
         model_rmse = seed_mean(per_subject["rmse"].to_numpy())
         ratio = reduction(per_subject["rmse"].to_numpy(), per_subject["floor_rmse"].to_numpy())
         rows.append((setting, model, joint, model_rmse.value, model_rmse.ci_low, model_rmse.ci_high,
                      float(per_subject["floor_rmse"].mean()), 1 - ratio.value, 1 - ratio.ci_high, 1 - ratio.ci_low,
-                     float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique())))
+                     float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique()),
+                     made[setting, model]))
     table = pd.DataFrame(rows, columns=LOSO_TABLE_COLUMNS)
     table = table.assign(rank=_rank(table["model"], model_order(study)),
                          joint_rank=_rank(table["joint"], [*study.joints, "all"]))

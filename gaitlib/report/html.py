@@ -25,7 +25,7 @@ from nbconvert import HTMLExporter
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import read_source, write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, write_tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, profiles_present, write_tables
 
 from . import plots
 from .results import write_results_summary
@@ -166,7 +166,7 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
                     "over subjects, the floor as dashed lines, both settings"}
 
 
-def _settings_html(output_dir: Path, errors: pd.DataFrame) -> str:
+def _settings_html(output_dir: Path, errors: pd.DataFrame, profiles: dict[str, list[str]]) -> str:
     """The run's settings: profile, seeds, data file, time taken (from batch.json and source.json)."""
     import json
 
@@ -180,8 +180,13 @@ def _settings_html(output_dir: Path, errors: pd.DataFrame) -> str:
     seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
     data = source.get("source") or record.get("data_path") or "?"
     git = source.get("git") or {}
+    if len(profiles) > 1:  # runs made with several profiles: each with its runs, never one line for all
+        profile_rows = [(f"profile {name}", f"{len(runs)} run(s): {', '.join(runs)}")
+                        for name, runs in profiles.items()]
+    else:
+        profile_rows = [("profile", next(iter(profiles), None) or record.get("profile", "(not run by the batch)"))]
     rows = [("data", f"{data} ({'synthetic stand-in' if source.get('synthetic', True) else 'real recordings'})"),
-            ("profile", record.get("profile", "(not run by the batch)")),
+            *profile_rows,
             ("seeds", f"{len(seeds)}: {seeds}" if seeds else "-"),
             ("time taken", f"{record['seconds'] / 60:.1f} min, {record.get('jobs')} job(s) at a time, "
                            f"finished {record.get('finished')}" if "seconds" in record else "-"),
@@ -245,7 +250,7 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
                      "stand-in, not from the Embry et al. recordings.</div>")
     parts.append(f"<h1>{html.escape(title)}</h1>")
     parts.append("<h2>Summary</h2>")
-    parts.append(_settings_html(output_dir, errors))
+    parts.append(_settings_html(output_dir, errors, profiles_present(built)))
     headline = figures / "E_per_model.png"
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))

@@ -11,7 +11,7 @@ import pandas as pd
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, profiles_present
 from gaitlib.report import plots
 
 
@@ -26,7 +26,14 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     record = json.loads((output_dir / "batch.json").read_text()) if (output_dir / "batch.json").is_file() else {}
     seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
     lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
-    settings = [f"profile `{record['profile']}`" if "profile" in record else None,
+    profiles = profiles_present(built)
+    if len(profiles) > 1:  # never one profile line for runs made with several
+        made = "; ".join(f"profile `{name}`: {len(runs)} run(s)" for name, runs in profiles.items())
+        profile_line = f"runs made with {len(profiles)} profiles ({made}); comparisons across them are not comparable"
+    else:
+        profile_line = f"profile `{next(iter(profiles), None) or record.get('profile')}`" if (
+            profiles or "profile" in record) else None
+    settings = [profile_line,
                 f"{len(seeds)} seeds {seeds}" if seeds else None,
                 f"the last batch ran {len(record.get('job_seconds') or {})} job(s) in "
                 f"{record['seconds'] / 60:.0f} min, {record.get('jobs')} at a time (the others were up to date)"

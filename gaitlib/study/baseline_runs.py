@@ -23,9 +23,11 @@ from gaitlib.common.config import (
     load_case,
     load_yaml,
 )
+from gaitlib.common.provenance import file_sha256
 from gaitlib.common.runs import (
     Staging,
     baseline_dir,
+    data_dir,
     write_csv,
     write_yaml,
 )
@@ -75,6 +77,8 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
         check_study_baseline_params(params)  # fail on fixed orders, a bad grid or tolerance before writing anything
     targets = load_targets(output_dir, study) if targets is None else targets
     train_tasks = load_case(case, study)
+    targets_file = data_dir(output_dir) / "targets.csv"
+    targets_sha256 = file_sha256(targets_file) if targets_file.is_file() else None  # what the tables pair on
     errors, selection = {}, None
     for name in names:
         model = fit_baseline(name, targets, train_tasks, study, params)
@@ -98,8 +102,8 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
                 write_yaml(selection.summary(), tmp / "orders.yaml")
                 run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}
             write_yaml({"baseline": name, "case": str(case), "synthetic": bool(targets.synthetic),
-                        "train_tasks": [list(t) for t in train_tasks], "params": run_params},
-                       tmp / "params.yaml")
+                        "targets_sha256": targets_sha256, "train_tasks": [list(t) for t in train_tasks],
+                        "params": run_params}, tmp / "params.yaml")
     return BaselineResults(errors, selection)
 
 
