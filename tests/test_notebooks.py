@@ -101,20 +101,29 @@ def test_seeds_resume_one_seed_at_a_time(outputs_copy):
     assert not changed.seeds[0].reused and len(changed.seeds[0].history) == 1
 
 
-def test_ensemble_never_averages_mismatched_members(outputs_copy, capfd):
+def _tree_bytes(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_ensemble_never_averages_or_rewrites_mismatched_members(outputs_copy, capfd):
+    """An ensemble run by hand with other settings than a member's refuses, naming the member and the field,
+    and leaves every member folder byte for byte as it was; with matching settings it uses them as they are."""
+    from gaitlib.common.config import ParamsError
     from gaitlib.study.training import train_run
 
     train_run(output_dir=outputs_copy, model="lstm", profile="smoke", seeds=[2], overrides={"epochs": 1})
-    train_run(output_dir=outputs_copy, model="gru", profile="smoke", seeds=[2])
+    train_run(output_dir=outputs_copy, model="gru", profile="smoke", seeds=[2], overrides={"epochs": 1})
+    runs = outputs_copy / "runs" / "case1"
+    before = {m: _tree_bytes(runs / f"{m}-proposed") for m in ("lstm", "gru")}
+    with pytest.raises(ParamsError, match="member lstm seed 2 .* made with other training"):
+        train_run(output_dir=outputs_copy, model="lstm_gru", profile="smoke", seeds=[2])
+    assert {m: _tree_bytes(runs / f"{m}-proposed") for m in ("lstm", "gru")} == before
+    assert not (runs / "lstm_gru-proposed" / "seed2" / "params.yaml").exists()
     capfd.readouterr()
-    run = train_run(output_dir=outputs_copy, model="lstm_gru", profile="smoke", seeds=[2])
-    said = capfd.readouterr().out
-    assert "member lstm seed 2" in said and "differs from this ensemble in training: retraining it" in said
-    assert "member gru" not in said  # the matching member is used as it is
-    members = yaml.safe_load((run.seeds[0].folder / "params.yaml").read_text())["members"]
-    assert members["lstm"]["training"]["epochs"] == 2 == members["gru"]["training"]["epochs"]
-    lstm = yaml.safe_load((outputs_copy / "runs" / "case1" / "lstm-proposed" / "seed2" / "params.yaml").read_text())
-    assert lstm["training"]["epochs"] == 2
+    run = train_run(output_dir=outputs_copy, model="lstm_gru", profile="smoke", seeds=[2], overrides={"epochs": 1})
+    assert "member lstm" not in capfd.readouterr().out  # a matching member is used as it is
+    assert yaml.safe_load((run.seeds[0].folder / "params.yaml").read_text())["members"]["lstm"]["training"][
+        "epochs"] == 1
 
 
 def test_same_seed_same_errors(outputs_copy):

@@ -19,7 +19,7 @@ def test_loso_refuses_fixed_basis_orders_before_writing(tmp_path, monkeypatch):
     monkeypatch.setattr(config, "load_baseline_params", lambda study: fixed)
     with pytest.raises(ParamsError, match="fixed 'basis' orders"):
         generalization.run_loso("", tmp_path / "out", model="basis", profile="smoke")
-    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "out" / "loso").exists()
 
 
 @pytest.mark.parametrize("held", [14, 20])

@@ -30,6 +30,7 @@ from gaitlib.common.runs import (
     data_dir,
     write_csv,
     write_yaml,
+    writes_output_folder,
 )
 from gaitlib.data.preprocess import (
     Targets,
@@ -59,6 +60,7 @@ class BaselineResults(dict):
         return None if self.selection is None else self.selection.summary()
 
 
+@writes_output_folder
 def run_baselines(output_dir: Path | str, case: int | str, study: Study,
                   names: Iterable[str] = BASELINE_NAMES, params: dict[str, Any] | None = None,
                   targets: Targets | None = None) -> BaselineResults:

@@ -18,7 +18,6 @@ One batch at a time may use an output folder (a lock in ``<output_dir>/.batch/lo
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import os
 import shutil
@@ -38,6 +37,9 @@ from gaitlib.common.runs import (
     ERRORS_SEEDS,
     PROPOSED,
     REPO,
+    TOKEN_VARIABLE,
+    BatchLock,
+    BatchLocked,
     resolve_data_path,
     resolve_path,
     run_dir,
@@ -157,70 +159,6 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     return jobs
 
 
-class BatchLocked(RuntimeError):
-    """Another batch holds the output folder's lock."""
-
-
-class BatchLock:
-    """An OS lock (``fcntl.flock``) on ``<output_dir>/.batch/lock`` for the whole batch.
-
-    The file records the holder's PID and start time. The OS drops the lock when its process
-    dies, so a lock left by a killed batch is simply taken over, and the batch says whose it was.
-    """
-
-    def __init__(self, output_dir: Path):
-        self.path = Path(output_dir) / ".batch" / "lock"
-        self.handle = None
-        self.previous: dict | None = None
-
-    def _read(self) -> dict | None:
-        try:
-            text = self.path.read_text()
-            return json.loads(text) if text.strip() else None
-        except (OSError, ValueError):
-            return None
-
-    def acquire(self) -> "BatchLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(self.path, "a+")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = {}
-            for _ in range(20):  # the holder may be between truncating the file and writing its PID
-                holder = self._read() or {}
-                if holder:
-                    break
-                time.sleep(0.05)
-            handle.close()
-            raise BatchLocked(f"{self.path}: another batch is running on this output folder "
-                              f"(PID {holder.get('pid', '?')}, started {holder.get('started', '?')}); "
-                              "wait for it to finish or use another --output-dir") from None
-        self.previous = self._read()
-        handle.seek(0)
-        handle.truncate()
-        handle.write(json.dumps({"pid": os.getpid(), "started": time.strftime("%Y-%m-%d %H:%M:%S %z"),
-                                 "argv": sys.argv}))
-        handle.flush()
-        self.handle = handle
-        return self
-
-    def release(self) -> None:
-        if self.handle is not None:
-            self.handle.seek(0)
-            self.handle.truncate()  # an empty file: released cleanly, nothing to take over
-            self.handle.flush()
-            fcntl.flock(self.handle, fcntl.LOCK_UN)
-            self.handle.close()
-            self.handle = None
-
-    def __enter__(self) -> "BatchLock":
-        return self.acquire()
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-
 class Runner:
     def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
                  scheduler: str | None = None):
@@ -234,6 +172,7 @@ class Runner:
         self.study = load_study()
         self.data_cache = self.state / "data_hashes.json"
         self.lock_fds: tuple[int, ...] = ()
+        self.lock_token = ""  # the batch's lock token: its jobs write under its lock (gaitlib.common.runs)
         # The same for every job of this batch: read once, when the batch starts.
         self.params_digests: dict[str, str] = {}
         self.environment = environment_digest()
@@ -302,6 +241,8 @@ class Runner:
         env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
                    OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+        if self.lock_token:
+            env[TOKEN_VARIABLE] = self.lock_token
         return env
 
     def run_job(self, job: Job) -> Job:
@@ -507,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)
         runner.lock_fds = (lock.handle.fileno(),)
+        runner.lock_token = lock.token
         runner.run(jobs)
         seconds = time.perf_counter() - start
         _write_batch_record(output_dir, args.profile, seeds, data_path, args.jobs, seconds, jobs)

@@ -37,6 +37,7 @@ from gaitlib.common.runs import (
     resolve_path,
     write_csv,
     write_yaml,
+    writes_output_folder,
 )
 from gaitlib.data import GaitData
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, task_inputs, training_arrays
@@ -226,6 +227,7 @@ class LosoRun:
     files: list[Path]
 
 
+@writes_output_folder
 def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: str = "new person",
              model: str | list[str] = "all", profile: str = "quick", seeds: list[int] | None = None,
              subject: str | list[str] = "", overrides: dict[str, Any] | None = None) -> LosoRun:

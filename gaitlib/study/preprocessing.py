@@ -14,6 +14,7 @@ from gaitlib.common.runs import (
     write_csv,
     write_figure,
     write_json,
+    writes_output_folder,
 )
 from gaitlib.data import GaitData, load_incline_experiment
 from gaitlib.data.preprocess import (
@@ -44,6 +45,7 @@ class Preprocessed:
     files: list[Path]
 
 
+@writes_output_folder
 def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: int | None = None,
                study: Study | None = None) -> Preprocessed:
     """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""

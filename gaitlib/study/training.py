@@ -27,6 +27,7 @@ from gaitlib.common.runs import (
     seed_dir,
     write_csv,
     write_yaml,
+    writes_output_folder,
 )
 from gaitlib.common.validation import PARALLELISM_SETTINGS
 from gaitlib.data.preprocess import (
@@ -196,6 +197,7 @@ def _intact(folder: Path) -> bool:
 SEED_FILES = ("model.keras", "controller.npz", "params.yaml", "predictions.csv", "errors.csv", "continuity.csv")
 
 
+@writes_output_folder
 def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int | str = 1, model: str = "dnn",
               loss: str = "proposed", profile: str = "quick", seed: int | None = None,
               overrides: dict[str, Any] | None = None, seeds: list[int] | None = None,
@@ -328,21 +330,25 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
 def _ensure_member(member: str, output_dir: Path, params: dict[str, Any], study: Study, targets: Targets,
                    train_tasks: list[Task]) -> tuple[Path, dict[str, Any]]:
     """A member's trained seed (model path, its recorded settings), made with the ensemble's own
-    profile, training settings, seed, targets and code; a member missing or made otherwise is
-    retrained first, saying which field differed. Never a silent average of mismatched members."""
+    profile, training settings, seed, targets and code. A member seed that does not exist yet is trained
+    first; one that exists but was made otherwise (or is incomplete, or was changed by hand) is never
+    retrained or rewritten by the ensemble: ParamsError names the member and the fields. Never a silent
+    average of mismatched members."""
     folder = seed_dir(output_dir, params["case"], member, params["loss"], params["seed"], params["phase_encoding"])
     wanted = {**params, "model": member}
     wanted.pop("members", None)
     found = _finished_params(folder)
-    if found is None:
-        print(f"  member {member} seed {params['seed']} has no complete, unchanged run at {folder}: training it first",
-              flush=True)
-    else:
+    if found is not None:
         differ = _differences(fingerprint(wanted), fingerprint(found))
         if not differ:
             return folder / "model.keras", _member_record(folder, found)
-        print(f"  member {member} seed {params['seed']} at {folder} differs from this ensemble in "
-              f"{', '.join(differ)}: retraining it", flush=True)
+        raise ParamsError(f"ensemble {params['model']}: member {member} seed {params['seed']} at {folder} was made "
+                          f"with other {', '.join(differ)}; the ensemble never retrains or rewrites a member made "
+                          f"otherwise: run {member} with these settings first, or the ensemble with the member's")
+    if folder.exists():
+        raise ParamsError(f"ensemble {params['model']}: member {member} seed {params['seed']} at {folder} is "
+                          "incomplete or was changed by hand; rerun the member first")
+    print(f"  member {member} seed {params['seed']} has no run at {folder}: training it first", flush=True)
     trained = train_seed(output_dir, {**wanted, "seeds": [params["seed"]]}, params["seed"], study, targets,
                          train_tasks, resume=False)
     return trained.folder / "model.keras", _member_record(trained.folder, trained.params)
