@@ -145,10 +145,10 @@ def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluste
 
 
 def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
-    from gaitlib.study.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report
+    from gaitlib.study.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report, write_token
 
     with cluster.client() as client:
-        expected = local_report(str(tmp_path))
+        expected = local_report(str(tmp_path), write_token(tmp_path))
         workers = list(client.nthreads())  # the kill test above may have left one of the two
         assert workers and set(check_workers(client, expected, tmp_path)) == set(workers)
         with pytest.raises(ClusterMismatch) as err:
@@ -167,6 +167,43 @@ def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
                              str(tmp_path / "out"), "--scheduler", closed], cwd=REPO, capture_output=True, text=True,
                             timeout=120, env={**os.environ, "GAITLIB_CLUSTER_TIMEOUT": "3"})
     assert result.returncode == 2 and closed in result.stderr, result.stderr[-2000:]
+
+
+def test_a_worker_with_other_code_or_another_folder_is_refused(cluster, tmp_path):
+    """A worker started from a copy of the repository with one changed module, at another path, is named with the
+    field that differs; a token the workers do not read back (another output folder) is named too."""
+    import shutil
+
+    from gaitlib.study.cluster import ClusterMismatch, check_workers, local_report, write_token
+
+    copy = tmp_path / "repo"
+    for name in ("gaitlib", "params"):
+        shutil.copytree(REPO / name, copy / name, ignore=shutil.ignore_patterns("__pycache__"))
+    changed = copy / "gaitlib" / "report" / "html.py"
+    changed.write_text(changed.read_text() + "\n# another line\n")
+    log = open(tmp_path / "other-worker.log", "w")
+    other = subprocess.Popen([str(DASK), "worker", cluster.address, "--nthreads", "1", "--no-nanny", "--host",
+                              "127.0.0.1", "--no-dashboard"], stdout=log, stderr=subprocess.STDOUT, cwd=copy,
+                             env={**os.environ, "PYTHONPATH": str(copy)})
+    log.close()
+    try:
+        with cluster.client() as client:
+            before = set(client.nthreads())
+            _wait(lambda: len(set(client.nthreads()) - before) == 1, 60, "the other worker")
+            stranger = (set(client.nthreads()) - before).pop()
+            out = tmp_path / "out"
+            expected = local_report(str(out), write_token(out))
+            with pytest.raises(ClusterMismatch) as err:
+                check_workers(client, expected, out)
+            message = str(err.value)
+            assert f"worker {stranger}: gaitlib source differs" in message, message
+            assert f"worker {stranger}: repository expected" in message
+            assert all(f"worker {w}: gaitlib source" not in message for w in before)
+            with pytest.raises(ClusterMismatch) as err:
+                check_workers(client, {**expected, "output folder token": "a token nobody wrote"}, out)
+            assert all(f"worker {w}: does not see this batch's output folder" in str(err.value) for w in before)
+    finally:
+        _stop(other)
 
 
 def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):

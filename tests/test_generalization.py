@@ -166,6 +166,30 @@ def test_rerun_of_both_parts_skips_everything(beyond_batch):
     assert "ok  " not in again.stdout.replace("skipped", "")
 
 
+def test_every_file_the_report_reads_is_watched(beyond_batch):
+    """A combined LOSO file edited and another deleted, a table deleted and a seed's history.csv deleted: the next
+    batch rebuilds each from what made it (the report from the folds; the seed by its training job), and the
+    report matches the clean one."""
+    out, _ = beyond_batch
+    clean = {name: (out / "tables" / name).read_bytes() for name in ("loso.csv", "T9_continuity.csv")}
+    edited = out / "loso" / "new-person" / "dnn" / "errors.csv"
+    deleted = out / "loso" / "new-person" / "gru" / "errors.csv"
+    combined = {path: path.read_bytes() for path in (edited, deleted)}
+    frame = pd.read_csv(edited)
+    frame.assign(rmse=frame["rmse"] * 10).to_csv(edited, index=False)
+    deleted.unlink()
+    (out / "tables" / "T7_level_walking.md").unlink()
+    history = out / "runs" / "case1" / "dnn-proposed-periodic" / "seed1" / "history.csv"
+    history.unlink()
+    again = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "ok  report" in again.stdout and "ok  train case1 dnn-proposed-periodic" in again.stdout
+    assert "ok  loso" not in again.stdout  # the folds were untouched: no fold reruns
+    assert {path: path.read_bytes() for path in combined} == combined
+    assert history.is_file() and (out / "tables" / "T7_level_walking.md").is_file()
+    assert {name: (out / "tables" / name).read_bytes() for name in clean} == clean
+
+
 def test_only_plans_the_parts_asked_for(tmp_path, study):
     from gaitlib.study.batch import plan
 

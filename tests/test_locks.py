@@ -73,3 +73,31 @@ def test_a_hand_run_holds_the_lock_against_a_batch(tmp_path):
         with pytest.raises(BatchLocked, match="in use by train_run"):
             BatchLock(out).acquire()
     BatchLock(out).acquire().release()  # released when the hand run ends
+
+
+def test_a_killed_batchs_remote_job_is_cancelled_and_a_pending_one_never_starts(tmp_path):
+    """What a new batch does when the batch it takes over from left jobs running on the cluster: it marks that
+    batch cancelled, each running job's watcher kills its process, and the batch waits until none is alive."""
+    import threading
+    import time
+
+    from gaitlib.study.cluster import CANCELLED, cancel_remote_jobs, remote_jobs, run_job
+
+    state = tmp_path / "outputs" / ".batch"
+    job = (["-c", "import time; time.sleep(120)"], {TOKEN_VARIABLE: "old"}, str(tmp_path / "log"),
+           str(state / "running-1"), "train_case1_dnn-proposed", str(REPO))
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(run_job(*job)))
+    thread.start()
+    end = time.monotonic() + 60
+    while not remote_jobs(state, "old") and time.monotonic() < end:
+        time.sleep(0.1)
+    assert remote_jobs(state, "old") == ["train_case1_dnn-proposed on local"]
+    assert remote_jobs(state, "another batch") == []
+    started = time.monotonic()
+    assert cancel_remote_jobs(state, "old", timeout_s=60) == ["train_case1_dnn-proposed on local"]
+    thread.join(timeout=60)
+    assert result["returncode"] == CANCELLED and time.monotonic() - started < 30
+    assert remote_jobs(state, "old") == []
+    pending = run_job(*job)  # a task of that batch the scheduler starts only now
+    assert pending["returncode"] == CANCELLED and pending["seconds"] == 0.0

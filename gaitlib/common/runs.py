@@ -106,6 +106,31 @@ def fold_dir(output_dir: Path | str, setting: str, model: str, subject: str) -> 
     return loso_dir(output_dir, setting, model) / subject
 
 
+# loso/<setting>/<model>/errors.csv and each fold's (STUDY.md 13)
+LOSO_COLUMNS = ["subject", "speed", "incline", "joint", "seed", "rmse", "max_abs", "floor_rmse", "floor_max_abs"]
+
+
+def combine_loso(output_dir: Path | str, setting: str, model: str, subjects: list[str] | None = None) -> Path | None:
+    """loso/<setting>/<model>/errors.csv from its folds' errors.csv (``subjects``, default every fold folder
+    present), under a lock so that parallel fold jobs each leave it complete; None, and the combined file
+    removed, while no fold is done. The fold jobs write it, and the report rebuilds it from the folds, so a
+    combined file edited or deleted by hand never reaches the report."""
+    folder = loso_dir(output_dir, setting, model)
+    folder.mkdir(parents=True, exist_ok=True)
+    if subjects is None:
+        subjects = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+    with open(folder.parent / ".combine.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            frames = [pd.read_csv(folder / s / "errors.csv") for s in subjects if (folder / s / "errors.csv").is_file()]
+            if not frames:
+                (folder / "errors.csv").unlink(missing_ok=True)
+                return None
+            return write_csv(pd.concat(frames, ignore_index=True)[LOSO_COLUMNS], folder / "errors.csv")
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 
 class Staging:
     """A scratch folder beside ``final`` that replaces it only on ``commit()``.

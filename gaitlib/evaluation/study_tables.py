@@ -118,6 +118,19 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
         E_by_encoding={encoding: error_table(frame, study) for encoding, frame in errors_by_encoding.items()})
 
 
+def table_files(cases: list[int]) -> list[str]:
+    """The files ``write_tables`` and the results summary write under tables/, for these cases: what the
+    batch's report job must leave behind (a deleted or edited one reruns it)."""
+    names = []
+    for case in cases:
+        g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
+        names += [f"{g_id}_g_case{case}.{ext}" for ext in ("csv", "md", "html")] + [f"{g_id}_g_case{case}_tidy.csv"]
+        names += [f"{summary_id}_summary_case{case}.{ext}" for ext in ("csv", "md")]
+    for name in ("T7_level_walking", "T8_loss_ablation", "E_summary", "comparisons", "T9_continuity", "loso"):
+        names += [f"{name}.csv", f"{name}.md"]
+    return names + ["missing_runs.csv", "claims.csv", "claims_detail.csv", "claims.md", "results.md"]
+
+
 def _write_markdown(frame: pd.DataFrame, path: Path, text: str) -> Path:
     body = frame.to_markdown(index=False, floatfmt=".2f") if len(frame) else "_No runs found for this table._"
     return write_atomic(path, lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n"))

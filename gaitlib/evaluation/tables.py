@@ -24,6 +24,7 @@ from gaitlib.common.runs import (
     LOSO_SETTINGS,
     PROPOSED,
     baseline_dir,
+    combine_loso,
     loso_dir,
     parse_run_folder,
     read_source,
@@ -69,18 +70,22 @@ def _case_dirs(folder: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def find_runs(output_dir: Path | str, encoding: str = "linear") -> pd.DataFrame:
+def find_runs(output_dir: Path | str, encoding: str = "linear", fresh: bool = True) -> pd.DataFrame:
     """Every run and baseline folder present: case, model, loss, kind ('model'/'baseline'), path.
 
     A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds.
     ``encoding``: the phase encoding of the model runs listed ('periodic': the ``-periodic``
-    ablation of STUDY.md 14); baselines are listed with either."""
+    ablation of STUDY.md 14); baselines are listed with either. ``fresh``: leave out, with a warning, a model
+    run whose errors_seeds.csv disagrees with its seed folders (a later run replaced some seeds but did not
+    finish), so that no table or figure reads it."""
     output_dir = Path(output_dir)
     rows = []
     for case, case_path in _case_dirs(output_dir / "runs"):
         for run in _visible_dirs(case_path):
             parsed = parse_run_folder(run.name)
             if parsed is not None and parsed[2] == encoding:
+                if fresh and _is_stale(run):
+                    continue
                 rows.append((case, parsed[0], parsed[1], "model", run))
     for case, case_path in _case_dirs(output_dir / "baselines"):
         for run in _visible_dirs(case_path):
@@ -130,6 +135,16 @@ def stale_seeds(run_folder: Path, gathered: pd.DataFrame) -> list[int]:
     return stale
 
 
+def _is_stale(run_folder: Path) -> bool:
+    path = run_folder / ERRORS_SEEDS
+    if not path.is_file():
+        return False
+    stale = stale_seeds(run_folder, read_errors(path, with_seed=True))
+    if stale:
+        print(f"warning: {path} disagrees with seed folder(s) {stale}; run left out as stale")
+    return bool(stale)
+
+
 def collect_errors(output_dir: Path | str, study: Study | None = None, encoding: str = "linear") -> pd.DataFrame:
     """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
     speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
@@ -141,10 +156,6 @@ def collect_errors(output_dir: Path | str, study: Study | None = None, encoding:
             path = Path(run.path) / ERRORS_SEEDS
             if path.is_file():
                 gathered = read_errors(path, with_seed=True)
-                stale = stale_seeds(Path(run.path), gathered)
-                if stale:  # a later run replaced some seeds but did not finish: use neither, say so
-                    print(f"warning: {path} disagrees with seed folder(s) {stale}; run left out as stale")
-                    continue
                 frames.append(gathered.assign(case=run.case, model=run.model, loss=run.loss, kind=run.kind))
         else:
             path = Path(run.path) / "errors.csv"
@@ -584,6 +595,17 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
 
 LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
                       "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds", "made_with"]
+
+
+def rebuild_loso(output_dir: Path | str, study: Study) -> list[Path]:
+    """Every combined loso/<setting>/<model>/errors.csv rebuilt from its folds (the report's first step)."""
+    written = []
+    for setting in LOSO_SETTINGS:
+        for model in (*study.model_names, *LOSO_BASELINES):
+            if loso_dir(output_dir, setting, model).is_dir():
+                path = combine_loso(output_dir, setting, model)
+                written += [path] if path is not None else []
+    return written
 
 
 def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> str:

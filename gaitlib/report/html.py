@@ -307,6 +307,7 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
     F7 and LOSO figures always, being cheap). What notebooks/04_report.ipynb runs; returns the tables."""
     study = study or load_study()
     output_dir = Path(output_dir)
+    tables.rebuild_loso(output_dir, study)  # from the folds: a combined file edited by hand never counts
     built = build_tables(output_dir, study)
     write_tables(output_dir, study, built)
     write_results_summary(output_dir, study, built)

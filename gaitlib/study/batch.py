@@ -49,8 +49,10 @@ from gaitlib.common.runs import (
 from gaitlib.common.validation import PARALLELISM_SETTINGS
 
 NOTEBOOKS = REPO / "notebooks"
+BASELINE_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "surface.csv", "params.yaml")
 LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
-SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "controller.npz", "params.yaml", "model.keras")
+SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "surface.csv", "history.csv", "controller.npz",
+                "params.yaml", "model.keras")  # every file of a seed the report or an ensemble reads
 
 
 @dataclass
@@ -115,8 +117,10 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     the baselines; ``continuity``: every learned model with the periodic phase encoding (the
     profile's ``periodic`` seeds); ``loso``: one job per setting and held-out subject (notebook 05;
     ``subjects``: only those folds, default every subject of the data); then the report."""
-    from gaitlib.common.runs import LOSO_BASELINES, fold_dir
+    from gaitlib.common.config import list_cases
+    from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
     from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
+    from gaitlib.evaluation.study_tables import table_files
 
     study = load_study()
     out = Path(output_dir)
@@ -135,8 +139,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
             folder = out / "baselines" / f"case{case}"
             jobs.append(Job(f"baselines case{case}", "03_baselines.ipynb", {**common, "case": case},
                             folder / "03_baselines.ipynb",
-                            [folder / b / "errors.csv" for b in BASELINE_NAMES]
-                            + [folder / b / "continuity.csv" for b in BASELINE_NAMES]
+                            [folder / b / name for b in BASELINE_NAMES for name in BASELINE_OUTPUTS]
                             + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
                             [targets], wave=1))
     if "continuity" in parts:
@@ -148,14 +151,20 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
         for setting in SETTINGS:
             for subject in folds:
-                outputs = [fold_dir(out, setting, m, subject) / "errors.csv" for m in loso_models]
+                outputs = [fold_dir(out, setting, m, subject) / name for m in loso_models
+                           for name in ("errors.csv", "params.yaml")]
                 jobs.append(Job(f"loso {setting} {subject}", "05_generalization.ipynb",
                                 {**common, "setting": SETTINGS[setting], "model": loso_models, "profile": profile,
                                  "subject": subject}, out / "loso" / setting / "folds" / f"{subject}.ipynb",
                                 outputs, [targets, out / "data" / "source.json"], wave=1))
-    results = [o for job in jobs[1:] for o in job.outputs if o.suffix == ".csv"] + [out / "data" / "continuity.csv"]
+    # The report reads every result file (and each run's params.yaml, for like with like); it writes every
+    # table, and rebuilds the combined LOSO files from the folds: all of them watched, edited or deleted.
+    results = [o for job in jobs[1:] for o in job.outputs if o.suffix in (".csv", ".yaml")]
+    tables_written = [out / "tables" / name for name in table_files(sorted(set(list_cases(study)) | set(cases)))]
+    combined = [loso_dir(out, s, m) / "errors.csv" for s in SETTINGS for m in [*models, *LOSO_BASELINES]
+                ] if "loso" in parts else []
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
-                    [out / "tables" / "claims.csv"], [targets, *results], wave=3))
+                    [*tables_written, *combined], [targets, out / "data" / "continuity.csv", *results], wave=3))
     return jobs
 
 
@@ -442,6 +451,18 @@ def main(argv: list[str] | None = None) -> int:
         if previous and previous.get("pid"):
             print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
                   "which is no longer running; its unfinished jobs rerun")
+        if previous and previous.get("token"):
+            from .cluster import cancel_remote_jobs, remote_jobs
+
+            if remote_jobs(output_dir / ".batch", previous["token"]):
+                # Its jobs on the cluster outlived it: stop them before any job of ours writes beside them.
+                try:
+                    cancelled = cancel_remote_jobs(output_dir / ".batch", previous["token"])
+                except RuntimeError as err:
+                    print(f"error: {err}", file=sys.stderr)
+                    return 3
+                print(f"note: cancelled {len(cancelled)} job(s) of that batch still running on the cluster: "
+                      + ", ".join(cancelled))
         at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
         print(f"batch: profile {args.profile}, seeds {seeds}, parts {', '.join(args.only)}, {at_once}, "
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
@@ -468,11 +489,12 @@ def _connect_cluster(option: str | None, output_dir: Path):
     address = scheduler_address(option)
     if address is None:
         return None, None
-    from .cluster import check_workers, connect, local_report
+    from .cluster import check_workers, connect, local_report, write_token
 
     client = connect(address, timeout=float(os.environ.get("GAITLIB_CLUSTER_TIMEOUT", "30")))
     try:
-        reports = check_workers(client, local_report(str(output_dir)), output_dir)
+        token = write_token(output_dir)  # each worker must read it back: the same folder, not a copy
+        reports = check_workers(client, local_report(str(output_dir), token), output_dir)
     except RuntimeError:
         client.close()
         raise

@@ -16,7 +16,6 @@ after each fold, so folds can run as parallel jobs).
 
 from __future__ import annotations
 
-import fcntl
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,22 +26,22 @@ import pandas as pd
 
 from gaitlib.common.config import Study, Task, load_case, load_profile, load_study, task_key
 from gaitlib.common.runs import LOSO_BASELINES as BASELINES
-from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
 from gaitlib.common.runs import (
+    LOSO_COLUMNS,
     Staging,
     check_setting,
+    combine_loso,
     fold_dir,
-    loso_dir,
     read_source,
     resolve_path,
     write_csv,
     write_yaml,
     writes_output_folder,
 )
+from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
 from gaitlib.data import GaitData
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, task_inputs, training_arrays
 
-LOSO_COLUMNS = ["subject", "speed", "incline", "joint", "seed", "rmse", "max_abs", "floor_rmse", "floor_max_abs"]
 NEW_CONDITION_CASE = 1  # the split of the `new person, new condition` setting
 
 
@@ -196,22 +195,6 @@ def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str,
     return results
 
 
-def combine(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> Path | None:
-    """loso/<setting>/<model>/errors.csv from the folds of ``subjects`` present, under a lock so that
-    parallel fold jobs each leave it complete; None (and nothing written) while no fold is done."""
-    folder = loso_dir(output_dir, setting, model)
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder.parent / ".combine.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            frames = [pd.read_csv(folder / s / "errors.csv") for s in subjects if (folder / s / "errors.csv").is_file()]
-            if not frames:
-                return None
-            return write_csv(pd.concat(frames, ignore_index=True)[LOSO_COLUMNS], folder / "errors.csv")
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
 def load_gait(source: dict[str, Any], study: Study) -> GaitData:
     """The strides the targets came from (``read_source``'s record: the real file or the synthetic one)."""
     from gaitlib.data import load_incline_experiment
@@ -265,6 +248,6 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     for number, held_out in enumerate(wanted, 1):
         print(f"fold {number} of {len(wanted)}: {SETTINGS[setting]}, {held_out} held out", flush=True)
         run_fold(output_dir, gait, setting, held_out, names, settings, study, curves, record)
-    files = [combine(output_dir, setting, name, gait.subjects) for name in names]
+    files = [combine_loso(output_dir, setting, name, gait.subjects) for name in names]
     errors = {name: pd.read_csv(path) for name, path in zip(names, files) if path is not None}
     return LosoRun(setting, gait.subjects, errors, [f for f in files if f is not None])
