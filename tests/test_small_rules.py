@@ -35,3 +35,33 @@ def test_a_walk_carries_its_stride_rate():
     slow, fast = walk_inputs(strides=4, stride_rate_hz=1.0), walk_inputs(strides=4, stride_rate_hz=2.0)
     assert (slow["stride_rate_hz"] == 1.0).all() and (fast["stride_rate_hz"] == 2.0).all()
     np.testing.assert_allclose(fast["time_s"].to_numpy() * 2, slow["time_s"].to_numpy())
+
+
+def _errors(scale: float, seeds=(1, 2, 3, 4, 5)) -> "pd.DataFrame":
+    import pandas as pd
+
+    rows = [(1, "dnn", "proposed", "model", s, 1.0, incline, "test", joint, scale * (1 + 0.1 * s))
+            for s in seeds for incline in (2.5, 7.5) for joint in ("hip", "knee", "ankle")]
+    return pd.DataFrame(rows, columns=["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint",
+                                       "g"])
+
+
+def test_periodic_against_linear_is_a_paired_comparison(study):
+    from gaitlib.evaluation.tables import compare_pairs, comparisons_table
+
+    compared = compare_pairs(_errors(2.0), study, periodic=_errors(1.0))
+    interval, p, differs = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
+    assert interval.value == pytest.approx(0.5) and interval.n_seeds == 5 and differs == ""
+    assert interval.ci_low == pytest.approx(0.5) and p == 1.0  # every periodic seed below every linear one
+    row = comparisons_table(compared).set_index(["a", "b"]).loc[("dnn-proposed-periodic", "dnn-proposed")]
+    assert row["comparable"] == "yes"
+    fewer = compare_pairs(_errors(2.0), study, periodic=_errors(1.0, seeds=(1, 2)))
+    assert fewer[(1, "dnn-proposed-periodic", "dnn-proposed")][0].n_seeds == 2  # paired on the common seeds
+
+
+def test_t9_shows_no_ci_from_fewer_than_five_seeds():
+    from gaitlib.evaluation.statistics import Interval
+    from gaitlib.evaluation.tables import _ci_from_enough_seeds
+
+    assert np.isnan(_ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 2)).ci_low)
+    assert _ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 5)).ci_low == 0.9

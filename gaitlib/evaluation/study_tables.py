@@ -101,10 +101,10 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     output_dir = Path(output_dir)
     errors_by_encoding = {encoding: collect_errors(output_dir, study, encoding) for encoding in ENCODINGS}
     errors = errors_by_encoding["linear"]
-    settings = run_settings(output_dir)
+    settings = {**run_settings(output_dir), **run_settings(output_dir, "periodic")}
     cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
     g_tidy = {case: g_table(errors, case, study) for case in cases}
-    compared = compare_pairs(errors, study, settings)
+    compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"])
     judged = claims_check.judge(E_by_run(errors), compared, study)
     return StudyTables(
         synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,

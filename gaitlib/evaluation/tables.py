@@ -34,7 +34,7 @@ from gaitlib.common.runs import (
 
 from .labels import synthetic_label
 from .metrics import ERROR_COLUMNS
-from .statistics import Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
+from .statistics import MIN_SEEDS, Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
 
 BASELINES = BASELINE_NAMES
 LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
@@ -198,8 +198,10 @@ def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple
     whose seeds disagree gets the field ``mixed`` naming what differs between them."""
     found: dict[tuple, dict] = {}
     for run in find_runs(output_dir, encoding).itertuples():
-        key = (run.case, run.model, run.loss)
+        key = (run.case, run.model, run.loss if encoding == "linear" else f"{run.loss}-{encoding}")
         if run.kind == "baseline":
+            if encoding != "linear":
+                continue
             params = _read_yaml(Path(run.path) / "params.yaml")
             found[key] = {**dict.fromkeys(MADE_FIELDS), "targets": (params or {}).get("targets_sha256"),
                           "kind": "baseline"}
@@ -444,13 +446,15 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
 Compared = dict[tuple, tuple[Interval, float, str]]
 
 
-def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None
-                  ) -> Compared:
+def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
+                  periodic: pd.DataFrame | None = None) -> Compared:
     """The one list of comparisons the study makes, each computed once: {(case, a, b): (r with its paired 95 %
     CI, P(E_A < E_B))}, in the order of comparisons.csv. The claims read their pairs from it: every learned
     model against the DNN (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their
     mean against each baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test
-    tasks (claim 5). The third value names the fields in which the runs were made differently (``settings``:
+    tasks (claim 5); and, with ``periodic`` (``collect_errors(..., encoding='periodic')``), each learned model's
+    periodic phase encoding against its linear one, paired on their common seeds (STUDY.md 14). The third value
+    names the fields in which the runs were made differently (``settings``:
     ``run_settings``); such a pair is ``not comparable`` and gets no verdict."""
     study = study or load_study()
     settings = settings or {}
@@ -484,6 +488,13 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
             if (case, "dnn", a) in E and (case, "dnn", b) in E:
                 put((case, run_name("dnn", a), run_name("dnn", b)), [(case, "dnn", a), (case, "dnn", b)],
                     compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
+    E_periodic = E_by_run(periodic) if periodic is not None and len(periodic) else {}
+    for case in cases:                                                              # the periodic ablation
+        for m in models:
+            if (case, m, PROPOSED) in E and (case, m, PROPOSED) in E_periodic:
+                put((case, f"{run_name(m, PROPOSED)}-periodic", run_name(m, PROPOSED)),
+                    [(case, m, f"{PROPOSED}-periodic"), (case, m, PROPOSED)],
+                    compare(E_periodic[(case, m, PROPOSED)], E[(case, m, PROPOSED)]))
     shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
     for m in models:                                                                # claim 5
         if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
@@ -563,6 +574,13 @@ def collect_continuity(output_dir: Path | str) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
+def _ci_from_enough_seeds(interval: Interval) -> Interval:
+    """The interval without its bounds when it rests on fewer than MIN_SEEDS seeds: 'n seeds: no CI'."""
+    if interval.n_seeds >= MIN_SEEDS:
+        return interval
+    return Interval(interval.value, np.nan, np.nan, interval.n_seeds)
+
+
 def continuity_table(output_dir: Path | str, study: Study | None = None,
                      errors: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
@@ -583,7 +601,7 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
         wrap_mean_deg=("wrap_jump_deg", "mean"), wrap_max_deg=("wrap_jump_deg", "max"),
         slope_mean_deg_per_cycle=("slope_jump_deg_per_cycle", "mean"),
         slope_max_deg_per_cycle=("slope_jump_deg_per_cycle", "max")).reset_index()
-    intervals = {key: seed_mean(series.to_numpy()) for key, series in E.items()}
+    intervals = {key: _ci_from_enough_seeds(seed_mean(series.to_numpy())) for key, series in E.items()}
     for column, attribute in (("E", "value"), ("ci_low", "ci_low"), ("ci_high", "ci_high"), ("n_seeds", "n_seeds")):
         stats[column] = [getattr(intervals[k], attribute) if k in intervals else np.nan
                          for k in zip(stats["model"], stats["encoding"], stats["case"])]
