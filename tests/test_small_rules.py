@@ -4,6 +4,7 @@ validation tasks bounded when a run is resolved, and a walk that carries its own
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from gaitlib.common import config
@@ -37,9 +38,7 @@ def test_a_walk_carries_its_stride_rate():
     np.testing.assert_allclose(fast["time_s"].to_numpy() * 2, slow["time_s"].to_numpy())
 
 
-def _errors(scale: float, seeds=(1, 2, 3, 4, 5)) -> "pd.DataFrame":
-    import pandas as pd
-
+def _errors(scale: float, seeds=(1, 2, 3, 4, 5)) -> pd.DataFrame:
     rows = [(1, "dnn", "proposed", "model", s, 1.0, incline, "test", joint, scale * (1 + 0.1 * s))
             for s in seeds for incline in (2.5, 7.5) for joint in ("hip", "knee", "ankle")]
     return pd.DataFrame(rows, columns=["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint",
