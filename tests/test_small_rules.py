@@ -64,3 +64,14 @@ def test_t9_shows_no_ci_from_fewer_than_five_seeds():
 
     assert np.isnan(_ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 2)).ci_low)
     assert _ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 5)).ci_low == 0.9
+
+
+def test_the_report_jobs_outputs_are_exactly_what_it_writes(tmp_path, study):
+    """The batch watches tables/ by the names ``table_files`` gives: each must be written (else the report would
+    rerun every time), and every file written must be watched (else a hand edit would reach the report)."""
+    from gaitlib.common.config import list_cases
+    from gaitlib.evaluation.study_tables import table_files, write_tables
+    from gaitlib.report.results import write_results_summary
+
+    written = write_tables(tmp_path, study) + [write_results_summary(tmp_path, study)]
+    assert sorted(p.name for p in written) == sorted(table_files(list_cases(study)))

@@ -84,8 +84,9 @@ def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str,
     """One model x loss x case (x phase encoding) over its seeds; ensembles wait for their members."""
     folder = run_dir(out, case, model, loss, encoding)
     members = study.ensembles.get(model, ())
+    names = [n for n in SEED_OUTPUTS if not (members and n == "history.csv")]  # an ensemble is never trained
     outputs = [folder / ERRORS_SEEDS] + [seed_dir(out, case, model, loss, s, encoding) / name
-                                         for s in seeds for name in SEED_OUTPUTS]
+                                         for s in seeds for name in names]
     member_inputs = [run_dir(out, case, m, loss, encoding) / ERRORS_SEEDS for m in members]
     member_inputs += [seed_dir(out, case, m, loss, s, encoding) / name for m in members
                       for s in seeds for name in ("params.yaml", "model.keras")]
