@@ -38,8 +38,8 @@ def test_a_walk_carries_its_stride_rate():
     np.testing.assert_allclose(fast["time_s"].to_numpy() * 2, slow["time_s"].to_numpy())
 
 
-def _errors(scale: float, seeds=(1, 2, 3, 4, 5)) -> pd.DataFrame:
-    rows = [(1, "dnn", "proposed", "model", s, 1.0, incline, "test", joint, scale * (1 + 0.1 * s))
+def _errors(scale: float, seeds=(1, 2, 3, 4, 5), case: int = 1, loss: str = "proposed") -> pd.DataFrame:
+    rows = [(case, "dnn", loss, "model", s, 1.0, incline, "test", joint, scale * (1 + 0.1 * s))
             for s in seeds for incline in (2.5, 7.5) for joint in ("hip", "knee", "ankle")]
     return pd.DataFrame(rows, columns=["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint",
                                        "g"])
@@ -49,8 +49,8 @@ def test_periodic_against_linear_is_a_paired_comparison(study):
     from gaitlib.evaluation.tables import compare_pairs, comparisons_table
 
     compared = compare_pairs(_errors(2.0), study, periodic=_errors(1.0))
-    interval, p, differs = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
-    assert interval.value == pytest.approx(0.5) and interval.n_seeds == 5 and differs == ""
+    interval, p, differs, diverged = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
+    assert interval.value == pytest.approx(0.5) and interval.n_seeds == 5 and differs == diverged == ""
     assert interval.ci_low == pytest.approx(0.5) and p == 1.0  # every periodic seed below every linear one
     row = comparisons_table(compared).set_index(["a", "b"]).loc[("dnn-proposed-periodic", "dnn-proposed")]
     assert row["comparable"] == "yes"
@@ -75,3 +75,25 @@ def test_the_report_jobs_outputs_are_exactly_what_it_writes(tmp_path, study):
 
     written = write_tables(tmp_path, study) + [write_results_summary(tmp_path, study)]
     assert sorted(p.name for p in written) == sorted(table_files(list_cases(study)))
+
+
+def test_the_diverged_rule():
+    from gaitlib.evaluation.tables import diverged_among
+
+    assert diverged_among({1: 1.0, 2: 1.1, 3: 0.9, 4: 1.0, 5: 1.05}) == []
+    assert diverged_among({1: 1.0, 2: 1.1, 3: 2.3, 4: 1.0, 5: float("nan")}) == [3, 5]  # > 2 x median, non-finite
+    assert diverged_among({1: 1.0, 2: 2.0}) == []  # 2 x exactly is not more than 2 x
+    assert diverged_among({1: 5.0}) == []          # no sibling: only a non-finite loss diverges
+
+
+def test_a_claim_that_uses_a_diverged_seed_is_inconclusive(study):
+    from gaitlib.evaluation.claims import DIVERGED, check_claims
+
+    frames = [_errors(scale, case=case, loss=loss) for case in (1, 2)
+              for loss, scale in (("proposed", 1.0), ("mae", 2.0), ("mse", 3.0))]
+    errors = pd.concat(frames, ignore_index=True)
+    clean = check_claims(errors, study).set_index("id")
+    assert clean.loc[4, "verdict"] == "holds"  # the DNN's losses, by construction: 50 % and 33 % better
+    flagged = check_claims(errors, study, diverged={(2, "dnn", "mae"): [3]}).set_index("id")
+    assert flagged.loc[4, "verdict"] == DIVERGED and flagged.loc[4, "direction"] == DIVERGED
+    assert "dnn-mae seed 3" not in flagged.loc[4, "numbers"] and DIVERGED in flagged.loc[4, "numbers"]

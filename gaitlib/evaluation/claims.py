@@ -51,6 +51,7 @@ from .tables import (
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
 NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
+DIVERGED = "inconclusive (diverged seed)"  # a comparison that uses a diverged seed (STUDY.md 16)
 POSITIVE = (0.0, np.inf)  # r > 0: the CI must lie above 0, not touch it
 ABOUT_40 = (0.25, 0.55)
 BASELINE_RANGE = (0.20, 0.50)
@@ -74,11 +75,14 @@ class Check:
     interval: Interval
     p_improvement: float
     differs: str = ""     # the fields in which the two runs were made differently: then no verdict
+    diverged: str = ""    # the diverged seeds the comparison uses: then inconclusive (STUDY.md 16)
 
     @property
     def verdict(self) -> str:
         if self.differs:
             return f"{NOT_COMPARABLE} ({self.differs})"
+        if self.diverged:
+            return DIVERGED
         return verdict_in_range(self.interval, *self.bounds, open_low=self.bounds == POSITIVE)
 
     def range_text(self) -> str:
@@ -109,11 +113,11 @@ class _Claim:
         if (case, a_name, b_name) not in self.compared:
             self.missing.append(f"case {case}: {a_name} vs {b_name} was not compared")
             return
-        interval, p, differs = self.compared[(case, a_name, b_name)]
+        interval, p, differs, diverged = self.compared[(case, a_name, b_name)]
         if interval.n_seeds == 0:
             self.missing.append(f"case {case}: {a_name} and {b_name} share no seed")
         for kind, bounds in ranges:
-            self.checks.append(Check(case, a_name, b_name, kind, bounds, interval, p, differs))
+            self.checks.append(Check(case, a_name, b_name, kind, bounds, interval, p, differs, diverged))
 
     def verdicts(self) -> tuple[str, str, str]:
         def of(kind: str) -> str:
@@ -241,9 +245,9 @@ def detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=DETAIL_COLUMNS)
 
 
-def check_claims(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None
-                 ) -> pd.DataFrame:
+def check_claims(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
+                 diverged: dict[tuple, list[int]] | None = None) -> pd.DataFrame:
     """The claims table for a frame of errors (``collect_errors``'), e.g. one changed by hand; ``settings``:
-    how each run was made (``tables.run_settings``)."""
+    how each run was made (``tables.run_settings``); ``diverged``: each run's diverged seeds."""
     study = study or load_study()
-    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings), study))
+    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, diverged=diverged), study))

@@ -129,13 +129,15 @@ def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.
 
 def combine_verdicts(verdicts: list[str]) -> str:
     """A conjunction of checks: any ``not run`` -> not run; then any ``not comparable (...)`` (runs made
-    differently) -> the first of those; any ``does not hold`` -> does not hold; all ``holds`` -> holds;
-    otherwise inconclusive."""
+    differently) -> the first of those; then any ``inconclusive (diverged seed)`` -> that; any ``does not
+    hold`` -> does not hold; all ``holds`` -> holds; otherwise inconclusive."""
     if not verdicts or "not run" in verdicts:
         return "not run"
     mixed = [v for v in verdicts if v.startswith("not comparable")]
     if mixed:
         return mixed[0]
+    if "inconclusive (diverged seed)" in verdicts:  # a claim that uses a diverged seed gets no verdict
+        return "inconclusive (diverged seed)"
     if "does not hold" in verdicts:
         return "does not hold"
     return "holds" if all(v == "holds" for v in verdicts) else "inconclusive"

@@ -25,8 +25,11 @@ from .tables import (
     compare_pairs,
     comparisons_table,
     continuity_table,
+    diverged_among,
     error_table,
     expected_runs,
+    final_losses,
+    find_runs,
     flat_columns,
     g_table,
     g_table_wide,
@@ -35,6 +38,7 @@ from .tables import (
     loso_table,
     loss_ablation_table,
     missing_runs,
+    run_diverged,
     run_settings,
     seed_errors,
     styled_g_table,
@@ -52,6 +56,8 @@ class StudyTables:
     errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
     errors_by_encoding: dict[str, pd.DataFrame]
     settings: dict[tuple, dict]               # how each run was made (tables.run_settings)
+    diverged: dict[tuple, list[int]]          # each learned run's diverged seeds (STUDY.md 16)
+    final_losses: pd.DataFrame                # case, model, loss, encoding, seed, final_loss, diverged
     missing: list[str]
     cases: list[int]
     g_tidy: dict[int, pd.DataFrame]           # T3/T4, tidy
@@ -95,6 +101,26 @@ def load_tables(output_dir: Path | str) -> StudyTables | None:
     return built if isinstance(built, StudyTables) else None
 
 
+def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
+    """Each trained seed's final training loss, and whether it diverged: the training figure's data."""
+    rows = []
+    for encoding in ENCODINGS:
+        runs = find_runs(output_dir, encoding)
+        for run in runs[(runs["kind"] == "model") & ~runs["model"].isin(list(study.ensembles))].itertuples():
+            losses = final_losses(Path(run.path))
+            bad = set(diverged_among(losses))
+            rows += [(run.case, run.model, run.loss, encoding, seed, loss, seed in bad)
+                     for seed, loss in losses.items()]
+    return pd.DataFrame(rows, columns=["case", "model", "loss", "encoding", "seed", "final_loss", "diverged"])
+
+
+def diverged_text(built: StudyTables) -> str:
+    """The diverged seeds named, run by run ('none' when every seed converged by STUDY.md 16's rule)."""
+    named = [f"case{case} {model}-{loss} seed {', '.join(map(str, seeds))}"
+             for (case, model, loss), seeds in sorted(built.diverged.items()) if seeds]
+    return "; ".join(named) if named else "none"
+
+
 def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTables:
     """Read the runs under ``output_dir`` once and compute every table of the report."""
     study = study or load_study()
@@ -104,18 +130,21 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     settings = {**run_settings(output_dir), **run_settings(output_dir, "periodic")}
     cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
     g_tidy = {case: g_table(errors, case, study) for case in cases}
-    compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"])
+    diverged = {**run_diverged(output_dir, study), **run_diverged(output_dir, study, "periodic")}
+    compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], diverged)
     judged = claims_check.judge(E_by_run(errors), compared, study)
     return StudyTables(
         synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,
+        diverged=diverged, final_losses=run_final_losses(output_dir, study),
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},
         level_walking=level_walking_table(errors, study), loss_ablation=loss_ablation_table(errors, study),
-        E=error_table(errors, study), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
+        E=error_table(errors, study, diverged), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
         claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
         continuity=continuity_table(output_dir, study, errors_by_encoding), loso=loso_table(output_dir, study),
-        E_by_encoding={encoding: error_table(frame, study) for encoding, frame in errors_by_encoding.items()})
+        E_by_encoding={encoding: error_table(frame, study, diverged, "" if encoding == "linear" else f"-{encoding}")
+                       for encoding, frame in errors_by_encoding.items()})
 
 
 def table_files(cases: list[int]) -> list[str]:

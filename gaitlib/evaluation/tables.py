@@ -43,8 +43,9 @@ RUN_COLUMNS = ["case", "model", "loss", "kind", "path"]
 COLLECTED_COLUMNS = ["case", "model", "loss", "kind", "seed", *ERROR_COLUMNS]
 KEYS = ["case", "model", "loss", "kind"]
 CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
-E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS]
-COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds", "comparable"]
+E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS, "n_diverged"]
+COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds", "comparable",
+                      "diverged"]
 LEARNED_MEAN = "learned models (mean)"
 SHARED_CASES = "2 vs 1 (shared test tasks)"  # claim 5's "case"
 SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
@@ -215,6 +216,49 @@ def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple
             continue
         mixed = [f for f in MADE_FIELDS if any(m[f] != made[0][f] for m in made[1:])]
         found[key] = {**made[0], "kind": "model", "mixed": ", ".join(mixed)}
+    return found
+
+
+DIVERGED_FACTOR = 2.0  # STUDY.md 16: a final training loss above this many times its siblings' median
+
+
+def diverged_among(final_losses: dict[int, float]) -> list[int]:
+    """The seeds whose final training loss is non-finite or more than DIVERGED_FACTOR x the median of their
+    siblings' (the other seeds of the same run) (STUDY.md 16)."""
+    found = []
+    for seed, loss in sorted(final_losses.items()):
+        others = [v for s, v in final_losses.items() if s != seed and np.isfinite(v)]
+        if not np.isfinite(loss) or (others and loss > DIVERGED_FACTOR * float(np.median(others))):
+            found.append(int(seed))
+    return found
+
+
+def final_losses(run_folder: Path) -> dict[int, float]:
+    """{seed: its last epoch's training loss} from each seed's history.csv (seeds of errors_seeds.csv)."""
+    gathered = run_folder / ERRORS_SEEDS
+    if not gathered.is_file():
+        return {}
+    found = {}
+    for seed in sorted(set(pd.read_csv(gathered, usecols=["seed"])["seed"])):
+        path = run_folder / f"seed{int(seed)}" / "history.csv"
+        if path.is_file():
+            history = pd.read_csv(path)
+            found[int(seed)] = float(history["loss"].iloc[-1]) if len(history) and "loss" in history else np.nan
+    return found
+
+
+def run_diverged(output_dir: Path | str, study: Study, encoding: str = "linear") -> dict[tuple, list[int]]:
+    """{(case, model, loss): its diverged seeds} for every learned run; an ensemble's seed is diverged when a
+    member's seed is (an ensemble is never trained itself)."""
+    runs = find_runs(output_dir, encoding)
+    runs = runs[runs["kind"] == "model"]
+    suffix = "" if encoding == "linear" else f"-{encoding}"
+    found = {(r.case, r.model, r.loss + suffix): diverged_among(final_losses(Path(r.path)))
+             for r in runs.itertuples() if r.model not in study.ensembles}
+    for r in runs.itertuples():
+        if r.model in study.ensembles:
+            members = [found.get((r.case, m, r.loss + suffix), []) for m in study.ensembles[r.model]]
+            found[(r.case, r.model, r.loss + suffix)] = sorted({s for seeds in members for s in seeds})
     return found
 
 
@@ -389,15 +433,19 @@ def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.
             for key, group in per_seed.groupby(["case", "model", "loss"], sort=False)}
 
 
-def error_table(errors: pd.DataFrame, study: Study | None = None) -> pd.DataFrame:
-    """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds."""
+def error_table(errors: pd.DataFrame, study: Study | None = None, diverged: dict[tuple, list[int]] | None = None,
+                suffix: str = "") -> pd.DataFrame:
+    """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds, and how
+    many of those seeds diverged (``diverged``: ``run_diverged``'s; ``suffix``: its loss suffix, '-periodic')."""
     study = study or load_study()
+    diverged = diverged or {}
     per_seed = seed_errors(errors)
     rows = []
     for key, group in per_seed.groupby(KEYS, sort=False, dropna=False):
         interval = seed_mean(group["E"].to_numpy())
+        bad = set(diverged.get((key[0], key[1], f"{key[2]}{suffix}"), [])) & set(group["seed"].dropna().astype(int))
         rows.append((*key, interval.value, seed_sd(group["E"].to_numpy()), interval.ci_low, interval.ci_high,
-                     interval.n_seeds))
+                     interval.n_seeds, len(bad)))
     return _sorted(pd.DataFrame(rows, columns=E_COLUMNS), study)
 
 
@@ -443,11 +491,12 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
     return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
 
 
-Compared = dict[tuple, tuple[Interval, float, str]]
+Compared = dict[tuple, tuple[Interval, float, str, str]]
 
 
 def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
-                  periodic: pd.DataFrame | None = None) -> Compared:
+                  periodic: pd.DataFrame | None = None, diverged: dict[tuple, list[int]] | None = None
+                  ) -> Compared:
     """The one list of comparisons the study makes, each computed once: {(case, a, b): (r with its paired 95 %
     CI, P(E_A < E_B))}, in the order of comparisons.csv. The claims read their pairs from it: every learned
     model against the DNN (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their
@@ -455,14 +504,17 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
     tasks (claim 5); and, with ``periodic`` (``collect_errors(..., encoding='periodic')``), each learned model's
     periodic phase encoding against its linear one, paired on their common seeds (STUDY.md 14). The third value
     names the fields in which the runs were made differently (``settings``:
-    ``run_settings``); such a pair is ``not comparable`` and gets no verdict."""
+    ``run_settings``); such a pair is ``not comparable`` and gets no verdict. The fourth names the diverged
+    seeds it uses (``diverged``: ``run_diverged``); such a pair is ``inconclusive (diverged seed)``."""
     study = study or load_study()
-    settings = settings or {}
+    settings, diverged = settings or {}, diverged or {}
     E = E_by_run(errors)
     compared: Compared = {}
 
     def put(key: tuple, runs: list[tuple], result: tuple[Interval, float]) -> None:
-        compared[key] = (*result, made_differently(settings, runs))
+        bad = [f"{run_name(model, loss)} seed {seed}" for case_, model, loss in runs
+               for seed in diverged.get((case_, model, loss), [])]
+        compared[key] = (*result, made_differently(settings, runs), ", ".join(bad))
 
     models = list(study.model_names)
     cases = sorted({key[0] for key in E})
@@ -505,10 +557,11 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
 
 def comparisons_table(compared: Compared) -> pd.DataFrame:
     """tables/comparisons.csv: per comparison, the reduction r = 1 - E_A / E_B, its paired 95 % CI,
-    P(E_A < E_B), n_seeds, and ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently)."""
+    P(E_A < E_B), n_seeds, ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently) and
+    ``diverged`` (the diverged seeds it uses, STUDY.md 16)."""
     rows = [(case, a, b, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds,
-             f"not comparable ({differs})" if differs else "yes")
-            for (case, a, b), (interval, p, differs) in compared.items()]
+             f"not comparable ({differs})" if differs else "yes", bad)
+            for (case, a, b), (interval, p, differs, bad) in compared.items()]
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 

@@ -25,7 +25,7 @@ from nbconvert import HTMLExporter
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import read_source, write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, profiles_present, write_tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, profiles_present, write_tables
 
 from . import plots
 from .results import write_results_summary
@@ -162,6 +162,7 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
             "F6": "F6: predicted surfaces over phase and incline, combined models",
             "F7": "F7: hip, knee and ankle over a 20-stride walk through the NumPy controller, best linear and best "
                   "periodic model, stride boundaries marked, with a zoom on one heel strike",
+            "training": "Each trained seed's final training loss per run and case, diverged seeds as red crosses",
             "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
                     "over subjects, the floor as dashed lines, both settings"}
 
@@ -254,6 +255,12 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     headline = figures / "E_per_model.png"
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))
+    parts.append(f"<p><strong>Diverged seeds</strong> (STUDY.md 16: a final training loss that is non-finite or "
+                 f"above 2 x its siblings' median; every comparison using one is inconclusive): "
+                 f"{html.escape(diverged_text(built))}.</p>")
+    training = figures / "training_final_loss.png"
+    if training.is_file():
+        parts.append(_image(training, _alt(training)))
     parts.append(f"<h3>The paper's claims</h3><p>Statistic: {html.escape(claims.STATISTIC)}. "
                  f"Rule: {html.escape(claims.RULE)}. Ranges: gaitlib/evaluation/claims.py.</p>")
     verdicts = built.claims
@@ -315,6 +322,7 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
         plots.write_figures(output_dir, built, study)
     else:
         plots.write_error_figure(output_dir, built, study)
+        plots.write_training_figure(output_dir, built)
         plots.write_beyond_figures(output_dir, built, study)
     return built
 

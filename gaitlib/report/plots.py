@@ -190,6 +190,45 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
     return fig
 
 
+def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
+    """Each trained run's final training loss per seed (log scale), one panel per case, diverged seeds (STUDY.md
+    16) as red crosses: whether training worked, at a glance."""
+    names = [label(model) + ("" if loss == tables.PROPOSED else f" ({loss})") + (" periodic" if enc != "linear" else "")
+             for model, loss, enc in zip(final["model"], final["loss"], final["encoding"])]
+    final = final.assign(run=names)
+    cases = sorted(set(final["case"]))
+    fig, axes = plt.subplots(1, max(len(cases), 1), figsize=(6.5 * max(len(cases), 1), 4.2), squeeze=False,
+                             sharey=True)
+    for ax, case in zip(axes[0], cases):
+        mine = final[final["case"] == case]
+        order = list(dict.fromkeys(mine["run"]))
+        position = {name: k for k, name in enumerate(order)}
+        for diverged, style in ((False, dict(marker="o", color="C0", label="converged")),
+                                (True, dict(marker="x", color="red", s=70, label="diverged"))):
+            rows = mine[mine["diverged"] == diverged]
+            if len(rows):
+                ax.scatter([position[r] for r in rows["run"]], rows["final_loss"].clip(lower=1e-12), alpha=0.8,
+                           **style)
+        ax.set_xticks(range(len(order)), order, rotation=40, ha="right", fontsize="small")
+        ax.set(yscale="log", title=f"Case {case}", ylabel="final training loss (one point per seed)")
+        ax.legend(fontsize="small")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def write_training_figure(output_dir: Path | str, built: StudyTables) -> Path | None:
+    """figures/training_final_loss.png: every trained seed's final loss, diverged seeds marked."""
+    if built.final_losses.empty:
+        return None
+    title = synthetic_label("Training: each seed's final training loss; red crosses: diverged (non-finite, or above "
+                            "2 x its siblings' median)", built.synthetic)
+    fig = training_figure(built.final_losses, title)
+    path = write_figure(fig, Path(output_dir) / "figures" / "training_final_loss.png")
+    plt.close(fig)
+    return path
+
+
 def loso_figure(table: pd.DataFrame, title: str) -> plt.Figure:
     """RMSE against the held-out subject per model with its 95 % CI over subjects, one panel per
     setting, joints side by side; each joint's floor (the N-1 subjects' own mean) as a line."""
@@ -351,9 +390,9 @@ def write_figures(output_dir: Path | str, built: StudyTables, study: Study | Non
         plt.close(fig)
 
     errors = built.errors
-    headline = write_error_figure(output_dir, built, study)
-    if headline is not None:
-        written.append(headline)
+    for path in (write_error_figure(output_dir, built, study), write_training_figure(output_dir, built)):
+        if path is not None:
+            written.append(path)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
     if targets is not None and not (folder / "F2_mean_se.png").is_file():
         # F2 belongs to the preprocessing notebook; drawn here only so the report is never without it.

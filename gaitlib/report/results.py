@@ -11,7 +11,7 @@ import pandas as pd
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, profiles_present
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, profiles_present
 from gaitlib.report import plots
 
 
@@ -60,6 +60,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
         lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
+    lines += ["", f"Diverged seeds (STUDY.md 16: final training loss non-finite or above 2 x its siblings' median; "
+              f"a comparison or claim that uses one is inconclusive): {diverged_text(built)}."]
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
     for row in built.claims.itertuples():
