@@ -61,7 +61,8 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
         assert len(pd.read_csv(out / "baselines" / "case1" / name / "errors.csv")) == 81
     comparisons = pd.read_csv(out / "tables" / "comparisons.csv")
     assert list(comparisons.columns) == ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement",
-                                         "n_seeds"]
+                                         "n_seeds", "comparable", "diverged"]
+    assert (comparisons["comparable"] == "yes").all()  # one batch, one profile: every pair made alike
     row = comparisons[(comparisons["a"] == "gru-proposed") & (comparisons["b"] == "dnn-proposed")].iloc[0]
     assert row.n_seeds == 2 and row.ci_low <= row.reduction <= row.ci_high
     claims = pd.read_csv(out / "tables" / "claims.csv", keep_default_na=False).set_index("id")

@@ -23,7 +23,7 @@ def test_a_second_batch_with_another_profile_makes_its_claims_not_comparable(smo
         shutil.copytree(REPO / name, repo / name, ignore=shutil.ignore_patterns("__pycache__"))
     profile = yaml.safe_load((repo / "params" / "profiles" / "smoke.yaml").read_text())
     (repo / "params" / "profiles" / "other.yaml").write_text(yaml.safe_dump({**profile, "epochs": 1}))
-    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "other", "--models", "dnn", "--cases", "1", "2",
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "other", "--models", "dnn", "--cases", "1",
                "--only", "main", "--jobs", "2", "--output-dir", str(out), "--kernel", KERNEL]
     env = {**os.environ, "PYTHONPATH": f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     done = subprocess.run(command, cwd=repo, capture_output=True, text=True, timeout=1800, env=env)
@@ -32,7 +32,7 @@ def test_a_second_batch_with_another_profile_makes_its_claims_not_comparable(smo
     assert made["profile"] == "other"
     comparisons = pd.read_csv(out / "tables" / "comparisons.csv")
     mixed = comparisons[(comparisons["a"] == "gru-proposed") & (comparisons["b"] == "dnn-proposed")]
-    assert len(mixed) == 2 and (mixed["comparable"] == "not comparable (profile, training)").all()
+    assert mixed.set_index("case")["comparable"].to_dict() == {"1": "not comparable (profile, training)", "2": "yes"}
     alike = comparisons[(comparisons["a"] == "dnn-proposed") & (comparisons["b"] == "dnn-mae")]
     assert (alike["comparable"] == "yes").all()  # both made with the second profile
     claims = pd.read_csv(out / "tables" / "claims.csv").set_index("id")
