@@ -41,7 +41,8 @@ def test_a_second_batch_with_another_profile_makes_its_claims_not_comparable(smo
     assert claims.loc[4, "verdict"] != "not comparable (profile, training)"  # the DNN's losses are alike
     details = pd.read_csv(out / "tables" / "claims_detail.csv")
     gru = details[(details["a"] == "gru-proposed") & (details["b"] == "dnn-proposed")]
-    assert len(gru) and gru["verdict"].str.startswith("not comparable").all()
+    verdicts = dict(zip(gru["case"].astype(str), gru["verdict"]))
+    assert verdicts["1"] == "not comparable (profile, training)" and not verdicts["2"].startswith("not comparable")
     index = (out / "reports" / "index.html").read_text()
     assert "profile other" in index and "profile smoke" in index  # one line per profile, with its runs
     assert "case1 gru-proposed" in index

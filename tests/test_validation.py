@@ -273,7 +273,9 @@ def test_text_learning_rate_in_profile_file(study, tmp_path):
 # ---------------------------------------------------------------- the four user reports, through papermill
 
 def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    """Every file under ``folder`` but the output folder's lock (.batch/lock: the run holds it, writes nothing)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.relative_to(folder).as_posix() != ".batch/lock"}
 
 
 @pytest.mark.parametrize("key, value", [("epochs", -5), ("epochs", 2.5), ("batch_size", 0), ("learning_rate", -1)])

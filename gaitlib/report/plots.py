@@ -319,8 +319,11 @@ def write_error_figure(output_dir: Path | str, built: StudyTables, study: Study 
     E_table = built.E
     if not (E_table["kind"] == "model").any():
         return None
+    profiles = sorted({str(m.get("profile")) for m in built.settings.values() if m.get("kind") == "model"})
+    mixed = (f"\nruns made with {len(profiles)} profiles ({', '.join(profiles)}): not comparable across them"
+             if len(profiles) > 1 else "")
     title = synthetic_label("E per model, Case 1 and Case 2 (learned: mean and 95 % CI over seeds; lines: "
-                            "baselines)", built.synthetic)
+                            "baselines)", built.synthetic) + mixed
     models = [m for m in study.model_names if m in set(E_table["model"])]
     fig = error_figure(E_table, built.E_per_seed, title, models)
     path = write_figure(fig, Path(output_dir) / "figures" / "E_per_model.png")
