@@ -97,3 +97,20 @@ def test_a_claim_that_uses_a_diverged_seed_is_inconclusive(study):
     flagged = check_claims(errors, study, diverged={(2, "dnn", "mae"): [3]}).set_index("id")
     assert flagged.loc[4, "verdict"] == DIVERGED and flagged.loc[4, "direction"] == DIVERGED
     assert "dnn-mae seed 3" not in flagged.loc[4, "numbers"] and DIVERGED in flagged.loc[4, "numbers"]
+
+
+def test_a_smaller_loso_budget_is_said_wherever_loso_is_shown(tmp_path):
+    import yaml
+
+    from gaitlib.evaluation.tables import loso_budget_note, loso_made
+
+    for subject, epochs in (("AB01", 30), ("AB02", 30)):
+        folder = tmp_path / "loso" / "new-person" / "dnn" / subject
+        folder.mkdir(parents=True)
+        (folder / "params.yaml").write_text(yaml.safe_dump({"profile": "quick", "training": {"epochs": epochs},
+                                                            "gaitlib_source": "x"}))
+    made = loso_made(tmp_path, "new person", "dnn", ["AB01", "AB02"])
+    assert made == "quick, 30 epochs (main runs 300)"
+    note = loso_budget_note(pd.DataFrame({"made_with": [made, "-"]}))
+    assert "smaller budget than the main runs (quick, 30 epochs (main runs 300))" in note
+    assert loso_budget_note(pd.DataFrame({"made_with": ["smoke", "-"]})) == ""

@@ -35,6 +35,7 @@ from .tables import (
     g_table_wide,
     is_synthetic,
     level_walking_table,
+    loso_budget_note,
     loso_table,
     loss_ablation_table,
     missing_runs,
@@ -208,7 +209,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
     written += _write_table(built.continuity, folder, "T9_continuity", text)
     text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
                    "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
-                   "their ratio with a paired CI over subjects", synthetic)
+                   "their ratio with a paired CI over subjects", synthetic, loso_budget_note(built.loso))
     written += _write_table(built.loso, folder, "loso", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))

@@ -692,7 +692,27 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
     differs = [f for f in ("profile", "training", "code") if any(m[f] != made[0][f] for m in made[1:])]
     if differs:
         return f"not comparable ({', '.join(differs)})"
-    return str(made[0]["profile"]) if made[0]["profile"] is not None else "-"
+    profile, training = made[0]["profile"], made[0]["training"] or {}
+    if profile is None:
+        return "-"
+    try:
+        from gaitlib.common.config import load_profile
+
+        main = load_profile(str(profile), load_study())
+    except (ValueError, OSError):  # a profile that is no longer in params/: its name alone
+        return str(profile)
+    smaller = [f"{training[k]} {k.replace('_', ' ')}" for k in ("epochs",) if k in training and training[k] != main[k]]
+    return f"{profile}, {', '.join(smaller)} (main runs {main['epochs']})" if smaller else str(profile)
+
+
+def loso_budget_note(table: pd.DataFrame) -> str:
+    """'' when every LOSO fold trained as the main runs did; else the sentence every LOSO table, caption, figure
+    and summary line carries (STUDY.md 13: a smaller budget must say so wherever a LOSO number is shown)."""
+    made = sorted({str(m) for m in table.get("made_with", pd.Series(dtype=str)) if "(main runs" in str(m)})
+    if not made:
+        return ""
+    return ("LOSO's learned models trained with a smaller budget than the main runs (" + "; ".join(made)
+            + "): their distance to the floor is partly undertraining")
 
 
 def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:

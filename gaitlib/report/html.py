@@ -216,10 +216,12 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
     """New people (leave one subject out) and the stride boundary (T9, F7): STUDY.md 13-14."""
     parts = []
     loso = built.loso
+    budget = tables.loso_budget_note(loso)
     if len(loso):
         parts.append("<h3>New people: leave one subject out</h3><p>Each subject held out in turn; targets from the "
                      "others; scored against the held-out subject's own mean curve. Floor: the other subjects' "
-                     "mean itself. CIs over subjects.</p>")
+                     "mean itself. CIs over subjects." + (f" <strong>{html.escape(budget)}.</strong>" if budget else "")
+                     + "</p>")
         parts.append(_frame_html(loso[loso["joint"] == "all"], "Mean over joints (per joint: tables/loso.csv)"))
         if (figures / "loso.png").is_file():
             parts.append(_image(figures / "loso.png", _alt(figures / "loso.png")))

@@ -368,8 +368,10 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
         plt.close(fig)
     table = built.loso
     if len(table):
+        budget = tables.loso_budget_note(table)
         title = synthetic_label("Leave one subject out: RMSE against the held-out subject (mean over subjects, "
-                                "95 % CI over subjects); dashed: the floor", synthetic)
+                                "95 % CI over subjects); dashed: the floor", synthetic) + (
+            f"\n{budget}" if budget else "")
         fig = loso_figure(table, title)
         written.append(write_figure(fig, output_dir / "figures" / "loso.png"))
         plt.close(fig)

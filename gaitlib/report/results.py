@@ -101,9 +101,11 @@ def _loso_markdown(table: pd.DataFrame) -> list[str]:
     if table.empty:
         return []
     rows = table[table["joint"] == "all"]
+    budget = tables.loso_budget_note(table)
     lines = ["Leave one subject out (STUDY.md 13): RMSE against the held-out subject (deg, mean over joints, "
              "tasks and subjects, 95 % CI over subjects) and its ratio to the floor (the other subjects' own mean "
-             f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold):", "",
+             f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold)"
+             + (f". {budget}." if budget else "") + ":", "",
              "| model | " + " | ".join(f"{s}: RMSE | ratio to floor" for s in dict.fromkeys(rows["setting"])) + " |",
              "|---|" + "---|---|" * rows["setting"].nunique()]
     for model, mine in rows.groupby("model", sort=False):
