@@ -50,7 +50,14 @@ def _runtime_nodes(tree: ast.AST):
 def import_graph(package: Path = PACKAGE) -> dict[str, dict[str, int]]:
     """{module: {module of the same package it imports: line}}, read from the source with ``ast`` (every import,
     module-level or inside a function). ``from pkg import name`` counts as importing pkg.name when that is a
-    module, else pkg; importing a module runs its package's ``__init__`` too."""
+    module, else pkg; importing a module runs its package's ``__init__`` too. Read again only when a file of
+    the package changed (a batch asks for it once per job)."""
+    files = sorted(Path(package).rglob("*.py"))
+    return _import_graph(Path(package), tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in files))
+
+
+@lru_cache(maxsize=8)
+def _import_graph(package: Path, signature: tuple) -> dict[str, dict[str, int]]:
     top = package.name
     files = {_module_name(path, package): path for path in package.rglob("*.py")}
     graph: dict[str, dict[str, int]] = {}
@@ -122,6 +129,7 @@ def notebook_modules(notebook: Path | str, package: Path = PACKAGE) -> tuple[str
     import nbformat
 
     top = package.name
+    known = import_graph(package)
     found = set()
     for cell in nbformat.read(str(notebook), as_version=4).cells:
         if cell.cell_type != "code":
@@ -131,7 +139,6 @@ def notebook_modules(notebook: Path | str, package: Path = PACKAGE) -> tuple[str
             if isinstance(node, ast.Import):
                 found |= {alias.name for alias in node.names if alias.name.split(".")[0] == top}
             elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == top:
-                known = import_graph(package)
                 found |= {f"{node.module}.{alias.name}" if f"{node.module}.{alias.name}" in known else node.module
                           for alias in node.names}
     return tuple(sorted(found))
