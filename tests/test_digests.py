@@ -150,3 +150,12 @@ def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_rer
     assert index.stat().st_mtime_ns > index_before                     # index.html is
     pd.testing.assert_frame_equal(pd.read_csv(out / "tables" / "E_summary.csv"),
                                   pd.read_csv(first_out / "tables" / "E_summary.csv"))
+    # What none of these jobs reads: another profile's file, the parallelism setting of their own, a LOSO-only
+    # module (this batch has no LOSO job). Nothing reruns.
+    smoke = repo / "params" / "profiles" / "smoke.yaml"
+    (smoke.parent / "another.yaml").write_text(smoke.read_text())
+    smoke.write_text(smoke.read_text().replace("search_workers: 0", "search_workers: 3"))
+    loso = repo / "gaitlib" / "study" / "generalization.py"
+    loso.write_text(loso.read_text() + "\n# a one-line change to a LOSO-only module\n")
+    untouched, ran = _batch(repo, out)
+    assert ran == [], untouched.stdout + untouched.stderr

@@ -1,4 +1,5 @@
-"""Where runs write (STUDY.md section 11), and writing so that a failed run loses nothing."""
+"""Where runs write (STUDY.md section 11), writing so that a failed run loses nothing, and one writer per output
+folder at a time (its lock, taken by a batch or by any entry point run by hand)."""
 
 from __future__ import annotations
 
