@@ -31,6 +31,7 @@ from gaitlib.common.runs import (
     run_dir,
     study_runs,
 )
+from gaitlib.common.validation import PARALLELISM_SETTINGS
 
 from .labels import synthetic_label
 from .metrics import ERROR_COLUMNS
@@ -171,14 +172,13 @@ def collect_errors(output_dir: Path | str, study: Study | None = None, encoding:
 # ---------------------------------------------------------------- how each run was made (like with like)
 
 MADE_FIELDS = ("profile", "training", "code", "targets")  # what two learned runs must share to be compared
-PARALLELISM = ("search_workers",)  # how a run was spread over processes: never a difference
 
 
 def _made(params: dict) -> dict:
     """The fields of MADE_FIELDS from one seed's (or baseline's) params.yaml; absent ones are None."""
     training = params.get("training")
     if isinstance(training, dict):
-        training = {k: v for k, v in training.items() if k not in PARALLELISM}
+        training = {k: v for k, v in training.items() if k not in PARALLELISM_SETTINGS}
     return {"profile": params.get("profile"), "training": training, "code": params.get("gaitlib_source"),
             "targets": params.get("targets_sha256")}
 
