@@ -25,11 +25,9 @@ from .tables import (
     compare_pairs,
     comparisons_table,
     continuity_table,
-    diverged_among,
+    diverged_by_run,
     error_table,
     expected_runs,
-    final_losses,
-    find_runs,
     flat_columns,
     g_table,
     g_table_wide,
@@ -39,7 +37,7 @@ from .tables import (
     loso_table,
     loss_ablation_table,
     missing_runs,
-    run_diverged,
+    run_final_losses,
     run_settings,
     seed_errors,
     styled_g_table,
@@ -102,19 +100,6 @@ def load_tables(output_dir: Path | str) -> StudyTables | None:
     return built if isinstance(built, StudyTables) else None
 
 
-def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
-    """Each trained seed's final training loss, and whether it diverged: the training figure's data."""
-    rows = []
-    for encoding in ENCODINGS:
-        runs = find_runs(output_dir, encoding)
-        for run in runs[(runs["kind"] == "model") & ~runs["model"].isin(list(study.ensembles))].itertuples():
-            losses = final_losses(Path(run.path))
-            bad = set(diverged_among(losses))
-            rows += [(run.case, run.model, run.loss, encoding, seed, loss, seed in bad)
-                     for seed, loss in losses.items()]
-    return pd.DataFrame(rows, columns=["case", "model", "loss", "encoding", "seed", "final_loss", "diverged"])
-
-
 def diverged_text(built: StudyTables) -> str:
     """The diverged seeds named, run by run ('none' when every seed converged by STUDY.md 16's rule)."""
     named = [f"case{case} {model}-{loss} seed {', '.join(map(str, seeds))}"
@@ -131,12 +116,13 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     settings = {**run_settings(output_dir), **run_settings(output_dir, "periodic")}
     cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
     g_tidy = {case: g_table(errors, case, study) for case in cases}
-    diverged = {**run_diverged(output_dir, study), **run_diverged(output_dir, study, "periodic")}
+    final = run_final_losses(output_dir, study)
+    diverged = diverged_by_run(final, study)
     compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], diverged)
     judged = claims_check.judge(E_by_run(errors), compared, study)
     return StudyTables(
         synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,
-        diverged=diverged, final_losses=run_final_losses(output_dir, study),
+        diverged=diverged, final_losses=final,
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},

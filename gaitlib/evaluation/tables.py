@@ -247,18 +247,34 @@ def final_losses(run_folder: Path) -> dict[int, float]:
     return found
 
 
-def run_diverged(output_dir: Path | str, study: Study, encoding: str = "linear") -> dict[tuple, list[int]]:
-    """{(case, model, loss): its diverged seeds} for every learned run; an ensemble's seed is diverged when a
-    member's seed is (an ensemble is never trained itself)."""
-    runs = find_runs(output_dir, encoding)
-    runs = runs[runs["kind"] == "model"]
-    suffix = "" if encoding == "linear" else f"-{encoding}"
-    found = {(r.case, r.model, r.loss + suffix): diverged_among(final_losses(Path(r.path)))
-             for r in runs.itertuples() if r.model not in study.ensembles}
-    for r in runs.itertuples():
-        if r.model in study.ensembles:
-            members = [found.get((r.case, m, r.loss + suffix), []) for m in study.ensembles[r.model]]
-            found[(r.case, r.model, r.loss + suffix)] = sorted({s for seeds in members for s in seeds})
+FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", "final_loss", "diverged"]
+
+
+def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
+    """Each trained seed's final training loss (its history.csv read once), and whether it diverged."""
+    rows = []
+    for encoding in ENCODINGS:
+        runs = find_runs(output_dir, encoding)
+        for run in runs[(runs["kind"] == "model") & ~runs["model"].isin(list(study.ensembles))].itertuples():
+            losses = final_losses(Path(run.path))
+            bad = set(diverged_among(losses))
+            rows += [(run.case, run.model, run.loss, encoding, seed, loss, seed in bad)
+                     for seed, loss in losses.items()]
+    return pd.DataFrame(rows, columns=FINAL_LOSS_COLUMNS)
+
+
+def diverged_by_run(final: pd.DataFrame, study: Study) -> dict[tuple, list[int]]:
+    """{(case, model, loss): its diverged seeds} from ``run_final_losses``' frame (the loss carries '-periodic'
+    for the periodic runs); an ensemble's seed is diverged when a member's seed is (it is never trained)."""
+    found: dict[tuple, list[int]] = {}
+    for (case, model, loss, encoding), rows in final.groupby(["case", "model", "loss", "encoding"], sort=False):
+        suffix = "" if encoding == "linear" else f"-{encoding}"
+        found[(case, model, loss + suffix)] = sorted(int(s) for s in rows.loc[rows["diverged"], "seed"])
+    for name, members in study.ensembles.items():
+        for case, model, loss in list(found):
+            if model == members[0]:
+                seeds = {s for m in members for s in found.get((case, m, loss), [])}
+                found[(case, name, loss)] = sorted(seeds)
     return found
 
 
@@ -436,7 +452,7 @@ def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.
 def error_table(errors: pd.DataFrame, study: Study | None = None, diverged: dict[tuple, list[int]] | None = None,
                 suffix: str = "") -> pd.DataFrame:
     """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds, and how
-    many of those seeds diverged (``diverged``: ``run_diverged``'s; ``suffix``: its loss suffix, '-periodic')."""
+    many of those seeds diverged (``diverged``: ``diverged_by_run``'s; ``suffix``: its loss suffix, '-periodic')."""
     study = study or load_study()
     diverged = diverged or {}
     per_seed = seed_errors(errors)
@@ -505,7 +521,7 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
     periodic phase encoding against its linear one, paired on their common seeds (STUDY.md 14). The third value
     names the fields in which the runs were made differently (``settings``:
     ``run_settings``); such a pair is ``not comparable`` and gets no verdict. The fourth names the diverged
-    seeds it uses (``diverged``: ``run_diverged``); such a pair is ``inconclusive (diverged seed)``."""
+    seeds it uses (``diverged``: ``diverged_by_run``); such a pair is ``inconclusive (diverged seed)``."""
     study = study or load_study()
     settings, diverged = settings or {}, diverged or {}
     E = E_by_run(errors)
