@@ -71,21 +71,21 @@ class StudyTables:
     claim_details: pd.DataFrame
     continuity: pd.DataFrame                  # T9
     loso: pd.DataFrame
+    loso_budget: str                          # '' or the sentence a smaller LOSO budget adds wherever LOSO is shown
     E_by_encoding: dict[str, pd.DataFrame] = field(default_factory=dict)
+
+    def profiles(self) -> dict[str, list[str]]:
+        """{profile: the learned runs made with it ('case1 dnn-proposed')}, from each run's own params.yaml."""
+        found: dict[str, list[str]] = {}
+        for (case, model, loss), made in self.settings.items():
+            if made.get("kind") == "model":
+                found.setdefault(str(made.get("profile") or "(unknown)"), []).append(f"case{case} {model}-{loss}")
+        return {profile: sorted(runs) for profile, runs in sorted(found.items())}
 
     def save(self, output_dir: Path | str) -> Path:
         """tables/study_tables.pkl, so that the batch's HTML step reuses what the report notebook built."""
         return write_atomic(Path(output_dir) / "tables" / PICKLE,
                             lambda tmp: Path(tmp).write_bytes(pickle.dumps(self)))
-
-
-def profiles_present(built: StudyTables) -> dict[str, list[str]]:
-    """{profile: the learned runs made with it ('case1 dnn-proposed')}, from each run's own params.yaml."""
-    found: dict[str, list[str]] = {}
-    for (case, model, loss), made in built.settings.items():
-        if made.get("kind") == "model":
-            found.setdefault(str(made.get("profile") or "(unknown)"), []).append(f"case{case} {model}-{loss}")
-    return {profile: sorted(runs) for profile, runs in sorted(found.items())}
 
 
 def load_tables(output_dir: Path | str) -> StudyTables | None:
@@ -120,6 +120,7 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     diverged = diverged_by_run(final, study)
     compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], diverged)
     judged = claims_check.judge(E_by_run(errors), compared, study)
+    loso = loso_table(output_dir, study)
     return StudyTables(
         synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,
         diverged=diverged, final_losses=final,
@@ -129,7 +130,8 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
         level_walking=level_walking_table(errors, study), loss_ablation=loss_ablation_table(errors, study),
         E=error_table(errors, study, diverged), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
         claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
-        continuity=continuity_table(output_dir, study, errors_by_encoding), loso=loso_table(output_dir, study),
+        continuity=continuity_table(output_dir, study, errors_by_encoding),
+        loso=loso, loso_budget=loso_budget_note(loso),
         E_by_encoding={encoding: error_table(frame, study, diverged, "" if encoding == "linear" else f"-{encoding}")
                        for encoding, frame in errors_by_encoding.items()})
 
@@ -195,7 +197,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
     written += _write_table(built.continuity, folder, "T9_continuity", text)
     text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
                    "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
-                   "their ratio with a paired CI over subjects", synthetic, loso_budget_note(built.loso))
+                   "their ratio with a paired CI over subjects", synthetic, built.loso_budget)
     written += _write_table(built.loso, folder, "loso", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))

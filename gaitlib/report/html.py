@@ -25,7 +25,7 @@ from nbconvert import HTMLExporter
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import read_source, write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, profiles_present, write_tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, write_tables
 
 from . import plots
 from .results import write_results_summary
@@ -216,7 +216,7 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
     """New people (leave one subject out) and the stride boundary (T9, F7): STUDY.md 13-14."""
     parts = []
     loso = built.loso
-    budget = tables.loso_budget_note(loso)
+    budget = built.loso_budget
     if len(loso):
         parts.append("<h3>New people: leave one subject out</h3><p>Each subject held out in turn; targets from the "
                      "others; scored against the held-out subject's own mean curve. Floor: the other subjects' "
@@ -253,7 +253,7 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
                      "stand-in, not from the Embry et al. recordings.</div>")
     parts.append(f"<h1>{html.escape(title)}</h1>")
     parts.append("<h2>Summary</h2>")
-    parts.append(_settings_html(output_dir, errors, profiles_present(built)))
+    parts.append(_settings_html(output_dir, errors, built.profiles()))
     headline = figures / "E_per_model.png"
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))

@@ -319,7 +319,7 @@ def write_error_figure(output_dir: Path | str, built: StudyTables, study: Study 
     E_table = built.E
     if not (E_table["kind"] == "model").any():
         return None
-    profiles = sorted({str(m.get("profile")) for m in built.settings.values() if m.get("kind") == "model"})
+    profiles = list(built.profiles())
     mixed = (f"\nruns made with {len(profiles)} profiles ({', '.join(profiles)}): not comparable across them"
              if len(profiles) > 1 else "")
     title = synthetic_label("E per model, Case 1 and Case 2 (learned: mean and 95 % CI over seeds; lines: "
@@ -368,7 +368,7 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
         plt.close(fig)
     table = built.loso
     if len(table):
-        budget = tables.loso_budget_note(table)
+        budget = built.loso_budget
         title = synthetic_label("Leave one subject out: RMSE against the held-out subject (mean over subjects, "
                                 "95 % CI over subjects); dashed: the floor", synthetic) + (
             f"\n{budget}" if budget else "")

@@ -11,7 +11,7 @@ import pandas as pd
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, profiles_present
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text
 from gaitlib.report import plots
 
 
@@ -26,7 +26,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     record = json.loads((output_dir / "batch.json").read_text()) if (output_dir / "batch.json").is_file() else {}
     seeds = sorted({int(s) for s in errors["seed"].dropna()}) if len(errors) else []
     lines = [f"# Results{' on SYNTHETIC DATA' if synthetic else ''}", ""]
-    profiles = profiles_present(built)
+    profiles = built.profiles()
     if len(profiles) > 1:  # never one profile line for runs made with several
         made = "; ".join(f"profile `{name}`: {len(runs)} run(s)" for name, runs in profiles.items())
         profile_line = f"runs made with {len(profiles)} profiles ({made}); comparisons across them are not comparable"
@@ -67,7 +67,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     for row in built.claims.itertuples():
         lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
-    lines += _parts_markdown(record) + _loso_markdown(built.loso) + _continuity_markdown(built.continuity)
+    lines += (_parts_markdown(record) + _loso_markdown(built.loso, built.loso_budget)
+              + _continuity_markdown(built.continuity))
     return "\n".join(lines)
 
 
@@ -97,11 +98,10 @@ def _parts_markdown(record: dict) -> list[str]:
     return lines + [""]
 
 
-def _loso_markdown(table: pd.DataFrame) -> list[str]:
+def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
     if table.empty:
         return []
     rows = table[table["joint"] == "all"]
-    budget = tables.loso_budget_note(table)
     lines = ["Leave one subject out (STUDY.md 13): RMSE against the held-out subject (deg, mean over joints, "
              "tasks and subjects, 95 % CI over subjects) and its ratio to the floor (the other subjects' own mean "
              f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold)"
