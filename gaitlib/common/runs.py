@@ -189,6 +189,16 @@ def write_yaml(content: dict[str, Any], path: Path | str) -> Path:
     return write_atomic(path, lambda tmp: Path(tmp).write_text(yaml.safe_dump(content, sort_keys=False)))
 
 
+def read_params(folder: Path | str) -> dict[str, Any] | None:
+    """A run folder's params.yaml as a mapping; None when it is absent, unreadable or not a mapping."""
+    path = Path(folder) / "params.yaml"
+    try:
+        content = yaml.safe_load(path.read_text()) if path.is_file() else None
+    except (OSError, yaml.YAMLError):
+        return None
+    return content if isinstance(content, dict) else None
+
+
 def write_json(content: dict[str, Any], path: Path | str) -> Path:
     return write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(content, indent=2)))
 

@@ -27,6 +27,7 @@ from gaitlib.common.runs import (
     combine_loso,
     loso_dir,
     parse_run_folder,
+    read_params,
     read_source,
     run_dir,
     study_runs,
@@ -183,16 +184,6 @@ def _made(params: dict) -> dict:
             "targets": params.get("targets_sha256")}
 
 
-def _read_yaml(path: Path) -> dict | None:
-    import yaml
-
-    try:
-        content = yaml.safe_load(path.read_text()) if path.is_file() else None
-    except (OSError, yaml.YAMLError):
-        return None
-    return content if isinstance(content, dict) else None
-
-
 def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple, dict]:
     """{(case, model, loss): how the run was made} from its seeds' params.yaml (a baseline's own): the profile,
     the training settings (without parallelism), the code digest of its stage and the targets' sha256. A run
@@ -203,7 +194,7 @@ def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple
         if run.kind == "baseline":
             if encoding != "linear":
                 continue
-            params = _read_yaml(Path(run.path) / "params.yaml")
+            params = read_params(run.path)
             found[key] = {**dict.fromkeys(MADE_FIELDS), "targets": (params or {}).get("targets_sha256"),
                           "kind": "baseline"}
             continue
@@ -211,7 +202,7 @@ def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple
         if not gathered.is_file():
             continue
         seeds = sorted(set(pd.read_csv(gathered, usecols=["seed"])["seed"]))
-        made = [_made(_read_yaml(Path(run.path) / f"seed{int(s)}" / "params.yaml") or {}) for s in seeds]
+        made = [_made(read_params(Path(run.path) / f"seed{int(s)}") or {}) for s in seeds]
         if not made:
             continue
         mixed = [f for f in MADE_FIELDS if any(m[f] != made[0][f] for m in made[1:])]
@@ -699,7 +690,7 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
     """How a model's LOSO folds were made: the profile they share (a baseline: '-'), or 'not comparable
     (<fields>)' when its folds were made with different profiles, settings or code."""
     folder_name = next((k for k, v in LOSO_SETTINGS.items() if v == setting), setting)
-    records = [_read_yaml(loso_dir(output_dir, folder_name, model) / subject / "params.yaml") or {}
+    records = [read_params(loso_dir(output_dir, folder_name, model) / subject) or {}
                for subject in subjects]
     records = [r for r in records if r]
     if not records:

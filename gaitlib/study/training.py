@@ -23,6 +23,7 @@ from gaitlib.common.config import (
 from gaitlib.common.runs import (
     Staging,
     data_dir,
+    read_params,
     run_dir,
     seed_dir,
     write_csv,
@@ -150,20 +151,10 @@ def _differences(expected: dict[str, Any], found: dict[str, Any]) -> list[str]:
     return [key for key in FINGERPRINT_KEYS if expected.get(key) != found.get(key)]
 
 
-def _read_params(folder: Path) -> dict[str, Any] | None:
-    import yaml
-
-    path = folder / "params.yaml"
-    try:
-        return yaml.safe_load(path.read_text()) if path.is_file() else None
-    except (OSError, yaml.YAMLError):
-        return None
-
-
 def _finished_params(folder: Path) -> dict[str, Any] | None:
     """The params.yaml of a seed folder that is complete and unchanged since it was written, else None."""
     if all((folder / name).is_file() for name in SEED_FILES) and _intact(folder):
-        return _read_params(folder)
+        return read_params(folder)
     return None
 
 
