@@ -1,9 +1,10 @@
 """HTML reports: every executed notebook rendered without its code, and one self-contained index page.
 
-``build_reports(output_dir)`` is what the batch runner calls last (after
-notebooks/04_report.ipynb): it rewrites the tables and the claims check (cheap, and so
-the page always agrees with the runs), redraws the headline figure (E per model with its
-CIs) and draws the others only if figures/ has none of F3-F6 yet, renders the notebooks into
+``write_report_files`` (what notebooks/04_report.ipynb runs) builds every table once
+(``StudyTables``) and writes tables/, the results summary and the figures from it.
+``build_reports(output_dir, study, built)`` is what the batch runner calls last, with the tables
+that notebook saved; called without them it builds and writes them first (the headline, training,
+F7 and LOSO figures always, F3-F6 only if figures/ has none yet). It renders the notebooks into
 reports/ and writes reports/index.html. The page opens with a summary (data source, settings,
 the headline figure, the claims' verdicts); details follow. Small images are embedded as
 base64 data URIs; the large ones (wireframes, heat maps) are copied to reports/figures/ and
