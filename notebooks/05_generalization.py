@@ -23,7 +23,7 @@
 # %% tags=["parameters"]
 data_path = ""              # only recorded: the strides come from the file 01_preprocess read
 output_dir = "outputs"
-setting = "new person"      # or "new person, new condition"
+setting = "all"             # "all": both settings; or "new person", "new person, new condition"
 model = "all"               # "all": the seven models, basis and interp; or one of them
 profile = "quick"
 seeds = None                # a list; None: the profile's loso seeds
@@ -37,7 +37,7 @@ from gaitlib.study.generalization import run_loso
 
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
 run = run_loso(data_path, output_dir, setting, model, profile, seeds, subject)
-print(f"{run.setting}: {len(run.subjects)} subjects; wrote {len(run.files)} combined errors.csv")
+print(f"{', '.join(run.settings)}: {len(run.subjects)} subjects; wrote {len(run.files)} combined errors.csv")
 
 # %% [markdown]
 # ## RMSE against the held-out subject, and its ratio to the floor
@@ -46,10 +46,10 @@ print(f"{run.setting}: {len(run.subjects)} subjects; wrote {len(run.files)} comb
 
 # %%
 table = tables.loso_table(output_dir)
-table = table[table["setting"] == tables.LOSO_SETTINGS[run.setting]]
+table = table[table["setting"].isin([tables.LOSO_SETTINGS[s] for s in run.settings])]
 table.round(2)
 
 # %%
 synthetic = tables.is_synthetic(output_dir)
-plots.loso_figure(table, plots.synthetic_label(f"Leave one subject out, {tables.LOSO_SETTINGS[run.setting]}: "
-                                               "RMSE vs the held-out subject; dashed: the floor", synthetic));
+plots.loso_figure(table, plots.synthetic_label("Leave one subject out: RMSE vs the held-out subject; dashed: the floor",
+                                               synthetic));

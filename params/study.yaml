@@ -28,3 +28,17 @@ synthetic:
   strides: [15, 30]           # strides per subject and trial, inclusive range
   outlier_fraction: 0.02      # share of strides replaced by gross outliers
   stepsout_fraction: 0.04     # share of strides the "lab" marks as bad
+
+# The training recipe `converge` (STUDY.md 16) of every training: main runs, the periodic ablation, LOSO
+# folds, the search's trials and final fit. A profile's `recipe: paper` trains as the paper did instead
+# (fixed epochs, no clipping, no schedule, the last epoch's weights). Chosen on training tasks only: README
+# "Training to convergence".
+recipe:
+  clipnorm: 1.0        # gradients clipped by global norm (Keras' global_clipnorm)
+  warmup_epochs: 10    # the rate ramps up linearly to the profile's learning_rate over the first epochs
+  hold_epochs: 30      # no cut of the rate and no stop before this epoch (every seed first leaves a plateau at the mean)
+  lr_factor: 0.5       # then the rate x lr_factor ...
+  lr_patience: 5       # ... after lr_patience epochs without a relative improvement of min_delta in the training loss
+  min_lr: 1.0e-5
+  stop_patience: 10    # stop after stop_patience epochs without such an improvement; the profile's epochs is a cap
+  min_delta: 1.0e-2    # relative: the training loss must fall below best x (1 - min_delta)

@@ -120,8 +120,7 @@ def beyond_batch(tmp_path_factory):
 def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
     out, first = beyond_batch
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
-    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic",
-                 f"loso new-person {HELD_OUT}", f"loso new-person-new-condition {HELD_OUT}"):
+    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic", f"loso {HELD_OUT}"):
         assert f"ok  {name}" in first.stdout
     assert "train case1 dnn-proposed " not in first.stdout  # --only: no linear runs
     for seed in (1, 2):
@@ -137,7 +136,11 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
             assert (combined["rmse"] >= 0).all() and (combined["max_abs"] >= combined["rmse"]).all()
             assert (out / "loso" / setting / model / HELD_OUT / "params.yaml").is_file()
             assert combined["seed"].isna().all() == (model in ("basis", "interp"))
-        assert (out / "loso" / setting / "folds" / f"{HELD_OUT}.ipynb").is_file()  # notebook 05, executed
+            fold = yaml.safe_load((out / "loso" / setting / model / HELD_OUT / "params.yaml").read_text())
+            if model in ("dnn", "gru"):  # each fold's training on the main recipe, its ending recorded
+                ending = fold["convergence"][1]
+                assert ending["recipe"] == "converge" and ending["epochs_run"] >= 1 and ending["wall_s"] > 0
+    assert (out / "loso" / "folds" / f"{HELD_OUT}.ipynb").is_file()  # notebook 05, executed: one job, both settings
     # interpolation on the tasks it was fitted on reproduces the N-1 mean: exactly the floor
     interp = pd.read_csv(out / "loso" / "new-person" / "interp" / "errors.csv")
     np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
@@ -153,6 +156,7 @@ def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):
     loso = pd.read_csv(out / "tables" / "loso.csv")
     assert set(loso["setting"]) == {"new person", "new person, new condition"}
     assert set(loso["joint"]) == {*study.joints, "all"} and (loso["n_subjects"] == 1).all()
+    assert loso["diverged_folds"].isna().all()  # one fold: no siblings to diverge from
     for name in ("F7_continuous_walk.png", "loso.png"):
         assert (out / "figures" / name).stat().st_size > 10_000
     index = (out / "reports" / "index.html").read_text()
@@ -199,15 +203,17 @@ def test_only_plans_the_parts_asked_for(tmp_path, study):
 
     loso = names(("loso",))
     assert loso[0] == "preprocess" and loso[-1] == "report"
-    assert len(loso) == 2 + 2 * study.synthetic["n_subjects"] and all(n.startswith("loso ") for n in loso[1:-1])
+    # one job per held-out subject, both settings in it
+    assert len(loso) == 2 + study.synthetic["n_subjects"] and all(n.startswith("loso ") for n in loso[1:-1])
     continuity = names(("continuity",))[1:-1]
     assert continuity == [f"train case{c} {m}-proposed-periodic" for c in (1, 2) for m in study.model_names]
-    assert names(("loso",), ["AB02"])[1:-1] == ["loso new-person AB02", "loso new-person-new-condition AB02"]
+    assert names(("loso",), ["AB02"])[1:-1] == ["loso AB02"]
     main = names(("main",))
     assert not any("periodic" in n or n.startswith("loso") for n in main) and "baselines case2" in main
     jobs = plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",))
     periodic = [j for j in jobs if "periodic" in j.name]
-    assert periodic[0].parameters["seeds"] == [1, 2] and periodic[0].parameters["phase_encoding"] == "periodic"
+    # the periodic ablation on the linear runs' seeds (STUDY.md 14: a paired comparison)
+    assert periodic[0].parameters["seeds"] == [1, 2, 3, 4, 5] and periodic[0].parameters["phase_encoding"] == "periodic"
 
 
 def test_part_blocks_are_checked(study):
@@ -218,4 +224,9 @@ def test_part_blocks_are_checked(study):
     with pytest.raises(ParamsError, match="unknown: 'shuffle'"):
         load_profile("quick", study, {"periodic": {"seeds": [1], "shuffle": "none"}})
     settings = generalization.loso_settings("quick", study)
-    assert settings["seeds"] == [1] and settings["training"]["epochs"] == 30 and settings["training"]["tune"] is False
+    main = load_profile("quick", study)
+    # quick: LOSO on the main runs' recipe and budget (STUDY.md 13, 16); a profile may still give it its own
+    assert settings["seeds"] == [1] and settings["training"]["tune"] is False
+    assert all(settings["training"][k] == main[k] for k in ("epochs", "learning_rate", "batch_size", "recipe"))
+    smaller = generalization.loso_settings("quick", study, {"loso": {"seeds": [1], "epochs": 30}})
+    assert smaller["training"]["epochs"] == 30 and smaller["training"]["batch_size"] == main["batch_size"]

@@ -70,7 +70,12 @@ def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
         seeds = pd.read_csv(folder / "errors_seeds.csv")
         assert set(seeds["seed"]) == {7} and len(seeds) == 81
     history = pd.read_csv(outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "history.csv")
-    assert list(history["epoch"]) == [1, 2]
+    assert list(history["epoch"]) == [1, 2] and "learning_rate" in history
+    # STUDY.md 16: how the seed's training ended, in its params.yaml (smoke: 2 epochs, inside the hold)
+    ending = yaml.safe_load((outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "params.yaml").read_text())
+    assert ending["convergence"]["stop_reason"] == "epoch cap" and ending["convergence"]["epochs_run"] == 2
+    assert ending["convergence"]["best_loss"] <= history["loss"].max() and ending["convergence"]["wall_s"] > 0
+    assert ending["recipe"]["name"] == "converge" and ending["training"]["recipe"] == "converge"
     # The ensemble trained its missing members at the same seed, and predicts their mean.
     member = {m: pd.read_csv(outputs_copy / "runs" / "case1" / f"{m}-proposed" / "seed7" / "predictions.csv")["pred"]
               for m in ("lstm", "gru", "lstm_gru")}

@@ -50,6 +50,7 @@ class Study:
     losses: tuple[str, ...]
     synthetic: dict[str, Any]
     params_dir: Path
+    recipe: dict[str, Any] | None = None  # the `converge` recipe's thresholds (STUDY.md 16)
 
     @property
     def tasks(self) -> list[Task]:
@@ -86,6 +87,7 @@ def load_study(params_dir: Path | str | None = None) -> Study:
             losses=tuple(raw["losses"]),
             synthetic=dict(raw["synthetic"]),
             params_dir=params_dir,
+            recipe=raw.get("recipe"),
         )
     except KeyError as err:
         raise ParamsError(f"{path}: missing key {err}") from err

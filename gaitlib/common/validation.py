@@ -222,12 +222,14 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "periodic": part_block("periodic", ()),
     "loso": part_block("loso", ("epochs", "learning_rate", "batch_size")),
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
+    # STUDY.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml) or paper
+    "recipe": one_of("converge", "paper"),
 }
 # Settings a profile may leave out, with the value they then take.
 # How a run is spread over processes, never what it computes: no fingerprint or stamp includes these.
 PARALLELISM_SETTINGS = ("search_workers",)
 
-OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None}
+OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None, "recipe": "converge"}
 
 
 # ---------------------------------------------------------------- whole profiles

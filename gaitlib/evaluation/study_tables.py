@@ -25,6 +25,7 @@ from .tables import (
     compare_pairs,
     comparisons_table,
     continuity_table,
+    convergence_summary,
     diverged_by_run,
     error_table,
     expected_runs,
@@ -144,7 +145,8 @@ def table_files(cases: list[int]) -> list[str]:
         g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
         names += [f"{g_id}_g_case{case}.{ext}" for ext in ("csv", "md", "html")] + [f"{g_id}_g_case{case}_tidy.csv"]
         names += [f"{summary_id}_summary_case{case}.{ext}" for ext in ("csv", "md")]
-    for name in ("T7_level_walking", "T8_loss_ablation", "E_summary", "comparisons", "T9_continuity", "loso"):
+    for name in ("T7_level_walking", "T8_loss_ablation", "E_summary", "comparisons", "T9_continuity", "loso",
+                 "convergence"):
         names += [f"{name}.csv", f"{name}.md"]
     return names + ["missing_runs.csv", "claims.csv", "claims_detail.csv", "claims.md", "results.md"]
 
@@ -199,6 +201,10 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
                    "their ratio with a paired CI over subjects", synthetic, built.loso_budget)
     written += _write_table(built.loso, folder, "loso", text)
+    text = caption("Training (STUDY.md 16): every trained seed's final training loss, whether it diverged (non-finite "
+                   "or above 2 x its siblings' median), and how its training ended", synthetic,
+                   convergence_summary(built.final_losses))
+    written += _write_table(built.final_losses, folder, "convergence", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))
     text = caption("Claims check (STUDY.md sections 10 and 12)", synthetic,

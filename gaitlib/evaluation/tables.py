@@ -238,20 +238,37 @@ def final_losses(run_folder: Path) -> dict[int, float]:
     return found
 
 
-FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", "final_loss", "diverged"]
+CONVERGENCE_FIELDS = ("recipe", "epochs_run", "epoch_cap", "stop_reason", "best_epoch", "best_loss", "wall_s")
+FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", "final_loss", "diverged", *CONVERGENCE_FIELDS]
 
 
 def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
-    """Each trained seed's final training loss (its history.csv read once), and whether it diverged."""
+    """Each trained seed's final training loss (its history.csv read once), whether it diverged, and how its
+    training ended (params.yaml's ``convergence``, STUDY.md 16; empty for a seed trained before it was kept)."""
     rows = []
     for encoding in ENCODINGS:
         runs = find_runs(output_dir, encoding)
         for run in runs[(runs["kind"] == "model") & ~runs["model"].isin(list(study.ensembles))].itertuples():
             losses = final_losses(Path(run.path))
             bad = set(diverged_among(losses))
-            rows += [(run.case, run.model, run.loss, encoding, seed, loss, seed in bad)
-                     for seed, loss in losses.items()]
+            for seed, loss in losses.items():
+                record = (read_params(Path(run.path) / f"seed{seed}") or {}).get("convergence") or {}
+                rows.append((run.case, run.model, run.loss, encoding, seed, loss, seed in bad,
+                             *(record.get(field) for field in CONVERGENCE_FIELDS)))
     return pd.DataFrame(rows, columns=FINAL_LOSS_COLUMNS)
+
+
+def convergence_summary(final: pd.DataFrame) -> str:
+    """One line on how every trained seed's training ended: stop reasons, epochs run, diverged count."""
+    if final.empty:
+        return "no trained seed"
+    reasons = final["stop_reason"].fillna("not recorded").value_counts()
+    epochs = pd.to_numeric(final["epochs_run"], errors="coerce").dropna()
+    text = f"{len(final)} trained seeds; stopped: " + ", ".join(f"{why} {n}" for why, n in reasons.items())
+    if len(epochs):
+        text += (f"; epochs run: median {int(epochs.median())}, range {int(epochs.min())}-{int(epochs.max())}"
+                 f" (cap {', '.join(str(int(c)) for c in sorted(set(final['epoch_cap'].dropna())))})")
+    return text + f"; diverged: {int(final['diverged'].sum())}"
 
 
 def diverged_by_run(final: pd.DataFrame, study: Study) -> dict[tuple, list[int]]:
@@ -672,7 +689,8 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
 
 
 LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
-                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds", "made_with"]
+                      "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds", "made_with",
+                      "diverged_folds"]
 
 
 def rebuild_loso(output_dir: Path | str, study: Study) -> list[Path]:
@@ -712,6 +730,27 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
     return f"{profile}, {', '.join(smaller)} (main runs {main['epochs']})" if smaller else str(profile)
 
 
+def loso_diverged(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> list[str]:
+    """The held-out subjects whose fold diverged for this model (STUDY.md 16's rule, the siblings being the
+    other folds at the same seed): a final training loss non-finite or above 2 x their median. An ensemble's
+    fold diverged when a member's did. From each fold's params.yaml ``convergence``; [] when not recorded."""
+    folder_name = next((k for k, v in LOSO_SETTINGS.items() if v == setting), setting)
+    losses: dict[tuple[str, int], dict[str, float]] = {}  # (member, seed) -> {subject: final loss}
+    for subject in subjects:
+        record = (read_params(loso_dir(output_dir, folder_name, model) / subject) or {}).get("convergence") or {}
+        for seed, entry in record.items():
+            members = entry if "final_loss" not in entry else {model: entry}
+            for member, fields in members.items():
+                value = pd.to_numeric(pd.Series([fields.get("final_loss")]), errors="coerce").iloc[0]
+                losses.setdefault((member, int(seed)), {})[subject] = float(value)
+    found = set()
+    for by_subject in losses.values():
+        order = list(by_subject)
+        flagged = diverged_among({k: by_subject[name] for k, name in enumerate(order)})
+        found.update(order[k] for k in flagged)
+    return sorted(found)
+
+
 def loso_budget_note(table: pd.DataFrame) -> str:
     """'' when every LOSO fold trained as the main runs did; else the sentence every LOSO table, caption, figure
     and summary line carries (STUDY.md 13: a smaller budget must say so wherever a LOSO number is shown)."""
@@ -744,9 +783,10 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
     if rows_in.empty:
         return pd.DataFrame(columns=LOSO_TABLE_COLUMNS)
     both = pd.concat([rows_in, rows_in.assign(joint="all")], ignore_index=True)
-    made = {}
+    made, diverged = {}, {}
     for (setting, model), group in rows_in.groupby(["setting", "model"], sort=False):
         made[setting, model] = loso_made(output_dir, setting, model, sorted(set(group["subject"])))
+        diverged[setting, model] = ", ".join(loso_diverged(output_dir, setting, model, sorted(set(group["subject"]))))
     for (setting, model, joint), group in both.groupby(["setting", "model", "joint"], sort=False):
         per_subject = group.groupby("subject")[["rmse", "floor_rmse"]].mean()
         model_rmse = seed_mean(per_subject["rmse"].to_numpy())
@@ -754,7 +794,7 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
         rows.append((setting, model, joint, model_rmse.value, model_rmse.ci_low, model_rmse.ci_high,
                      float(per_subject["floor_rmse"].mean()), 1 - ratio.value, 1 - ratio.ci_high, 1 - ratio.ci_low,
                      float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique()),
-                     made[setting, model]))
+                     made[setting, model], diverged[setting, model]))
     table = pd.DataFrame(rows, columns=LOSO_TABLE_COLUMNS)
     table = table.assign(rank=_rank(table["model"], model_order(study)),
                          joint_rank=_rank(table["joint"], [*study.joints, "all"]))

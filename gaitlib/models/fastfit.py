@@ -50,6 +50,7 @@ import tensorflow as tf
 from .architectures import UnsupportedModel, one_step_layers
 from .fitting import check_shuffle, compile_model, epoch_orders, keras_order, order_seed
 from .losses import get_loss
+from .recipe import PAPER, Recipe, convergence_record
 
 BETA_1, BETA_2, EPSILON = 0.9, 0.999, 1e-7  # keras.optimizers.Adam defaults
 
@@ -238,8 +239,9 @@ def training_flops_per_sample(plan: Plan) -> float:
 
 class _Trainer:
     def __init__(self, model: keras.Model, loss_fn, learning_rate: float, batch_size: int,
-                 use_plan: bool = True, jit_compile: bool = True):
+                 use_plan: bool = True, jit_compile: bool = True, clipnorm: float | None = None):
         self.model, self.loss_fn, self.batch_size = model, loss_fn, int(batch_size)
+        self.clipnorm = clipnorm
         self.plan, self.reason = None, "generic path (asked for)"
         if use_plan:
             try:
@@ -254,7 +256,7 @@ class _Trainer:
         self.m = [tf.Variable(tf.zeros_like(v), trainable=False) for v in self.values]
         self.v = [tf.Variable(tf.zeros_like(v), trainable=False) for v in self.values]
         self.iterations = tf.Variable(0, dtype=tf.int64, trainable=False)
-        self.lr = tf.constant(learning_rate, tf.float32)
+        self.lr = tf.Variable(learning_rate, dtype=tf.float32, trainable=False)  # the schedule changes it
         self.epoch_fn = tf.function(self._epoch, jit_compile=jit_compile, reduce_retracing=True)
         self.eval_fn = tf.function(self._evaluate, jit_compile=jit_compile, reduce_retracing=True)
 
@@ -280,6 +282,8 @@ class _Trainer:
         with tf.GradientTape() as tape:
             loss = self._batch_loss(xb, yb, training=True)
         grads = tape.gradient(loss, self.values)
+        if self.clipnorm:
+            grads = _clip_by_global_norm(grads, self.clipnorm)
         self._adam(grads)
         return loss
 
@@ -309,6 +313,44 @@ class _Trainer:
             param.variable.assign(param.insert(full, value.numpy()).astype(full.dtype))
 
 
+def _clip_by_global_norm(grads, clip_norm: float):
+    """Keras' ``global_clipnorm`` (``optimizers.base_optimizer.clip_by_global_norm``): the same
+    scale, NaN for a non-finite norm. The skipped weights' gradients are exactly zero, so the norm
+    over the trained weights is the norm over all of them."""
+    norm = tf.linalg.global_norm(grads)
+    scale = clip_norm * tf.minimum(1.0 / norm, 1.0 / clip_norm) + (norm - norm)
+    return [g * scale for g in grads]
+
+
+class _TrainerAsModel:
+    """What Keras' callbacks touch of a model (``optimizer.learning_rate``, ``get_weights``,
+    ``set_weights``, ``stop_training``), backed by the trainer's packed weights, so that the recipe's
+    own Keras callbacks drive the fast path exactly as they drive ``model.fit``."""
+
+    class _Optimizer:
+        def __init__(self, trainer):
+            self._trainer = trainer
+
+        @property
+        def learning_rate(self) -> float:
+            return float(self._trainer.lr.numpy())
+
+        @learning_rate.setter
+        def learning_rate(self, value):
+            self._trainer.lr.assign(float(value))
+
+    def __init__(self, trainer: _Trainer):
+        self.trainer, self.stop_training = trainer, False
+        self.optimizer = self._Optimizer(trainer)
+
+    def get_weights(self) -> list[np.ndarray]:
+        return [v.numpy().copy() for v in self.trainer.values]
+
+    def set_weights(self, weights: list[np.ndarray]) -> None:
+        for variable, value in zip(self.trainer.values, weights):
+            variable.assign(value)
+
+
 def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
     """Fall back to the generic path if the plan's forward pass differs from the model's."""
     if trainer.plan is None:
@@ -321,7 +363,7 @@ def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
         warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
                       "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
         trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
-                         use_plan=False)
+                         use_plan=False, clipnorm=trainer.clipnorm)
 
 
 def _log_line(label, done, epochs, logs, start):
@@ -332,8 +374,12 @@ def _log_line(label, done, epochs, logs, start):
 def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning_rate: float,
              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
              label: str = "", shuffle: str = "epoch", seed: int | None = None, jit_compile: bool = True,
-             use_plan: bool = True) -> pd.DataFrame:
+             use_plan: bool = True, recipe: Recipe = PAPER) -> pd.DataFrame:
     """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
+
+    ``recipe`` (``gaitlib.models.recipe``): clipping, schedule, stop rule and best weights, by the
+    same Keras callbacks as the plain path, called after every compiled epoch; ``epochs`` is then
+    a cap. The history's ``attrs["convergence"]`` says how the training ended.
 
     ``shuffle``: "epoch" (default) a fresh permutation each epoch from ``seed``
     (``training.epoch_orders``; ``seed=None``: drawn from NumPy's global generator, which
@@ -358,8 +404,14 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
         fixed_order = tf.constant(keras_order(len(x)).astype("int32"))
     else:
         fixed_order = tf.range(len(x), dtype=tf.int32)
-    trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile)
+    trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
+                       clipnorm=recipe.clipnorm)
     _check_plan(trainer, x)
+    callbacks = recipe.callbacks()
+    shim = _TrainerAsModel(trainer)
+    for callback in callbacks:
+        callback.set_model(shim)
+        callback.on_train_begin()
     xt, yt = tf.constant(x), tf.constant(y)
     val = None
     if validation_data is not None:
@@ -374,19 +426,32 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     try:
         for epoch in range(epochs):
             began = time.perf_counter()
+            for callback in callbacks:
+                callback.on_epoch_begin(epoch)
             order = fixed_order if fixed_order is not None else tf.constant(next(orders).astype("int32"))
             history["loss"].append(float(trainer.epoch_fn(xt, yt, order)))
             if val is not None:
                 history["val_loss"].append(float(trainer.eval_fn(*val)))
             seconds.append(time.perf_counter() - began)
             done = epoch + 1
-            if verbose and (done % every == 0 or done == epochs or done == 1):
-                _log_line(label, done, epochs, {k: v[-1] for k, v in history.items()}, start)
+            logs = {k: v[-1] for k, v in history.items()}
+            for callback in callbacks:
+                callback.on_epoch_end(epoch, logs)
+            if "learning_rate" in logs:  # the schedule logs the rate the epoch ran at, as in model.fit
+                history.setdefault("learning_rate", []).append(logs["learning_rate"])
+            if verbose and (done % every == 0 or done == epochs or done == 1 or shim.stop_training):
+                _log_line(label, done, epochs, {**logs, "lr": float(trainer.lr.numpy())}, start)
+            if shim.stop_training:
+                break
+        for callback in callbacks:
+            callback.on_train_end()  # restores the best weights
     finally:
         trainer.write_back()  # the model holds what was trained, even after an interruption
     frame = pd.DataFrame(history)
     frame.insert(0, "epoch", np.arange(1, len(frame) + 1))
-    frame.attrs.update(epoch_seconds=seconds, path=trainer.reason)  # the first epoch includes compiling
+    frame.attrs.update(epoch_seconds=seconds, path=trainer.reason,  # the first epoch includes compiling
+                       convergence=convergence_record(recipe, callbacks, history["loss"], epochs,
+                                                      time.perf_counter() - start))
     return frame
 
 

@@ -39,7 +39,9 @@ def keras_order(n: int) -> np.ndarray:
                                                     seed=tf.constant([0, 0], tf.int32)).numpy()
 
 
-def compile_model(model: keras.Model, loss: str, learning_rate: float, **compile_options) -> keras.Model:
-    model.compile(optimizer=keras.optimizers.Adam(learning_rate=learning_rate), loss=get_loss(loss),
-                  **compile_options)
+def compile_model(model: keras.Model, loss: str, learning_rate: float, clipnorm: float | None = None,
+                  **compile_options) -> keras.Model:
+    """Adam at ``learning_rate``; ``clipnorm``: its gradients clipped by global norm (Keras' ``global_clipnorm``)."""
+    model.compile(optimizer=keras.optimizers.Adam(learning_rate=learning_rate, global_clipnorm=clipnorm),
+                  loss=get_loss(loss), **compile_options)
     return model

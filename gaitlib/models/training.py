@@ -27,9 +27,10 @@ import numpy as np
 import pandas as pd
 
 from .fitting import SHUFFLES, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .recipe import PAPER, Recipe, convergence_record
 
 __all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_order", "order_seed",
-           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog"]
+           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog", "Recipe"]
 
 def configure_threads(threads: int) -> None:
     """Fix TensorFlow's intra-op and inter-op thread pools to ``threads`` threads each.
@@ -87,34 +88,84 @@ class EpochLog(keras.callbacks.Callback):
                   f"({time.perf_counter() - self.start:.1f} s)", flush=True)
 
 
+class _OneTraining(keras.callbacks.Callback):
+    """The recipe's callbacks across the one-epoch ``model.fit`` calls of the "epoch" batch order:
+    begun once, told every batch and epoch, so their waits, best loss and best weights span the
+    whole training (each ``model.fit`` would otherwise reset them)."""
+
+    def __init__(self, callbacks: list[keras.callbacks.Callback]):
+        super().__init__()
+        self.callbacks, self.stop = callbacks, False
+
+    def set_model(self, model):
+        super().set_model(model)
+        for callback in self.callbacks:
+            callback.set_model(model)
+
+    def on_epoch_begin(self, epoch, logs=None):
+        for callback in self.callbacks:
+            callback.on_epoch_begin(epoch, logs)
+
+    def on_train_batch_end(self, batch, logs=None):
+        for callback in self.callbacks:
+            callback.on_train_batch_end(batch, logs)
+
+    def on_epoch_end(self, epoch, logs=None):
+        for callback in self.callbacks:
+            callback.on_epoch_end(epoch, logs)
+        self.stop = self.stop or bool(self.model.stop_training)
+
+
 def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, learning_rate: float,
               batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
-              label: str = "", shuffle: str = "epoch", seed: int | None = None) -> pd.DataFrame:
+              label: str = "", shuffle: str = "epoch", seed: int | None = None,
+              recipe: Recipe = PAPER) -> pd.DataFrame:
     """Keras' own ``model.fit``: the reference path. Returns the history, one row per epoch.
 
     ``shuffle``/``seed``: the batch order (module docstring). "epoch" runs one ``model.fit``
     epoch per permutation of ``epoch_orders`` (``shuffle=False`` on the permuted arrays; the
     optimizer state carries over), "keras" one ``model.fit(shuffle=True)``, "none" one
-    ``model.fit(shuffle=False)``.
+    ``model.fit(shuffle=False)``. ``recipe``: Keras' ``global_clipnorm`` and the recipe's Keras
+    callbacks (``gaitlib.models.recipe``); ``epochs`` is then a cap. ``attrs["convergence"]`` says
+    how the training ended.
     """
     check_shuffle(shuffle)
-    compile_model(model, loss, learning_rate)
-    callbacks = [EpochLog(epochs, label=label)] if verbose else []
-    options = {"batch_size": batch_size, "validation_data": validation_data, "verbose": 0, "callbacks": callbacks}
+    compile_model(model, loss, learning_rate, clipnorm=recipe.clipnorm)
+    recipe_callbacks = recipe.callbacks()
+    start = time.perf_counter()
+    logging = [EpochLog(epochs, label=label)] if verbose else []
+    options = {"batch_size": batch_size, "validation_data": validation_data, "verbose": 0}
     if shuffle != "epoch":
-        history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras", **options)
-        return history_frame(history.history)
+        history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras", callbacks=logging + recipe_callbacks,
+                            **options)
+        return _finished(history.history, recipe, recipe_callbacks, epochs, start)
     x, y = np.asarray(x), np.asarray(y)
     if len(x) != len(y):
         raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same number")
     orders = epoch_orders(len(x), order_seed(seed))
+    training = _OneTraining(recipe_callbacks)
+    training.set_model(model)
+    for callback in recipe_callbacks:
+        callback.on_train_begin()
     merged: dict[str, list[float]] = {}
     for epoch in range(epochs):
         order = next(orders)
-        history = model.fit(x[order], y[order], epochs=epoch + 1, initial_epoch=epoch, shuffle=False, **options)
+        history = model.fit(x[order], y[order], epochs=epoch + 1, initial_epoch=epoch, shuffle=False,
+                            callbacks=[*logging, training], **options)
         for key, values in history.history.items():
             merged.setdefault(key, []).extend(values)
-    return history_frame(merged)
+        if training.stop:
+            break
+    for callback in recipe_callbacks:
+        callback.on_train_end()  # restores the best weights
+    return _finished(merged, recipe, recipe_callbacks, epochs, start)
+
+
+def _finished(history: dict[str, list[float]], recipe: Recipe, callbacks, cap: int, start: float) -> pd.DataFrame:
+    frame = history_frame(history)
+    frame.attrs["convergence"] = convergence_record(recipe, callbacks, list(history.get("loss", [])), cap,
+                                                    time.perf_counter() - start)
+    return frame
 
 
 def history_frame(history: dict[str, list[float]]) -> pd.DataFrame:
@@ -125,16 +176,17 @@ def history_frame(history: dict[str, list[float]]) -> pd.DataFrame:
 
 def fit(model: keras.Model, x: np.ndarray, y: np.ndarray, *, fast: bool = True, loss: str, learning_rate: float,
         batch_size: int, epochs: int, validation_data=None, verbose: bool = True, label: str = "",
-        shuffle: str = "epoch", seed: int | None = None, **fast_options) -> pd.DataFrame:
+        shuffle: str = "epoch", seed: int | None = None, recipe: Recipe = PAPER, **fast_options) -> pd.DataFrame:
     """Train with the fast path (same updates, fewer wasted cycles) or Keras' plain fit.
 
     ``shuffle`` and ``seed`` mean the same on both paths (module docstring): with the same
-    values both make their updates over the same batches in the same order. ``fast_options``
+    values both make their updates over the same batches in the same order; ``recipe``
+    (``gaitlib.models.recipe``) the same clipping, schedule, stop and best weights. ``fast_options``
     (``jit_compile``, ``use_plan``) go to ``fastfit.fit_fast`` only.
     """
     options = {"loss": loss, "learning_rate": learning_rate, "batch_size": batch_size, "epochs": epochs,
                "validation_data": validation_data, "verbose": verbose, "label": label,
-               "shuffle": check_shuffle(shuffle), "seed": seed}
+               "shuffle": check_shuffle(shuffle), "seed": seed, "recipe": recipe}
     if fast:
         from .fastfit import fit_fast
 

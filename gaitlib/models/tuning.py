@@ -30,6 +30,7 @@ from gaitlib.common.config import Task, task_key
 from gaitlib.common.processes import connect, die_with_parent, worker_address
 
 from .architectures import build_model
+from .recipe import PAPER, Recipe
 from .training import compile_model, fit
 
 
@@ -47,8 +48,9 @@ class GaitHyperModel(keras_tuner.HyperModel):
     """Builds one gait model; epochs and batch size are searched in ``fit``, not fixed."""
 
     def __init__(self, model_name: str, hidden: tuple[int, ...], loss: str, search: dict[str, Any], fast: bool,
-                 seed: int = 1, shuffle: str = "epoch", n_inputs: int = 3):
+                 seed: int = 1, shuffle: str = "epoch", n_inputs: int = 3, recipe: Recipe = PAPER):
         super().__init__(name=model_name)
+        self.recipe = recipe  # every trial trains as the final fit will (STUDY.md 16); epochs is its cap
         self.model_name, self.hidden, self.loss, self.search, self.fast = model_name, hidden, loss, search, fast
         self.seed, self.shuffle = int(seed), shuffle
         self.n_inputs = int(n_inputs)  # the width of the training inputs (3, or 4 with a periodic phase)
@@ -63,20 +65,25 @@ class GaitHyperModel(keras_tuner.HyperModel):
         self._learning_rate(hp)
         hp.Int("epochs", *map(int, self.search["epochs"]))
         hp.Choice("batch_size", [int(b) for b in self.search["batch_size"]])
-        return compile_model(model, self.loss, hp.get("learning_rate"))
+        return compile_model(model, self.loss, hp.get("learning_rate"), clipnorm=self.recipe.clipnorm)
 
     def fit(self, hp, model, x, y, validation_data=None, **kwargs):
         history = fit(model, x, y, fast=self.fast, loss=self.loss, learning_rate=hp.get("learning_rate"),
                       batch_size=hp.get("batch_size"), epochs=hp.get("epochs"),
-                      validation_data=validation_data, verbose=False, shuffle=self.shuffle, seed=self.seed)
-        # The objective is the last epoch's loss on the held-back training tasks.
-        return {"val_loss": float(history["val_loss"].iloc[-1])}
+                      validation_data=validation_data, verbose=False, shuffle=self.shuffle, seed=self.seed,
+                      recipe=self.recipe)
+        if not self.recipe.converges:  # the paper: the last epoch's loss on the held-back training tasks
+            return {"val_loss": float(history["val_loss"].iloc[-1])}
+        # The weights kept (the lowest training loss), scored on the held-back training tasks.
+        return {"val_loss": float(model.evaluate(*validation_data[:2], batch_size=4096, verbose=0))}
 
 
 def search_project(directory: Path | str, case: int, model: str, loss: str, search: dict, seed: int,
-                   *arrays: np.ndarray) -> Path:
-    """One tuner folder per model, loss and case, and per search set-up and data, so runs never resume each other."""
-    digest = hashlib.sha1(json.dumps([search, seed], sort_keys=True).encode())
+                   *arrays: np.ndarray, recipe: Recipe = PAPER) -> Path:
+    """One tuner folder per model, loss and case, and per search set-up, recipe and data, so runs never
+    resume each other."""
+    setup = [search, seed] if not recipe.converges else [search, seed, recipe.record()]
+    digest = hashlib.sha1(json.dumps(setup, sort_keys=True).encode())
     for array in arrays:
         digest.update(np.ascontiguousarray(array).tobytes())
     digest = digest.hexdigest()[:10]
@@ -86,7 +93,7 @@ def search_project(directory: Path | str, case: int, model: str, loss: str, sear
 def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search: dict[str, Any],
                     fit_data: tuple[np.ndarray, np.ndarray], validation_data: tuple[np.ndarray, np.ndarray],
                     project: Path, seed: int, fast: bool = True, shuffle: str = "epoch", search_workers: int = 0,
-                    scheduler: str | None = None) -> dict[str, Any]:
+                    scheduler: str | None = None, recipe: Recipe = PAPER) -> dict[str, Any]:
     """Run the search and return the best epochs, learning rate and batch size.
 
     ``search_workers`` > 0: KerasTuner's distributed mode with that many tuner processes (see the module
@@ -97,9 +104,10 @@ def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search:
         raise ValueError("seed=0: KerasTuner replaces seed 0 with a random seed; use a non-zero seed")
     if int(search_workers) > 0:
         return distributed_search(model_name, loss, hidden, search, fit_data, validation_data, Path(project), seed,
-                                  int(search_workers), fast, shuffle, scheduler)
+                                  int(search_workers), fast, shuffle, scheduler, recipe=recipe)
     tuner = keras_tuner.BayesianOptimization(
-        GaitHyperModel(model_name, hidden, loss, search, fast, seed, shuffle, n_inputs=fit_data[0].shape[1]),
+        GaitHyperModel(model_name, hidden, loss, search, fast, seed, shuffle, n_inputs=fit_data[0].shape[1],
+                       recipe=recipe),
         objective=keras_tuner.Objective("val_loss", "min"),
         max_trials=int(search["max_trials"]), seed=int(seed), directory=str(project.parent),
         project_name=project.name, overwrite=False)
@@ -141,7 +149,8 @@ class RecordingBayesianOptimization(keras_tuner.BayesianOptimization):
 def _tuner(spec: dict[str, Any]) -> keras_tuner.BayesianOptimization:
     project = Path(spec["project"])
     hypermodel = GaitHyperModel(spec["model"], tuple(spec["hidden"]), spec["loss"], spec["search"], spec["fast"],
-                                spec["seed"], spec["shuffle"], n_inputs=spec["n_inputs"])
+                                spec["seed"], spec["shuffle"], n_inputs=spec["n_inputs"],
+                                recipe=Recipe(**spec.get("recipe", PAPER.record())))
     return RecordingBayesianOptimization(
         hypermodel, objective=keras_tuner.Objective("val_loss", "min"), max_trials=int(spec["search"]["max_trials"]),
         seed=int(spec["seed"]), directory=str(project.parent), project_name=project.name, overwrite=False)
@@ -228,7 +237,8 @@ def _ran_by(project: Path) -> dict[str, dict[str, Any]]:
 def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], search: dict[str, Any],
                        fit_data: tuple[np.ndarray, np.ndarray], validation_data: tuple[np.ndarray, np.ndarray],
                        project: Path, seed: int, workers: int, fast: bool = True, shuffle: str = "epoch",
-                       scheduler: str | None = None, threads: int | None = None) -> dict[str, Any]:
+                       scheduler: str | None = None, threads: int | None = None,
+                       recipe: Recipe = PAPER) -> dict[str, Any]:
     """The search in KerasTuner's distributed mode: a chief and ``workers`` tuner processes (module docstring)."""
     if threads is None:
         from gaitlib.common.config import load_study
@@ -242,7 +252,7 @@ def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], sear
     spec_path.write_text(json.dumps({"project": str(project), "model": model_name, "loss": loss,
                                      "hidden": list(hidden), "search": search, "seed": int(seed), "fast": bool(fast),
                                      "shuffle": shuffle, "n_inputs": int(fit_data[0].shape[1]),
-                                     "threads": int(threads)}, indent=1))
+                                     "threads": int(threads), "recipe": recipe.record()}, indent=1))
     host = _host_towards(scheduler)
     port = _free_port(host)
     address = f"{host}:{port}"

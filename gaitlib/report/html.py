@@ -261,6 +261,8 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     parts.append(f"<p><strong>Diverged seeds</strong> (STUDY.md 16: a final training loss that is non-finite or "
                  f"above 2 x its siblings' median; every comparison using one is inconclusive): "
                  f"{html.escape(diverged_text(built))}.</p>")
+    parts.append(f"<p><strong>Training</strong> (STUDY.md 16; per seed: tables/convergence.csv): "
+                 f"{html.escape(tables.convergence_summary(built.final_losses))}.</p>")
     training = figures / "training_final_loss.png"
     if training.is_file():
         parts.append(_image(training, _alt(training)))

@@ -62,6 +62,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                      + " | ".join(cells) + " |")
     lines += ["", f"Diverged seeds (STUDY.md 16: final training loss non-finite or above 2 x its siblings' median; "
               f"a comparison or claim that uses one is inconclusive): {diverged_text(built)}."]
+    lines += ["", f"Training (STUDY.md 16; per seed: `tables/convergence.csv`): "
+              f"{tables.convergence_summary(built.final_losses)}."]
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
     for row in built.claims.itertuples():
@@ -120,7 +122,10 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
                       f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"]
         lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + " |")
     floors = rows.groupby("setting", sort=False)["floor_rmse_deg"].first()
-    lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + ".", ""]
+    lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + "."]
+    diverged = rows[rows.get("diverged_folds", pd.Series("", index=rows.index)).fillna("").astype(str) != ""]
+    named = [f"{plots.label(r.model)} ({r.setting}): {r.diverged_folds}" for r in diverged.itertuples()]
+    lines += [f"Diverged folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
     return lines
 
 

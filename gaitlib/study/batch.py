@@ -116,7 +116,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
          subjects: list[str] | None = None) -> list[Job]:
     """The study's jobs: preprocessing; ``main``: every model x case x loss (all seeds in one job) and
     the baselines; ``continuity``: every learned model with the periodic phase encoding (the
-    profile's ``periodic`` seeds); ``loso``: one job per setting and held-out subject (notebook 05;
+    profile's ``periodic`` seeds); ``loso``: one job per held-out subject, both settings (notebook 05;
     ``subjects``: only those folds, default every subject of the data); then the report."""
     from gaitlib.common.config import list_cases
     from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
@@ -150,14 +150,13 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     if "loso" in parts:
         loso_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
-        for setting in SETTINGS:
-            for subject in folds:
-                outputs = [fold_dir(out, setting, m, subject) / name for m in loso_models
-                           for name in ("errors.csv", "params.yaml")]
-                jobs.append(Job(f"loso {setting} {subject}", "05_generalization.ipynb",
-                                {**common, "setting": SETTINGS[setting], "model": loso_models, "profile": profile,
-                                 "subject": subject}, out / "loso" / setting / "folds" / f"{subject}.ipynb",
-                                outputs, [targets, out / "data" / "source.json"], wave=1))
+        for subject in folds:  # one job per held-out subject, both settings: one start-up, not two
+            outputs = [fold_dir(out, setting, m, subject) / name for setting in SETTINGS for m in loso_models
+                       for name in ("errors.csv", "params.yaml")]
+            jobs.append(Job(f"loso {subject}", "05_generalization.ipynb",
+                            {**common, "setting": "all", "model": loso_models, "profile": profile,
+                             "subject": subject}, out / "loso" / "folds" / f"{subject}.ipynb",
+                            outputs, [targets, out / "data" / "source.json"], wave=1))
     # The report reads every result file (and each run's params.yaml, for like with like); it writes every
     # table, and rebuilds the combined LOSO files from the folds: all of them watched, edited or deleted.
     results = [o for job in jobs[1:] for o in job.outputs if o.suffix in (".csv", ".yaml")]

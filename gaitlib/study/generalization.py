@@ -122,9 +122,10 @@ def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None =
 
 def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
                      settings: dict[str, Any], seeds: list[int], study: Study, label: str,
-                     ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float]]:
+                     ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]]]:
     """{(model, seed): (test tasks, phase, joints)} for the learned models asked for: each single
-    model trained once per seed, each ensemble the mean of its members' predictions."""
+    model trained once per seed, each ensemble the mean of its members' predictions; the seconds
+    per model; each single model's convergence record per seed (STUDY.md 16)."""
     from gaitlib.models.training import configure_threads, set_seed
 
     from .training import fit_model
@@ -135,20 +136,25 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test
     arrays = training_arrays(fold.targets, train_tasks, study)
     x_test = task_inputs(test_tasks, study)
     shape = (len(test_tasks), study.n_phase, len(study.joints))
-    predictions, seconds = {}, {}
+    predictions, seconds, convergence = {}, {}, {}
     for name in singles:
         start = time.perf_counter()
         for seed in seeds:
             set_seed(seed)
-            model, _ = fit_model(name, "proposed", arrays, settings["training"], seed, study,
-                                 label=f"{label}{name} seed {seed} ", verbose=False)
+            model, history = fit_model(name, "proposed", arrays, settings["training"], seed, study,
+                                       label=f"{label}{name} seed {seed} ", verbose=False)
+            convergence.setdefault(name, {})[int(seed)] = history.attrs["convergence"]
             predictions[name, seed] = model.predict(x_test, batch_size=4096, verbose=0).reshape(shape)
         seconds[name] = round(time.perf_counter() - start, 1)
     for name in names:
         if name in study.ensembles:
             for seed in seeds:
                 predictions[name, seed] = np.mean([predictions[m, seed] for m in study.ensembles[name]], axis=0)
-    return {key: value for key, value in predictions.items() if key[0] in names}, seconds
+    for name in names:
+        if name in study.ensembles:
+            convergence[name] = {int(seed): {m: convergence[m][int(seed)] for m in study.ensembles[name]}
+                                 for seed in seeds}
+    return {key: value for key, value in predictions.items() if key[0] in names}, seconds, convergence
 
 
 def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
@@ -172,8 +178,8 @@ def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str,
     print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks, "
           f"{len(test_tasks)} test tasks", flush=True)
     learned = [m for m in models if m not in BASELINES]
-    predictions, seconds = _predict_learned(learned, fold, train_tasks, test_tasks, settings, settings["seeds"],
-                                            study, label) if learned else ({}, {})
+    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, test_tasks, settings,
+                                                         settings["seeds"], study, label) if learned else ({}, {}, {})
     results, extra = {}, {}
     for name in models:
         if name in BASELINES:
@@ -190,7 +196,8 @@ def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str,
                         "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],
                         **({"baseline_params": extra[name]} if name in extra else
                            {"profile": settings["profile"], "seeds": settings["seeds"],
-                            "training": settings["training"], "seconds": seconds.get(name)}),
+                            "training": settings["training"], "seconds": seconds.get(name),
+                            "convergence": convergence.get(name)}),
                         **(record or {})}, tmp / "params.yaml")
     return results
 
@@ -204,18 +211,27 @@ def load_gait(source: dict[str, Any], study: Study) -> GaitData:
 
 @dataclass
 class LosoRun:
-    setting: str
+    settings: list[str]               # the settings run (folder names)
     subjects: list[str]
-    errors: dict[str, pd.DataFrame]   # per model: the combined errors.csv (every fold present)
+    errors: dict[tuple[str, str], pd.DataFrame]  # per (setting, model): the combined errors.csv (folds present)
     files: list[Path]
 
 
+def check_settings(setting: str | list[str]) -> list[str]:
+    """'all' (both settings, one job per held-out subject), one setting, or a list of them."""
+    if setting in ("all", "", None):
+        return list(SETTINGS)
+    names = [setting] if isinstance(setting, str) else list(setting)
+    return list(dict.fromkeys(check_setting(name) for name in names))
+
+
 @writes_output_folder
-def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: str = "new person",
+def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: str | list[str] = "all",
              model: str | list[str] = "all", profile: str = "quick", seeds: list[int] | None = None,
              subject: str | list[str] = "", overrides: dict[str, Any] | None = None) -> LosoRun:
-    """Leave-one-subject-out for the models asked for: every fold (``subject=''``) or only the
-    named held-out subject(s) (one batch job per fold); then each model's combined errors.csv."""
+    """Leave-one-subject-out for the models and settings asked for (``setting='all'``: both): every
+    fold (``subject=''``) or only the named held-out subject(s) (the batch runs one job per subject,
+    both settings in it); then each model's combined errors.csv per setting."""
     from gaitlib.common.provenance import file_sha256, git_state, source_digest
     from gaitlib.common.runs import data_dir, resolve_data_path
     from gaitlib.common.validation import check_seeds
@@ -224,7 +240,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
 
     study = load_study()
     output_dir = resolve_path(output_dir)
-    setting = check_setting(setting)
+    asked = check_settings(setting)
     names = check_models(model, study)
     if any(name in BASELINES for name in names):
         from gaitlib.baselines import check_study_baseline_params
@@ -246,8 +262,10 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
               "synthetic": bool(gait.synthetic)}
     curves = subject_curves(gait, study)
     for number, held_out in enumerate(wanted, 1):
-        print(f"fold {number} of {len(wanted)}: {SETTINGS[setting]}, {held_out} held out", flush=True)
-        run_fold(output_dir, gait, setting, held_out, names, settings, study, curves, record)
-    files = [combine_loso(output_dir, setting, name, gait.subjects) for name in names]
-    errors = {name: pd.read_csv(path) for name, path in zip(names, files) if path is not None}
-    return LosoRun(setting, gait.subjects, errors, [f for f in files if f is not None])
+        for setting in asked:
+            print(f"fold {number} of {len(wanted)}: {SETTINGS[setting]}, {held_out} held out", flush=True)
+            run_fold(output_dir, gait, setting, held_out, names, settings, study, curves, record)
+    combined = {(setting, name): combine_loso(output_dir, setting, name, gait.subjects)
+                for setting in asked for name in names}
+    errors = {key: pd.read_csv(path) for key, path in combined.items() if path is not None}
+    return LosoRun(asked, gait.subjects, errors, [f for f in combined.values() if f is not None])

@@ -215,7 +215,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     base.update(data_path=resolve_data_path(data_path), train_tasks=[list(t) for t in train_tasks],
                 study_params=files_digest(study_files, root=study.params_dir), targets_sha256=file_sha256(targets_path),
                 gaitlib_source=source_digest(TRAINING_STAGE), git=git_state(), versions=_versions(),
-                synthetic=targets.synthetic)
+                synthetic=targets.synthetic, recipe=study_recipe(base["training"], study).record())
     folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
     for number, run_seed in enumerate(base["seeds"], 1):
@@ -253,6 +253,7 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         history = None
     else:
         keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
+        params["convergence"] = history.attrs["convergence"]  # epochs run, why it stopped, losses, wall time
         if best:
             params["tuned"] = best
     return _write_seed(folder, params, study, targets, train_tasks, keras_model, history)
@@ -282,15 +283,16 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
         x_val, y_val, se_val = training_arrays(targets, held, study, encoding)
         fit_data = (x_fit, pack_targets(y_fit, se_fit))
         val_data = (x_val, pack_targets(y_val, se_val))
+        recipe = study_recipe(settings, study)
         project = search_project(Path(output_dir) / "tuning", params["case"], params["model"], params["loss"],
-                                 settings["search"], params["seed"], *fit_data, *val_data)
+                                 settings["search"], params["seed"], *fit_data, *val_data, recipe=recipe)
         print(f"{label}Bayesian search, {settings['search']['max_trials']} trials, validation tasks "
               f"{[list(t) for t in held]}, tuner folder {project}", flush=True)
         best = bayesian_search(params["model"], params["loss"], study.hidden, settings["search"], fit_data,
                                val_data, project, params["seed"], fast=bool(settings.get("fast", True)),
                                shuffle=settings.get("shuffle", "epoch"),
                                search_workers=int(settings.get("search_workers", 0)),
-                               scheduler=os.environ.get("DASK_SCHEDULER_ADDRESS") or None)
+                               scheduler=os.environ.get("DASK_SCHEDULER_ADDRESS") or None, recipe=recipe)
         best["validation_tasks"] = [list(t) for t in held]
         print(f"{label}best: {best}", flush=True)
         settings = {**settings, **{k: best[k] for k in ("epochs", "learning_rate", "batch_size")}}
@@ -301,10 +303,21 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
     return keras_model, history, best
 
 
+def study_recipe(settings: dict[str, Any], study: Study):
+    """The profile's training recipe (``recipe``: converge, with study.yaml's thresholds, or paper)."""
+    from gaitlib.models.recipe import load_recipe
+
+    try:
+        return load_recipe(settings.get("recipe", "converge"), study.recipe, str(study.params_dir / "study.yaml"))
+    except ValueError as err:
+        raise ParamsError(str(err)) from None
+
+
 def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], settings: dict[str, Any],
               seed: int, study: Study, label: str = "", verbose: bool = True):
     """Build one single model for the inputs' width and train it on (X, mean, SE) with ``settings``'
-    epochs, learning rate, batch size, path and shuffle; the caller has set the seed."""
+    recipe, epochs (a cap under the converge recipe), learning rate, batch size, path and shuffle; the
+    caller has set the seed. The history's ``attrs["convergence"]`` says how training ended."""
     from gaitlib.models import build_model
     from gaitlib.models.losses import pack_targets
     from gaitlib.models.training import fit
@@ -314,7 +327,7 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
     history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=loss,
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
                   epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
-                  seed=int(seed), verbose=verbose)
+                  seed=int(seed), verbose=verbose, recipe=study_recipe(settings, study))
     return keras_model, history
 
 

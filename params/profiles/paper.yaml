@@ -5,6 +5,7 @@ learning_rate: 0.01
 batch_size: 10
 seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # training seeds, paired across models, losses and cases (STUDY.md section 12)
 shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2, the paper); keras: Keras 3's one permutation
+recipe: converge        # STUDY.md 16: clipping, schedule, stop at convergence (epochs: the cap), best weights; paper: fixed epochs
 fast: true
 tune: false
 validation_tasks: 2

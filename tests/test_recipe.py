@@ -1,0 +1,177 @@
+"""The training recipe (STUDY.md 16): the stop rule, the schedule, the non-finite stop, the weights
+kept, its thresholds' checks, and the fast and plain paths equal under it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gaitlib.models.recipe import PAPER, Recipe, convergence_record, load_recipe
+
+
+class _Model:
+    """What the recipe's callbacks touch: a learning rate, weights, stop_training."""
+
+    class _Optimizer:
+        learning_rate = 0.01
+
+    def __init__(self):
+        self.optimizer, self.stop_training, self.weights = self._Optimizer(), False, [np.zeros(2)]
+
+    def get_weights(self):
+        return [w.copy() for w in self.weights]
+
+    def set_weights(self, weights):
+        self.weights = [w.copy() for w in weights]
+
+
+def _drive(recipe: Recipe, losses: list[float]):
+    """Feed a loss sequence to the recipe's callbacks as a training would; the weights of epoch k are [k, k]."""
+    model, callbacks = _Model(), recipe.callbacks()
+    for callback in callbacks:
+        callback.set_model(model)
+        callback.on_train_begin()
+    seen, rates = [], []
+    for epoch, loss in enumerate(losses):
+        for callback in callbacks:
+            callback.on_epoch_begin(epoch)
+        rates.append(float(model.optimizer.learning_rate))
+        model.weights = [np.full(2, float(epoch))]
+        seen.append(loss)
+        logs = {"loss": loss}
+        for callback in callbacks:
+            callback.on_epoch_end(epoch, logs)
+        if model.stop_training:
+            break
+    for callback in callbacks:
+        callback.on_train_end()
+    return model, rates, convergence_record(recipe, callbacks, seen, len(losses), 1.0)
+
+
+RULE = Recipe("converge", clipnorm=1.0, lr_factor=0.5, lr_patience=2, min_lr=1e-5, stop_patience=3, min_delta=0.01)
+
+
+def test_stop_rule_stops_after_patience_epochs_without_a_relative_improvement():
+    # 4 -> 3.99 -> 3.98 -> 3.97: each under 1 % below the best (4), so epochs 4, 5, 6 wait; the 6th stops
+    losses = [10.0, 5.0, 4.0, 3.99, 3.98, 3.97, 1.0, 0.5]
+    model, rates, record = _drive(RULE, losses)
+    assert record["epochs_run"] == 6 and record["stop_reason"] == "converged" and record["epoch_cap"] == 8
+    # the weights kept are those of the lowest loss seen (epoch 6: 3.97), not of the last 1 % improvement
+    assert record["best_epoch"] == 6 and record["best_loss"] == pytest.approx(3.97)
+    np.testing.assert_array_equal(model.weights[0], [5.0, 5.0])
+    # the plateau schedule halved the rate after lr_patience epochs without improvement
+    assert rates[:5] == pytest.approx([0.01] * 5) and rates[5] == pytest.approx(0.005)
+    assert record["lr_reductions"] == 1
+    # a loss that keeps falling by more than 1 % runs to the cap
+    _, _, capped = _drive(RULE, [10.0 * 0.9 ** k for k in range(12)])
+    assert capped["epochs_run"] == 12 and capped["stop_reason"] == "epoch cap"
+
+
+def test_hold_and_warmup():
+    held = Recipe(**{**RULE.record(), "hold_epochs": 8, "warmup_epochs": 4})
+    model, rates, record = _drive(held, [5.0] * 20)
+    # flat from the start: nothing watched in the 8 held epochs; the 9th sets the best, 3 more stop it
+    assert record["stop_reason"] == "converged" and record["epochs_run"] == 8 + 1 + 3
+    assert rates[:4] == pytest.approx([0.0025, 0.005, 0.0075, 0.01])  # the ramp, then the rate itself
+    assert rates[4:9] == pytest.approx([0.01] * 5)
+
+
+def test_paper_recipe_has_no_callbacks_and_fixed_epochs():
+    assert PAPER.callbacks() == [] and PAPER.clipnorm is None
+    _, _, record = _drive(PAPER, [3.0, 2.0, 2.5])
+    assert record["stop_reason"] == "fixed epochs" and record["epochs_run"] == 3 and record["final_loss"] == 2.5
+
+
+def test_recipe_thresholds_are_checked():
+    block = {k: v for k, v in RULE.record().items() if k != "name"}
+    assert load_recipe("converge", block) == Recipe(**{**RULE.record(), "name": "converge"})
+    assert load_recipe("paper", None) is PAPER
+    with pytest.raises(ValueError, match="recipe.clipnorm=-1"):
+        load_recipe("converge", {**block, "clipnorm": -1})
+    with pytest.raises(ValueError, match="missing: stop_patience"):
+        load_recipe("converge", {k: v for k, v in block.items() if k != "stop_patience"})
+    with pytest.raises(ValueError, match="recipe='fast'"):
+        load_recipe("fast", block)
+
+
+def test_study_recipe_is_read_from_study_yaml(study):
+    from gaitlib.study.training import study_recipe
+
+    recipe = study_recipe({"recipe": "converge"}, study)
+    assert recipe.converges and recipe.clipnorm == study.recipe["clipnorm"]
+    assert recipe.stop_patience == study.recipe["stop_patience"]
+    assert study_recipe({"recipe": "paper"}, study) is PAPER
+
+
+# ---------------------------------------------------------------- real trainings, both paths
+
+@pytest.fixture(scope="module")
+def small_data():
+    from gaitlib.models.losses import pack_targets
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1, (60, 3)).astype("float32")
+    mean = np.stack([20 * np.sin(2 * np.pi * x[:, 0]), 10 * x[:, 1], 5 * x[:, 2] - 3], axis=-1)
+    return x, pack_targets(mean, np.ones_like(mean))
+
+
+FAST_RULE = Recipe("converge", clipnorm=1.0, lr_factor=0.5, lr_patience=2, min_lr=1e-5, stop_patience=3,
+                   min_delta=0.05, hold_epochs=2, warmup_epochs=2)
+
+
+@pytest.mark.parametrize("name", ["dnn", "gru"])
+def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name):
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+
+    x, y = small_data
+    options = {"loss": "mse", "learning_rate": 3e-2, "batch_size": 16, "epochs": 60, "verbose": False,
+               "shuffle": "epoch", "seed": 4, "recipe": FAST_RULE}
+    trained = {}
+    for path, fit in (("plain", training.fit_plain), ("fast", fastfit.fit_fast)):
+        training.set_seed(11)
+        model = models.build_model(name, (16, 32, 8))
+        trained[path] = (fit(model, x, y, **options), [w.numpy() for w in model.weights])
+    plain, fast = trained["plain"][0], trained["fast"][0]
+    record = fast.attrs["convergence"]
+    assert record["stop_reason"] == "converged" and record["epochs_run"] < 60, record
+    assert list(fast.columns) == list(plain.columns) == ["epoch", "loss", "learning_rate"]
+    for key in ("epochs_run", "stop_reason", "best_epoch", "lr_reductions"):
+        assert record[key] == plain.attrs["convergence"][key], key
+    np.testing.assert_allclose(fast["loss"], plain["loss"], rtol=2e-3)
+    np.testing.assert_allclose(fast["learning_rate"], plain["learning_rate"], rtol=1e-6)
+    assert fast["learning_rate"].iloc[0] == pytest.approx(1.5e-2)  # the warm-up's first epoch
+    # both keep the lowest-loss epoch's weights
+    for ours, theirs in zip(trained["fast"][1], trained["plain"][1]):
+        np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=5e-5)
+    assert record["best_loss"] == pytest.approx(float(fast["loss"].min()))
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_non_finite_loss_stops_the_seed_at_once(small_data, fast):
+    from gaitlib import models
+    from gaitlib.models import training
+
+    x, y = small_data
+    y = y.copy()
+    y[7, 0] = np.nan  # one sample's target: every epoch's loss is NaN
+    training.set_seed(2)
+    history = training.fit(models.build_model("dnn", (8, 8, 4)), x, y, fast=fast, loss="mse", learning_rate=1e-2,
+                           batch_size=16, epochs=40, verbose=False, seed=1, recipe=FAST_RULE)
+    record = history.attrs["convergence"]
+    assert record["stop_reason"] == "non-finite loss" and record["epochs_run"] == 1
+    assert record["final_loss"] == "nan" and not np.isfinite(history["loss"].iloc[-1])
+
+
+def test_clipping_by_global_norm_matches_keras():
+    import tensorflow as tf
+    from keras.src.optimizers.base_optimizer import clip_by_global_norm
+
+    from gaitlib.models.fastfit import _clip_by_global_norm
+
+    grads = [tf.constant([[3.0, 4.0]]), tf.constant([12.0])]  # global norm 13
+    for ours, theirs in zip(_clip_by_global_norm(grads, 1.0), clip_by_global_norm(grads, 1.0)):
+        np.testing.assert_allclose(ours.numpy(), np.asarray(theirs), rtol=1e-6)
+    assert float(tf.linalg.global_norm(_clip_by_global_norm(grads, 1.0))) == pytest.approx(1.0)
+    small = _clip_by_global_norm(grads, 100.0)
+    np.testing.assert_allclose(small[1].numpy(), [12.0])
