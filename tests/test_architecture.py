@@ -21,7 +21,8 @@ from gaitlib.common.provenance import import_graph
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "gaitlib"
-RANKS = {"root": -1, "common": 0, "deploy": 0, "data": 1, "models": 2, "baselines": 2, "evaluation": 3,
+RANKS = {"root": -1, "common": 0, "deploy": 0, "data": 1, "models": 2, "baselines": 2, "personalization": 2,
+         "evaluation": 3,
          "report": 4, "study": 5, "": 6}  # root: gaitlib/__init__.py (no imports); "": the entry points
 SELF_CONTAINED = ("common", "deploy")  # import no other stage
 

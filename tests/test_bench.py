@@ -10,7 +10,8 @@ import pandas as pd
 
 REPO = Path(__file__).resolve().parent.parent
 REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "keras_query_us", "numpy_query_us",
-            "query_speedup", "fast_gflops", "peak_gflops"]
+            "query_speedup", "fast_gflops", "peak_gflops", "personal_query_us", "personal_query_ratio",
+            "personalize_5_strides_ms"]
 MODELS = ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"]
 
 
@@ -23,9 +24,11 @@ def test_quick_bench_fills_every_column(tmp_path):
     assert list(frame["model"]) == MODELS
     missing = [c for c in REQUIRED if c not in frame.columns]
     assert not missing, f"bench.csv lacks {missing}"
-    numeric = frame.drop(columns=["model", "fast_path"], errors="ignore").select_dtypes("number")
+    numeric = frame.drop(columns=["model", "fast_path", "personal_method"], errors="ignore").select_dtypes("number")
     assert not numeric.isna().any().any(), numeric.columns[numeric.isna().any()].tolist()
     assert (frame[REQUIRED[1:]] > 0).all().all()
     assert (frame["controller_max_abs_diff_deg"] < 1e-4).all()
     summary = (tmp_path / "bench" / "bench.md").read_text()
     assert "plain `model.fit`" in summary and "bilstm_bigru" in summary
+    assert "Personalisation in the NumPy controller" in summary and set(frame["personal_method"]) <= {
+        "population", "offset", "deviation", "map"}

@@ -97,10 +97,9 @@ class Targets:
         return cls(tasks, tuple(joints), mean, se, n_subjects, synthetic)
 
 
-def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[str, np.ndarray]]:
-    """{(task index, joint index): {subject: mean stride}}: outliers dropped from the pooled strides
-    of the subjects present, then each subject's kept strides averaged (STUDY.md section 2)."""
-    means = {}
+def _kept_strides(gait: GaitData, study: Study):
+    """(task index, joint index, subject, its kept strides (n, 150)): outliers dropped from the pooled strides
+    of the subjects present (STUDY.md section 2); subjects with no kept stride are left out."""
     for t, (speed, incline) in enumerate(gait.tasks):
         subjects = [s for s in gait.subjects if (s, speed, incline) in gait.strides]
         for j, joint in enumerate(study.joints):
@@ -108,9 +107,29 @@ def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[s
             pooled = np.concatenate(per_subject)
             keep = outlier_mask(pooled, study.outlier_sd)
             bounds = np.cumsum([0] + [len(p) for p in per_subject])
-            means[t, j] = {s: pooled[a:b][keep[a:b]].mean(axis=0)
-                           for s, a, b in zip(subjects, bounds[:-1], bounds[1:]) if keep[a:b].any()}
+            for subject, a, b in zip(subjects, bounds[:-1], bounds[1:]):
+                if keep[a:b].any():
+                    yield t, j, subject, pooled[a:b][keep[a:b]]
+
+
+def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[str, np.ndarray]]:
+    """{(task index, joint index): {subject: mean stride}}: outliers dropped from the pooled strides
+    of the subjects present, then each subject's kept strides averaged (STUDY.md section 2)."""
+    means: dict[tuple[int, int], dict[str, np.ndarray]] = {
+        (t, j): {} for t in range(len(gait.tasks)) for j in range(len(study.joints))}
+    for t, j, subject, kept in _kept_strides(gait, study):
+        means[t, j][subject] = kept.mean(axis=0)
     return means
+
+
+def pooled_stride_sd(gait: GaitData, study: Study) -> np.ndarray:
+    """(J, 150): the stride-to-stride SD of one person at one task, pooled over subjects and tasks (the
+    root of the mean within-subject variance of the kept strides), what personalisation's noise model uses."""
+    variances: dict[int, list[np.ndarray]] = {}
+    for _, j, _, kept in _kept_strides(gait, study):
+        if len(kept) >= 2:
+            variances.setdefault(j, []).append(kept.var(axis=0, ddof=1))
+    return np.stack([np.sqrt(np.mean(variances[j], axis=0)) for j in range(len(study.joints))])
 
 
 def compute_targets(gait: GaitData, study: Study) -> Targets:
@@ -221,3 +240,16 @@ def load_targets(output_dir: Path | str, study: Study) -> Targets:
     path = preprocessed_file(output_dir, "targets.csv")
     source = read_source(output_dir)
     return Targets.from_frame(pd.read_csv(path), study.joints, synthetic=bool(source.get("synthetic")))
+
+
+def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[str, np.ndarray]:
+    """What a controller.npz carries for personalisation (STUDY.md 15): the grid ``tasks`` (T, 2), every
+    subject's own mean curve there (S, T, J, 150; subjects lacking a task are left out) and the pooled
+    stride-to-stride SD (J, 150)."""
+    subjects, curves = subject_curves(gait, study)
+    order = [gait.tasks.index(t) for t in tasks]
+    curves = np.transpose(curves[:, order], (0, 1, 3, 2))  # (S, T, J, P)
+    complete = np.all(np.isfinite(curves), axis=(1, 2, 3))
+    return {"personal_tasks": np.array(tasks, dtype=np.float64),
+            "personal_subjects": curves[complete].astype(np.float32),
+            "personal_stride_sd": pooled_stride_sd(gait, study).astype(np.float32)}

@@ -56,6 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import personal as _personal
+
 FORMAT = "gaitlib-controller"
 VERSION = 2  # 2: trained and normalisation ranges kept apart (1: one "ranges", the normalisation)
 INPUT_NAMES = ("phase", "incline_deg", "speed_mps")
@@ -437,6 +439,11 @@ class Controller:
         else:
             raise ValueError(f"{source}: unknown model kind {self.kind!r}")
         self._weight = 1.0 / len(self.members)
+        self.personal = spec.get("personal_for")  # set on a personalised controller: how it was made
+        self._correction = None
+        if self.personal is not None:
+            grid = _personal.TaskGrid(self._normalised_tasks(arrays["personal_tasks"]))
+            self._correction = _personal.Correction(grid, arrays["personal_correction"])
         self.engine = None
         if self.kind == "keras" and fast:
             stages = [_fast_stages(member["layers"], arrays, self.dtype, self._weight) for member in spec["members"]]
@@ -463,6 +470,11 @@ class Controller:
     def predict_normalised(self, x) -> np.ndarray:
         """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1]); unchecked."""
         x = np.asarray(x, dtype=self.dtype).reshape(-1, 3)
+        if self._correction is not None:  # a personalised controller: the population's angles plus the person's
+            return self._population(x) + self._correction(x[:, 0], x[:, 2], x[:, 1]).astype(self.dtype)
+        return self._population(x)
+
+    def _population(self, x) -> np.ndarray:
         if self._periodic:
             x = encode_phase(x)
         if self.engine is not None:
@@ -536,7 +548,10 @@ class Controller:
                     x[0, 0], x[0, 1], x[0, 2], x[0, 3] = math.sin(angle), math.cos(angle), i, s
                 else:
                     x[0, 0], x[0, 1], x[0, 2] = p, i, s
-                return self.engine.run(self._one)[0].copy()
+                angles = self.engine.run(self._one)[0].copy()
+                if self._correction is not None:
+                    angles += self._correction.scalar(p, s, i)
+                return angles
             return self.predict_normalised(np.array([[p, i, s]]))[0]
         x = self._normalised_inputs(phase, incline_deg, speed_mps, clamp, extrapolate, self.dtype)
         return self.predict_normalised(x.reshape(-1, 3)).reshape(x.shape[:-1] + (len(self.joints),))
@@ -578,6 +593,81 @@ class Controller:
         behind[:, 0] -= step
         slope = (twin.predict_normalised(ahead) - twin.predict_normalised(behind)) / (2.0 * step)
         return slope.reshape(shape + (len(self.joints),)) * rate[..., None]
+
+    # -- personalisation (STUDY.md 15)
+
+    def _normalised_tasks(self, tasks) -> np.ndarray:
+        """(T, 2) (speed m/s, incline deg) tasks as the model's normalised (speed, incline)."""
+        tasks = np.asarray(tasks, dtype=float)
+        return np.stack([(tasks[:, 0] - self._s_lo) * self._s_scale, (tasks[:, 1] - self._i_lo) * self._i_scale],
+                        axis=1)
+
+    def personalized(self, strides_deg, speed_mps: float, incline_deg: float,
+                     method: str = "recommended") -> "Controller":
+        """A controller for one person from a few of their strides at one task (STUDY.md 15).
+
+        ``strides_deg``: (k, 150, J) (or one stride, (150, J)) joint angles in degrees, sample i at phase
+        i/149, recorded at ``speed_mps`` and ``incline_deg`` (inside the trained range). ``method``: one of
+        ``population``, ``offset``, ``deviation``, ``map``, ``recommended``. Needs a controller.npz that
+        carries its training subjects' own curves (``personal_subjects``; the study's runs do). The result
+        is evaluable like this one, anywhere in the trained range and continuous across it, equal to
+        ``gaitlib.personalization.personalize`` at the grid tasks, and saves with ``save``.
+        """
+        where = self.source or "controller"
+        if self.personal is not None:
+            raise ValueError(f"{where}: already personalised ({self.personal['method']}); personalise the "
+                             "population controller")
+        if "personal_subjects" not in self._spec_arrays:
+            raise ValueError(f"{where}: this controller.npz carries no training subjects' curves "
+                             "(personal_subjects), which personalisation needs; export it with them")
+        if method not in _personal.CHOICES:
+            raise ValueError(f"method={method!r}: expected one of {', '.join(_personal.CHOICES)}")
+        strides = np.asarray(strides_deg, dtype=float)
+        n_points, n_joints = len(self._spec_arrays["personal_subjects"][0, 0, 0]), len(self.joints)
+        if strides.ndim == 2:
+            strides = strides[None]
+        if strides.ndim != 3 or strides.shape[1:] != (n_points, n_joints) or not len(strides):
+            raise ValueError(f"{where}: strides_deg: expected (k, {n_points}, {n_joints}) angles (k strides, "
+                             f"{n_points} phase samples, joints {', '.join(self.joints)}), got shape {strides.shape}")
+        if not np.all(np.isfinite(strides)):
+            raise ValueError(f"{where}: strides_deg contains NaN or inf")
+        _, b_incline, b_speed = self._bounds[False]
+        speed = self._scalar(float(speed_mps), "speed_mps", b_speed, False, False)
+        incline = self._scalar(float(incline_deg), "incline_deg", b_incline, False, False)
+        tasks = np.asarray(self._spec_arrays["personal_tasks"], dtype=float)
+        subjects = np.asarray(self._spec_arrays["personal_subjects"], dtype=float)  # (S, T, J, P)
+        grid = _personal.TaskGrid(tasks)
+        phase = np.arange(n_points) / (n_points - 1)
+        twin = self._float64()
+        population = np.transpose(twin(phase[None, :], tasks[:, 1:2], tasks[:, 0:1]), (0, 2, 1))  # (T, J, P)
+        task = grid.find(speed, incline)
+        if task is None:  # between grid tasks: the subjects' curves there by the grid's own interpolation
+            at = np.transpose(twin(phase, incline, speed), (1, 0))[None]
+            population = np.concatenate([population, at])
+            subjects = np.concatenate([subjects, grid.at(np.moveaxis(subjects, 1, 0), speed, incline)[:, None]],
+                                      axis=1)
+            task = len(tasks)
+        sd = self._spec_arrays.get("personal_stride_sd")
+        if method == "recommended":
+            method = _personal.recommended_method(population, subjects, task, sd, len(strides))
+        person = _personal.personalize(population, subjects, np.transpose(strides, (0, 2, 1)), task, method,
+                                       stride_sd=sd)
+        correction = (person - population)[:len(tasks)]
+        spec = {**self.spec, "personal_for": {"method": method, "n_strides": int(len(strides)),
+                                              "calibration_task": [speed, incline]}}
+        arrays = {**self._spec_arrays, "personal_correction": correction.astype(np.float64)}
+        return Controller(spec, arrays, clamp=self.clamp, source=f"{where} (personalised)", dtype=self.dtype,
+                          fast=self._fast, extrapolate=self.extrapolate)
+
+    def save(self, path: Path | str) -> Path:
+        """Write this controller (a personalised one included) as a controller.npz that ``load`` reads back."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **self._spec_arrays, spec=np.array(json.dumps(self.spec)))
+        tmp.replace(path)
+        return path
 
     def _float64(self) -> "Controller":
         """This model evaluated in float64 (velocity's differences need no rounding of their own)."""

@@ -180,14 +180,34 @@ def _add_trained(spec: dict, train_tasks) -> dict:
     return spec
 
 
+PERSONAL_ARRAYS = ("personal_tasks", "personal_subjects", "personal_stride_sd")
+
+
+def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
+    """The training subjects' own curves a controller needs to personalise itself (STUDY.md 15)."""
+    if personal is None:
+        return
+    missing = [k for k in PERSONAL_ARRAYS if k not in personal]
+    if missing:
+        raise ValueError(f"personal: missing {', '.join(missing)} (see data.preprocess.personal_reference)")
+    arrays.update({k: np.asarray(personal[k]) for k in PERSONAL_ARRAYS})
+    spec["personal"] = {"n_subjects": int(len(personal["personal_subjects"])),
+                        "note": "personal_subjects (S, T, J, 150): the training subjects' own mean curves at "
+                                "personal_tasks (speed m/s, incline deg); personal_stride_sd (J, 150): the "
+                                "pooled stride-to-stride SD; used by Controller.personalized"}
+
+
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
-                      verify: bool = True, *, train_tasks, phase_encoding: str = "linear") -> Path:
+                      verify: bool = True, *, train_tasks, phase_encoding: str = "linear",
+                      personal: dict | None = None) -> Path:
     """Write ``model`` (any of the seven, ensembles included) as one controller ``.npz``.
 
     ``train_tasks``: the (speed m/s, incline deg) tasks the model was trained on (e.g.
     ``config.load_case(case, study)``); their min/max is the trained range the controller checks.
     ``phase_encoding``: how the model was fed phase ('linear', or 'periodic': sin and cos of
     2 pi phase, four inputs); the controller applies it, so its API is the same for both.
+    ``personal``: the training subjects' curves (``data.preprocess.personal_reference``) that
+    ``Controller.personalized`` needs; None: a controller that cannot be personalised.
 
     With ``verify`` (default) the written file is loaded back and checked against
     ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).
@@ -199,6 +219,7 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
                 architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,
                 recurrent_kernels_included=bool(include_recurrent))
+    _add_personal(spec, arrays.arrays, personal)
     path = _write_npz(path, spec, arrays.arrays)
     if verify:
         rng = np.random.default_rng(0)
@@ -212,7 +233,7 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
     return path
 
 
-def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks) -> Path:
+def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks, personal: dict | None = None) -> Path:
     """Write a fitted ``baselines.BasisModel`` as a controller ``.npz`` (same evaluator API).
 
     ``train_tasks``: the (speed m/s, incline deg) tasks it was fitted on (its trained range).
@@ -231,4 +252,6 @@ def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks) ->
                      "incline_degree": int(basis_model.incline_degree), "coef": "coef",
                      "design": "row-wise Kronecker product fourier(phase) x bernstein(speed) x bernstein(incline), "
                                "incline index fastest; fourier columns 1, cos(2 pi k phase), sin(2 pi k phase)"}
-    return _write_npz(path, spec, {"coef": np.asarray(coef, dtype=np.float64)})
+    arrays = {"coef": np.asarray(coef, dtype=np.float64)}
+    _add_personal(spec, arrays, personal)
+    return _write_npz(path, spec, arrays)

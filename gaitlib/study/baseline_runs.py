@@ -99,7 +99,10 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
                 from gaitlib.models.export import export_basis
 
                 selection = model.selection
-                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks)
+                from .preprocessing import personal_reference_of
+
+                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks,
+                             personal=personal_reference_of(output_dir, study, targets.tasks))
                 write_csv(selection.table, tmp / "cv.csv")
                 write_yaml(selection.summary(), tmp / "orders.yaml")
                 run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}

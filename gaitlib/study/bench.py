@@ -166,6 +166,12 @@ for name, path in jobs["paths"].items():
     q = lat(lambda: ev(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
     s = lat(lambda: ev(phase, 2.5, 1.1), max(20, jobs["calls"] // 10), jobs["budget"])
     out[name] = {"query": q, "stride": s, "stride_values": ev(phase, 2.5, 1.1).tolist()}
+    if "personal_subjects" in ev._spec_arrays:  # personalisation from 5 strides, then a personalised query
+        strides = ev(phase, 0.0, 1.0)[None] + 2.0 + np.random.default_rng(0).normal(0, 1, (5, 150, 3))
+        made = lat(lambda: ev.personalized(strides, 1.0, 0.0), max(10, jobs["calls"] // 100), jobs["budget"])
+        person = ev.personalized(strides, 1.0, 0.0)
+        query = lat(lambda: person(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
+        out[name].update(personalize_5=made, personal_query=query, personal_method=person.personal["method"])
 print("RESULT " + json.dumps(out))
 """
 
@@ -240,7 +246,19 @@ def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -
             "_model": fast_model}
 
 
-def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path) -> dict:
+def synthetic_personal_reference(study) -> dict:
+    """The synthetic stand-in's subjects' curves, as a study run's controller.npz carries them (STUDY.md 15)."""
+    from gaitlib.data import load_incline_experiment
+    from gaitlib.data.preprocess import personal_reference
+    from gaitlib.data.synth import write_synthetic
+
+    with tempfile.TemporaryDirectory() as tmp:
+        gait = load_incline_experiment(write_synthetic(Path(tmp) / "synthetic.mat", study))
+    return personal_reference(gait, study, list(study.tasks))
+
+
+def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path,
+                        personal: dict | None = None) -> dict:
     """Keras latency of one query and one stride, in this process; exports the controller file."""
     import tensorflow as tf
 
@@ -248,7 +266,8 @@ def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path
     from gaitlib.data.preprocess import model_inputs
     from gaitlib.models import export
 
-    path = export.export_controller(model, workdir / f"{model.name}.npz", study, train_tasks=load_case(1, study))
+    path = export.export_controller(model, workdir / f"{model.name}.npz", study, train_tasks=load_case(1, study),
+                                    personal=personal)
     one = tf.constant(model_inputs(0.5, 0.0, 1.0, study).reshape(1, 3).astype("float32"))
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
     stride = tf.constant(model_inputs(phase, 2.5, 1.1, study).astype("float32"))
@@ -270,6 +289,10 @@ def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
                    numpy_query_blas_threads_us=d["query"][0], numpy_query_blas_threads_p99_us=d["query"][1],
                    numpy_stride_blas_threads_us=d["stride"][0], numpy_stride_blas_threads_p99_us=d["stride"][1])
         row["query_speedup"] = row["keras_query_us"] / row["numpy_query_us"]
+        if "personal_query" in s:
+            row.update(personal_query_us=s["personal_query"][0], personalize_5_strides_ms=s["personalize_5"][0] / 1e3,
+                       personal_method=s["personal_method"])
+            row["personal_query_ratio"] = row["personal_query_us"] / row["numpy_query_us"]
         row["stride_speedup"] = row["keras_stride_us"] / row["numpy_stride_us"]
         row["controller_max_abs_diff_deg"] = float(np.max(np.abs(np.array(d["stride_values"])
                                                                   - row.pop("_keras_stride"))))
@@ -303,12 +326,13 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     singles = [m for m in models.SINGLE_MODELS
                if m in models_wanted or any(m in models.ENSEMBLES[e] for e in models_wanted if e in models.ENSEMBLES)]
     rows, trained = {}, {}
+    personal = synthetic_personal_reference(study)
     with tempfile.TemporaryDirectory() as tmp:
         for name in singles:
             log(f"[{time.perf_counter() - started:5.0f} s] {name}: training both ways ...")
             row = bench_training(name, x, y, epochs, seed, full)
             trained[name] = row.pop("_model")
-            row.update(bench_keras_latency(trained[name], study, keras_calls, keras_budget, Path(tmp)))
+            row.update(bench_keras_latency(trained[name], study, keras_calls, keras_budget, Path(tmp), personal))
             rows[name] = row
             log(f"    plain {row['plain_s_per_epoch']:.2f} s/epoch, fast {row['fast_s_per_epoch']:.3f} s/epoch "
                 f"({row['train_speedup']:.1f}x); keras query {row['keras_query_us']:.0f} us")
@@ -324,7 +348,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
                 row[key] = float(sum(p[key] for p in parts))
             row.update(train_speedup=row["plain_s_per_epoch"] / row["fast_s_per_epoch"],
                        n_samples_measured=len(x), epochs_measured=epochs)
-            row.update(bench_keras_latency(ensemble, study, keras_calls, keras_budget, Path(tmp)))
+            row.update(bench_keras_latency(ensemble, study, keras_calls, keras_budget, Path(tmp), personal))
             rows[name] = row
         log(f"[{time.perf_counter() - started:5.0f} s] NumPy controller latencies (TF-free child process) ...")
         add_controller_latencies(rows, numpy_calls, numpy_budget)
@@ -340,6 +364,22 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
           seconds=time.perf_counter() - started)
     return frame
+
+
+def _personal_section(frame: pd.DataFrame) -> list[str]:
+    """Personalisation in the controller (STUDY.md 15): one query of the personalised controller against the
+    population controller's, side by side in the same child process, and personalising from 5 strides."""
+    if "personal_query_us" not in frame:
+        return []
+    return ["## Personalisation in the NumPy controller", "",
+            _markdown_table(frame, ["model", "numpy_query_us", "personal_query_us", "personal_query_ratio",
+                                    "personalize_5_strides_ms", "personal_method"],
+                            {"numpy_query_us": "{:.0f}", "personal_query_us": "{:.0f}",
+                             "personal_query_ratio": "{:.2f}x", "personalize_5_strides_ms": "{:.2f}"}),
+            "", ("One query (median, us) of the population controller and of the one `Controller.personalized` "
+                 "returns (the same model plus the person's correction, bilinear over the task grid); and the "
+                 "time to personalise from 5 strides at 1.0 m/s, 0 deg with `method='recommended'` (its choice, "
+                 "leave-one-training-subject-out, included). Budget (issue 19): at most 2x, and under 10 ms."), ""]
 
 
 def _markdown_table(frame: pd.DataFrame, columns: list[str], formats: dict[str, str]) -> str:
@@ -401,6 +441,7 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
          "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
          "machine wait for each other for milliseconds)."),
         "",
+        *_personal_section(frame),
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
     return folder

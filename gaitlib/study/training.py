@@ -218,16 +218,31 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
                 synthetic=targets.synthetic, recipe=study_recipe(base["training"], study).record())
     folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
+    personal = _Personal(output_dir, study, targets.tasks)
     for number, run_seed in enumerate(base["seeds"], 1):
         print(f"[case{base['case']} {folder.name}] seed {run_seed} ({number} of {len(base['seeds'])})", flush=True)
-        done.append(train_seed(output_dir, base, run_seed, study, targets, train_tasks, resume))
+        done.append(train_seed(output_dir, base, run_seed, study, targets, train_tasks, resume, personal))
     errors_seeds = pd.concat([s.errors.assign(seed=s.seed) for s in done], ignore_index=True)
     write_csv(errors_seeds, folder / ERRORS_SEEDS)
     return TrainedRun(folder, base, done, errors_seeds, targets)
 
 
+class _Personal:
+    """The subjects' curves every controller.npz of a run carries for personalisation, read once when needed."""
+
+    def __init__(self, output_dir: Path, study: Study, tasks: list[Task]):
+        self.output_dir, self.study, self.tasks, self._arrays, self._read = output_dir, study, tasks, None, False
+
+    def arrays(self) -> dict | None:
+        if not self._read:
+            from .preprocessing import personal_reference_of
+
+            self._arrays, self._read = personal_reference_of(self.output_dir, self.study, self.tasks), True
+        return self._arrays
+
+
 def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, targets: Targets,
-               train_tasks: list[Task], resume: bool = True) -> TrainedSeed:
+               train_tasks: list[Task], resume: bool = True, personal: _Personal | None = None) -> TrainedSeed:
     """One seed's folder: reused when its fingerprint matches, else trained and written atomically."""
     from gaitlib.models import ENSEMBLES, ensemble_model
 
@@ -256,7 +271,8 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         params["convergence"] = history.attrs["convergence"]  # epochs run, why it stopped, losses, wall time
         if best:
             params["tuned"] = best
-    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history)
+    personal = personal or _Personal(output_dir, study, targets.tasks)
+    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal.arrays())
 
 
 def _maybe_csv(path: Path) -> pd.DataFrame | None:
@@ -372,7 +388,7 @@ def predict_tasks(keras_model, tasks: list[Task], study: Study, encoding: str = 
     return pred.reshape(len(tasks), study.n_phase, len(study.joints))
 
 
-def _write_seed(folder, params, study, targets, train_tasks, keras_model, history) -> TrainedSeed:
+def _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal=None) -> TrainedSeed:
     from gaitlib.models import save_model
     from gaitlib.models.export import export_controller
 
@@ -389,7 +405,7 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
         export_controller(keras_model, tmp / "controller.npz", study, train_tasks=train_tasks,
-                          phase_encoding=encoding)
+                          phase_encoding=encoding, personal=personal)
         if history is not None:
             write_csv(history, tmp / "history.csv")
         write_csv(predictions, tmp / "predictions.csv")
