@@ -122,6 +122,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
     from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
     from gaitlib.evaluation.study_tables import table_files
+    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING
 
     study = load_study()
     out = Path(output_dir)
@@ -153,6 +154,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
         for subject in folds:  # one job per held-out subject, both settings: one start-up, not two
             outputs = [fold_dir(out, setting, m, subject) / name for setting in SETTINGS for m in loso_models
                        for name in ("errors.csv", "params.yaml")]
+            outputs += [fold_dir(out, PERSONAL_SETTING, m, subject) / CURVES for m in loso_models]
             jobs.append(Job(f"loso {subject}", "05_generalization.ipynb",
                             {**common, "setting": "all", "model": loso_models, "profile": profile,
                              "subject": subject}, out / "loso" / "folds" / f"{subject}.ipynb",

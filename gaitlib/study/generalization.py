@@ -43,6 +43,8 @@ from gaitlib.data import GaitData
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, task_inputs, training_arrays
 
 NEW_CONDITION_CASE = 1  # the split of the `new person, new condition` setting
+PERSONAL_SETTING = "new-person"  # personalisation runs inside these folds (STUDY.md 15)
+CURVES = "curves.npz"  # a new-person fold's population curves at every task (seeds, T, 150, J), degrees
 
 
 LOSO_STAGE = ("gaitlib.study.generalization",)  # the code a fold's result depends on
@@ -180,17 +182,22 @@ def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str,
     learned = [m for m in models if m not in BASELINES]
     predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, test_tasks, settings,
                                                          settings["seeds"], study, label) if learned else ({}, {}, {})
-    results, extra = {}, {}
+    results, extra, curves_of = {}, {}, {}
     for name in models:
         if name in BASELINES:
             pred, extra[name] = _predict_baseline(name, fold, train_tasks, test_tasks, study)
             results[name] = score_fold(fold, pred, test_tasks, None)
+            curves_of[name] = np.asarray(pred)[None]
         else:
             results[name] = pd.concat([score_fold(fold, predictions[name, seed], test_tasks, seed)
                                        for seed in settings["seeds"]], ignore_index=True)
+            curves_of[name] = np.stack([predictions[name, seed] for seed in settings["seeds"]])
     for name, frame in results.items():  # written only once every model of the fold is done
         with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
             write_csv(frame, tmp / "errors.csv")
+            if setting == PERSONAL_SETTING:  # what personalisation needs, so that it never retrains a fold
+                np.savez(tmp / CURVES, tasks=np.array(test_tasks, dtype=float), curves=curves_of[name],
+                         seeds=np.array([0] if name in BASELINES else settings["seeds"]))
             write_yaml({"setting": SETTINGS[setting], "model": name, "held_out": subject,
                         "train_subjects": [s for s in gait.subjects if s != subject],
                         "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],
