@@ -22,6 +22,12 @@ models:
 
 losses: [proposed, mae, mse]
 
+# Personalisation (STUDY.md 15): a new person from k strides at the calibration task, inside each LOSO fold
+personalization:
+  calibration_task: [1.0, 0.0]   # (speed m/s, incline deg): where the calibration strides are recorded
+  strides: [1, 2, 5, all]        # k: strides drawn without replacement from the person's kept strides there
+  draws: 5                       # R seeded draws per k ('all': one)
+
 # Synthetic stand-in (STUDY.md section 1)
 synthetic:
   n_subjects: 10

@@ -112,15 +112,16 @@ def beyond_batch(tmp_path_factory):
     """The two parts beyond the paper through the batch: the periodic DNN and GRU (Case 1) and their
     ensemble-free LOSO folds for one held-out subject, both settings."""
     out = tmp_path_factory.mktemp("beyond") / "outputs"
-    first = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT,
-                      "--jobs", "2")
+    first = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
+                      HELD_OUT, "--jobs", "2")
     return out, first
 
 
 def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
     out, first = beyond_batch
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
-    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic", f"loso {HELD_OUT}"):
+    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic", f"loso {HELD_OUT}",
+                 f"personal {HELD_OUT}"):
         assert f"ok  {name}" in first.stdout
     assert "train case1 dnn-proposed " not in first.stdout  # --only: no linear runs
     for seed in (1, 2):
@@ -144,6 +145,34 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
     # interpolation on the tasks it was fitted on reproduces the N-1 mean: exactly the floor
     interp = pd.read_csv(out / "loso" / "new-person" / "interp" / "errors.csv")
     np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
+
+
+def test_personalisation_runs_inside_the_fold_and_reaches_the_report(beyond_batch, study):
+    """STUDY.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
+    from gaitlib.study.personalisation import PERSONAL_COLUMNS
+
+    out, first = beyond_batch
+    assert (out / "personal" / "folds" / f"{HELD_OUT}.ipynb").is_file()
+    for model in ("dnn", "gru", "basis", "interp"):
+        errors = pd.read_csv(out / "personal" / model / "errors.csv")
+        assert list(errors.columns) == PERSONAL_COLUMNS and set(errors["subject"]) == {HELD_OUT}
+        assert set(errors["method"]) == {"population", "offset", "deviation", "map", "recommended"}
+        assert set(errors["k"].astype(str)) == {"1", "2", "5", "all"}
+        assert len(errors[(errors["method"] == "map") & (errors["k"].astype(str) == "5")]) == 5 * 26 * 3  # R x tasks
+        population = errors[errors["method"] == "population"]
+        np.testing.assert_allclose(population["rmse"], population["population_rmse"])
+        params = yaml.safe_load((out / "personal" / model / HELD_OUT / "params.yaml").read_text())
+        assert params["calibration_task"] == [1.0, 0.0] and set(params["recommended"]) == {"1", "2", "5", "all"}
+    # the population model's RMSE is the LOSO fold's own at the same tasks
+    loso = pd.read_csv(out / "loso" / "new-person" / "basis" / "errors.csv")
+    loso = loso[~((loso["speed"] == 1.0) & (loso["incline"] == 0.0))]
+    personal = pd.read_csv(out / "personal" / "basis" / "errors.csv")
+    assert np.isclose(personal[personal["method"] == "population"]["rmse"].mean(), loso["rmse"].mean())
+    t10 = pd.read_csv(out / "tables" / "T10_personalization.csv")
+    assert set(t10["model"]) == {"dnn", "gru", "basis", "interp"} and (t10["n_subjects"] == 1).all()
+    assert (out / "figures" / "F8_personalization.png").stat().st_size > 10_000
+    assert "Personalisation" in (out / "reports" / "index.html").read_text()
+    assert "Personalisation (STUDY.md 15" in (out / "tables" / "results.md").read_text()
 
 
 def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):

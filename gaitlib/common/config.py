@@ -51,6 +51,7 @@ class Study:
     synthetic: dict[str, Any]
     params_dir: Path
     recipe: dict[str, Any] | None = None  # the `converge` recipe's thresholds (STUDY.md 16)
+    personalization: dict[str, Any] | None = None  # calibration task, strides k, draws R (STUDY.md 15)
 
     @property
     def tasks(self) -> list[Task]:
@@ -88,6 +89,7 @@ def load_study(params_dir: Path | str | None = None) -> Study:
             synthetic=dict(raw["synthetic"]),
             params_dir=params_dir,
             recipe=raw.get("recipe"),
+            personalization=raw.get("personalization"),
         )
     except KeyError as err:
         raise ParamsError(f"{path}: missing key {err}") from err

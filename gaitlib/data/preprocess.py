@@ -253,3 +253,25 @@ def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[
     return {"personal_tasks": np.array(tasks, dtype=np.float64),
             "personal_subjects": curves[complete].astype(np.float32),
             "personal_stride_sd": pooled_stride_sd(gait, study).astype(np.float32)}
+
+
+def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> np.ndarray:
+    """(n, 150, J): one subject's strides at one task that survive the stepsout and the pooled outlier step
+    (STUDY.md section 2) in every joint: a person's calibration strides (STUDY.md 15)."""
+    if task not in gait.tasks:
+        raise ValueError(f"{gait.source}: task {list(task)} is not in the data")
+    speed, incline = task
+    if (subject, speed, incline) not in gait.strides:
+        raise ValueError(f"{gait.source}: subject {subject} has no strides at {speed} m/s, {incline} deg")
+    subjects = [s for s in gait.subjects if (s, speed, incline) in gait.strides]
+    keep_all = None
+    angles = []
+    for joint in study.joints:
+        per_subject = [gait.strides[(s, speed, incline)][joint] for s in subjects]
+        keep = outlier_mask(np.concatenate(per_subject), study.outlier_sd)
+        bounds = np.cumsum([0] + [len(p) for p in per_subject])
+        k = subjects.index(subject)
+        mine = keep[bounds[k]:bounds[k + 1]]
+        keep_all = mine if keep_all is None else keep_all & mine
+        angles.append(per_subject[k])
+    return np.stack([a[keep_all] for a in angles], axis=-1)

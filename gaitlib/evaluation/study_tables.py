@@ -15,6 +15,7 @@ from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import write_atomic, write_csv
 
 from . import claims as claims_check
+from . import personal_tables
 from .tables import (
     ENCODINGS,
     SEEDS_NOTE,
@@ -74,6 +75,8 @@ class StudyTables:
     loso: pd.DataFrame
     loso_budget: str                          # '' or the sentence a smaller LOSO budget adds wherever LOSO is shown
     E_by_encoding: dict[str, pd.DataFrame] = field(default_factory=dict)
+    personal: pd.DataFrame = field(default_factory=pd.DataFrame)  # T10 (STUDY.md 15)
+    personal_joints: pd.DataFrame = field(default_factory=pd.DataFrame)  # per joint, for "no joint worse"
 
     def profiles(self) -> dict[str, list[str]]:
         """{profile: the learned runs made with it ('case1 dnn-proposed')}, from each run's own params.yaml."""
@@ -133,6 +136,8 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
         claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
         continuity=continuity_table(output_dir, study, errors_by_encoding),
         loso=loso, loso_budget=loso_budget_note(loso),
+        personal=personal_tables.t10_table(output_dir, study), personal_joints=personal_tables.joint_means(output_dir,
+                                                                                                          study),
         E_by_encoding={encoding: error_table(frame, study, diverged, "" if encoding == "linear" else f"-{encoding}")
                        for encoding, frame in errors_by_encoding.items()})
 
@@ -146,7 +151,7 @@ def table_files(cases: list[int]) -> list[str]:
         names += [f"{g_id}_g_case{case}.{ext}" for ext in ("csv", "md", "html")] + [f"{g_id}_g_case{case}_tidy.csv"]
         names += [f"{summary_id}_summary_case{case}.{ext}" for ext in ("csv", "md")]
     for name in ("T7_level_walking", "T8_loss_ablation", "E_summary", "comparisons", "T9_continuity", "loso",
-                 "convergence"):
+                 "convergence", "T10_personalization"):
         names += [f"{name}.csv", f"{name}.md"]
     return names + ["missing_runs.csv", "claims.csv", "claims_detail.csv", "claims.md", "results.md"]
 
@@ -205,6 +210,13 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "or above 2 x its siblings' median), and how its training ended", synthetic,
                    convergence_summary(built.final_losses))
     written += _write_table(built.final_losses, folder, "convergence", text)
+    text = caption("T10: personalisation from k strides at the calibration task (STUDY.md 15): RMSE against the "
+                   "held-out subject's own mean curve at the other tasks (deg; mean over subjects, 95 % bootstrap CI "
+                   "over subjects), its ratio to the population model (paired CI over subjects), the share of "
+                   "(subject, task, joint) cells worse than the population model, the LOSO floor at the same tasks, "
+                   "and what `recommended` chose", synthetic,
+                   personal_tables.summary_line(built.personal, study or load_study()))
+    written += _write_table(built.personal, folder, "T10_personalization", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))
     text = caption("Claims check (STUDY.md sections 10 and 12)", synthetic,

@@ -31,7 +31,7 @@ from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_
 from . import plots
 from .results import write_results_summary
 
-NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "tables")
+NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "personal", "tables")
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 KEY_FIGURES = ("F2", "F3", "F4", "F5", "F6")
 EMBEDDED_FIGURES = ("F2", "F3", "F4")            # small: inside index.html
@@ -165,7 +165,9 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
                   "periodic model, stride boundaries marked, with a zoom on one heel strike",
             "training": "Each trained seed's final training loss per run and case, diverged seeds as red crosses",
             "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
-                    "over subjects, the floor as dashed lines, both settings"}
+                    "over subjects, the floor as dashed lines, both settings",
+            "F8": "F8: RMSE against the number of calibration strides per personalisation method, one panel per "
+                  "population model, with the population level and the LOSO floor as lines"}
 
 
 def _settings_html(output_dir: Path, errors: pd.DataFrame, profiles: dict[str, list[str]]) -> str:
@@ -226,6 +228,19 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
         parts.append(_frame_html(loso[loso["joint"] == "all"], "Mean over joints (per joint: tables/loso.csv)"))
         if (figures / "loso.png").is_file():
             parts.append(_image(figures / "loso.png", _alt(figures / "loso.png")))
+    personal = getattr(built, "personal", pd.DataFrame())
+    if len(personal):
+        from gaitlib.evaluation.personal_tables import summary_line
+
+        parts.append("<h3>Personalisation: a new person from a few strides</h3><p>Inside each leave-one-subject-out "
+                     "fold, the fold's population models personalised from k strides of the held-out subject at the "
+                     "calibration task, scored at the other tasks. CIs over subjects. "
+                     f"{html.escape(summary_line(personal, load_study()))}</p>")
+        parts.append(_frame_html(personal[personal["k"].astype(str).isin(["1", "5"])],
+                                 "T10 at k = 1 and 5 (every k: tables/T10_personalization.csv)", digits=3))
+        figure = figures / "F8_personalization.png"
+        if figure.is_file():
+            parts.append(_image(figure, _alt(figure)))
     t9 = built.continuity
     if len(t9):
         parts.append("<h3>Continuous walking: the stride boundary</h3>")

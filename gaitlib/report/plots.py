@@ -344,6 +344,37 @@ def best_learned_run(output_dir: Path | str, E_table: pd.DataFrame, encoding: st
     return (model, folder / f"seed{seed}") if seed is not None else None
 
 
+def personal_figure(t10: pd.DataFrame, title: str) -> plt.Figure:
+    """F8: RMSE against k per method, one panel per population model, with 95 % CIs over subjects; the
+    population model's level and the LOSO floor as lines (STUDY.md 15)."""
+    models = list(dict.fromkeys(t10["model"]))
+    columns = min(3, len(models))
+    rows = int(np.ceil(len(models) / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.4 * rows), sharey=True, squeeze=False)
+    ks = [k for k in ("1", "2", "5", "all") if k in set(t10["k"].astype(str))]
+    for ax, model in zip(axes.ravel(), models):
+        mine = t10[t10["model"] == model]
+        for n, method in enumerate(m for m in dict.fromkeys(mine["method"]) if m != "population"):
+            part = mine[mine["method"] == method].set_index("k").reindex(ks)
+            err = np.vstack([part["rmse_deg"] - part["ci_low"], part["ci_high"] - part["rmse_deg"]])
+            ax.errorbar(np.arange(len(ks)) + 0.06 * (n - 1.5), part["rmse_deg"], yerr=np.nan_to_num(err),
+                        marker="o", capsize=2, label=method, color=f"C{n + 1}")
+        population = mine[mine["method"] == "population"]["rmse_deg"]
+        if len(population):
+            ax.axhline(float(population.mean()), color="C0", lw=1.2, label="population")
+        ax.axhline(float(mine["floor_rmse_deg"].iloc[0]), color="0.4", ls="--", lw=1, label="LOSO floor")
+        ax.set_xticks(range(len(ks)), ks)
+        ax.set(title=label(model), xlabel="calibration strides k", ylabel="RMSE vs the person (deg)")
+        ax.set_ylim(0, 1.12 * float(np.nanmax([mine["rmse_deg"].max(), mine["ci_high"].max()])))
+    for ax in axes.ravel()[len(models):]:
+        ax.set_visible(False)
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=6, fontsize="small", frameon=False)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+    return fig
+
+
 def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Study | None = None) -> list[Path]:
     """F7 (the continuous walk through the NumPy controller of the best linear and the best periodic
     model of Case 1, first seed) and figures/loso.png, each when its runs exist (STUDY.md 13-14)."""
@@ -374,6 +405,13 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
             f"\n{budget}" if budget else "")
         fig = loso_figure(table, title)
         written.append(write_figure(fig, output_dir / "figures" / "loso.png"))
+        plt.close(fig)
+    personal = getattr(built, "personal", pd.DataFrame())
+    if len(personal):
+        title = synthetic_label("F8: personalisation from k strides at the calibration task\nRMSE against the "
+                                "held-out person (mean over subjects, 95 % CI over subjects)", synthetic)
+        fig = personal_figure(personal, title)
+        written.append(write_figure(fig, output_dir / "figures" / "F8_personalization.png"))
         plt.close(fig)
     return written
 

@@ -70,13 +70,15 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
         lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
     lines += (_parts_markdown(record) + _loso_markdown(built.loso, built.loso_budget)
-              + _continuity_markdown(built.continuity))
+              + _personal_markdown(built) + _continuity_markdown(built.continuity))
     return "\n".join(lines)
 
 
 def _part_of(job: str) -> str:
     if job.startswith("loso "):
         return "loso"
+    if job.startswith("personal "):
+        return "personal"
     if job.startswith("train ") and job.endswith("-periodic"):
         return "continuity"
     return "report" if job == "report" else "main"
@@ -127,6 +129,33 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
     named = [f"{plots.label(r.model)} ({r.setting}): {r.diverged_folds}" for r in diverged.itertuples()]
     lines += [f"Diverged folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
     return lines
+
+
+def _personal_markdown(built) -> list[str]:
+    """T10 in short (STUDY.md 15): per population model, the recommended method's RMSE and ratio to the
+    population model at each k, and the summary line."""
+    from gaitlib.common.config import load_study
+    from gaitlib.evaluation.personal_tables import summary_line
+
+    t10 = getattr(built, "personal", pd.DataFrame())
+    if t10.empty:
+        return []
+    rec = t10[t10["method"] == "recommended"]
+    ks = [k for k in ("1", "2", "5", "all") if k in set(rec["k"].astype(str))]
+    lines = [summary_line(t10, load_study()), "",
+             "| model | " + " | ".join(f"k = {k}: RMSE, ratio (chosen)" for k in ks) + " | population RMSE | floor |",
+             "|---|" + "---|" * (len(ks) + 2)]
+    for model, mine in rec.groupby("model", sort=False):
+        cells = []
+        for k in ks:
+            r = mine[mine["k"].astype(str) == k]
+            cells.append("-" if r.empty else f"{r.iloc[0].rmse_deg:.2f}, {r.iloc[0].ratio:.2f} "
+                                             f"[{r.iloc[0].ratio_ci_low:.2f}, {r.iloc[0].ratio_ci_high:.2f}] "
+                                             f"({r.iloc[0].chosen})")
+        population = t10[(t10["model"] == model) & (t10["method"] == "population")]["rmse_deg"].mean()
+        lines.append(f"| {plots.label(model)} | " + " | ".join(cells)
+                     + f" | {population:.2f} | {mine['floor_rmse_deg'].iloc[0]:.2f} |")
+    return lines + ["", "Every method and k: `tables/T10_personalization.csv`.", ""]
 
 
 def _continuity_markdown(t9: pd.DataFrame) -> list[str]:

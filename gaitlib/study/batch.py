@@ -76,7 +76,8 @@ class Job:
         return self.name.replace(" ", "_").replace("/", "_")
 
 
-PARTS = ("main", "continuity", "loso")  # --only: the paper's study; the periodic ablation; leave one subject out
+PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
+# subject out; personalisation inside its folds (STUDY.md 15)
 
 
 def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],
@@ -159,6 +160,17 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
                             {**common, "setting": "all", "model": loso_models, "profile": profile,
                              "subject": subject}, out / "loso" / "folds" / f"{subject}.ipynb",
                             outputs, [targets, out / "data" / "source.json"], wave=1))
+    if "personal" in parts:
+        personal_models = [*models, *LOSO_BASELINES]
+        folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
+        for subject in folds:  # after its LOSO fold, whose population curves it reads (never retrains)
+            outputs = [out / "personal" / m / subject / name for m in personal_models
+                       for name in ("errors.csv", "params.yaml")]
+            curves = [fold_dir(out, PERSONAL_SETTING, m, subject) / CURVES for m in personal_models]
+            jobs.append(Job(f"personal {subject}", "06_personalization.ipynb",
+                            {**common, "model": personal_models, "subject": subject},
+                            out / "personal" / "folds" / f"{subject}.ipynb", outputs,
+                            [targets, out / "data" / "source.json", *curves], wave=2))
     # The report reads every result file (and each run's params.yaml, for like with like); it writes every
     # table, and rebuilds the combined LOSO files from the folds: all of them watched, edited or deleted.
     results = [o for job in jobs[1:] for o in job.outputs if o.suffix in (".csv", ".yaml")]
@@ -418,8 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
     parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
                         help="main: the paper's study (runs, baselines); continuity: the periodic phase-encoding "
-                             "ablation (T9, F7); loso: leave one subject out (default: all three; preprocessing "
-                             "and the report always run)")
+                             "ablation (T9, F7); loso: leave one subject out; personal: personalisation inside "
+                             "the LOSO folds, which it reads (T10, F8) (default: all four; preprocessing and the "
+                             "report always run)")
     parser.add_argument("--loso-subjects", nargs="+", default=None, metavar="SUBJECT",
                         help="leave-one-subject-out: only these held-out subjects' folds (default: every subject)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
