@@ -161,7 +161,8 @@ def test_controller_imports_without_tensorflow_or_the_rest_of_gaitlib():
     """)
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert "ok ['gaitlib', 'gaitlib.deploy', 'gaitlib.deploy.controller']" in done.stdout
+    # the controller and the personalisation maths it uses (STUDY.md 15), both NumPy only
+    assert "ok ['gaitlib', 'gaitlib.deploy', 'gaitlib.deploy.controller', 'gaitlib.deploy.personal']" in done.stdout
 
 
 @pytest.mark.parametrize("module", ["gaitlib.batch", "gaitlib.bench", "gaitlib.report"])
