@@ -93,6 +93,8 @@ SLOW_MODULES = {"test_batch", "test_bench", "test_browser", "test_cluster", "tes
                 "test_generalization", "test_like_with_like", "test_models", "test_notebooks", "test_report",
                 "test_velocity"}
 SLOW_TESTS = {"test_train_notebook_refuses_bad_parameter_and_keeps_good_run",  # papermill
+              "test_a_folder_of_files_and_the_format_recorded",                # preprocesses a LocoHub folder
+              "test_command_line_writes_the_stand_in",                          # writes the stand-in twice
               "test_same_seed_same_bytes_other_seed_other_bytes",              # writes the stand-in three times
               "test_entry_points_answer_help",                                 # imports TensorFlow in children
               "test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report",

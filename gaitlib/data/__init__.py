@@ -1,8 +1,9 @@
-"""Data: the ``InclineExperiment.mat`` loader, the synthetic stand-in in the same layout, and preprocessing.
+"""Data: the ``InclineExperiment.mat`` loader, the LocoHub phase-indexed reader and writer (``locohub``), the
+synthetic stand-in in the ``.mat`` layout, and preprocessing.
 
-Takes in: a data file (or none: the synthetic stand-in). Gives out: ``GaitData`` (strides per subject, task and
-joint), then ``Targets`` (the inter-subject mean and SE per task, phase and joint, ``data/targets.csv``) and the
-normalised model inputs.
+Takes in: a data file, ``.mat`` or LocoHub ``.parquet`` (or a folder of them), or none: the synthetic stand-in.
+Gives out: ``GaitData`` (strides per subject, task and joint), then ``Targets`` (the inter-subject mean and SE
+per task, phase and joint, ``data/targets.csv``) and the normalised model inputs.
 """
 
 from .loader import (
@@ -16,5 +17,20 @@ from .loader import (
     trial_name,
 )
 
+
+def load_gait(path, side: str = "right", joints: tuple[str, ...] = ("hip", "knee", "ankle")) -> GaitData:
+    """Any supported data file: LocoHub phase-indexed parquet (a file or a folder of them) or the ``.mat``."""
+    from .locohub import is_locohub, read_locohub
+
+    return read_locohub(path, joints) if is_locohub(path) else load_incline_experiment(path, side, joints)
+
+
+def data_subjects(path) -> list[str]:
+    """The subjects of any supported data file."""
+    from .locohub import is_locohub
+
+    return load_gait(path).subjects if is_locohub(path) else subject_names(path)
+
+
 __all__ = ["N_PHASE", "SYNTHETIC_ATTR", "DataFileError", "GaitData", "load_incline_experiment", "parse_trial_name",
-           "subject_names", "trial_name"]
+           "subject_names", "trial_name", "load_gait", "data_subjects"]

@@ -100,13 +100,13 @@ def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str,
 
 def loso_subjects(data_path: str, study) -> list[str]:
     """The held-out subjects, one fold job each: the data file's subjects, or the synthetic file's."""
-    from gaitlib.data import DataFileError, subject_names
+    from gaitlib.data import DataFileError, data_subjects
     from gaitlib.data.synth import subject_names as synthetic_subjects
 
     if not data_path:
         return synthetic_subjects(study)
     try:
-        return subject_names(data_path)
+        return data_subjects(data_path)
     except (DataFileError, OSError) as err:  # the preprocessing job reports the file's fault
         print(f"warning: no leave-one-subject-out jobs: {err}", file=sys.stderr)
         return []

@@ -211,9 +211,9 @@ def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str,
 
 def load_gait(source: dict[str, Any], study: Study) -> GaitData:
     """The strides the targets came from (``read_source``'s record: the real file or the synthetic one)."""
-    from gaitlib.data import load_incline_experiment
+    from gaitlib.data import load_gait as load_any
 
-    return load_incline_experiment(source["source"], side=study.side, joints=study.joints)
+    return load_any(source["source"], side=study.side, joints=study.joints)
 
 
 @dataclass

@@ -32,7 +32,7 @@ from gaitlib.common.runs import (
     write_yaml,
     writes_output_folder,
 )
-from gaitlib.data import load_incline_experiment
+from gaitlib.data import load_gait
 from gaitlib.data.preprocess import kept_strides_of, pooled_stride_sd, subject_curves
 from gaitlib.deploy.personal import CHOICES, recommended_method
 from gaitlib.deploy.personal import personalize as personalize_curves
@@ -174,7 +174,7 @@ def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model:
     setup = protocol(study)
     names = check_models(model, study)
     source = read_source(output_dir)
-    gait = load_incline_experiment(source["source"], side=study.side, joints=study.joints)
+    gait = load_gait(source["source"], side=study.side, joints=study.joints)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
     unknown = [s for s in wanted if s not in gait.subjects]
     if unknown:

@@ -16,12 +16,23 @@ from gaitlib.common.runs import (
     write_json,
     writes_output_folder,
 )
-from gaitlib.data import GaitData, load_incline_experiment
+from gaitlib.data import GaitData, load_gait, load_incline_experiment
 from gaitlib.data.preprocess import (
     Targets,
     compute_targets,
 )
 from gaitlib.evaluation.metrics import continuity_frame
+
+
+def _format_of(data_path: str) -> dict[str, str]:
+    """source.json's record of the data's format and data set name (STUDY.md 17)."""
+    from gaitlib.data.locohub import FORMAT, dataset_name, is_locohub
+
+    if not data_path:
+        return {"format": "InclineExperiment.mat (synthetic stand-in)", "dataset": "synthetic stand-in"}
+    if is_locohub(data_path):
+        return {"format": FORMAT, "dataset": dataset_name(data_path)}
+    return {"format": "InclineExperiment.mat", "dataset": Path(data_path).stem}
 
 
 def synthetic_path(output_dir: Path | str, seed: int) -> Path:
@@ -31,7 +42,7 @@ def synthetic_path(output_dir: Path | str, seed: int) -> Path:
 def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int) -> GaitData:
     """The real file when a path is given, else the synthetic stand-in (written, then read back)."""
     if data_path:
-        return load_incline_experiment(data_path, side=study.side, joints=study.joints)
+        return load_gait(data_path, side=study.side, joints=study.joints)
     from gaitlib.data.synth import write_synthetic
 
     path = write_synthetic(synthetic_path(output_dir, seed), study, seed=seed)
@@ -71,7 +82,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
              # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
              write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
-                         "side": study.side, "subjects": gait.subjects,
+                         **_format_of(data_path), "side": study.side, "subjects": gait.subjects,
                          "seed": None if data_path else seed,
                          "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
                                        if data_path else None),
@@ -93,7 +104,7 @@ def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> 
 
     try:
         source = read_source(output_dir)
-        gait = load_incline_experiment(source["source"], side=study.side, joints=study.joints)
+        gait = load_gait(source["source"], side=study.side, joints=study.joints)
     except (OSError, ValueError, KeyError) as err:
         print(f"warning: controller.npz without the subjects' curves personalisation needs: {err}", flush=True)
         return None
