@@ -194,7 +194,8 @@ def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):
 
 def test_rerun_of_both_parts_skips_everything(beyond_batch):
     out, _ = beyond_batch
-    again = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT)
+    again = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
+                      HELD_OUT)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  " not in again.stdout.replace("skipped", "")
 
@@ -214,10 +215,12 @@ def test_every_file_the_report_reads_is_watched(beyond_batch):
     (out / "tables" / "T7_level_walking.md").unlink()
     history = out / "runs" / "case1" / "dnn-proposed-periodic" / "seed1" / "history.csv"
     history.unlink()
-    again = run_batch(out, "--only", "continuity", "loso", "--models", "dnn", "gru", "--loso-subjects", HELD_OUT)
+    again = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
+                      HELD_OUT)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  report" in again.stdout and "ok  train case1 dnn-proposed-periodic" in again.stdout
     assert "ok  loso" not in again.stdout  # the folds were untouched: no fold reruns
+    assert "ok  personal" not in again.stdout  # nor the personalisation that reads them
     assert {path: path.read_bytes() for path in combined} == combined
     assert history.is_file() and (out / "tables" / "T7_level_walking.md").is_file()
     assert {name: (out / "tables" / name).read_bytes() for name in clean} == clean
