@@ -275,3 +275,19 @@ def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> n
         keep_all = mine if keep_all is None else keep_all & mine
         angles.append(per_subject[k])
     return np.stack([a[keep_all] for a in angles], axis=-1)
+
+
+def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> dict | None:
+    """The training subjects' curves a run's controller.npz carries for personalisation (STUDY.md 15), from
+    the strides the targets came from (data/source.json); None when the folder has no such record."""
+    from gaitlib.common.runs import read_source
+
+    from . import load_gait
+
+    try:
+        source = read_source(output_dir)
+        gait = load_gait(source["source"], side=study.side, joints=study.joints)
+    except (OSError, ValueError, KeyError) as err:
+        print(f"warning: controller.npz without the subjects' curves personalisation needs: {err}", flush=True)
+        return None
+    return personal_reference(gait, study, list(tasks))

@@ -99,7 +99,7 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
                 from gaitlib.models.export import export_basis
 
                 selection = model.selection
-                from .preprocessing import personal_reference_of
+                from gaitlib.data.preprocess import personal_reference_of
 
                 export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks,
                              personal=personal_reference_of(output_dir, study, targets.tasks))

@@ -95,17 +95,3 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
 
 
 
-
-def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> dict | None:
-    """The training subjects' curves a run's controller.npz carries for personalisation (STUDY.md 15), from
-    the strides the targets came from (data/source.json); None when the folder has no such record."""
-    from gaitlib.common.runs import read_source
-    from gaitlib.data.preprocess import personal_reference
-
-    try:
-        source = read_source(output_dir)
-        gait = load_gait(source["source"], side=study.side, joints=study.joints)
-    except (OSError, ValueError, KeyError) as err:
-        print(f"warning: controller.npz without the subjects' curves personalisation needs: {err}", flush=True)
-        return None
-    return personal_reference(gait, study, list(tasks))

@@ -235,7 +235,7 @@ class _Personal:
 
     def arrays(self) -> dict | None:
         if not self._read:
-            from .preprocessing import personal_reference_of
+            from gaitlib.data.preprocess import personal_reference_of
 
             self._arrays, self._read = personal_reference_of(self.output_dir, self.study, self.tasks), True
         return self._arrays
