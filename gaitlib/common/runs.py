@@ -116,7 +116,13 @@ def combine_loso(output_dir: Path | str, setting: str, model: str, subjects: lis
     present), under a lock so that parallel fold jobs each leave it complete; None, and the combined file
     removed, while no fold is done. The fold jobs write it, and the report rebuilds it from the folds, so a
     combined file edited or deleted by hand never reaches the report."""
-    folder = loso_dir(output_dir, setting, model)
+    return combine_folds(loso_dir(output_dir, setting, model), LOSO_COLUMNS, subjects)
+
+
+def combine_folds(folder: Path, columns: list[str], subjects: list[str] | None = None) -> Path | None:
+    """<folder>/errors.csv from its fold folders' errors.csv (``subjects``, default every fold folder present),
+    under a lock in the parent folder so that parallel fold jobs each leave it complete; None, and the combined
+    file removed, while no fold is done."""
     folder.mkdir(parents=True, exist_ok=True)
     if subjects is None:
         subjects = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -127,7 +133,7 @@ def combine_loso(output_dir: Path | str, setting: str, model: str, subjects: lis
             if not frames:
                 (folder / "errors.csv").unlink(missing_ok=True)
                 return None
-            return write_csv(pd.concat(frames, ignore_index=True)[LOSO_COLUMNS], folder / "errors.csv")
+            return write_csv(pd.concat(frames, ignore_index=True)[columns], folder / "errors.csv")
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
 

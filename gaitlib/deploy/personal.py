@@ -129,13 +129,18 @@ def _loo_errors(deviations: np.ndarray, task: int, noise_var: np.ndarray) -> dic
     return {name: total / n for name, total in sums.items()}
 
 
-def fit_map(population, subjects, calibration_task: int, stride_sd=None, n_strides: int = 1) -> PersonalMap:
-    """The map of STUDY.md 15 for this calibration task and number of strides (its ridge by LOO-CV)."""
+def _scores(population, subjects, calibration_task: int, stride_sd, n_strides: int) -> tuple:
+    """(deviations (S, T, J, P), noise variance (J,), leave-one-subject-out scores) for this calibration."""
     population = np.asarray(population, dtype=float)
     deviations = np.asarray(subjects, dtype=float) - population[None]
     noise_var = _noise_var(None if stride_sd is None else np.asarray(stride_sd, float), n_strides,
                            population.shape[1])
-    scores = _loo_errors(deviations, calibration_task, noise_var)
+    return deviations, noise_var, _loo_errors(deviations, calibration_task, noise_var)
+
+
+def fit_map(population, subjects, calibration_task: int, stride_sd=None, n_strides: int = 1) -> PersonalMap:
+    """The map of STUDY.md 15 for this calibration task and number of strides (its ridge by LOO-CV)."""
+    deviations, noise_var, scores = _scores(population, subjects, calibration_task, stride_sd, n_strides)
     ridge = min(RIDGES, key=lambda r: scores[f"map{r}"])
     mean, b = _coefficients(deviations, calibration_task, noise_var, ridge)
     return PersonalMap(mean, b, int(calibration_task), float(ridge))
@@ -143,11 +148,7 @@ def fit_map(population, subjects, calibration_task: int, stride_sd=None, n_strid
 
 def recommended_method(population, subjects, calibration_task: int, stride_sd=None, n_strides: int = 1) -> str:
     """The method with the lowest leave-one-training-subject-out error for this k (ties: the simpler one)."""
-    population = np.asarray(population, dtype=float)
-    deviations = np.asarray(subjects, dtype=float) - population[None]
-    noise_var = _noise_var(None if stride_sd is None else np.asarray(stride_sd, float), n_strides,
-                           population.shape[1])
-    scores = _loo_errors(deviations, calibration_task, noise_var)
+    _, _, scores = _scores(population, subjects, calibration_task, stride_sd, n_strides)
     scores["map"] = min(scores[f"map{r}"] for r in RIDGES)
     return min(METHODS, key=lambda m: (scores[m], METHODS.index(m)))
 

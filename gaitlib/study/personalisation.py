@@ -14,7 +14,6 @@ Writes ``personal/<model>/<subject>/errors.csv`` (and ``params.yaml``) per fold 
 
 from __future__ import annotations
 
-import fcntl
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ import pandas as pd
 from gaitlib.common.config import Study, Task, load_study, task_key
 from gaitlib.common.runs import (
     Staging,
+    combine_folds,
     fold_dir,
     read_source,
     resolve_path,
@@ -139,18 +139,7 @@ def personalise_fold(output_dir: Path, gait, subject: str, models: list[str], st
 
 def combine_personal(output_dir: Path | str, model: str) -> Path | None:
     """personal/<model>/errors.csv from its folds' errors.csv, under a lock (fold jobs run side by side)."""
-    folder = personal_dir(output_dir, model)
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / ".combine.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            frames = [pd.read_csv(p) for p in sorted(folder.glob("*/errors.csv"))]
-            if not frames:
-                (folder / "errors.csv").unlink(missing_ok=True)
-                return None
-            return write_csv(pd.concat(frames, ignore_index=True)[PERSONAL_COLUMNS], folder / "errors.csv")
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    return combine_folds(personal_dir(output_dir, model), PERSONAL_COLUMNS)
 
 
 @dataclass
