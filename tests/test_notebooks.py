@@ -74,7 +74,9 @@ def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
     # STUDY.md 16: how the seed's training ended, in its params.yaml (smoke: 2 epochs, inside the hold)
     ending = yaml.safe_load((outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "params.yaml").read_text())
     assert ending["convergence"]["stop_reason"] == "epoch cap" and ending["convergence"]["epochs_run"] == 2
-    assert ending["convergence"]["best_loss"] <= history["loss"].max() and ending["convergence"]["wall_s"] > 0
+    assert ending["convergence"]["best_loss"] <= history["loss"].max() and "wall_s" not in ending["convergence"]
+    timing = yaml.safe_load((outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "timing.yaml").read_text())
+    assert timing["wall_s"] > 0  # kept apart: a retrained seed's params.yaml stays byte-identical
     assert ending["recipe"]["name"] == "converge" and ending["training"]["recipe"] == "converge"
     # The ensemble trained its missing members at the same seed, and predicts their mean.
     member = {m: pd.read_csv(outputs_copy / "runs" / "case1" / f"{m}-proposed" / "seed7" / "predictions.csv")["pred"]

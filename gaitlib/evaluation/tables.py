@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import yaml
 
 from gaitlib.baselines import BASELINE_NAMES
 from gaitlib.common.config import Study, list_cases, load_study, task_key
@@ -252,7 +253,10 @@ def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
             losses = final_losses(Path(run.path))
             bad = set(diverged_among(losses))
             for seed, loss in losses.items():
-                record = (read_params(Path(run.path) / f"seed{seed}") or {}).get("convergence") or {}
+                folder = Path(run.path) / f"seed{seed}"
+                record = dict((read_params(folder) or {}).get("convergence") or {})
+                if (folder / "timing.yaml").is_file():  # the wall time, kept apart from params.yaml
+                    record.update(yaml.safe_load((folder / "timing.yaml").read_text()) or {})
                 rows.append((run.case, run.model, run.loss, encoding, seed, loss, seed in bad,
                              *(record.get(field) for field in CONVERGENCE_FIELDS)))
     return pd.DataFrame(rows, columns=FINAL_LOSS_COLUMNS)

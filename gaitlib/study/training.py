@@ -261,6 +261,7 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
             return TrainedSeed(folder, seed, old, _maybe_csv(folder / "history.csv"),
                                pd.read_csv(folder / "predictions.csv"), pd.read_csv(folder / "errors.csv"),
                                reused=True)
+    timing = None
     if members is not None:
         from gaitlib.models import load_model
 
@@ -268,11 +269,14 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         history = None
     else:
         keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
-        params["convergence"] = history.attrs["convergence"]  # epochs run, why it stopped, losses, wall time
+        # How training ended (epochs run, why it stopped, best and final loss) in params.yaml; its wall time,
+        # which differs from run to run, in timing.yaml, so that a retrained seed's params.yaml is unchanged.
+        params["convergence"] = {k: v for k, v in history.attrs["convergence"].items() if k != "wall_s"}
+        timing = {"wall_s": history.attrs["convergence"]["wall_s"]}
         if best:
             params["tuned"] = best
     personal = personal or _Personal(output_dir, study, targets.tasks)
-    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal.arrays())
+    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal.arrays(), timing)
 
 
 def _maybe_csv(path: Path) -> pd.DataFrame | None:
@@ -388,7 +392,11 @@ def predict_tasks(keras_model, tasks: list[Task], study: Study, encoding: str = 
     return pred.reshape(len(tasks), study.n_phase, len(study.joints))
 
 
-def _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal=None) -> TrainedSeed:
+TIMING = "timing.yaml"  # a seed's training wall time: not a result, so no job or table depends on its bytes
+
+
+def _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal=None,
+                timing=None) -> TrainedSeed:
     from gaitlib.models import save_model
     from gaitlib.models.export import export_controller
 
@@ -413,6 +421,8 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
         write_csv(continuity, tmp / "continuity.csv")
         write_csv(surface, tmp / "surface.csv")
         write_yaml(params, tmp / "params.yaml")
+        if timing is not None:
+            write_yaml(timing, tmp / TIMING)
         if params.get("tuned"):
             write_yaml(params["tuned"], tmp / "best_hyperparameters.yaml")
         _write_checksums(tmp)
