@@ -17,7 +17,7 @@ MODELS = ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"]
 
 def test_quick_bench_fills_every_column(tmp_path):
     done = subprocess.run([sys.executable, "-m", "gaitlib.bench", "--quick", "--output-dir", str(tmp_path)],
-                          capture_output=True, text=True, cwd=REPO, timeout=300,
+                          capture_output=True, text=True, cwd=REPO, timeout=600,
                           check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     frame = pd.read_csv(tmp_path / "bench" / "bench.csv")

@@ -440,7 +440,7 @@ class Controller:
             raise ValueError(f"{source}: unknown model kind {self.kind!r}")
         self._weight = 1.0 / len(self.members)
         self.personal = spec.get("personal_for")  # set on a personalised controller: how it was made
-        self._correction = None
+        self._correction, self._grid_population = None, None
         if self.personal is not None:
             grid = _personal.TaskGrid(self._normalised_tasks(arrays["personal_tasks"]))
             self._correction = _personal.Correction(grid, arrays["personal_correction"])
@@ -639,7 +639,9 @@ class Controller:
         grid = _personal.TaskGrid(tasks)
         phase = np.arange(n_points) / (n_points - 1)
         twin = self._float64()
-        population = np.transpose(twin(phase[None, :], tasks[:, 1:2], tasks[:, 0:1]), (0, 2, 1))  # (T, J, P)
+        if self._grid_population is None:  # the population's curves at the grid tasks: computed once
+            self._grid_population = np.transpose(twin(phase[None, :], tasks[:, 1:2], tasks[:, 0:1]), (0, 2, 1))
+        population = self._grid_population                                                   # (T, J, P)
         task = grid.find(speed, incline)
         if task is None:  # between grid tasks: the subjects' curves there by the grid's own interpolation
             at = np.transpose(twin(phase, incline, speed), (1, 0))[None]
@@ -648,10 +650,8 @@ class Controller:
                                       axis=1)
             task = len(tasks)
         sd = self._spec_arrays.get("personal_stride_sd")
-        if method == "recommended":
-            method = _personal.recommended_method(population, subjects, task, sd, len(strides))
-        person = _personal.personalize(population, subjects, np.transpose(strides, (0, 2, 1)), task, method,
-                                       stride_sd=sd)
+        person, method = _personal.personalize_and_choose(population, subjects, np.transpose(strides, (0, 2, 1)),
+                                                          task, method, stride_sd=sd)
         correction = (person - population)[:len(tasks)]
         spec = {**self.spec, "personal_for": {"method": method, "n_strides": int(len(strides)),
                                               "calibration_task": [speed, incline]}}

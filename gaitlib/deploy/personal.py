@@ -87,16 +87,26 @@ class PersonalMap:
         return self.mean_deviation + self.coefficients[:, :, None] * centred[None]
 
 
-def _coefficients(deviations: np.ndarray, task: int, noise_var: np.ndarray, ridge: float) -> tuple:
-    """(mean deviation (T, J, P), b (T, J)) fitted on these subjects' deviations (S, T, J, P)."""
+def _moments(deviations: np.ndarray, task: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean deviation (T, J, P), covariance with the calibration task's (T, J), its variance (J,)) over these
+    subjects (S, T, J, P) and phase points, both centred on the subjects' mean."""
     mean = deviations.mean(axis=0)
     x = deviations[:, task] - mean[task]                     # (S, J, P)
     y = deviations - mean[None]                              # (S, T, J, P)
     covariance = np.einsum("sjp,stjp->tj", x, y) / (x.shape[0] * x.shape[2])
-    variance = np.mean(x ** 2, axis=(0, 2))                  # (J,)
+    return mean, covariance, np.mean(x ** 2, axis=(0, 2))
+
+
+def _slopes(covariance: np.ndarray, variance: np.ndarray, noise_var: np.ndarray, ridge: float) -> np.ndarray:
     denominator = variance * (1.0 + ridge) + noise_var       # noise: the calibration mean's own variance
     safe = np.where(denominator > 0, denominator, 1.0)
-    return mean, np.where(denominator > 0, covariance / safe[None, :], 0.0)
+    return np.where(denominator > 0, covariance / safe[None, :], 0.0)
+
+
+def _coefficients(deviations: np.ndarray, task: int, noise_var: np.ndarray, ridge: float) -> tuple:
+    """(mean deviation (T, J, P), b (T, J)) fitted on these subjects' deviations (S, T, J, P)."""
+    mean, covariance, variance = _moments(deviations, task)
+    return mean, _slopes(covariance, variance, noise_var, ridge)
 
 
 def _noise_var(stride_sd: np.ndarray | None, k: int, joints: int) -> np.ndarray:
@@ -114,7 +124,7 @@ def _loo_errors(deviations: np.ndarray, task: int, noise_var: np.ndarray) -> dic
     others = [t for t in range(tasks) if t != task]
     sums = {name: 0.0 for name in ("population", "offset", "deviation", *[f"map{r}" for r in RIDGES])}
     for held in range(n):
-        rest = np.delete(deviations, held, axis=0)
+        mean, covariance, variance = _moments(np.delete(deviations, held, axis=0), task)
         truth = deviations[held][others]                     # (T-1, J, P)
         observed = deviations[held, task]                    # (J, P)
         noise = noise_var[None, :, None]
@@ -122,10 +132,13 @@ def _loo_errors(deviations: np.ndarray, task: int, noise_var: np.ndarray) -> dic
         offset = observed.mean(axis=1, keepdims=True)
         sums["offset"] += float(np.mean((truth - offset[None]) ** 2 + noise))
         sums["deviation"] += float(np.mean((truth - observed[None]) ** 2 + noise))
+        # The map's error at every ridge from three sums over phase: (e - b d)^2 = e^2 - 2 b e d + b^2 d^2
+        e = truth - mean[others]                             # (T-1, J, P)
+        d = observed - mean[task]                            # (J, P)
+        ee, ed, dd = (e ** 2).mean(axis=2), (e * d[None]).mean(axis=2), (d ** 2).mean(axis=1)[None]
         for ridge in RIDGES:
-            mean, b = _coefficients(rest, task, noise_var, ridge)
-            guess = (mean + b[:, :, None] * (observed - mean[task])[None])[others]
-            sums[f"map{ridge}"] += float(np.mean((truth - guess) ** 2 + b[others][:, :, None] ** 2 * noise))
+            b = _slopes(covariance, variance, noise_var, ridge)[others]
+            sums[f"map{ridge}"] += float(np.mean(ee - 2 * b * ed + b ** 2 * dd + b ** 2 * noise_var[None]))
     return {name: total / n for name, total in sums.items()}
 
 
@@ -148,14 +161,25 @@ def fit_map(population, subjects, calibration_task: int, stride_sd=None, n_strid
 
 def recommended_method(population, subjects, calibration_task: int, stride_sd=None, n_strides: int = 1) -> str:
     """The method with the lowest leave-one-training-subject-out error for this k (ties: the simpler one)."""
-    _, _, scores = _scores(population, subjects, calibration_task, stride_sd, n_strides)
-    scores["map"] = min(scores[f"map{r}"] for r in RIDGES)
+    return _best_method(_scores(population, subjects, calibration_task, stride_sd, n_strides)[2])
+
+
+def _best_method(scores: dict[str, float]) -> str:
+    scores = {**scores, "map": min(scores[f"map{r}"] for r in RIDGES)}
     return min(METHODS, key=lambda m: (scores[m], METHODS.index(m)))
 
 
 def personalize(population, subjects, calibration, calibration_task: int, method: str = "recommended",
                 n_strides: int | None = None, stride_sd=None) -> np.ndarray:
-    """One person's curves at the T tasks (T, J, 150), degrees, from their calibration strides (STUDY.md 15).
+    """One person's curves at the T tasks (T, J, 150), degrees (``personalize_and_choose``'s curves)."""
+    return personalize_and_choose(population, subjects, calibration, calibration_task, method, n_strides,
+                                  stride_sd)[0]
+
+
+def personalize_and_choose(population, subjects, calibration, calibration_task: int, method: str = "recommended",
+                           n_strides: int | None = None, stride_sd=None) -> tuple[np.ndarray, str]:
+    """One person's curves at the T tasks (T, J, 150), degrees, from their calibration strides (STUDY.md 15),
+    and the method used (``recommended``: the one it chose).
 
     ``population`` (T, J, 150): the population model's curves; ``subjects`` (S, T, J, 150): the training
     subjects' own mean curves; ``calibration`` (k, J, 150): the person's strides at task index
@@ -166,16 +190,20 @@ def personalize(population, subjects, calibration, calibration_task: int, method
         population, subjects, calibration, calibration_task, method, n_strides, stride_sd)
     if stride_sd is None and calibration.shape[0] >= 2:
         stride_sd = calibration.std(axis=0, ddof=1)
+    deviations, noise_var, scores = (None, None, None) if method in ("population", "offset", "deviation") else (
+        _scores(population, subjects, calibration_task, stride_sd, k))
     if method == "recommended":
-        method = recommended_method(population, subjects, calibration_task, stride_sd, k)
+        method = _best_method(scores)
     observed = calibration.mean(axis=0) - population[calibration_task]
     if method == "population":
-        return population.copy()
+        return population.copy(), method
     if method == "offset":
-        return population + observed.mean(axis=1, keepdims=True)[None]
+        return population + observed.mean(axis=1, keepdims=True)[None], method
     if method == "deviation":
-        return population + observed[None]
-    return population + fit_map(population, subjects, calibration_task, stride_sd, k).predict(observed)
+        return population + observed[None], method
+    ridge = min(RIDGES, key=lambda r: scores[f"map{r}"])
+    mean, b = _coefficients(deviations, calibration_task, noise_var, ridge)
+    return population + PersonalMap(mean, b, int(calibration_task), float(ridge)).predict(observed), method
 
 
 # ---------------------------------------------------------------- on a grid of tasks, anywhere in it

@@ -8,6 +8,15 @@ and lives in ``gaitlib.deploy.personal``, so that the controller (``Controller.p
 on a device without the rest of ``gaitlib``.
 """
 
-from gaitlib.deploy.personal import CHOICES, METHODS, PersonalMap, fit_map, personalize, recommended_method
+from gaitlib.deploy.personal import (
+    CHOICES,
+    METHODS,
+    PersonalMap,
+    fit_map,
+    personalize,
+    personalize_and_choose,
+    recommended_method,
+)
 
-__all__ = ["CHOICES", "METHODS", "PersonalMap", "fit_map", "personalize", "recommended_method"]
+__all__ = ["CHOICES", "METHODS", "PersonalMap", "fit_map", "personalize", "personalize_and_choose",
+           "recommended_method"]
