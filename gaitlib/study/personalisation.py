@@ -125,7 +125,9 @@ def personalise_fold(output_dir: Path, gait, subject: str, models: list[str], st
             for draw, pick in enumerate(_draws(len(strides), k, setup.draws,
                                                (study.seed, subjects.index(subject), n_used))):
                 for method in CHOICES:
-                    person = personalize_curves(population, others, strides[pick], c, method, stride_sd=stride_sd)
+                    # recommended's choice depends on k, not on the strides drawn: made once per k, above
+                    used = picks[str(k)] if method == "recommended" else method
+                    person = personalize_curves(population, others, strides[pick], c, used, stride_sd=stride_sd)
                     error = person[scored] - truth
                     rows.append(pd.DataFrame({
                         "subject": subject, "model": name, "method": method, "k": str(k), "draw": draw,
