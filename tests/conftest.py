@@ -129,6 +129,19 @@ def run_batch(output_dir, *args, timeout=900):
     return subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
+def failed_logs(output_dir, result, lines: int = 40) -> str:
+    """A batch's summary and the last lines of each failed job's log: what a CI failure needs to be read."""
+    from pathlib import Path
+
+    text = [result.stdout[-3000:], result.stderr[-2000:]]
+    for line in result.stdout.splitlines():
+        if line.startswith("FAILED ") and ", log " in line:
+            log = Path(line.rsplit(", log ", 1)[1])
+            tail = log.read_text().splitlines()[-lines:] if log.is_file() else ["(no log)"]
+            text.append(f"--- {log.name}\n" + "\n".join(tail))
+    return "\n".join(text)
+
+
 @pytest.fixture(scope="session")
 def smoke_batch(tmp_path_factory):
     """One smoke batch shared by the batch, browser and cluster tests: dnn (all three losses) and gru on both

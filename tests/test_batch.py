@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import KERNEL, REPO, run_batch
+from conftest import KERNEL, REPO, failed_logs, run_batch
 
 
 def command(output_dir, *args):
@@ -43,7 +43,7 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     assert "FAILED train case1 nosuchmodel-proposed" in first.stdout
     log = out / "logs" / "train_case1_nosuchmodel-proposed"
     assert "unknown model 'nosuchmodel'" in log.with_suffix(".log").read_text() + log.with_suffix(".ipynb").read_text()
-    assert "12 ok, 2 failed of 14 jobs" in first.stdout
+    assert "12 ok, 2 failed of 14 jobs" in first.stdout, failed_logs(out, first)
     targets = pd.read_csv(out / "data" / "targets.csv")
     for run in ("dnn-proposed", "dnn-mae", "dnn-mse", "gru-proposed"):
         folder = out / "runs" / "case1" / run
@@ -203,3 +203,49 @@ def test_seeds_option():
         resolve_seeds(["5"], [1, 2, 3])
     with pytest.raises(ParamsError, match="seeds"):
         resolve_seeds(["0", "1"], [1, 2, 3])
+
+
+def _notebook(path, *sources):
+    import nbformat
+
+    cells = [nbformat.v4.new_code_cell(source) for source in sources]
+    cells[0].metadata["tags"] = ["parameters"]
+    metadata = {"kernelspec": {"name": "python3", "language": "python", "display_name": "Python 3"},
+                "language_info": {"name": "python"}}
+    nbformat.write(nbformat.v4.new_notebook(cells=cells, metadata=metadata), path)
+    return path
+
+
+def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(tmp_path, monkeypatch):
+    """papermill's kernels started side by side can race for a port (papermill issue 511): such a run executed
+    no cell, so the batch runs it again; a job that failed in a cell fails at once."""
+    import sys
+
+    from gaitlib.study import batch as runner
+
+    # A kernel whose first start dies before it answers, as a kernel that lost the port race does.
+    script = tmp_path / "flaky_kernel.py"
+    script.write_text(f"import os, sys\nmarker = {str(tmp_path / 'started')!r}\n"
+                      "if not os.path.exists(marker):\n    open(marker, 'w').close()\n    sys.exit(1)\n"
+                      "os.execv(sys.executable, [sys.executable, '-m', 'ipykernel_launcher', '-f', sys.argv[1]])\n")
+    spec = tmp_path / "jupyter" / "kernels" / "flaky"
+    spec.mkdir(parents=True)
+    (spec / "kernel.json").write_text(json.dumps({"argv": [sys.executable, str(script), "{connection_file}"],
+                                                  "display_name": "flaky", "language": "python"}))
+    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
+    done = tmp_path / "out" / "done.txt"
+    ok = _notebook(tmp_path / "ok.ipynb", "target = ''", "open(target, 'w').write('done')")
+    bad = _notebook(tmp_path / "bad.ipynb", "target = ''", "raise ValueError('a bad parameter')")
+    run = runner.Runner(tmp_path / "out", "flaky", 1, force=False)
+    job = run.run_job(runner.Job("flaky ok", str(ok), {"target": str(done)}, tmp_path / "out" / "ok.ipynb", [done]))
+    assert job.status == "ok" and job.attempts == 2 and done.read_text() == "done"
+    assert "the kernel ran no cell (it did not start; papermill exit code 1): attempt 2 of 3" in job.log.read_text()
+    failed = run.run_job(runner.Job("flaky bad", str(bad), {"target": str(done)}, tmp_path / "out" / "bad.ipynb",
+                                    [tmp_path / "never.txt"]))
+    assert failed.status == "failed" and failed.attempts == 1
+    assert "a bad parameter" in failed.log.read_text() + failed.executed.read_text()
+    assert not runner.ran_no_cell(failed.executed) and runner.ran_no_cell(tmp_path / "missing.ipynb")
+    from gaitlib.common.config import ParamsError
+
+    with pytest.raises(ParamsError, match="--kernel nosuchkernel: no Jupyter kernel of that name"):
+        runner.check_kernel("nosuchkernel")

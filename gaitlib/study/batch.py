@@ -48,6 +48,8 @@ from gaitlib.common.runs import (
 )
 from gaitlib.common.validation import PARALLELISM_SETTINGS
 
+from .cluster import CANCELLED
+
 NOTEBOOKS = REPO / "notebooks"
 BASELINE_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "surface.csv", "params.yaml")
 LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
@@ -70,10 +72,30 @@ class Job:
     log: Path | None = None
     why: str = ""             # why it ran: what changed since its last success
     stamp: dict | None = None  # what it ran with, taken before it started
+    attempts: int = 0         # papermill runs: more than 1 when a kernel never started (``ran_no_cell``)
 
     @property
     def slug(self) -> str:
         return self.name.replace(" ", "_").replace("/", "_")
+
+
+KERNEL_ATTEMPTS = 3     # papermill runs of a job whose kernel ran no cell, before it counts as failed
+CLUSTER_FAILED = -1     # the return code of a job the cluster could not run (its workers kept dying)
+START_TIMEOUT_S = 180   # papermill's wait for a new kernel (its default of 60 s is short on a loaded machine)
+
+
+def ran_no_cell(notebook: Path) -> bool:
+    """Whether papermill's kernel executed no cell of ``notebook`` (also when the file is missing or unreadable).
+
+    Such a run never started: kernels started side by side can pick the same free port (papermill issue 511,
+    ``ZMQError: Address already in use``), or a loaded machine misses the start timeout. It says nothing of
+    the job, so the batch runs it again; a job that failed in a cell (its parameters cell always runs first)
+    is never rerun."""
+    try:
+        cells = json.loads(Path(notebook).read_text())["cells"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return True
+    return not any(cell.get("cell_type") == "code" and cell.get("execution_count") for cell in cells)
 
 
 PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
@@ -278,17 +300,18 @@ class Runner:
         scratch = self.scratch / f"{job.slug}.ipynb"
         job.log = self.logs / f"{job.slug}.log"
         command = [sys.executable, "-m", "papermill", str(NOTEBOOKS / job.notebook), str(scratch),
-                   "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "-y", json.dumps(job.parameters)]
+                   "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "--start-timeout",
+                   str(START_TIMEOUT_S), "-y", json.dumps(job.parameters)]
         start = time.perf_counter()
-        ran = None  # on a cluster: the seconds the job ran on its worker, not counting its wait for a slot
-        if self.client is not None:
-            returncode, scratch, ran = self._run_on_cluster(job, command)
-        else:
-            with open(job.log, "w") as log:
-                # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
-                result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
-                                        pass_fds=self.lock_fds)
-            returncode = result.returncode
+        for job.attempts in range(1, KERNEL_ATTEMPTS + 1):
+            returncode, scratch, ran = self._execute(job, command, scratch, append=job.attempts > 1)
+            settled = returncode in (0, CLUSTER_FAILED, CANCELLED) or not ran_no_cell(scratch)
+            if settled or job.attempts == KERNEL_ATTEMPTS:
+                break
+            with open(job.log, "a") as log:
+                log.write(f"\n# gaitlib.batch: the kernel ran no cell (it did not start; papermill exit code "
+                          f"{returncode}): attempt {job.attempts + 1} of {KERNEL_ATTEMPTS}\n")
+            scratch.unlink(missing_ok=True)
         job.seconds = time.perf_counter() - start if ran is None else ran
         if returncode == 0 and all(p.is_file() for p in job.outputs):
             job.executed.parent.mkdir(parents=True, exist_ok=True)
@@ -303,7 +326,17 @@ class Runner:
             job.status = "failed"
         return job
 
-    def _run_on_cluster(self, job: Job, command: list[str]) -> tuple[int, Path, float | None]:
+    def _execute(self, job: Job, command: list[str], scratch: Path, append: bool) -> tuple[int, Path, float | None]:
+        """One papermill run of ``job``: its return code, scratch notebook and, on a cluster, its seconds there."""
+        if self.client is not None:
+            return self._run_on_cluster(job, command, append)
+        with open(job.log, "a" if append else "w") as log:
+            # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
+            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
+                                    pass_fds=self.lock_fds)
+        return result.returncode, scratch, None
+
+    def _run_on_cluster(self, job: Job, command: list[str], append: bool = False) -> tuple[int, Path, float | None]:
         """The job's command as a Dask task (gaitlib.study.cluster.run_job): its return code, scratch notebook, seconds.
 
         The worker runs its own interpreter, with its own environment plus what ours sets for jobs (the thread
@@ -316,11 +349,11 @@ class Runner:
         here = str(self.scratch / f"{job.slug}.ipynb")  # the worker makes its own, unique per attempt
         argv = ["{scratch}" if part == here else part for part in command[1:]]
         try:
-            result = submit_job(self.client, job.slug, argv, env, job.log, self.scratch, job.slug, REPO)
+            result = submit_job(self.client, job.slug, argv, env, job.log, self.scratch, job.slug, REPO, append)
         except ClusterError as err:
             with open(job.log, "a") as log:
                 log.write(f"\n# {err}\n")
-            return -1, self.scratch / f"{job.slug}.ipynb", None
+            return CLUSTER_FAILED, self.scratch / f"{job.slug}.ipynb", None
         self.workers[job.name] = result["worker"]
         return result["returncode"], Path(result["scratch"]), result["seconds"]
 
@@ -349,7 +382,8 @@ class Runner:
         return jobs
 
     def _finish(self, job: Job, bar) -> None:
-        detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why})"
+        retried = f"; its kernel started at attempt {job.attempts}" if job.attempts > 1 else ""
+        detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why}{retried})"
         if job.name in self.workers:
             detail += f" on {self.workers[job.name]}"
         bar.write(f"{job.status:>7}  {job.name}{detail}")
@@ -405,6 +439,19 @@ def resolve_seeds(values: list[str] | None, profile_seeds: list[int]) -> list[in
     return check_seeds(numbers, "--seeds")
 
 
+def check_kernel(name: str) -> None:
+    """ParamsError naming ``--kernel`` when no Jupyter kernel of that name is installed here."""
+    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+
+    manager = KernelSpecManager()
+    try:
+        manager.get_kernel_spec(name)
+    except NoSuchKernel:
+        installed = ", ".join(sorted(manager.find_kernel_specs())) or "none"
+        raise ParamsError(f"--kernel {name}: no Jupyter kernel of that name (installed: {installed}); "
+                          "`make setup` installs 'gaitlib'") from None
+
+
 def _cores() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -444,6 +491,8 @@ def main(argv: list[str] | None = None) -> int:
     models = [m for part in args.models for m in part.split(",") if m]
     try:
         seeds = resolve_seeds(args.seeds, load_profile(args.profile, study)["seeds"])
+        if not (args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):  # a cluster's workers have their own
+            check_kernel(args.kernel)
     except ParamsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

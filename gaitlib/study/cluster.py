@@ -144,7 +144,8 @@ def check_workers(client, expected: dict[str, Any], output_dir: str | Path) -> d
     return reports
 
 
-def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, slug: str, cwd: str) -> dict[str, Any]:
+def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, slug: str, cwd: str,
+            append: bool = False) -> dict[str, Any]:
     """One job on a worker: ``python <argv...>`` with the scratch notebook ``{scratch}`` made unique per attempt.
 
     Submitted by the batch as a Dask task; it holds its worker thread (its slot) while the process runs. A
@@ -162,7 +163,7 @@ def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, sl
         return {"returncode": CANCELLED, "seconds": 0.0, "worker": worker, "scratch": scratch}
     remote.mkdir(parents=True, exist_ok=True)
     alive = remote / f"{slug}.{uuid.uuid4().hex[:8]}.alive"
-    with open(log, "w") as handle:
+    with open(log, "a" if append else "w") as handle:
         handle.write(f"# on Dask worker {worker} (host {socket.gethostname()}, PID {os.getpid()})\n")
         handle.flush()
         process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, cwd=cwd,
@@ -222,9 +223,9 @@ def cancel_remote_jobs(state_dir: Path | str, token: str, timeout_s: float = 120
 
 
 def submit_job(client, key: str, argv: list[str], env: dict[str, str], log: Path, scratch_dir: Path, slug: str,
-               cwd: Path) -> dict[str, Any]:
+               cwd: Path, append: bool = False) -> dict[str, Any]:
     """Run ``run_job`` on the cluster and wait for it; a job whose workers kept dying raises ClusterError."""
-    future = client.submit(run_job, argv, env, str(log), str(scratch_dir), slug, str(cwd),
+    future = client.submit(run_job, argv, env, str(log), str(scratch_dir), slug, str(cwd), append,
                            key=f"{key}-{uuid.uuid4().hex[:8]}", pure=False, retries=0)
     try:
         return future.result()
