@@ -64,6 +64,14 @@ def test_equals_personalize_at_the_grid_tasks(population, study, method):
         assert np.abs(got - curves).max() > 0.1  # it did personalise
 
 
+def test_the_file_carries_the_population_curves_it_personalises(population):
+    """The export stores the model's own curves at the subjects' tasks, so personalising never evaluates it there."""
+    gait_controller, reference, _, path = population
+    stored = np.load(path)["personal_population"]
+    np.testing.assert_array_equal(stored, _population_curves(gait_controller, reference["personal_tasks"]))
+    np.testing.assert_array_equal(gait_controller.population_at_personal_tasks(), stored)
+
+
 def test_continuous_across_tasks_and_saved(population, tmp_path):
     from gaitlib.deploy import controller
 

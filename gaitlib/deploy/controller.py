@@ -49,6 +49,7 @@ request), the basis model always in float64.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import json
 import math
@@ -439,17 +440,31 @@ class Controller:
         else:
             raise ValueError(f"{source}: unknown model kind {self.kind!r}")
         self._weight = 1.0 / len(self.members)
-        self.personal = spec.get("personal_for")  # set on a personalised controller: how it was made
-        self._correction, self._grid_population = None, None
-        if self.personal is not None:
-            grid = _personal.TaskGrid(self._normalised_tasks(arrays["personal_tasks"]))
-            self._correction = _personal.Correction(grid, arrays["personal_correction"])
+        self._set_personal(spec, arrays)
         self.engine = None
         if self.kind == "keras" and fast:
             stages = [_fast_stages(member["layers"], arrays, self.dtype, self._weight) for member in spec["members"]]
             if all(s is not None for s in stages):
                 self.engine = _Engine(stages, self.dtype, len(self.joints), 4 if self._periodic else 3)
                 self._one = self.engine.buffers_for(1)
+
+    def _set_personal(self, spec: dict, arrays) -> None:
+        self.personal = spec.get("personal_for")  # set on a personalised controller: how it was made
+        self._correction, self._grid_population = None, None
+        if self.personal is not None:
+            grid = _personal.TaskGrid(self._normalised_tasks(arrays["personal_tasks"]))
+            self._correction = _personal.Correction(grid, arrays["personal_correction"])
+
+    def _personalised_copy(self, spec: dict, arrays: dict, source: str) -> "Controller":
+        """This controller with a personal correction: its layers shared (their weights are only read), its
+        own buffers, so that personalising never rebuilds the model."""
+        clone = copy.copy(self)
+        clone.spec, clone._spec_arrays, clone.source, clone._twin = spec, arrays, source, None
+        clone._set_personal(spec, arrays)
+        if self.engine is not None:
+            clone.engine = _Engine(self.engine.members, self.engine.dtype, self.engine.n_out, self.engine.n_in)
+            clone._one = clone.engine.buffers_for(1)
+        return clone
 
     @property
     def ranges(self) -> dict[str, tuple[float, float]]:
@@ -639,9 +654,7 @@ class Controller:
         grid = _personal.TaskGrid(tasks)
         phase = np.arange(n_points) / (n_points - 1)
         twin = self._float64()
-        if self._grid_population is None:  # the population's curves at the grid tasks: computed once
-            self._grid_population = np.transpose(twin(phase[None, :], tasks[:, 1:2], tasks[:, 0:1]), (0, 2, 1))
-        population = self._grid_population                                                   # (T, J, P)
+        population = self.population_at_personal_tasks()                                      # (T, J, P)
         task = grid.find(speed, incline)
         if task is None:  # between grid tasks: the subjects' curves there by the grid's own interpolation
             at = np.transpose(twin(phase, incline, speed), (1, 0))[None]
@@ -656,8 +669,22 @@ class Controller:
         spec = {**self.spec, "personal_for": {"method": method, "n_strides": int(len(strides)),
                                               "calibration_task": [speed, incline]}}
         arrays = {**self._spec_arrays, "personal_correction": correction.astype(np.float64)}
-        return Controller(spec, arrays, clamp=self.clamp, source=f"{where} (personalised)", dtype=self.dtype,
-                          fast=self._fast, extrapolate=self.extrapolate)
+        return self._personalised_copy(spec, arrays, f"{where} (personalised)")
+
+    def population_at_personal_tasks(self) -> np.ndarray:
+        """This model's curves (T, J, 150), float64 degrees, at the tasks of its training subjects' curves
+        (``personal_tasks``): read from the file when the export stored them, else computed once."""
+        if self._grid_population is None:
+            stored = self._spec_arrays.get("personal_population")
+            if stored is not None:
+                self._grid_population = np.asarray(stored, dtype=np.float64)
+            else:
+                tasks = np.asarray(self._spec_arrays["personal_tasks"], dtype=float)
+                points = self._spec_arrays["personal_subjects"].shape[-1]
+                phase = np.arange(points) / (points - 1)
+                curves = self._float64()(phase[None, :], tasks[:, 1:2], tasks[:, 0:1])       # (T, P, J)
+                self._grid_population = np.transpose(curves, (0, 2, 1))
+        return self._grid_population
 
     def save(self, path: Path | str) -> Path:
         """Write this controller (a personalised one included) as a controller.npz that ``load`` reads back."""

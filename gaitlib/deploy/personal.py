@@ -119,27 +119,32 @@ def _noise_var(stride_sd: np.ndarray | None, k: int, joints: int) -> np.ndarray:
 def _loo_errors(deviations: np.ndarray, task: int, noise_var: np.ndarray) -> dict[str, float]:
     """Expected squared error at the other tasks of each method (and the map at each ridge), leaving each
     training subject out in turn: their own deviation at the calibration task stands for the calibration
-    mean, and the noise a k-stride mean would add enters analytically."""
-    n, tasks = deviations.shape[:2]
+    mean, and the noise a k-stride mean would add enters analytically. All held-out subjects at once: each
+    one's fit on the others comes from the sums over all subjects less their own (as ``_moments`` per subject)."""
+    n, tasks, _, points = deviations.shape
     others = [t for t in range(tasks) if t != task]
-    sums = {name: 0.0 for name in ("population", "offset", "deviation", *[f"map{r}" for r in RIDGES])}
-    for held in range(n):
-        mean, covariance, variance = _moments(np.delete(deviations, held, axis=0), task)
-        truth = deviations[held][others]                     # (T-1, J, P)
-        observed = deviations[held, task]                    # (J, P)
-        noise = noise_var[None, :, None]
-        sums["population"] += float(np.mean(truth ** 2))
-        offset = observed.mean(axis=1, keepdims=True)
-        sums["offset"] += float(np.mean((truth - offset[None]) ** 2 + noise))
-        sums["deviation"] += float(np.mean((truth - observed[None]) ** 2 + noise))
-        # The map's error at every ridge from three sums over phase: (e - b d)^2 = e^2 - 2 b e d + b^2 d^2
-        e = truth - mean[others]                             # (T-1, J, P)
-        d = observed - mean[task]                            # (J, P)
-        ee, ed, dd = (e ** 2).mean(axis=2), (e * d[None]).mean(axis=2), (d ** 2).mean(axis=1)[None]
-        for ridge in RIDGES:
-            b = _slopes(covariance, variance, noise_var, ridge)[others]
-            sums[f"map{ridge}"] += float(np.mean(ee - 2 * b * ed + b ** 2 * dd + b ** 2 * noise_var[None]))
-    return {name: total / n for name, total in sums.items()}
+    mean = (deviations.sum(axis=0)[None] - deviations) / (n - 1)                 # (S, T, J, P): the others' mean
+    cross = np.einsum("sjp,stjp->stj", deviations[:, task], deviations)          # (S, T, J)
+    cross_others = cross.sum(axis=0)[None] - cross
+    covariance = (cross_others - (n - 1) * np.einsum("sjp,stjp->stj", mean[:, task], mean)) / ((n - 1) * points)
+    variance = covariance[:, task]                                               # (S, J)
+    truth = deviations[:, others]                                                # (S, T-1, J, P)
+    observed = deviations[:, task]                                               # (S, J, P)
+    noise = float(np.mean(noise_var))
+    offset = observed.mean(axis=2, keepdims=True)[:, None]
+    scores = {"population": float(np.mean(truth ** 2)),
+              "offset": float(np.mean((truth - offset) ** 2)) + noise,
+              "deviation": float(np.mean((truth - observed[:, None]) ** 2)) + noise}
+    # The map's error at every ridge from three sums over phase: (e - b d)^2 = e^2 - 2 b e d + b^2 d^2
+    e = truth - mean[:, others]                                                  # (S, T-1, J, P)
+    d = observed - mean[:, task]                                                 # (S, J, P)
+    ee, ed, dd = (e ** 2).mean(axis=3), (e * d[:, None]).mean(axis=3), (d ** 2).mean(axis=2)[:, None]
+    for ridge in RIDGES:
+        denominator = variance * (1.0 + ridge) + noise_var[None]                 # (S, J)
+        safe = np.where(denominator > 0, denominator, 1.0)
+        b = np.where(denominator[:, None] > 0, covariance / safe[:, None], 0.0)[:, others]
+        scores[f"map{ridge}"] = float(np.mean(ee - 2 * b * ed + b ** 2 * dd + b ** 2 * noise_var[None, None]))
+    return scores
 
 
 def _scores(population, subjects, calibration_task: int, stride_sd, n_strides: int) -> tuple:

@@ -197,6 +197,16 @@ def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
                                 "pooled stride-to-stride SD; used by Controller.personalized"}
 
 
+def _write_personal_population(path: Path, spec: dict, arrays: dict) -> Path:
+    """Add the model's own curves at the training subjects' tasks (``personal_population``) to a controller that
+    can be personalised, so that ``Controller.personalized`` never evaluates the model there on the device."""
+    if "personal_subjects" not in arrays:
+        return path
+    arrays["personal_population"] = load_controller(path).population_at_personal_tasks()
+    spec["personal"]["note"] += "; personal_population (T, J, 150): this model's own curves there (float64)"
+    return _write_npz(path, spec, arrays)
+
+
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
                       verify: bool = True, *, train_tasks, phase_encoding: str = "linear",
                       personal: dict | None = None) -> Path:
@@ -220,7 +230,7 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,
                 recurrent_kernels_included=bool(include_recurrent))
     _add_personal(spec, arrays.arrays, personal)
-    path = _write_npz(path, spec, arrays.arrays)
+    path = _write_personal_population(_write_npz(path, spec, arrays.arrays), spec, arrays.arrays)
     if verify:
         rng = np.random.default_rng(0)
         x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
@@ -254,4 +264,4 @@ def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks, pe
                                "incline index fastest; fourier columns 1, cos(2 pi k phase), sin(2 pi k phase)"}
     arrays = {"coef": np.asarray(coef, dtype=np.float64)}
     _add_personal(spec, arrays, personal)
-    return _write_npz(path, spec, arrays)
+    return _write_personal_population(_write_npz(path, spec, arrays), spec, arrays)
