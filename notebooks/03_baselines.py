@@ -29,15 +29,15 @@ case = 1                # train/test split, params/cases/case<k>.yaml
 import pandas as pd
 
 from gaitlib.common import runs
-from gaitlib.common.config import load_case, load_study
+from gaitlib.common.config import load_case
 from gaitlib.data.preprocess import load_targets
 from gaitlib.evaluation import metrics
 from gaitlib.report import plots
 from gaitlib.report.plots import synthetic_label
 from gaitlib.study.baseline_runs import run_baselines
 
-study = load_study()
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
+study = runs.study_for(output_dir)  # on the data's task grid (data/grid.json), its cases by params/cases' rule
 targets = load_targets(output_dir, study)  # raises, naming 01_preprocess, if absent
 train_tasks = load_case(case, study)
 print(f"{len(targets.tasks)} tasks, {len(train_tasks)} training tasks (case {case}); "

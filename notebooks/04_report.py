@@ -29,15 +29,14 @@ output_dir = "outputs"
 from IPython.display import Image, Markdown, display
 
 from gaitlib.report.html import write_report_files
-from gaitlib.common.config import load_study
-from gaitlib.common.runs import resolve_path
+from gaitlib.common.runs import read_source, resolve_path, study_for
 
-study = load_study()
 output_dir = resolve_path(output_dir)
+study = study_for(output_dir)  # on the data's task grid (data/grid.json)
 built = write_report_files(output_dir, study)  # every table built once; tables, summary and figures read it
 built.save(output_dir)  # the batch's HTML step of this job reuses it
 missing = built.missing
-source = 'SYNTHETIC DATA (the stand-in)' if built.synthetic else 'the real recordings'
+source = 'SYNTHETIC DATA (the stand-in)' if built.synthetic else read_source(output_dir).get('dataset', 'the recordings')
 display(Markdown(f"Data: **{source}**. Wrote tables/, figures/ and `tables/results.md`.\n\n"
                  + (f"Missing runs ({len(missing)}): " + ', '.join(f'`{m}`' for m in missing)
                     if missing else 'No expected run is missing.')))

@@ -89,7 +89,7 @@ def outputs_copy(synthetic_outputs, tmp_path):
 
 # `make test-fast` (pytest -m "not slow"): the unit tests, without papermill, batches, servers or model training.
 SLOW_MODULES = {"test_batch", "test_bench", "test_browser", "test_cluster", "test_controller", "test_fastfit",
-                "test_personal_controller",
+                "test_personal_controller", "test_locohub_study",
                 "test_generalization", "test_like_with_like", "test_models", "test_notebooks", "test_report",
                 "test_velocity"}
 SLOW_TESTS = {"test_train_notebook_refuses_bad_parameter_and_keeps_good_run",  # papermill

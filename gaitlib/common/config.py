@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,8 +56,13 @@ class Study:
 
     @property
     def tasks(self) -> list[Task]:
-        """The 3 x 9 task grid, speed-major, as (speed, incline) keys."""
+        """The task grid (every speed x every incline), speed-major, as (speed, incline) keys."""
         return [task_key(s, i) for s in self.speeds for i in self.inclines]
+
+    def with_grid(self, speeds, inclines) -> "Study":
+        """The same study on another task grid (the data's: STUDY.md 17); the splits follow by rule."""
+        speeds, inclines = check_grid(speeds, inclines)
+        return dataclasses.replace(self, speeds=speeds, inclines=inclines)
 
     def task_index(self, task: Task) -> tuple[int, int]:
         """(speed index, incline index) of a task on the grid."""
@@ -114,17 +120,72 @@ def list_cases(study: Study) -> list[int]:
     return sorted(int(stem) for stem in stems if stem.isdigit())
 
 
+MIN_SPEEDS, MIN_INCLINES = 2, 3  # the smallest grid that holds a split (STUDY.md 17)
+SPLIT_RULES = ("checkerboard",)
+
+
+def check_grid(speeds, inclines, where: str = "task grid") -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The grid's axes, sorted and rounded as task keys; ParamsError when it cannot hold a split."""
+    speeds = tuple(sorted({task_key(s, 0)[0] for s in speeds}))
+    inclines = tuple(sorted({task_key(0, i)[1] for i in inclines}))
+    if len(speeds) < MIN_SPEEDS or len(inclines) < MIN_INCLINES:
+        raise ParamsError(f"{where}: {len(speeds)} speed(s) {list(speeds)} x {len(inclines)} incline(s) "
+                          f"{list(inclines)}; a split needs at least {MIN_SPEEDS} speeds x {MIN_INCLINES} inclines "
+                          "(STUDY.md 17)")
+    return speeds, inclines
+
+
+def grid_of_tasks(subjects_per_task: dict[Task, int], where: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The task grid of a data set (STUDY.md 17): the speeds and inclines present, every combination recorded
+    for at least 2 subjects; ParamsError naming the gaps, or a grid too small for a split."""
+    counts = {task_key(*task): n for task, n in subjects_per_task.items()}
+    speeds, inclines = check_grid([t[0] for t in counts], [t[1] for t in counts], where)
+    gaps = [(f"{s} m/s, {i:+g} deg: {counts.get((s, i), 0)} subject(s)") for s in speeds for i in inclines
+            if counts.get((s, i), 0) < 2]
+    if gaps:
+        raise ParamsError(f"{where}: the task grid (speeds {list(speeds)} m/s x inclines {list(inclines)} deg) has "
+                          f"tasks recorded for fewer than 2 subjects: {'; '.join(gaps)} (STUDY.md 17)")
+    return speeds, inclines
+
+
+def _grid_task(entry, speeds, inclines, path: Path) -> Task:
+    """A [speed index, incline index] entry of a rule (negative: from the end) as a task of this grid."""
+    if not (isinstance(entry, (list, tuple)) and len(entry) == 2 and all(isinstance(v, int) for v in entry)):
+        raise ParamsError(f"{path}: add entry {entry!r} is not [speed index, incline index]")
+    try:
+        return task_key(speeds[entry[0]], inclines[entry[1]])
+    except IndexError:
+        raise ParamsError(f"{path}: add entry {list(entry)} is outside the {len(speeds)} x {len(inclines)} "
+                          "task grid") from None
+
+
 def load_case(case: int | str, study: Study) -> list[Task]:
-    """The training tasks of a case; every other grid task is a test task."""
+    """The training tasks of a case on the study's task grid; every other grid task is a test task.
+
+    A case file gives either a ``rule`` (``checkerboard``: the tasks whose speed index + incline index is
+    even, STUDY.md 3), with ``add``: grid positions of further training tasks (STUDY.md 17's Case 2), or an
+    explicit ``train`` list of [speed, incline] tasks."""
     number = case_number(case)
     path = study.params_dir / "cases" / f"case{number}.yaml"
     if not path.is_file():
         known = ", ".join(f"case{k}" for k in list_cases(study))
         raise ParamsError(f"case {case!r}: no file {path} (known cases: {known})")
     raw = load_yaml(path)
-    if "train" not in raw or not isinstance(raw["train"], list):
-        raise ParamsError(f"{path}: missing key 'train' (a list of [speed, incline] tasks)")
     grid = set(study.tasks)
+    if "rule" in raw:
+        if raw["rule"] not in SPLIT_RULES:
+            raise ParamsError(f"{path}: rule {raw['rule']!r} is not one of {', '.join(SPLIT_RULES)}")
+        base = [task_key(s, i) for a, s in enumerate(study.speeds) for b, i in enumerate(study.inclines)
+                if (a + b) % 2 == 0]
+        added = [_grid_task(entry, study.speeds, study.inclines, path) for entry in raw.get("add") or []]
+        if added and not set(added) - set(base):
+            raise ParamsError(f"{path}: on this task grid (speeds {list(study.speeds)}, inclines "
+                              f"{list(study.inclines)}) every added task {[list(t) for t in added]} already trains "
+                              "in the checkerboard, so the case adds none (STUDY.md 17)")
+        return sorted(set(base) | set(added))
+    if "train" not in raw or not isinstance(raw["train"], list):
+        raise ParamsError(f"{path}: missing key 'rule' (e.g. checkerboard) or 'train' (a list of [speed, incline] "
+                          "tasks)")
     train: list[Task] = []
     for entry in raw["train"]:
         if not (isinstance(entry, (list, tuple)) and len(entry) == 2):
@@ -137,6 +198,15 @@ def load_case(case: int | str, study: Study) -> list[Task]:
             raise ParamsError(f"{path}: train task {list(task)} is listed twice")
         train.append(task)
     return train
+
+
+def splits(study: Study) -> dict[str, dict[str, list[Task]]]:
+    """Every case's training and test tasks on the study's grid: what ``grid.json`` records."""
+    out = {}
+    for number in list_cases(study):
+        train = load_case(number, study)
+        out[f"case{number}"] = {"train": train, "test": [t for t in study.tasks if t not in set(train)]}
+    return out
 
 
 def list_profiles(study: Study) -> list[str]:

@@ -19,7 +19,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from .config import Study, case_number
+from .config import ParamsError, Study, case_number, load_study, splits, task_key
 
 PROPOSED = "proposed"
 
@@ -221,6 +221,69 @@ def preprocessed_file(output_dir: Path | str, name: str) -> Path:
 def read_source(output_dir: Path | str) -> dict[str, Any]:
     """data/source.json: where the targets came from, and whether they are synthetic."""
     return json.loads(preprocessed_file(output_dir, "source.json").read_text())
+
+
+class DataSource:
+    """What results were made from, for their labels: truthy for the synthetic stand-in (every label then says
+    SYNTHETIC DATA), and the data set's name, which labels of real data carry (STUDY.md 17)."""
+
+    def __init__(self, synthetic: bool, dataset: str = ""):
+        self.synthetic, self.dataset = bool(synthetic), str(dataset or "")
+
+    def __bool__(self) -> bool:
+        return self.synthetic
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, DataSource):
+            return (self.synthetic, self.dataset) == (other.synthetic, other.dataset)
+        return self.synthetic == other
+
+    __hash__ = None
+
+    def __repr__(self) -> str:
+        return f"DataSource(synthetic={self.synthetic}, dataset={self.dataset!r})"
+
+
+def data_source(output_dir: Path | str) -> DataSource:
+    """The output folder's DataSource from data/source.json; without one, synthetic rather than pass as real."""
+    try:
+        source = read_source(output_dir)
+    except FileNotFoundError:
+        return DataSource(True, "synthetic stand-in")
+    return DataSource(source.get("synthetic", True), source.get("dataset", ""))
+
+
+GRID_FILE = "grid.json"  # data/grid.json: the data's task grid and every case's split (STUDY.md 17)
+
+
+def study_for(output_dir: Path | str, study: Study | None = None) -> Study:
+    """The study on the task grid of ``output_dir``'s data (its data/grid.json, written by preprocessing);
+    the params' grid (the stand-in's, the Embry file's) when the folder has none yet."""
+    study = study or load_study()
+    path = data_dir(output_dir) / GRID_FILE
+    if not path.is_file():
+        return study
+    try:
+        grid = json.loads(path.read_text())
+        return study.with_grid(grid["speeds_mps"], grid["inclines_deg"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise ParamsError(f"{path}: not a task grid written by preprocessing ({err}); rerun "
+                          "notebooks/01_preprocess.ipynb") from None
+
+
+def grid_record(study: Study, dataset: str) -> dict[str, Any]:
+    """What data/grid.json holds: the grid's axes and tasks, each case's training and test tasks, the
+    calibration task of personalisation (checked to lie on the grid), and the data set's name."""
+    calibration = (study.personalization or {}).get("calibration_task")
+    if calibration is not None and task_key(*calibration) not in set(study.tasks):
+        raise ParamsError(f"{study.params_dir / 'study.yaml'}: personalization.calibration_task "
+                          f"{list(calibration)} is not on the data's task grid (speeds {list(study.speeds)} m/s, "
+                          f"inclines {list(study.inclines)} deg); choose one of its tasks (STUDY.md 15, 17)")
+    as_lists = {case: {part: [list(t) for t in tasks] for part, tasks in split.items()}
+                for case, split in splits(study).items()}
+    return {"dataset": dataset, "speeds_mps": list(study.speeds), "inclines_deg": list(study.inclines),
+            "n_tasks": len(study.tasks), "cases": as_lists,
+            "calibration_task": None if calibration is None else list(task_key(*calibration))}
 
 
 # ---------------------------------------------------------------- one writer per output folder

@@ -14,6 +14,8 @@ There is no stepsout list: nothing is dropped before the outlier step of section
 from __future__ import annotations
 
 import argparse
+import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +37,26 @@ def is_locohub(path: Path | str) -> bool:
     return path.suffix == ".parquet" or (path.is_dir() and any(path.glob("*.parquet")))
 
 
+MARK_KEY = b"gaitlib"  # parquet schema metadata of files gaitlib wrote: {"synthetic": ...}
+
+
+def is_synthetic(path: Path | str) -> bool:
+    """Whether gaitlib wrote this file (or every file of this folder) from the synthetic stand-in."""
+    import pyarrow.parquet as pq
+
+    marks = []
+    for file in _files(Path(path)):
+        try:
+            metadata = pq.read_schema(file).metadata or {}
+        except Exception:  # noqa: BLE001 - an unreadable file is read_locohub's error to name
+            return False
+        marks.append(json.loads(metadata.get(MARK_KEY, b"{}")).get("synthetic", False))
+    return bool(marks) and all(marks)
+
+
 def dataset_name(path: Path | str) -> str:
-    """The data set's name: the file's (or folder's) stem."""
-    return Path(path).stem
+    """The data set's name: the file's (or folder's) stem, or 'synthetic stand-in' for the stand-in."""
+    return "synthetic stand-in" if is_synthetic(path) else Path(path).stem
 
 
 def parse_task_info(text: str) -> dict[str, str]:
@@ -82,7 +101,7 @@ def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "an
                                 f"standard; found {', '.join(names)})")
         frames.append(pd.read_parquet(file, columns=wanted).assign(_file=str(file)))
     table = pd.concat(frames, ignore_index=True)
-    gait = GaitData(source=str(path), side="ipsi", synthetic=False)
+    gait = GaitData(source=str(path), side="ipsi", synthetic=is_synthetic(path))
     infos = {text: parse_task_info(text) for text in table["task_info"].astype(str).unique()}
     walking = [text for text, info in infos.items() if "speed_m_s" in info and "incline_deg" in info
                and info.get("treadmill", "true").lower() == "true"]
@@ -138,9 +157,15 @@ def write_locohub(gait: GaitData, path: Path | str, joints: tuple[str, ...] = ("
         for joint in joints:
             frame[ANGLE_COLUMNS[joint]] = np.radians(np.asarray(angles[joint], dtype=float).ravel())
         frames.append(frame)
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    pd.concat(frames, ignore_index=True).to_parquet(tmp, index=False)
+    table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
+    # The stand-in stays labelled as synthetic in any format: its report keeps the banner.
+    mark = {MARK_KEY: json.dumps({"synthetic": bool(gait.synthetic), "written_by": "gaitlib.data.locohub"})}
+    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}), **mark}), tmp)
     tmp.replace(path)
     return path
 
@@ -154,11 +179,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Write the synthetic stand-in in the LocoHub phase-indexed format")
     parser.add_argument("--output", required=True, help="the .parquet file to write")
     parser.add_argument("--seed", type=int, default=None, help="the stand-in's seed (default: params/study.yaml)")
+    parser.add_argument("--speeds", type=float, nargs="+", default=None, metavar="M_S",
+                        help="the stand-in's speeds (default: params/study.yaml's, the Embry grid's)")
+    parser.add_argument("--inclines", type=float, nargs="+", default=None, metavar="DEG",
+                        help="its inclines, e.g. -10 -5 0 5 10 (Reznick et al. 2021; default: the Embry grid's)")
     args = parser.parse_args(argv)
     study = load_study()
+    if args.speeds or args.inclines:
+        study = study.with_grid(args.speeds or study.speeds, args.inclines or study.inclines)
     output = Path(args.output)
-    mat = write_synthetic(output.with_suffix(".mat"), study, seed=study.seed if args.seed is None else args.seed)
-    gait = load_incline_experiment(mat, side=study.side, joints=study.joints)
+    with tempfile.TemporaryDirectory() as scratch:  # the stand-in's .mat is only a step on the way
+        mat = write_synthetic(Path(scratch) / "synthetic.mat", study,
+                              seed=study.seed if args.seed is None else args.seed)
+        gait = load_incline_experiment(mat, side=study.side, joints=study.joints)
     print(write_locohub(gait, output, study.joints))
     return 0
 

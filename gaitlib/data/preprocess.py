@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, Task, task_key
-from gaitlib.common.runs import preprocessed_file, read_source
+from gaitlib.common.runs import data_source, preprocessed_file
 from gaitlib.deploy.controller import (
     PHASE_ENCODINGS,  # one definition of the encodings and their maths: the controller's
 )
@@ -238,8 +238,7 @@ def surface_frame(predict, study: Study) -> pd.DataFrame:
 def load_targets(output_dir: Path | str, study: Study) -> Targets:
     """The preprocessed targets a run trains and is scored on (data/targets.csv)."""
     path = preprocessed_file(output_dir, "targets.csv")
-    source = read_source(output_dir)
-    return Targets.from_frame(pd.read_csv(path), study.joints, synthetic=bool(source.get("synthetic")))
+    return Targets.from_frame(pd.read_csv(path), study.joints, synthetic=data_source(output_dir))
 
 
 def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[str, np.ndarray]:

@@ -12,6 +12,10 @@ def label(name: str) -> str:
     return LABELS.get(name, name)
 
 
-def synthetic_label(title: str, synthetic: bool) -> str:
-    """Prefix a title so nothing made from the stand-in passes for the real data."""
-    return f"SYNTHETIC DATA: {title}" if synthetic else title
+def synthetic_label(title: str, synthetic) -> str:
+    """Prefix a title so nothing made from the stand-in passes for the real data, and real data carry their data
+    set's name (``synthetic``: a bool, or a ``common.runs.DataSource``, which carries the name)."""
+    if synthetic:
+        return f"SYNTHETIC DATA: {title}"
+    dataset = getattr(synthetic, "dataset", "")
+    return f"{dataset}: {title}" if dataset else title

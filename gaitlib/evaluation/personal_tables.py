@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import LOSO_BASELINES, read_params
+from gaitlib.common.config import Study
+from gaitlib.common.runs import LOSO_BASELINES, read_params, study_for
 
 from .statistics import reduction, seed_mean
 
@@ -28,7 +28,7 @@ METHOD_ORDER = ("population", "offset", "deviation", "map", "recommended")
 def collect_personal(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """Every fold's personal/<model>/<subject>/errors.csv (the folds themselves, as for LOSO: a combined
     file edited or deleted by hand never reaches the report)."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     frames = [pd.read_csv(path) for model in (*study.model_names, *LOSO_BASELINES)
               for path in sorted((Path(output_dir) / "personal" / model).glob("*/errors.csv"))]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
@@ -61,7 +61,7 @@ def _chosen(output_dir: Path, model: str, subjects: list[str]) -> dict[str, str]
 
 def t10_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """T10 (module docstring); empty when no personalisation ran."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     rows_in = collect_personal(output_dir, study)
     if rows_in.empty:

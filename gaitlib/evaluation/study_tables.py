@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import write_atomic, write_csv
+from gaitlib.common.config import Study
+from gaitlib.common.runs import study_for, write_atomic, write_csv
 
 from . import claims as claims_check
 from . import personal_tables
@@ -76,6 +76,7 @@ class StudyTables:
     loso_budget: str                          # '' or the sentence a smaller LOSO budget adds wherever LOSO is shown
     E_by_encoding: dict[str, pd.DataFrame] = field(default_factory=dict)
     personal: pd.DataFrame = field(default_factory=pd.DataFrame)  # T10 (STUDY.md 15)
+    study: Study | None = None                # the study on the data's task grid these tables were built on
     personal_joints: pd.DataFrame = field(default_factory=pd.DataFrame)  # per joint, for "no joint worse"
 
     def profiles(self) -> dict[str, list[str]]:
@@ -113,7 +114,7 @@ def diverged_text(built: StudyTables) -> str:
 
 def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTables:
     """Read the runs under ``output_dir`` once and compute every table of the report."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     errors_by_encoding = {encoding: collect_errors(output_dir, study, encoding) for encoding in ENCODINGS}
     errors = errors_by_encoding["linear"]
@@ -126,8 +127,8 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     judged = claims_check.judge(E_by_run(errors), compared, study)
     loso = loso_table(output_dir, study)
     return StudyTables(
-        synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding, settings=settings,
-        diverged=diverged, final_losses=final,
+        study=study, synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,
+        settings=settings, diverged=diverged, final_losses=final,
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},
@@ -215,7 +216,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "over subjects), its ratio to the population model (paired CI over subjects), the share of "
                    "(subject, task, joint) cells worse than the population model, the LOSO floor at the same tasks, "
                    "and what `recommended` chose", synthetic,
-                   personal_tables.summary_line(built.personal, study or load_study()))
+                   personal_tables.summary_line(built.personal, study or built.study))
     written += _write_table(built.personal, folder, "T10_personalization", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))

@@ -24,13 +24,15 @@ from gaitlib.common.runs import (
     LOSO_BASELINES,
     LOSO_SETTINGS,
     PROPOSED,
+    DataSource,
     baseline_dir,
     combine_loso,
+    data_source,
     loso_dir,
     parse_run_folder,
     read_params,
-    read_source,
     run_dir,
+    study_for,
     study_runs,
 )
 from gaitlib.common.validation import PARALLELISM_SETTINGS
@@ -153,7 +155,7 @@ def collect_errors(output_dir: Path | str, study: Study | None = None, encoding:
     """All results under output_dir, one row per seed, task and joint: case, model, loss, kind, seed,
     speed, incline, split, joint, g. Models from their ``errors_seeds.csv``; baselines from their
     ``errors.csv`` with seed NaN (deterministic)."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     frames = []
     for run in find_runs(output_dir, encoding).itertuples():
         if run.kind == "model":
@@ -593,12 +595,10 @@ def comparisons_table(compared: Compared) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
-def is_synthetic(output_dir: Path | str) -> bool:
-    """Whether the targets are the synthetic stand-in; without data/source.json, assume so rather than pass as real."""
-    try:
-        return bool(read_source(output_dir).get("synthetic", True))
-    except FileNotFoundError:
-        return True
+def is_synthetic(output_dir: Path | str) -> DataSource:
+    """Whether the targets are the synthetic stand-in (truthy), with the data set's name for labels; without
+    data/source.json, synthetic rather than pass as real."""
+    return data_source(output_dir)
 
 
 def caption(title: str, synthetic: bool, note: str = "") -> str:
@@ -667,7 +667,7 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
     """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
     the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14). ``errors``:
     ``collect_errors``' frame per encoding, when the caller has them."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     jumps = collect_continuity(output_dir)
     if jumps.empty:
         return pd.DataFrame(columns=T9_COLUMNS)
@@ -767,7 +767,7 @@ def loso_budget_note(table: pd.DataFrame) -> str:
 
 def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """Every loso/<setting>/<model>/errors.csv present, with columns setting and model added."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     frames = []
     for setting, name in LOSO_SETTINGS.items():
         for model in (*study.model_names, *LOSO_BASELINES):
@@ -781,7 +781,7 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
     """Per setting, model and joint (and 'all': the mean over joints): the mean over held-out subjects of
     their RMSE (over tasks and seeds) with a 95 % bootstrap CI over subjects, the floor's RMSE, and the
     ratio of the two means with a paired-bootstrap CI over subjects (STUDY.md 13)."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     rows_in = collect_loso(output_dir, study)
     rows = []
     if rows_in.empty:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import copy
 import html
+import json
 import shutil
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import pandas as pd
 from nbconvert import HTMLExporter
 
 from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import read_source, write_atomic
+from gaitlib.common.runs import GRID_FILE, read_source, study_for, write_atomic
 from gaitlib.evaluation import claims, tables
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, write_tables
 
@@ -189,7 +190,10 @@ def _settings_html(output_dir: Path, errors: pd.DataFrame, profiles: dict[str, l
                         for name, runs in profiles.items()]
     else:
         profile_rows = [("profile", next(iter(profiles), None) or record.get("profile", "(not run by the batch)"))]
-    rows = [("data", f"{data} ({'synthetic stand-in' if source.get('synthetic', True) else 'real recordings'})"),
+    kind = "synthetic stand-in" if source.get("synthetic", True) else "real recordings"
+    data_format = source.get("format", "InclineExperiment.mat")
+    rows = [("data", f"{source.get('dataset') or kind}: {data} ({kind}; {data_format})"),
+            ("task grid", _grid_text(output_dir)),
             *profile_rows,
             ("seeds", f"{len(seeds)}: {seeds}" if seeds else "-"),
             ("time taken", f"{record['seconds'] / 60:.1f} min, {record.get('jobs')} job(s) at a time, "
@@ -235,7 +239,7 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
         parts.append("<h3>Personalisation: a new person from a few strides</h3><p>Inside each leave-one-subject-out "
                      "fold, the fold's population models personalised from k strides of the held-out subject at the "
                      "calibration task, scored at the other tasks. CIs over subjects. "
-                     f"{html.escape(summary_line(personal, load_study()))}</p>")
+                     f"{html.escape(summary_line(personal, built.study or load_study()))}</p>")
         parts.append(_frame_html(personal[personal["k"].astype(str).isin(["1", "5"])],
                                  "T10 at k = 1 and 5 (every k: tables/T10_personalization.csv)", digits=3))
         figure = figures / "F8_personalization.png"
@@ -253,6 +257,18 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
         if walk.is_file():
             parts.append(_image(walk, _alt(walk)))
     return "\n".join(parts)
+
+
+def _grid_text(output_dir: Path) -> str:
+    """The data's task grid and each case's split sizes (data/grid.json, STUDY.md 17)."""
+    path = Path(output_dir) / "data" / GRID_FILE
+    if not path.is_file():
+        return "-"
+    grid = json.loads(path.read_text())
+    cases = ", ".join(f"{name}: {len(split['train'])} train / {len(split['test'])} test"
+                      for name, split in grid.get("cases", {}).items())
+    return (f"{grid['n_tasks']} tasks: speeds {grid['speeds_mps']} m/s x inclines {grid['inclines_deg']} deg; "
+            f"{cases}")
 
 
 def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: dict[Path, str],
@@ -332,7 +348,7 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
     """Build the report's tables once and write what reads them: tables/ (with the claims), tables/results.md
     and the figures (``all_figures=False``: F3-F6 and the heat maps only if figures/ has none yet; the headline,
     F7 and LOSO figures always, being cheap). What notebooks/04_report.ipynb runs; returns the tables."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     tables.rebuild_loso(output_dir, study)  # from the folds: a combined file edited by hand never counts
     built = build_tables(output_dir, study)
@@ -351,7 +367,7 @@ def build_reports(output_dir: Path | str, study: Study | None = None, built: Stu
     """Render every executed notebook into reports/, write reports/index.html; return its path. ``built``: the
     tables the report notebook just built and wrote (the batch passes them); without it, the tables, summary and
     figures are built and written here first (``write_report_files`` with ``all_figures=False``)."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     folder = output_dir / "reports"
     if built is None:

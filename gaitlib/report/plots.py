@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from gaitlib.common.config import Study, load_study, task_key
-from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, write_figure
+from gaitlib.common.config import Study, task_key
+from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, study_for, write_figure
 from gaitlib.data.preprocess import Targets, load_targets
 from gaitlib.evaluation import tables
 from gaitlib.evaluation.labels import LABELS, label, synthetic_label
@@ -53,7 +53,8 @@ def task_overview_figure(targets: Targets) -> plt.Figure:
                        facet_kws={"sharey": "row"})
     grid.set_axis_labels("gait phase (% of stride)", "angle (deg)")
     grid.legend.set_title("incline (deg)")
-    grid.figure.suptitle(synthetic_label("All 27 tasks: inter-subject mean trajectories", targets.synthetic))
+    title = f"All {len(targets.tasks)} tasks: inter-subject mean trajectories"
+    grid.figure.suptitle(synthetic_label(title, targets.synthetic))
     grid.figure.tight_layout()
     return grid.figure
 
@@ -315,7 +316,7 @@ def shown_seed(run_folder: Path) -> int | None:
 
 def write_error_figure(output_dir: Path | str, built: StudyTables, study: Study | None = None) -> Path | None:
     """figures/E_per_model.png, the report's headline figure; None when no learned run exists."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     E_table = built.E
     if not (E_table["kind"] == "model").any():
         return None
@@ -381,7 +382,7 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
     from gaitlib.deploy import controller
     from gaitlib.deploy.walking import continuous_walk, walk_inputs
 
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     synthetic = built.synthetic
     written = []
@@ -422,7 +423,7 @@ def write_figures(output_dir: Path | str, built: StudyTables, study: Study | Non
     the slow part) test-g heat maps per model and baseline, as PNGs in <output_dir>/figures/. Learned models are
     drawn from the first seed of their errors_seeds.csv; the heat maps show g averaged over seeds. ``built``: the
     report's tables (``gaitlib.evaluation.study_tables.build_tables``)."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     folder = output_dir / "figures"
     synthetic = built.synthetic

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import write_atomic
+from gaitlib.common.runs import study_for, write_atomic
 from gaitlib.evaluation import claims, tables
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text
 from gaitlib.report import plots
@@ -19,7 +19,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     """A short Markdown summary of the measured results, written by the code (never typed): E per model
     and case with its 95 % CI over seeds, and the claims' verdicts. ``built``: the report's tables, when the
     caller has built them."""
-    study = study or load_study()
+    study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     built = build_tables(output_dir, study) if built is None else built
     errors, E_table, synthetic = built.errors, built.E, built.synthetic
@@ -134,7 +134,6 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
 def _personal_markdown(built) -> list[str]:
     """T10 in short (STUDY.md 15): per population model, the recommended method's RMSE and ratio to the
     population model at each k, and the summary line."""
-    from gaitlib.common.config import load_study
     from gaitlib.evaluation.personal_tables import summary_line
 
     t10 = getattr(built, "personal", pd.DataFrame())
@@ -142,7 +141,7 @@ def _personal_markdown(built) -> list[str]:
         return []
     rec = t10[t10["method"] == "recommended"]
     ks = [k for k in ("1", "2", "5", "all") if k in set(rec["k"].astype(str))]
-    lines = [summary_line(t10, load_study()), "",
+    lines = [summary_line(t10, getattr(built, 'study', None) or load_study()), "",
              "| model | " + " | ".join(f"k = {k}: RMSE, ratio (chosen)" for k in ks) + " | population RMSE | floor |",
              "|---|" + "---|" * (len(ks) + 2)]
     for model, mine in rec.groupby("model", sort=False):

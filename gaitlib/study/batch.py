@@ -35,6 +35,7 @@ from gaitlib.common.config import ParamsError, load_profile, load_study
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import (
     ERRORS_SEEDS,
+    GRID_FILE,
     PROPOSED,
     REPO,
     TOKEN_VARIABLE,
@@ -44,6 +45,7 @@ from gaitlib.common.runs import (
     resolve_path,
     run_dir,
     seed_dir,
+    study_for,
     study_runs,
 )
 from gaitlib.common.validation import PARALLELISM_SETTINGS
@@ -154,7 +156,8 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     data_seed = study.seed if data_seed is None else data_seed
     jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": data_seed},
                 out / "data" / "01_preprocess.ipynb",
-                [targets, out / "data" / "source.json", out / "data" / "continuity.csv"], wave=0,
+                [targets, out / "data" / "source.json", out / "data" / "continuity.csv",
+                 out / "data" / GRID_FILE], wave=0,
                 data_file=data_path)]
     settings = load_profile(profile, study)
     if "main" in parts:
@@ -402,7 +405,7 @@ class Runner:
 
         # The report notebook of this batch has just built every table; its HTML step reuses them.
         built = load_tables(self.output_dir) if all(job.status == "ok" for job in report_jobs) else None
-        index = build_reports(self.output_dir, self.study, built)
+        index = build_reports(self.output_dir, study_for(self.output_dir), built)  # on the data's grid
         print(f"report: {index}")
 
 

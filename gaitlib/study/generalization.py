@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from gaitlib.common.config import Study, Task, load_case, load_profile, load_study, task_key
+from gaitlib.common.config import Study, Task, load_case, load_profile, task_key
 from gaitlib.common.runs import LOSO_BASELINES as BASELINES
 from gaitlib.common.runs import (
     LOSO_COLUMNS,
@@ -34,6 +34,7 @@ from gaitlib.common.runs import (
     fold_dir,
     read_source,
     resolve_path,
+    study_for,
     write_csv,
     write_yaml,
     writes_output_folder,
@@ -245,8 +246,8 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
 
     from .training import _versions
 
-    study = load_study()
     output_dir = resolve_path(output_dir)
+    study = study_for(output_dir)
     asked = check_settings(setting)
     names = check_models(model, study)
     if any(name in BASELINES for name in names):

@@ -21,13 +21,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from gaitlib.common.config import Study, Task, load_study, task_key
+from gaitlib.common.config import Study, Task, task_key
 from gaitlib.common.runs import (
     Staging,
     combine_folds,
     fold_dir,
     read_source,
     resolve_path,
+    study_for,
     write_csv,
     write_yaml,
     writes_output_folder,
@@ -160,8 +161,8 @@ def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model:
     from gaitlib.common.provenance import file_sha256, git_state, source_digest
     from gaitlib.common.runs import data_dir, resolve_data_path
 
-    study = load_study()
     output_dir = resolve_path(output_dir)
+    study = study_for(output_dir)
     setup = protocol(study)
     names = check_models(model, study)
     source = read_source(output_dir)

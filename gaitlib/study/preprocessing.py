@@ -7,10 +7,14 @@ from pathlib import Path
 
 from gaitlib.common.config import (
     Study,
+    grid_of_tasks,
     load_study,
 )
 from gaitlib.common.runs import (
+    GRID_FILE,
+    DataSource,
     data_dir,
+    grid_record,
     write_csv,
     write_figure,
     write_json,
@@ -33,6 +37,14 @@ def _format_of(data_path: str) -> dict[str, str]:
     if is_locohub(data_path):
         return {"format": FORMAT, "dataset": dataset_name(data_path)}
     return {"format": "InclineExperiment.mat", "dataset": Path(data_path).stem}
+
+
+def subjects_per_task(gait: GaitData) -> dict[tuple[float, float], int]:
+    """How many subjects recorded each (speed, incline) task of the data."""
+    subjects: dict[tuple[float, float], set[str]] = {}
+    for subject, speed, incline in gait.strides:
+        subjects.setdefault((speed, incline), set()).add(subject)
+    return {task: len(names) for task, names in subjects.items()}
 
 
 def synthetic_path(output_dir: Path | str, seed: int) -> Path:
@@ -69,10 +81,12 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     output_dir = resolve_path(output_dir)
     data_path = resolve_data_path(data_path)
     gait = load_gait_data(data_path, output_dir, study, seed)
+    # The task grid is the data's (STUDY.md 17): the splits follow from it by the rules in params/cases.
+    study = study.with_grid(*grid_of_tasks(subjects_per_task(gait), gait.source))
+    formats = _format_of(data_path)
+    grid = grid_record(study, formats["dataset"])
     targets = compute_targets(gait, study)
-    missing = sorted(set(study.tasks) - set(targets.tasks))
-    if missing:
-        print(f"warning: {gait.source} lacks tasks {missing}; they are left out of the targets")
+    targets.synthetic = DataSource(gait.synthetic, formats["dataset"])  # figures name the data set
     # Everything is computed before anything is written, so a failure leaves old outputs alone.
     f2 = plots.mean_se_figure(targets, (1.0, 0.0)) if (1.0, 0.0) in targets.tasks else None
     overview = plots.task_overview_figure(targets)
@@ -82,12 +96,13 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
              # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
              write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
-                         **_format_of(data_path), "side": study.side, "subjects": gait.subjects,
+                         **formats, "side": study.side, "subjects": gait.subjects,
                          "seed": None if data_path else seed,
                          "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
                                        if data_path else None),
                          "git": git_state()},
                         out / "source.json"),
+             write_json(grid, out / GRID_FILE),
              write_figure(overview, figures / "tasks_overview.png")]
     if f2 is not None:
         files.append(write_figure(f2, figures / "F2_mean_se.png"))

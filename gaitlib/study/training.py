@@ -26,6 +26,7 @@ from gaitlib.common.runs import (
     read_params,
     run_dir,
     seed_dir,
+    study_for,
     write_csv,
     write_yaml,
     writes_output_folder,
@@ -203,8 +204,8 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     from gaitlib.common.provenance import file_sha256, files_digest, git_state, source_digest
     from gaitlib.common.runs import ERRORS_SEEDS, resolve_data_path, resolve_path
 
-    study = load_study()
     output_dir = resolve_path(output_dir)
+    study = study_for(output_dir)
     base = resolve_run(case, model, loss, profile, seed, overrides, study, seeds, phase_encoding)
     targets_path = data_dir(output_dir) / "targets.csv"
     targets = load_targets(output_dir, study)
@@ -215,7 +216,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     base.update(data_path=resolve_data_path(data_path), train_tasks=[list(t) for t in train_tasks],
                 study_params=files_digest(study_files, root=study.params_dir), targets_sha256=file_sha256(targets_path),
                 gaitlib_source=source_digest(TRAINING_STAGE), git=git_state(), versions=_versions(),
-                synthetic=targets.synthetic, recipe=study_recipe(base["training"], study).record())
+                synthetic=bool(targets.synthetic), recipe=study_recipe(base["training"], study).record())
     folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
     personal = _Personal(output_dir, study, targets.tasks)

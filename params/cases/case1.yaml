@@ -1,19 +1,5 @@
-# Case 1 (14 train / 13 test): the checkerboard of the 3 x 9 grid, i.e. the
-# tasks whose speed index + incline index is even. Listed, not computed, so a
-# reader sees the split. [speed m/s, incline deg]
+# Case 1: the checkerboard of the task grid (STUDY.md 3 and 17): a task trains when its speed index +
+# incline index is even, every other grid task tests. The grid is the data's (data/grid.json of an output
+# folder lists both splits); on the Embry 3 x 9 grid: 14 train / 13 test.
 name: case1
-train:
-  - [0.8, -10]
-  - [0.8, -5]
-  - [0.8, 0]
-  - [0.8, 5]
-  - [0.8, 10]
-  - [1.0, -7.5]
-  - [1.0, -2.5]
-  - [1.0, 2.5]
-  - [1.0, 7.5]
-  - [1.2, -10]
-  - [1.2, -5]
-  - [1.2, 0]
-  - [1.2, 5]
-  - [1.2, 10]
+rule: checkerboard

@@ -1,20 +1,8 @@
-# Case 2 (16 train / 11 test): Case 1 plus the two worst test tasks the paper
-# names, (0.8 m/s, +7.5 deg) and (1.0 m/s, +10 deg). [speed m/s, incline deg]
+# Case 2: Case 1 plus two of its test tasks as training (STUDY.md 17): (lowest speed, second-highest
+# incline) and (second speed, highest incline); on the Embry 3 x 9 grid the paper's two worst test tasks,
+# (0.8 m/s, +7.5 deg) and (1.0 m/s, +10 deg): 16 train / 11 test.
 name: case2
-train:
-  - [0.8, -10]
-  - [0.8, -5]
-  - [0.8, 0]
-  - [0.8, 5]
-  - [0.8, 7.5]
-  - [0.8, 10]
-  - [1.0, -7.5]
-  - [1.0, -2.5]
-  - [1.0, 2.5]
-  - [1.0, 7.5]
-  - [1.0, 10]
-  - [1.2, -10]
-  - [1.2, -5]
-  - [1.2, 0]
-  - [1.2, 5]
-  - [1.2, 10]
+rule: checkerboard
+add:          # [speed index, incline index] on the sorted grid; negative counts from the end
+  - [0, -2]
+  - [1, -1]
