@@ -114,3 +114,18 @@ def test_bad_input_names_the_argument(change, message):
                  "calibration_task": 0, "method": "offset", "n_strides": None, "stride_sd": None, **change}
     with pytest.raises(ValueError, match=message.replace("(", r"\(")):
         personalize(**arguments)
+
+
+def test_a_correction_is_the_same_at_one_query_as_over_arrays_and_exact_at_the_grid():
+    from gaitlib.deploy.personal import Correction, TaskGrid
+
+    rng = np.random.default_rng(5)
+    tasks = [(s, i) for s in (0.8, 1.0, 1.2) for i in (-10.0, -5.0, 0.0, 5.0, 10.0)]
+    table = rng.normal(0, 3, (len(tasks), 3, 150))
+    correction = Correction(TaskGrid(tasks), table)
+    phase, speed, incline = rng.uniform(0, 1, 200), rng.uniform(0.8, 1.2, 200), rng.uniform(-10, 10, 200)
+    together = correction(phase, speed, incline)
+    one_by_one = np.array([correction.scalar(p, s, i) for p, s, i in zip(phase, speed, incline)])
+    np.testing.assert_allclose(one_by_one, together, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(correction.scalar(40 / 149, 1.0, 5.0), table[tasks.index((1.0, 5.0)), :, 40],
+                               rtol=0, atol=1e-12)

@@ -266,9 +266,11 @@ class Correction:
         self.table = np.ascontiguousarray(np.transpose(np.asarray(table, float), (0, 2, 1)))  # (T, P, J)
         self.points = self.table.shape[1]
         self._speeds, self._inclines = [float(v) for v in grid.speeds], [float(v) for v in grid.inclines]
+        self._order, self._rows, self._joints = grid.order.tolist(), self.table.tolist(), self.table.shape[2]
 
-    def scalar(self, phase: float, speed: float, incline: float) -> np.ndarray:
-        """(J,) at one point: the same interpolation with Python scalars and one gather (a controller query)."""
+    def scalar(self, phase: float, speed: float, incline: float) -> list[float]:
+        """(J,) at one point: the same interpolation in plain Python floats (a controller query: for 8 table
+        rows of 3 joints, NumPy's per-call overhead would cost more than the arithmetic)."""
         speeds, inclines, last = self._speeds, self._inclines, self.points - 1
         a = min(max(bisect.bisect_right(speeds, speed) - 1, 0), len(speeds) - 2)
         b = min(max(bisect.bisect_right(inclines, incline) - 1, 0), len(inclines) - 2)
@@ -277,12 +279,15 @@ class Correction:
         where = min(max(phase, 0.0), 1.0) * last
         low = min(int(where), last - 1)
         f = where - low
-        order = self.grid.order
-        tasks = (order[a, b], order[a, b + 1], order[a + 1, b], order[a + 1, b + 1])
-        corner = ((1 - fa) * (1 - fb), (1 - fa) * fb, fa * (1 - fb), fa * fb)
-        rows = self.table[[t for t in tasks for _ in (0, 1)], [low, low + 1] * 4]       # (8, J)
-        weights = np.array([w * g for w in corner for g in (1 - f, f)])
-        return weights @ rows
+        order, rows = self._order, self._rows
+        out = [0.0] * self._joints
+        for task, corner in ((order[a][b], (1 - fa) * (1 - fb)), (order[a][b + 1], (1 - fa) * fb),
+                             (order[a + 1][b], fa * (1 - fb)), (order[a + 1][b + 1], fa * fb)):
+            below, above = rows[task][low], rows[task][low + 1]
+            w_below, w_above = corner * (1 - f), corner * f
+            for j in range(self._joints):
+                out[j] += w_below * below[j] + w_above * above[j]
+        return out
 
     def __call__(self, phase, speed, incline) -> np.ndarray:
         """(..., J) for phase, speed and incline arrays that broadcast."""
