@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 02 Training one gait model on one case, over seeds
 #
-# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts all 27 tasks and scores each with g, eq. 13 (STUDY.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed (`<model>-<loss>-periodic/` with `phase_encoding = "periodic"`) and `errors_seeds.csv` over them; each seed folder also holds `continuity.csv`, the jumps at the stride boundary (section 14). A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
+# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts every task of the data's grid (`data/grid.json`; 27 on the Embry grid) and scores each with g, eq. 13 (STUDY.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed (`<model>-<loss>-periodic/` with `phase_encoding = "periodic"`) and `errors_seeds.csv` over them; each seed folder also holds `continuity.csv`, the jumps at the stride boundary (section 14). A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
 
 # %% tags=["parameters"]
 data_path = ""  # only recorded: the targets come from 01_preprocess

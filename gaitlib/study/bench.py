@@ -51,7 +51,6 @@ PAPER_EPOCHS = 500
 QUICK_SAMPLES = 300
 BATCH_SIZE = 10
 LEARNING_RATE = 1e-2
-CASE_SAMPLES = {1: 14 * 150, 2: 16 * 150}
 # the paper profile's trainings per model: (case, loss) pairs
 PAPER_TRAININGS = {"dnn": [(c, loss) for c in (1, 2) for loss in ("proposed", "mae", "mse")],
                    **{m: [(1, "proposed"), (2, "proposed")] for m in ("lstm", "gru", "bilstm", "bigru")}}
@@ -301,7 +300,11 @@ def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
 def paper_hours(name: str, s_per_epoch: float) -> float:
     """Hours of this model's trainings in the paper profile (Case 2 scaled by its sample count)."""
     trainings = PAPER_TRAININGS.get(name, [])
-    return sum(s_per_epoch * CASE_SAMPLES[case] / CASE_SAMPLES[1] * PAPER_EPOCHS for case, _ in trainings) / 3600
+    from gaitlib.common.config import load_case, load_study
+
+    study = load_study()  # the Embry grid the stand-in and the paper share
+    samples = {case: len(load_case(case, study)) for case in (1, 2)}
+    return sum(s_per_epoch * samples[case] / samples[1] * PAPER_EPOCHS for case, _ in trainings) / 3600
 
 
 def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epochs: int | None = None,

@@ -5,7 +5,7 @@ is trained on them as usual, and is scored against s's own mean curve per task: 
 150 phase points and the largest absolute error, in degrees. The floor is the N-1 subjects' own
 mean scored the same way: what a perfect population model would get. Two settings:
 
-* ``new-person``: trained on all 27 tasks of the N-1, tested on all 27 of s;
+* ``new-person``: trained on every grid task of the N-1, tested on every grid task of s;
 * ``new-person-new-condition``: trained on Case 1's training tasks of the N-1, tested on
   Case 1's test tasks of s.
 
