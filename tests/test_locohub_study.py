@@ -25,9 +25,10 @@ def test_smoke_study_on_a_3x5_grid_in_locohub_format(tmp_path, study):
     data = tmp_path / f"{NAME}.parquet"
     pd.read_parquet(marked).to_parquet(data, index=False)  # without the mark: as a downloaded data set
     out = tmp_path / "out"
-    done = run_batch(out, "--data-path", str(data), "--models", "dnn", "--cases", "1", "2", "--only", "main",
-                     "continuity", "loso", "personal", "--loso-subjects", "AB01", "AB02", "--jobs", "2",
-                     timeout=1800)
+    # One learned model (the DNN would add its loss ablation) and one LOSO fold keep it a smoke test; the periodic
+    # ablation is tests/test_generalization.py's, on the Embry grid.
+    done = run_batch(out, "--data-path", str(data), "--models", "gru", "--cases", "1", "2", "--only", "main",
+                     "loso", "personal", "--loso-subjects", "AB01", "--jobs", "2", timeout=1800)
     assert done.returncode == 0, failed_logs(out, done)
     check_outputs(out)
 
@@ -45,7 +46,7 @@ def check_outputs(out):
 
     assert task_set(pd.read_csv(out / "data" / "targets.csv")) == tasks
     for case, n_test in ((1, 7), (2, 5)):
-        errors = pd.read_csv(out / "runs" / f"case{case}" / "dnn-proposed" / "seed1" / "errors.csv")
+        errors = pd.read_csv(out / "runs" / f"case{case}" / "gru-proposed" / "seed1" / "errors.csv")
         assert task_set(errors) == tasks and len(errors) == 15 * 3
         assert len(task_set(errors[errors["split"] == "test"])) == n_test
         for name in ("basis", "interp", "fsm"):
@@ -57,9 +58,9 @@ def check_outputs(out):
     for name in ("T3_g_case1", "T4_g_case2", "loso", "T10_personalization"):
         assert (tables / f"{name}.md").read_text().startswith(f"**{NAME}: "), name
     loso = pd.read_csv(tables / "loso.csv")
-    assert {"dnn", "basis", "interp"} <= set(loso["model"]) and set(loso["n_subjects"]) == {2}
+    assert {"gru", "basis", "interp"} <= set(loso["model"]) and set(loso["n_subjects"]) == {1}
     personal = pd.read_csv(tables / "T10_personalization.csv")
-    assert len(personal) and {"dnn", "basis"} <= set(personal["model"])
+    assert len(personal) and {"gru", "basis"} <= set(personal["model"])
     figures = {p.name for p in (out / "figures").glob("*.png")}
     assert {"tasks_overview.png", "F2_mean_se.png", "loso.png"} <= figures
     assert any(name.startswith("heatmap_test_g_case1") for name in figures)
