@@ -26,6 +26,8 @@ output_dir = "outputs"
 seed = 42  # of the synthetic data
 
 # %%
+from pathlib import Path
+
 from IPython.display import Image, Markdown, display
 
 from gaitlib.common.runs import resolve_path
@@ -47,7 +49,9 @@ frame.groupby("joint")[["mean", "se", "n_subjects"]].describe().T.round(2)
 # ## F2: mean trajectory and standard error at 1.0 m/s, 0 deg
 
 # %%
-display(Image(f"{output_dir}/figures/F2_mean_se.png"))
+f2 = Path(output_dir) / "figures" / "F2_mean_se.png"  # drawn when the data's grid has 1.0 m/s, 0 deg
+if f2.is_file():
+    display(Image(str(f2)))
 
 # %% [markdown]
 # ## All tasks

@@ -68,6 +68,7 @@ if errors.orders is not None:
 # %%
 predictions = {name: pd.read_csv(runs.baseline_dir(output_dir, case, name) / "predictions.csv") for name in errors}
 split = "training" if (1.0, 0.0) in train_tasks else "test"
-plots.predictions_figure(targets, predictions, synthetic_label(
-    f"Baselines vs data at 1.0 m/s, 0 deg ({split} task, case {case})", targets.synthetic),
-    baselines=tuple(predictions));
+if (1.0, 0.0) in targets.tasks:  # on the data's grid
+    plots.predictions_figure(targets, predictions, synthetic_label(
+        f"Baselines vs data at 1.0 m/s, 0 deg ({split} task, case {case})", targets.synthetic),
+        baselines=tuple(predictions));

@@ -19,7 +19,8 @@ sin 2 pi phase and cos 2 pi phase in place of phase; the call is the same.
 A file holds two ranges per input, kept apart:
 
 * the **trained range**: what the training tasks cover (the smallest and largest speed and
-  incline of the case's training tasks; for both study cases 0.8-1.2 m/s and -10 to +10 deg).
+  incline of the case's training tasks; for both study cases the data's grid: 0.8-1.2 m/s and
+  -10 to +10 deg on the Embry grid).
   By default a query outside it raises ``ValueError`` naming the input and the trained range;
   ``clamp=True`` clamps it to the trained range instead.
 * the **normalisation range**: the fixed affine map of the inputs to [0, 1] the model was fed

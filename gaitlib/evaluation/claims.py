@@ -24,7 +24,7 @@ The ranges, where the paper says "about":
 4. "The proposed loss beats MAE by more than about 20 % and MSE by large margins" (DNN): per case,
    direction: DNN-proposed vs DNN-MAE and vs DNN-MSE, r > 0; size: vs MAE r >= 15 % ("more than
    about 20 %"), and DNN-MAE vs DNN-MSE r > 0 (the margin over MSE larger than over MAE).
-5. "Case 2 errors are lower than Case 1": per learned model, Case 2 vs Case 1 on the 11 test
+5. "Case 2 errors are lower than Case 1": per learned model, Case 2 vs Case 1 on the test
    tasks both cases share (not on their different test sets); direction only, r > 0.
 """
 
@@ -196,7 +196,7 @@ CLAIMS = [
      "per case: direction r(proposed vs MAE) > 0 and r(proposed vs MSE) > 0; size r(proposed vs MAE) >= 15 % "
      "and r(MAE vs MSE) > 0"),
     (5, "Case 2 errors are lower than Case 1",
-     "per learned model: r(Case 2 vs Case 1) > 0 on the 11 test tasks both cases share"),
+     "per learned model: r(Case 2 vs Case 1) > 0 on the test tasks both cases share"),
 ]
 
 

@@ -501,7 +501,7 @@ def compare(a: pd.Series | np.ndarray, b: pd.Series) -> tuple[Interval, float]:
 
 
 def shared_test_tasks(study: Study, cases: tuple[int, int] = (1, 2)) -> list:
-    """The test tasks both cases share (claim 5): 11 for Case 1 and Case 2."""
+    """The test tasks both cases share (claim 5): 11 for Case 1 and Case 2 on the Embry grid, 5 on 3 x 5."""
     from gaitlib.common.config import load_case
 
     train = [set(load_case(c, study)) for c in cases]

@@ -391,7 +391,9 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
         best = best_learned_run(output_dir, built.E_by_encoding[encoding], encoding)
         if best is not None and (best[1] / "controller.npz").is_file():
             name = f"{label(best[0])}, {encoding} phase ({best[1].name})"
-            walks[name] = continuous_walk(controller.load(best[1] / "controller.npz"), walk_inputs())
+            walks[name] = continuous_walk(controller.load(best[1] / "controller.npz"), walk_inputs(
+                speed_mps=(min(study.speeds), max(study.speeds)),  # the walk stays on the data's grid
+                incline_deg=(min(study.inclines), max(study.inclines))))
     if walks:
         title = synthetic_label("F7: a continuous walk through the NumPy controller, best linear and best "
                                 "periodic model by E in Case 1", synthetic)
@@ -438,7 +440,8 @@ def write_figures(output_dir: Path | str, built: StudyTables, study: Study | Non
         if path is not None:
             written.append(path)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
-    if targets is not None and not (folder / "F2_mean_se.png").is_file():
+    level = targets is not None and tables.LEVEL_TASK in targets.tasks  # F2-F4's task, where the grid has it
+    if level and not (folder / "F2_mean_se.png").is_file():
         # F2 belongs to the preprocessing notebook; drawn here only so the report is never without it.
         save(mean_se_figure(targets), "F2_mean_se.png")
     runs = tables.find_runs(output_dir)
@@ -449,7 +452,7 @@ def write_figures(output_dir: Path | str, built: StudyTables, study: Study | Non
     for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
         where = f"Case {case}, {tables.LEVEL_TASK[0]:.1f} m/s"
         predictions = _read_each(rows, "predictions.csv", output_dir)
-        if targets is not None and predictions:
+        if level and predictions:
             fid = FIGURE_IDS.get(case, "F3")
             title = synthetic_label(f"{fid}: predictions vs data mean +/- SE, {where}, "
                                     f"{tables.LEVEL_TASK[1]:g} deg (learned models: first seed)", synthetic)

@@ -75,8 +75,10 @@ def _data(output_dir: Path, quick: bool, study):
         from gaitlib.data.preprocess import load_targets
 
         targets, source = load_targets(output_dir, study), f"{output_dir}/data/targets.csv (synthetic)"
-        if not targets.synthetic:
-            raise FileNotFoundError("not synthetic")  # the benchmark runs on the synthetic stand-in
+        from gaitlib.common.runs import study_for
+
+        if not targets.synthetic or study_for(output_dir, study).tasks != study.tasks:
+            raise FileNotFoundError("not the stand-in")  # the benchmark runs on the stand-in's (Embry) grid
     except FileNotFoundError:
         if quick:
             from gaitlib.data.synth import mean_curve

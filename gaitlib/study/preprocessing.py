@@ -106,6 +106,8 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
              write_figure(overview, figures / "tasks_overview.png")]
     if f2 is not None:
         files.append(write_figure(f2, figures / "F2_mean_se.png"))
+    else:  # a grid without 1.0 m/s, 0 deg: an F2 left by other data in this folder is not this data's
+        (figures / "F2_mean_se.png").unlink(missing_ok=True)
     return Preprocessed(gait, targets, files)
 
 

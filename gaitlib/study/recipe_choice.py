@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import load_case, load_study
-from gaitlib.common.runs import resolve_path
+from gaitlib.common.runs import resolve_path, study_for
 
 RUNS = (("lstm", "proposed"), ("dnn", "mae"), ("bigru", "proposed"))
 CASES = (2, 1)
@@ -61,6 +61,7 @@ def run(output_dir: Path, names: list[str]) -> pd.DataFrame:
     configure_threads(study.training_threads)
     if not (output_dir / "data" / "targets.csv").is_file():
         preprocess("", output_dir)
+    study = study_for(output_dir, study)  # the folder's data and its grid
     targets = load_targets(output_dir, study)
     table = output_dir / "recipe_choice.csv"
     done = pd.read_csv(table) if table.is_file() else pd.DataFrame(columns=["candidate", "case", "model", "loss",
