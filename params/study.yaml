@@ -43,6 +43,7 @@ recipe:
   clipnorm: 1.0        # gradients clipped by global norm (Keras' global_clipnorm)
   warmup_epochs: 10    # the rate ramps up linearly to the profile's learning_rate over the first epochs
   hold_epochs: 30      # no cut of the rate and no stop before this epoch (every seed first leaves a plateau at the mean)
+  escape_fraction: 0.1 # nor while the loss is above 0.1 x its first epoch's: the seed is still on that plateau
   lr_factor: 0.5       # then the rate x lr_factor ...
   lr_patience: 5       # ... after lr_patience epochs without a relative improvement of min_delta in the training loss
   min_lr: 1.0e-5

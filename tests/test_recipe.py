@@ -76,6 +76,20 @@ def test_hold_and_warmup():
     assert rates[4:9] == pytest.approx([0.01] * 5)
 
 
+def test_no_cut_and_no_stop_while_on_the_initial_plateau():
+    """A seed that stays near its first epoch's loss (predicting about the mean) keeps its full rate and goes on;
+    once below escape_fraction x that loss, the usual rules apply; one that never leaves runs to the cap."""
+    aware = Recipe(**{**RULE.record(), "escape_fraction": 0.1})
+    stuck_then_off = [100.0, 60.0] + [59.9] * 10 + [20.0, 5.0, 1.0, 0.99, 0.99, 0.99, 0.99, 0.99]
+    _, rates, record = _drive(aware, stuck_then_off)
+    assert rates[:13] == pytest.approx([0.01] * 13)      # 10 flat epochs at 0.6 x the first: no cut
+    assert record["stop_reason"] == "converged" and record["epochs_run"] == 18  # 1.0 is best; 3 waits
+    _, plain_rates, plain = _drive(RULE, stuck_then_off)  # without it: cut at once, stopped on the plateau
+    assert plain["epochs_run"] == 5 and plain_rates[4] == pytest.approx(0.005)
+    _, _, never = _drive(aware, [100.0] + [50.0] * 11)
+    assert never["stop_reason"] == "epoch cap" and never["epochs_run"] == 12 and never["lr_reductions"] == 0
+
+
 def test_paper_recipe_has_no_callbacks_and_fixed_epochs():
     assert PAPER.callbacks() == [] and PAPER.clipnorm is None
     _, _, record = _drive(PAPER, [3.0, 2.0, 2.5])
@@ -92,6 +106,8 @@ def test_recipe_thresholds_are_checked():
         load_recipe("converge", {k: v for k, v in block.items() if k != "stop_patience"})
     with pytest.raises(ValueError, match="recipe='fast'"):
         load_recipe("fast", block)
+    with pytest.raises(ValueError, match="escape_fraction must be below 1"):
+        load_recipe("converge", {**block, "escape_fraction": 1.5})
 
 
 def test_study_recipe_is_read_from_study_yaml(study):

@@ -41,6 +41,8 @@ class Recipe:
     min_delta: float = 1e-3        # relative: an improvement must beat best x (1 - min_delta)
     hold_epochs: int = 0           # no cut of the rate and no stop before this epoch
     warmup_epochs: int = 0         # the rate ramps up linearly to its value over these first epochs
+    escape_fraction: float = 0.0   # nor while the loss is above this fraction of the first epoch's (still on
+                                   # the initial plateau); 0: off
 
     @property
     def converges(self) -> bool:
@@ -52,9 +54,10 @@ class Recipe:
             return []
         return [NonFiniteStop(), *([Warmup(self.warmup_epochs)] if self.warmup_epochs else []),
                 PlateauSchedule(monitor="loss", mode="min", factor=self.lr_factor, patience=self.lr_patience,
-                                min_delta=self.min_delta, min_lr=self.min_lr, hold_epochs=self.hold_epochs),
+                                min_delta=self.min_delta, min_lr=self.min_lr, hold_epochs=self.hold_epochs,
+                                escape_fraction=self.escape_fraction),
                 ConvergenceStop(monitor="loss", mode="min", patience=self.stop_patience, min_delta=self.min_delta,
-                                start_from_epoch=self.hold_epochs)]
+                                start_from_epoch=self.hold_epochs, escape_fraction=self.escape_fraction)]
 
     def record(self) -> dict[str, Any]:
         return asdict(self)
@@ -63,7 +66,7 @@ class Recipe:
 PAPER = Recipe()
 
 RECIPE_KEYS = {"clipnorm": float, "lr_factor": float, "lr_patience": int, "min_lr": float, "stop_patience": int,
-               "min_delta": float, "hold_epochs": int, "warmup_epochs": int}
+               "min_delta": float, "hold_epochs": int, "warmup_epochs": int, "escape_fraction": float}
 
 
 def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params/study.yaml") -> Recipe:
@@ -83,15 +86,15 @@ def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params
     values = {}
     for key, kind in RECIPE_KEYS.items():
         value = block[key]
-        low_ok = value >= 0 if key.endswith("_epochs") else value > 0
+        low_ok = value >= 0 if key.endswith("_epochs") or key == "escape_fraction" else value > 0
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not low_ok:
             raise ValueError(f"{where}: recipe.{key}={value!r}: expected a finite number "
-                             f"{'>= 0' if key.endswith('_epochs') else '> 0'}")
+                             f"{'>= 0' if key.endswith('_epochs') or key == 'escape_fraction' else '> 0'}")
         if kind is int and int(value) != value:
             raise ValueError(f"{where}: recipe.{key}={value!r}: expected an integer")
         values[key] = kind(value)
-    if not values["lr_factor"] < 1 or not values["min_delta"] < 1:
-        raise ValueError(f"{where}: recipe.lr_factor and recipe.min_delta must be below 1")
+    if not values["lr_factor"] < 1 or not values["min_delta"] < 1 or not values["escape_fraction"] < 1:
+        raise ValueError(f"{where}: recipe.lr_factor, recipe.min_delta and recipe.escape_fraction must be below 1")
     return Recipe(name="converge", **values)
 
 
@@ -104,17 +107,37 @@ class _Relative:
         return bool(monitor_value < reference_value - self.relative_delta * abs(reference_value))
 
 
-class PlateauSchedule(_Relative, keras.callbacks.ReduceLROnPlateau):
-    """Keras' ReduceLROnPlateau on a relative ``min_delta``, idle for the first ``hold_epochs``
-    (every seed starts on a plateau, predicting about the mean, which it leaves at its own pace)."""
+class _OnThePlateau:
+    """Every seed starts on a plateau, predicting about the mean, which it leaves at its own pace: within
+    the first ``hold_epochs``, and while its loss is above ``escape_fraction`` x its first epoch's, neither
+    the rate is cut nor training stopped (a seed still on the plateau improves by less than ``min_delta``
+    an epoch, which the rules would read as converged)."""
 
-    def __init__(self, *, min_delta: float, hold_epochs: int = 0, **options):
+    def _start(self, hold_epochs: int, escape_fraction: float) -> None:
+        self.hold_epochs, self.escape_fraction, self.first_loss = int(hold_epochs), float(escape_fraction), None
+
+    def on_the_plateau(self, epoch: int, logs) -> bool:
+        current = (logs or {}).get(self.monitor)
+        if self.first_loss is None and current is not None and np.isfinite(current):
+            self.first_loss = float(current)
+        if epoch < self.hold_epochs:
+            return True
+        return bool(self.escape_fraction and self.first_loss is not None and current is not None
+                    and np.isfinite(current) and current > self.escape_fraction * self.first_loss)
+
+
+class PlateauSchedule(_OnThePlateau, _Relative, keras.callbacks.ReduceLROnPlateau):
+    """Keras' ReduceLROnPlateau on a relative ``min_delta``, idle while the seed is on its initial plateau
+    (``_OnThePlateau``)."""
+
+    def __init__(self, *, min_delta: float, hold_epochs: int = 0, escape_fraction: float = 0.0, **options):
         super().__init__(min_delta=0.0, **options)
-        self.relative_delta, self.hold_epochs = float(min_delta), int(hold_epochs)
+        self.relative_delta = float(min_delta)
+        self._start(hold_epochs, escape_fraction)
         self.reductions = 0
 
     def on_epoch_end(self, epoch, logs=None):
-        if epoch < self.hold_epochs:
+        if self.on_the_plateau(epoch, logs):
             if logs is not None:
                 logs["learning_rate"] = float(keras.ops.convert_to_numpy(self.model.optimizer.learning_rate))
             return
@@ -140,16 +163,17 @@ class Warmup(keras.callbacks.LearningRateScheduler):
         return self.target * (epoch + 1) / self.epochs if epoch < self.epochs else rate
 
 
-class ConvergenceStop(_Relative, keras.callbacks.EarlyStopping):
+class ConvergenceStop(_OnThePlateau, _Relative, keras.callbacks.EarlyStopping):
     """Keras' EarlyStopping on a relative ``min_delta``, keeping the weights of the lowest loss.
 
     EarlyStopping's own ``restore_best_weights`` keeps those of the last improvement by
     ``min_delta``, which can be worse than later epochs; here the stop rule uses ``min_delta`` and
     the weights kept are those of the lowest finite loss seen (``lowest_epoch``, ``lowest``)."""
 
-    def __init__(self, *, min_delta: float, **options):
+    def __init__(self, *, min_delta: float, escape_fraction: float = 0.0, **options):
         super().__init__(min_delta=0.0, restore_best_weights=False, **options)
         self.relative_delta = float(min_delta)
+        self._start(0, escape_fraction)  # its hold is EarlyStopping's own start_from_epoch
 
     def on_train_begin(self, logs=None):
         super().on_train_begin(logs)
@@ -159,7 +183,8 @@ class ConvergenceStop(_Relative, keras.callbacks.EarlyStopping):
         current = (logs or {}).get(self.monitor)
         if current is not None and np.isfinite(current) and (self.lowest is None or current < self.lowest):
             self.lowest, self.lowest_epoch, self.lowest_weights = float(current), epoch, self.model.get_weights()
-        super().on_epoch_end(epoch, logs)
+        if not self.on_the_plateau(epoch, logs):
+            super().on_epoch_end(epoch, logs)
 
     def on_train_end(self, logs=None):
         super().on_train_end(logs)
