@@ -205,7 +205,8 @@ def splits(study: Study) -> dict[str, dict[str, list[Task]]]:
     out = {}
     for number in list_cases(study):
         train = load_case(number, study)
-        out[f"case{number}"] = {"train": train, "test": [t for t in study.tasks if t not in set(train)]}
+        trains = set(train)
+        out[f"case{number}"] = {"train": train, "test": [t for t in study.tasks if t not in trains]}
     return out
 
 
