@@ -98,9 +98,10 @@ def _moments(deviations: np.ndarray, task: int) -> tuple[np.ndarray, np.ndarray,
 
 
 def _slopes(covariance: np.ndarray, variance: np.ndarray, noise_var: np.ndarray, ridge: float) -> np.ndarray:
-    denominator = variance * (1.0 + ridge) + noise_var       # noise: the calibration mean's own variance
+    """b (..., T, J) from the covariances (..., T, J) and the calibration task's variance (..., J)."""
+    denominator = (variance * (1.0 + ridge) + noise_var)[..., None, :]  # noise: the calibration mean's own
     safe = np.where(denominator > 0, denominator, 1.0)
-    return np.where(denominator > 0, covariance / safe[None, :], 0.0)
+    return np.where(denominator > 0, covariance / safe, 0.0)
 
 
 def _coefficients(deviations: np.ndarray, task: int, noise_var: np.ndarray, ridge: float) -> tuple:
@@ -140,9 +141,7 @@ def _loo_errors(deviations: np.ndarray, task: int, noise_var: np.ndarray) -> dic
     d = observed - mean[:, task]                                                 # (S, J, P)
     ee, ed, dd = (e ** 2).mean(axis=3), (e * d[:, None]).mean(axis=3), (d ** 2).mean(axis=2)[:, None]
     for ridge in RIDGES:
-        denominator = variance * (1.0 + ridge) + noise_var[None]                 # (S, J)
-        safe = np.where(denominator > 0, denominator, 1.0)
-        b = np.where(denominator[:, None] > 0, covariance / safe[:, None], 0.0)[:, others]
+        b = _slopes(covariance, variance, noise_var, ridge)[:, others]           # (S, T-1, J)
         scores[f"map{ridge}"] = float(np.mean(ee - 2 * b * ed + b ** 2 * dd + b ** 2 * noise_var[None, None]))
     return scores
 
