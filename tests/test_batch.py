@@ -104,13 +104,10 @@ def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
 
 
 def test_numbers_do_not_depend_on_jobs(smoke_batch, tmp_path):
-    """The same seeds through --jobs 1 (and through a notebook run by hand, with TensorFlow's default thread
-    environment) give the very same errors as --jobs 2."""
+    """A notebook run by hand, alone and with TensorFlow's default thread environment, gives the very same
+    errors as the batch's --jobs 2 (the cluster test compares two workers with it too)."""
     out, _ = smoke_batch
-    one = batch(tmp_path / "one", "--models", "gru", "--jobs", "1")
-    assert one.returncode == 0, one.stdout + one.stderr
     reference = (out / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text()
-    assert (tmp_path / "one" / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text() == reference
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS") and "OP_THREADS" not in k}
     by_hand = tmp_path / "hand"
     (by_hand / "data").mkdir(parents=True)

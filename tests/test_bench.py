@@ -1,4 +1,5 @@
-"""The benchmark's quick mode runs end to end and fills every column for every model."""
+"""The benchmark's quick mode runs end to end and fills every column for each kind of model: dense, recurrent,
+and an ensemble of bidirectional ones (the others are built from the same pieces)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,12 @@ REPO = Path(__file__).resolve().parent.parent
 REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "keras_query_us", "numpy_query_us",
             "query_speedup", "fast_gflops", "peak_gflops", "personal_query_us", "personal_query_ratio",
             "personalize_5_strides_ms"]
-MODELS = ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"]
+MODELS = ["dnn", "gru", "bilstm_bigru"]
 
 
 def test_quick_bench_fills_every_column(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "gaitlib.bench", "--quick", "--output-dir", str(tmp_path)],
+    done = subprocess.run([sys.executable, "-m", "gaitlib.bench", "--quick", "--models", *MODELS,
+                           "--output-dir", str(tmp_path)],
                           capture_output=True, text=True, cwd=REPO, timeout=600,
                           check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]

@@ -225,3 +225,36 @@ def test_fit_passes_shuffle_and_seed_to_both_paths(monkeypatch):
     assert calls[1][0] == "fast" and calls[1][1]["shuffle"] == "epoch" and calls[1][1]["seed"] is None
     with pytest.raises(ValueError, match="shuffle='random'"):
         training.fit(None, None, None, fast=True, shuffle="random", **common)
+
+
+@pytest.mark.parametrize("name", ["gru", "bilstm"])
+def test_a_kept_trainer_trains_the_next_seed_bit_for_bit_as_a_new_one(study, data, name):
+    """The seeds of a run share one compiled epoch (no second trace); the second seed's losses, weights and
+    stop are exactly those of a trainer made for it alone, under the study's recipe."""
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+    from gaitlib.models.recipe import load_recipe
+
+    x, y = data[0][:130], data[1][:130]
+    options = {"loss": "proposed", "learning_rate": 1e-2, "batch_size": 32, "epochs": 6, "verbose": False,
+               "recipe": load_recipe("converge", study.recipe)}
+
+    def train(seed):
+        training.set_seed(seed)
+        model = models.build_model(name, study.hidden)
+        history = fastfit.fit_fast(model, x, y, seed=seed, **options)
+        return history, [w.numpy() for w in model.weights]
+
+    fastfit._TRAINERS.clear()
+    train(1)
+    (kept,) = fastfit._TRAINERS.values()
+    reused, reused_weights = train(2)
+    assert list(fastfit._TRAINERS.values()) == [kept]
+    assert kept.epoch_fn.experimental_get_tracing_count() == 1
+    fastfit._TRAINERS.clear()
+    alone, alone_weights = train(2)
+    assert fastfit._TRAINERS and next(iter(fastfit._TRAINERS.values())) is not kept
+    np.testing.assert_array_equal(reused["loss"].to_numpy(), alone["loss"].to_numpy())
+    assert reused.attrs["convergence"]["stop_reason"] == alone.attrs["convergence"]["stop_reason"]
+    for a, b in zip(reused_weights, alone_weights):
+        np.testing.assert_array_equal(a, b)

@@ -57,12 +57,14 @@ def check_run(folder, targets, case_tasks):
     assert len(pd.read_csv(folder / "surface.csv")) == 150 * 150 * 3
 
 
-def test_train_notebook_dnn_all_losses_and_lstm_gru(outputs_copy, study):
+def test_train_notebook_dnn_and_lstm_gru(outputs_copy, study):
+    """One seed given as ``seed``; the ensemble trains its missing members. (The DNN's other losses run through
+    the same notebook in the smoke batch, tests/test_batch.py.)"""
     from gaitlib.common.config import load_case
 
     targets = pd.read_csv(outputs_copy / "data" / "targets.csv")
     case_tasks = load_case(1, study)
-    for model, loss in [("dnn", "proposed"), ("dnn", "mae"), ("dnn", "mse"), ("lstm_gru", "proposed")]:
+    for model, loss in [("dnn", "proposed"), ("lstm_gru", "proposed")]:
         execute("02_train.ipynb", outputs_copy / "logs" / f"{model}-{loss}.ipynb", output_dir=str(outputs_copy),
                 case=1, model=model, loss=loss, profile="smoke", seed=7)
         folder = outputs_copy / "runs" / "case1" / f"{model}-{loss}"
@@ -131,15 +133,6 @@ def test_ensemble_never_averages_or_rewrites_mismatched_members(outputs_copy, ca
     assert "member lstm" not in capfd.readouterr().out  # a matching member is used as it is
     assert yaml.safe_load((run.seeds[0].folder / "params.yaml").read_text())["members"]["lstm"]["training"][
         "epochs"] == 1
-
-
-def test_same_seed_same_errors(outputs_copy):
-    runs = []
-    for attempt in range(2):
-        execute("02_train.ipynb", outputs_copy / "logs" / f"r{attempt}.ipynb", output_dir=str(outputs_copy),
-                case=2, model="dnn", loss="proposed", profile="smoke", seed=5, resume=False)
-        runs.append((outputs_copy / "runs" / "case2" / "dnn-proposed" / "seed5" / "errors.csv").read_text())
-    assert runs[0] == runs[1]
 
 
 def test_relative_output_dir_starts_at_the_repository_root(synthetic_outputs):

@@ -305,6 +305,17 @@ class _Trainer:
     def _evaluate(self, x, y):
         return self._batch_loss(x, y, training=False)
 
+    def restart(self, model: keras.Model, plan: Plan, learning_rate: float) -> None:
+        """Train ``model`` from its own initial weights with the compiled epoch already traced for a model
+        of the same plan: the values, Adam's moments and step count set as a new trainer would set them."""
+        self.model, self.plan = model, plan
+        for variable, param in zip(self.values, plan.params):
+            variable.assign(param.initial())
+        for slot in (*self.m, *self.v):
+            slot.assign(tf.zeros_like(slot))
+        self.iterations.assign(0)
+        self.lr.assign(learning_rate)
+
     def write_back(self) -> None:
         if self.plan is None:
             return
@@ -351,6 +362,41 @@ class _TrainerAsModel:
             variable.assign(value)
 
 
+# Compiling the epoch costs seconds per model (more than the training of a test profile); the seeds of a run
+# share one architecture, so a trainer is kept per plan and restarted for the next model of that plan. The
+# compiled maths only read the trainer's own variables, so a restarted trainer makes the very same updates.
+_TRAINERS: dict[tuple, _Trainer] = {}
+_KEPT_TRAINERS = 4
+
+
+def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_size: int, use_plan: bool,
+                 jit_compile: bool, clipnorm: float | None, n_rows: int) -> _Trainer:
+    """A trainer for ``model``: a kept one of the same plan, loss, settings and number of training rows (the
+    epoch's loop is traced for one size) restarted, else a new one."""
+    plan = None
+    if use_plan and isinstance(loss, str):
+        try:
+            plan = build_plan(model)
+        except NotImplementedError:
+            plan = None
+    if plan is None:
+        return _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
+                        clipnorm=clipnorm)
+    key = (tuple(plan.description), tuple(tuple(p.variable.shape) for p in plan.params), loss, int(batch_size),
+           bool(jit_compile), clipnorm, int(n_rows))
+    trainer = _TRAINERS.pop(key, None)
+    if trainer is None:
+        trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=True, jit_compile=jit_compile,
+                           clipnorm=clipnorm)
+    else:
+        trainer.restart(model, plan, learning_rate)
+    if trainer.plan is not None:
+        _TRAINERS[key] = trainer  # the most recently used last
+        while len(_TRAINERS) > _KEPT_TRAINERS:
+            _TRAINERS.pop(next(iter(_TRAINERS)))
+    return trainer
+
+
 def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
     """Fall back to the generic path if the plan's forward pass differs from the model's."""
     if trainer.plan is None:
@@ -362,6 +408,8 @@ def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
     if ours.shape != theirs.shape or not np.allclose(ours, theirs, rtol=1e-4, atol=1e-4 * scale):
         warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
                       "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
+        for key in [k for k, kept in _TRAINERS.items() if kept is trainer]:
+            del _TRAINERS[key]
         trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
                          use_plan=False, clipnorm=trainer.clipnorm)
 
@@ -404,8 +452,8 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
         fixed_order = tf.constant(keras_order(len(x)).astype("int32"))
     else:
         fixed_order = tf.range(len(x), dtype=tf.int32)
-    trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
-                       clipnorm=recipe.clipnorm)
+    trainer = _trainer_for(model, loss, loss_fn, learning_rate, batch_size, use_plan, jit_compile, recipe.clipnorm,
+                           len(x))
     _check_plan(trainer, x)
     callbacks = recipe.callbacks()
     shim = _TrainerAsModel(trainer)
