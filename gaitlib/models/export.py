@@ -26,7 +26,7 @@ import numpy as np
 
 from gaitlib.common.config import Study
 from gaitlib.data.preprocess import encode_phase, n_model_inputs
-from gaitlib.deploy.controller import FORMAT, VERSION
+from gaitlib.deploy.controller import FORMAT, VERSION, Controller
 from gaitlib.deploy.controller import load as load_controller
 
 from .architectures import one_step_layers
@@ -139,17 +139,21 @@ def _trained_ranges(tasks: list[list[float]], normalisation: dict[str, list[floa
     return trained
 
 
-def _write_npz(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _content(spec: dict, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Every entry of the controller file: the arrays, the spec as JSON and the tables derived from it."""
     def table(ranges):
         return np.array([ranges["phase"], ranges["incline"], ranges["speed"]], dtype=np.float64)
 
-    content = dict(arrays, spec=np.array(json.dumps(spec)), joints=np.array(spec["joints"]),
-                   trained_ranges=table(spec["trained_ranges"]),
-                   normalisation_ranges=table(spec["normalisation_ranges"]))
+    return dict(arrays, spec=np.array(json.dumps(spec)), joints=np.array(spec["joints"]),
+                trained_ranges=table(spec["trained_ranges"]),
+                normalisation_ranges=table(spec["normalisation_ranges"]))
+
+
+def _write_npz(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
-    np.savez(buffer, **content)
+    np.savez(buffer, **_content(spec, arrays))
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
     try:
         with open(tmp, "wb") as handle:
@@ -197,14 +201,16 @@ def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
                                 "pooled stride-to-stride SD; used by Controller.personalized"}
 
 
-def _write_personal_population(path: Path, spec: dict, arrays: dict) -> Path:
+def _add_personal_population(spec: dict, arrays: dict) -> None:
     """Add the model's own curves at the training subjects' tasks (``personal_population``) to a controller that
-    can be personalised, so that ``Controller.personalized`` never evaluates the model there on the device."""
+    can be personalised, so that ``Controller.personalized`` never evaluates the model there on the device. They
+    come from the controller the file would hold (its spec through JSON, as a loaded file has it)."""
     if "personal_subjects" not in arrays:
-        return path
-    arrays["personal_population"] = load_controller(path).population_at_personal_tasks()
+        return
+    content = _content(spec, arrays)
+    written = Controller(json.loads(str(content.pop("spec"))), content)
+    arrays["personal_population"] = written.population_at_personal_tasks()
     spec["personal"]["note"] += "; personal_population (T, J, 150): this model's own curves there (float64)"
-    return _write_npz(path, spec, arrays)
 
 
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
@@ -230,7 +236,8 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,
                 recurrent_kernels_included=bool(include_recurrent))
     _add_personal(spec, arrays.arrays, personal)
-    path = _write_personal_population(_write_npz(path, spec, arrays.arrays), spec, arrays.arrays)
+    _add_personal_population(spec, arrays.arrays)
+    path = _write_npz(path, spec, arrays.arrays)
     if verify:
         rng = np.random.default_rng(0)
         x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
@@ -264,4 +271,5 @@ def export_basis(basis_model, path: Path | str, study: Study, *, train_tasks, pe
                                "incline index fastest; fourier columns 1, cos(2 pi k phase), sin(2 pi k phase)"}
     arrays = {"coef": np.asarray(coef, dtype=np.float64)}
     _add_personal(spec, arrays, personal)
-    return _write_personal_population(_write_npz(path, spec, arrays), spec, arrays)
+    _add_personal_population(spec, arrays)
+    return _write_npz(path, spec, arrays)
