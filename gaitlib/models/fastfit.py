@@ -365,14 +365,15 @@ class _TrainerAsModel:
 # Compiling the epoch costs seconds per model (more than the training of a test profile); the seeds of a run
 # share one architecture, so a trainer is kept per plan and restarted for the next model of that plan. The
 # compiled maths only read the trainer's own variables, so a restarted trainer makes the very same updates.
+# A trainer in use is out of the dict (taken with pop, given back when its training ends): never shared.
 _TRAINERS: dict[tuple, _Trainer] = {}
 _KEPT_TRAINERS = 4
 
 
 def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_size: int, use_plan: bool,
-                 jit_compile: bool, clipnorm: float | None, n_rows: int) -> _Trainer:
-    """A trainer for ``model``: a kept one of the same plan, loss, settings and number of training rows (the
-    epoch's loop is traced for one size) restarted, else a new one."""
+                 jit_compile: bool, clipnorm: float | None, n_rows: int) -> tuple[_Trainer, tuple | None]:
+    """A trainer for ``model`` and the key to give it back under: a kept one of the same plan, loss, settings and
+    number of training rows (the epoch's loop is traced for one size) restarted, else a new one."""
     plan = None
     if use_plan and isinstance(loss, str):
         try:
@@ -381,7 +382,7 @@ def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_
             plan = None
     if plan is None:
         return _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
-                        clipnorm=clipnorm)
+                        clipnorm=clipnorm), None
     key = (tuple(plan.description), tuple(tuple(p.variable.shape) for p in plan.params), loss, int(batch_size),
            bool(jit_compile), clipnorm, int(n_rows))
     trainer = _TRAINERS.pop(key, None)
@@ -390,11 +391,16 @@ def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_
                            clipnorm=clipnorm)
     else:
         trainer.restart(model, plan, learning_rate)
-    if trainer.plan is not None:
-        _TRAINERS[key] = trainer  # the most recently used last
-        while len(_TRAINERS) > _KEPT_TRAINERS:
-            _TRAINERS.pop(next(iter(_TRAINERS)))
-    return trainer
+    return trainer, key
+
+
+def _give_back(trainer: _Trainer, key: tuple | None) -> None:
+    """Keep a finished trainer of the packed plan for the next model of its key (the most recent last)."""
+    if key is None or trainer.plan is None:
+        return
+    _TRAINERS[key] = trainer
+    while len(_TRAINERS) > _KEPT_TRAINERS:
+        _TRAINERS.pop(next(iter(_TRAINERS)))
 
 
 def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
@@ -408,8 +414,6 @@ def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
     if ours.shape != theirs.shape or not np.allclose(ours, theirs, rtol=1e-4, atol=1e-4 * scale):
         warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
                       "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
-        for key in [k for k, kept in _TRAINERS.items() if kept is trainer]:
-            del _TRAINERS[key]
         trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
                          use_plan=False, clipnorm=trainer.clipnorm)
 
@@ -452,8 +456,8 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
         fixed_order = tf.constant(keras_order(len(x)).astype("int32"))
     else:
         fixed_order = tf.range(len(x), dtype=tf.int32)
-    trainer = _trainer_for(model, loss, loss_fn, learning_rate, batch_size, use_plan, jit_compile, recipe.clipnorm,
-                           len(x))
+    trainer, key = _trainer_for(model, loss, loss_fn, learning_rate, batch_size, use_plan, jit_compile,
+                                recipe.clipnorm, len(x))
     _check_plan(trainer, x)
     callbacks = recipe.callbacks()
     shim = _TrainerAsModel(trainer)
@@ -495,6 +499,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
             callback.on_train_end()  # restores the best weights
     finally:
         trainer.write_back()  # the model holds what was trained, even after an interruption
+        _give_back(trainer, key)
     frame = pd.DataFrame(history)
     frame.insert(0, "epoch", np.arange(1, len(frame) + 1))
     frame.attrs.update(epoch_seconds=seconds, path=trainer.reason,  # the first epoch includes compiling
