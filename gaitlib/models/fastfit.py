@@ -239,13 +239,15 @@ def training_flops_per_sample(plan: Plan) -> float:
 
 class _Trainer:
     def __init__(self, model: keras.Model, loss_fn, learning_rate: float, batch_size: int,
-                 use_plan: bool = True, jit_compile: bool = True, clipnorm: float | None = None):
+                 use_plan: bool = True, jit_compile: bool = True, clipnorm: float | None = None,
+                 plan: Plan | None = None):
+        """``plan``: the model's plan when the caller has built it already."""
         self.model, self.loss_fn, self.batch_size = model, loss_fn, int(batch_size)
         self.clipnorm = clipnorm
         self.plan, self.reason = None, "generic path (asked for)"
         if use_plan:
             try:
-                self.plan = build_plan(model)
+                self.plan = plan if plan is not None else build_plan(model)
             except NotImplementedError as err:
                 self.reason = f"generic path ({err})"
         if self.plan is not None:
@@ -374,24 +376,21 @@ def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_
                  jit_compile: bool, clipnorm: float | None, n_rows: int) -> tuple[_Trainer, tuple | None]:
     """A trainer for ``model`` and the key to give it back under: a kept one of the same plan, loss, settings and
     number of training rows (the epoch's loop is traced for one size) restarted, else a new one."""
-    plan = None
+    plan, key = None, None
     if use_plan and isinstance(loss, str):
         try:
             plan = build_plan(model)
         except NotImplementedError:
-            plan = None
-    if plan is None:
-        return _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
-                        clipnorm=clipnorm), None
-    key = (tuple(plan.description), tuple(tuple(p.variable.shape) for p in plan.params), loss, int(batch_size),
-           bool(jit_compile), clipnorm, int(n_rows))
-    trainer = _TRAINERS.pop(key, None)
-    if trainer is None:
-        trainer = _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=True, jit_compile=jit_compile,
-                           clipnorm=clipnorm)
-    else:
-        trainer.restart(model, plan, learning_rate)
-    return trainer, key
+            pass  # the new trainer below records why
+    if plan is not None:
+        key = (tuple(plan.description), tuple(tuple(p.variable.shape) for p in plan.params), loss, int(batch_size),
+               bool(jit_compile), clipnorm, int(n_rows))
+        kept = _TRAINERS.pop(key, None)
+        if kept is not None:
+            kept.restart(model, plan, learning_rate)
+            return kept, key
+    return _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
+                    clipnorm=clipnorm, plan=plan), key
 
 
 def _give_back(trainer: _Trainer, key: tuple | None) -> None:
