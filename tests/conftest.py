@@ -149,3 +149,42 @@ def smoke_batch(tmp_path_factory):
     out = tmp_path_factory.mktemp("batch") / "outputs"
     first = run_batch(out, "--models", "dnn", "gru", "nosuchmodel", "--cases", "1", "2", "--jobs", "2")
     return out, first
+
+
+LOCOHUB_NAME = "reznick_like_3x5"
+LOCOHUB_INCLINES = [-10, -5, 0, 5, 10]
+LOCOHUB_SUBJECT = "AB01"
+
+
+class LocoHubStudy:
+    """The smoke study's every part through the batch on a 3 x 5 grid read from the LocoHub format (STUDY.md 17):
+    the GRU's main runs on both cases, its periodic ablation (STUDY.md 14), one LOSO fold with both settings
+    (STUDY.md 13) and the personalisation inside it (STUDY.md 15), then the report. One learned model (the DNN
+    would add its loss ablation) and one fold keep it a smoke test."""
+
+    ARGS = ("--models", "gru", "--cases", "1", "2", "--only", "main", "continuity", "loso", "personal",
+            "--loso-subjects", LOCOHUB_SUBJECT)
+
+    def __init__(self, folder: Path, study):
+        import pandas as pd
+
+        from gaitlib.data import load_incline_experiment
+        from gaitlib.data.locohub import read_locohub, write_locohub
+        from gaitlib.data.synth import write_synthetic
+
+        grid = study.with_grid(study.speeds, LOCOHUB_INCLINES)
+        gait = load_incline_experiment(write_synthetic(folder / "standin.mat", grid), joints=study.joints)
+        marked = write_locohub(gait, folder / "standin.parquet", study.joints)
+        self.marked_synthetic = read_locohub(marked).synthetic
+        self.data = folder / f"{LOCOHUB_NAME}.parquet"
+        pd.read_parquet(marked).to_parquet(self.data, index=False)  # without gaitlib's mark: as downloaded
+        self.out = folder / "out"
+        self.first = self.batch(timeout=1800)
+
+    def batch(self, timeout: int = 900):
+        return run_batch(self.out, "--data-path", str(self.data), *self.ARGS, "--jobs", "2", timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def locohub_study(tmp_path_factory, study):
+    return LocoHubStudy(tmp_path_factory.mktemp("locohub_study"), study)

@@ -114,8 +114,9 @@ def _repository_copy(target: Path) -> Path:
 
 
 def _batch(repo: Path, output_dir: Path) -> tuple[subprocess.CompletedProcess, list[str]]:
-    """The smoke batch, the DNN on Case 1, run from ``repo``; with the names of the jobs that ran."""
-    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1", "--models", "dnn",
+    """The smoke batch, the GRU on Case 1 (one training job: the DNN would add its loss ablation), run from
+    ``repo``; with the names of the jobs that ran."""
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1", "--models", "gru",
                "--only", "main", "--jobs", "2", "--output-dir", str(output_dir), "--kernel", KERNEL]
     env = {**os.environ, "PYTHONPATH": f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     done = subprocess.run(command, cwd=repo, capture_output=True, text=True, timeout=1800, env=env)
@@ -137,7 +138,7 @@ def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_rer
     moved, ran = _batch(repo, out)
     assert ran == [], moved.stdout + moved.stderr
     errors = sorted(out.glob("runs/case*/*/seed*/errors.csv")) + sorted(out.glob("baselines/case*/*/errors.csv"))
-    assert len(errors) >= 3 * 2 + 3
+    assert len(errors) == 2 + 3  # the GRU's 2 seeds, 3 baselines
     before = {path: path.stat().st_mtime_ns for path in errors}
     index = out / "reports" / "index.html"
     index_before = index.stat().st_mtime_ns

@@ -13,9 +13,10 @@ from gaitlib.evaluation import tables
 from gaitlib.evaluation.metrics import boundary_jumps
 from gaitlib.study import generalization
 
-from conftest import run_batch
+from conftest import LOCOHUB_SUBJECT
 
-HELD_OUT = "AB03"
+HELD_OUT = "AB03"  # the unit tests' fold on the Embry grid
+LOSO_MODELS = ("gru", "basis", "interp")
 
 
 @pytest.fixture(scope="module")
@@ -107,61 +108,56 @@ def test_linear_dnn_wrap_jump_is_read_from_its_predictions(smoke_batch):
     assert got.max() > 1e-3  # a linear phase input does not meet itself at heel strike
 
 
-@pytest.fixture(scope="module")
-def beyond_batch(tmp_path_factory):
-    """The two parts beyond the paper through the batch: the periodic DNN and GRU (Case 1) and their
-    ensemble-free LOSO folds for one held-out subject, both settings."""
-    out = tmp_path_factory.mktemp("beyond") / "outputs"
-    first = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
-                      HELD_OUT, "--jobs", "2")
-    return out, first
+# The parts beyond the paper through the batch are read from conftest's `locohub_study`: the GRU's periodic runs
+# (both cases), one LOSO fold (both settings) and its personalisation, on a 3 x 5 grid from the LocoHub format.
+N_TASKS, N_CASE1_TEST = 15, 7
 
 
-def test_batch_runs_the_periodic_ablation_and_loso_folds(beyond_batch, study):
-    out, first = beyond_batch
+def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
+    out, first = locohub_study.out, locohub_study.first
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
-    for name in ("train case1 dnn-proposed-periodic", "train case1 gru-proposed-periodic", f"loso {HELD_OUT}",
-                 f"personal {HELD_OUT}"):
+    for name in ("train case1 gru-proposed-periodic", "train case2 gru-proposed-periodic", f"loso {LOCOHUB_SUBJECT}",
+                 f"personal {LOCOHUB_SUBJECT}"):
         assert f"ok  {name}" in first.stdout
-    assert "train case1 dnn-proposed " not in first.stdout  # --only: no linear runs
     for seed in (1, 2):
-        folder = out / "runs" / "case1" / "dnn-proposed-periodic" / f"seed{seed}"
+        folder = out / "runs" / "case1" / "gru-proposed-periodic" / f"seed{seed}"
         params = yaml.safe_load((folder / "params.yaml").read_text())
         assert params["phase_encoding"] == "periodic"
         assert pd.read_csv(folder / "continuity.csv")["wrap_jump_deg"].max() < 1e-4  # rounding only
-    for setting, n_tasks in (("new-person", 27), ("new-person-new-condition", 13)):
-        for model in ("dnn", "gru", "basis", "interp"):
+    for setting, n_tasks in (("new-person", N_TASKS), ("new-person-new-condition", N_CASE1_TEST)):
+        for model in LOSO_MODELS:
             combined = pd.read_csv(out / "loso" / setting / model / "errors.csv")
             assert list(combined.columns) == generalization.LOSO_COLUMNS
-            assert len(combined) == n_tasks * 3 and set(combined["subject"]) == {HELD_OUT}
+            assert len(combined) == n_tasks * 3 and set(combined["subject"]) == {LOCOHUB_SUBJECT}
             assert (combined["rmse"] >= 0).all() and (combined["max_abs"] >= combined["rmse"]).all()
-            assert (out / "loso" / setting / model / HELD_OUT / "params.yaml").is_file()
+            assert (out / "loso" / setting / model / LOCOHUB_SUBJECT / "params.yaml").is_file()
             assert combined["seed"].isna().all() == (model in ("basis", "interp"))
-            fold = yaml.safe_load((out / "loso" / setting / model / HELD_OUT / "params.yaml").read_text())
-            if model in ("dnn", "gru"):  # each fold's training on the main recipe, its ending recorded
+            fold = yaml.safe_load((out / "loso" / setting / model / LOCOHUB_SUBJECT / "params.yaml").read_text())
+            if model == "gru":  # each fold's training on the main recipe, its ending recorded
                 ending = fold["convergence"][1]
                 assert ending["recipe"] == "converge" and ending["epochs_run"] >= 1 and ending["wall_s"] > 0
-    assert (out / "loso" / "folds" / f"{HELD_OUT}.ipynb").is_file()  # notebook 05, executed: one job, both settings
+    assert (out / "loso" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").is_file()  # notebook 05: one job, both settings
     # interpolation on the tasks it was fitted on reproduces the N-1 mean: exactly the floor
     interp = pd.read_csv(out / "loso" / "new-person" / "interp" / "errors.csv")
     np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
 
 
-def test_personalisation_runs_inside_the_fold_and_reaches_the_report(beyond_batch, study):
+def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_study, study):
     """STUDY.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
     from gaitlib.study.personalisation import PERSONAL_COLUMNS
 
-    out, first = beyond_batch
-    assert (out / "personal" / "folds" / f"{HELD_OUT}.ipynb").is_file()
-    for model in ("dnn", "gru", "basis", "interp"):
+    out = locohub_study.out
+    assert (out / "personal" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").is_file()
+    for model in LOSO_MODELS:
         errors = pd.read_csv(out / "personal" / model / "errors.csv")
-        assert list(errors.columns) == PERSONAL_COLUMNS and set(errors["subject"]) == {HELD_OUT}
+        assert list(errors.columns) == PERSONAL_COLUMNS and set(errors["subject"]) == {LOCOHUB_SUBJECT}
         assert set(errors["method"]) == {"population", "offset", "deviation", "map", "recommended"}
         assert set(errors["k"].astype(str)) == {"1", "2", "5", "all"}
-        assert len(errors[(errors["method"] == "map") & (errors["k"].astype(str) == "5")]) == 5 * 26 * 3  # R x tasks
+        maps = errors[(errors["method"] == "map") & (errors["k"].astype(str) == "5")]
+        assert len(maps) == 5 * (N_TASKS - 1) * 3  # R draws x the tasks but the calibration task x joints
         population = errors[errors["method"] == "population"]
         np.testing.assert_allclose(population["rmse"], population["population_rmse"])
-        params = yaml.safe_load((out / "personal" / model / HELD_OUT / "params.yaml").read_text())
+        params = yaml.safe_load((out / "personal" / model / LOCOHUB_SUBJECT / "params.yaml").read_text())
         assert params["calibration_task"] == [1.0, 0.0] and set(params["recommended"]) == {"1", "2", "5", "all"}
     # the population model's RMSE is the LOSO fold's own at the same tasks
     loso = pd.read_csv(out / "loso" / "new-person" / "basis" / "errors.csv")
@@ -169,18 +165,19 @@ def test_personalisation_runs_inside_the_fold_and_reaches_the_report(beyond_batc
     personal = pd.read_csv(out / "personal" / "basis" / "errors.csv")
     assert np.isclose(personal[personal["method"] == "population"]["rmse"].mean(), loso["rmse"].mean())
     t10 = pd.read_csv(out / "tables" / "T10_personalization.csv")
-    assert set(t10["model"]) == {"dnn", "gru", "basis", "interp"} and (t10["n_subjects"] == 1).all()
+    assert set(t10["model"]) == set(LOSO_MODELS) and (t10["n_subjects"] == 1).all()
     assert (out / "figures" / "F8_personalization.png").stat().st_size > 10_000
     assert "Personalisation" in (out / "reports" / "index.html").read_text()
     assert "Personalisation (STUDY.md 15" in (out / "tables" / "results.md").read_text()
 
 
-def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):
-    out, _ = beyond_batch
+def test_report_gets_t9_f7_and_the_loso_table(locohub_study, study):
+    out = locohub_study.out
     t9 = pd.read_csv(out / "tables" / "T9_continuity.csv")
     assert list(t9.columns) == tables.T9_COLUMNS
-    periodic = t9[(t9["encoding"] == "periodic") & (t9["model"] == "dnn")]
-    assert len(periodic) == 3 and (periodic["wrap_max_deg"] < 1e-4).all() and (periodic["n_seeds"] == 2).all()
+    periodic = t9[(t9["encoding"] == "periodic") & (t9["model"] == "gru")]
+    assert sorted(periodic["case"]) == [1, 1, 1, 2, 2, 2]  # a row per case and joint
+    assert (periodic["wrap_max_deg"] < 1e-4).all() and (periodic["n_seeds"] == 2).all()
     assert (t9["model"] == tables.DATA_MEAN).sum() == 3
     loso = pd.read_csv(out / "tables" / "loso.csv")
     assert set(loso["setting"]) == {"new person", "new person, new condition"}
@@ -192,33 +189,30 @@ def test_report_gets_t9_f7_and_the_loso_table(beyond_batch, study):
     assert "leave one subject out" in index and "stride boundary" in index
 
 
-def test_rerun_of_both_parts_skips_everything(beyond_batch):
-    out, _ = beyond_batch
-    again = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
-                      HELD_OUT)
+def test_rerun_of_every_part_skips_everything(locohub_study):
+    again = locohub_study.batch()
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  " not in again.stdout.replace("skipped", "")
 
 
-def test_every_file_the_report_reads_is_watched(beyond_batch):
+def test_every_file_the_report_reads_is_watched(locohub_study):
     """A combined LOSO file edited and another deleted, a table deleted and a seed's history.csv deleted: the next
     batch rebuilds each from what made it (the report from the folds; the seed by its training job), and the
     report matches the clean one."""
-    out, _ = beyond_batch
+    out = locohub_study.out
     clean = {name: (out / "tables" / name).read_bytes() for name in ("loso.csv", "T9_continuity.csv")}
-    edited = out / "loso" / "new-person" / "dnn" / "errors.csv"
-    deleted = out / "loso" / "new-person" / "gru" / "errors.csv"
+    edited = out / "loso" / "new-person" / "gru" / "errors.csv"
+    deleted = out / "loso" / "new-person" / "basis" / "errors.csv"
     combined = {path: path.read_bytes() for path in (edited, deleted)}
     frame = pd.read_csv(edited)
     frame.assign(rmse=frame["rmse"] * 10).to_csv(edited, index=False)
     deleted.unlink()
     (out / "tables" / "T7_level_walking.md").unlink()
-    history = out / "runs" / "case1" / "dnn-proposed-periodic" / "seed1" / "history.csv"
+    history = out / "runs" / "case1" / "gru-proposed-periodic" / "seed1" / "history.csv"
     history.unlink()
-    again = run_batch(out, "--only", "continuity", "loso", "personal", "--models", "dnn", "gru", "--loso-subjects",
-                      HELD_OUT)
+    again = locohub_study.batch()
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
-    assert "ok  report" in again.stdout and "ok  train case1 dnn-proposed-periodic" in again.stdout
+    assert "ok  report" in again.stdout and "ok  train case1 gru-proposed-periodic" in again.stdout
     assert "ok  loso" not in again.stdout  # the folds were untouched: no fold reruns
     assert "ok  personal" not in again.stdout  # nor the personalisation that reads them
     assert {path: path.read_bytes() for path in combined} == combined
