@@ -96,18 +96,22 @@ def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
     assert seed_errors.read_text() == before
     executed = (out / "runs" / "case1" / "dnn-mae" / "02_train.ipynb").read_text()
     assert "seeds [1, 2] (1 reused)" in executed
-    # Adding a seed trains only the new one.
-    fourth = batch(out, "--models", "dnn", "--seeds", "1", "2", "3")
+    # Adding a seed trains only the new one (the GRU: one training job, where the DNN has three losses).
+    gru = out / "runs" / "case1" / "gru-proposed" / "seed1" / "model.keras"
+    gru_time = gru.stat().st_mtime_ns
+    fourth = batch(out, "--models", "gru", "--seeds", "1", "2", "3")
     assert fourth.returncode == 0, fourth.stdout + fourth.stderr
-    executed = (out / "runs" / "case1" / "dnn-proposed" / "02_train.ipynb").read_text()
-    assert "seeds [1, 2, 3] (2 reused)" in executed and model.stat().st_mtime_ns == model_time
+    executed = (out / "runs" / "case1" / "gru-proposed" / "02_train.ipynb").read_text()
+    assert "seeds [1, 2, 3] (2 reused)" in executed and gru.stat().st_mtime_ns == gru_time
 
 
 def test_numbers_do_not_depend_on_jobs(smoke_batch, tmp_path):
     """A notebook run by hand, alone and with TensorFlow's default thread environment, gives the very same
     errors as the batch's --jobs 2 (the cluster test compares two workers with it too)."""
     out, _ = smoke_batch
-    reference = (out / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text()
+    # each seed's own file: the rerun test may have added a seed 3 to the batch's run since
+    reference = {seed: (out / "runs" / "case1" / "gru-proposed" / seed / "errors.csv").read_bytes()
+                 for seed in ("seed1", "seed2")}
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS") and "OP_THREADS" not in k}
     by_hand = tmp_path / "hand"
     (by_hand / "data").mkdir(parents=True)
@@ -117,7 +121,8 @@ def test_numbers_do_not_depend_on_jobs(smoke_batch, tmp_path):
                     str(by_hand / "02.ipynb"), "-k", KERNEL, "--cwd", str(REPO), "-p", "output_dir", str(by_hand),
                     "-p", "model", "gru", "-p", "profile", "smoke"], check=True, env=env, capture_output=True,
                    timeout=600)
-    assert (by_hand / "runs" / "case1" / "gru-proposed" / "errors_seeds.csv").read_text() == reference
+    assert {seed: (by_hand / "runs" / "case1" / "gru-proposed" / seed / "errors.csv").read_bytes()
+            for seed in reference} == reference
 
 
 def wait_for(predicate, seconds=120):

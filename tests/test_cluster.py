@@ -103,10 +103,10 @@ def _errors(output_dir: Path) -> dict[str, bytes]:
 
 
 def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluster, smoke_batch, tmp_path):
-    # The local run to match is the shared smoke batch (same profile, both cases and seeds, --jobs 2); the GRU
-    # alone keeps two training jobs for the two workers.
+    # The local run to match is the shared smoke batch (same profile and seeds, --jobs 2): the GRU on Case 1, one
+    # training job, which the killed worker was running and the other one reruns.
     local, _ = smoke_batch
-    args = ["--cases", "1", "2", "--models", "gru", "--seeds", "2", *_only_main()]
+    args = ["--cases", "1", "--models", "gru", "--seeds", "2", *_only_main()]
 
     out = tmp_path / "cluster"
     command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir", str(out), "--kernel",
@@ -140,7 +140,7 @@ def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluste
     assert " failed  " not in text and "FAILED" not in text  # the rerun is not counted as a failure
 
     expected, found = _errors(local), _errors(out)
-    assert len(found) == 2 * 2  # 2 cases x gru x 2 seeds
+    assert len(found) == 2  # gru x 2 seeds
     assert found == {name: expected.get(name) for name in found}  # byte for byte
 
 
