@@ -44,6 +44,8 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     log = out / "logs" / "train_case1_nosuchmodel-proposed"
     assert "unknown model 'nosuchmodel'" in log.with_suffix(".log").read_text() + log.with_suffix(".ipynb").read_text()
     assert "12 ok, 2 failed of 14 jobs" in first.stdout, failed_logs(out, first)
+    ran = [line for line in first.stdout.splitlines() if line.strip().startswith(("ok  ", "FAILED "))]
+    assert not [line for line in ran if "periodic" in line or " loso " in line or " personal " in line]  # --only main
     targets = pd.read_csv(out / "data" / "targets.csv")
     for run in ("dnn-proposed", "dnn-mae", "dnn-mse", "gru-proposed"):
         folder = out / "runs" / "case1" / run
