@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 06 Personalisation: a new person from a few strides
 #
-# Inside each leave-one-subject-out fold (setting `new person`, STUDY.md section 15): the fold's population models (its learned models at their first seed, basis and interpolation, from the fold's `curves.npz`: nothing is retrained) are personalised from k strides of the held-out subject at the calibration task (params/study.yaml `personalization`), k in 1, 2, 5 and all, R seeded draws per k, by every method of `gaitlib.personalization`, and scored against the subject's own mean curve at each of the other tasks. Writes `<output_dir>/personal/<model>/<subject>/errors.csv` per fold and `personal/<model>/errors.csv` over the folds present. Needs `05_generalization` for the same subjects.
+# Inside each leave-one-subject-out fold (STUDY.md section 15): the fold's population models, trained on Case 1's training tasks of the other subjects (its learned models at their first seed, basis and interpolation, from the fold's `curves.npz`: nothing is retrained), are personalised from k strides of the held-out subject at the calibration task (params/study.yaml `personalization`), k in 1, 2, 5 and all, R seeded draws per k, by every method of `gaitlib.personalization`, and scored against the subject's own mean curve at each of the other tasks. Writes `<output_dir>/personal/<model>/<subject>/errors.csv` per fold and `personal/<model>/errors.csv` over the folds present. Needs `05_generalization` for the same subjects.
 
 # %% tags=["parameters"]
 data_path = ""              # only recorded: the strides come from the file 01_preprocess read
@@ -39,7 +39,7 @@ run.chosen
 # %% [markdown]
 # ## T10: RMSE per method and k, and its ratio to the population model
 #
-# Mean over subjects (each subject: its mean over tasks, joints and draws), 95 % bootstrap CI over subjects; the ratio to `population` with a paired CI over subjects; the share of (subject, task, joint) cells where the method is worse than `population`.
+# Per scope of tasks (`all`; `trained`: the tasks the population model trained on; `not trained`: the others), mean over subjects (each subject: its mean over tasks, joints and draws), 95 % bootstrap CI over subjects; the ratio to `population` with a paired CI over subjects; the share of (subject, task, joint) cells where the method is worse than `population`.
 
 # %%
 personal_tables.t10_table(output_dir).round(3)

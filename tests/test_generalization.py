@@ -54,6 +54,17 @@ def test_fold_targets_are_the_other_subjects_mean_and_se(gait, study):
                                        rtol=0, atol=1e-12)
 
 
+def test_both_settings_train_on_case_1_and_differ_by_the_condition_alone(study):
+    """STUDY.md 13: one training per fold, on Case 1's training tasks; `new person` is tested on those tasks,
+    `new person, new condition` on Case 1's test tasks."""
+    from gaitlib.common.config import load_case
+
+    seen, seen_tests = generalization.setting_tasks("new person", study)
+    new, new_tests = generalization.setting_tasks("new person, new condition", study)
+    assert seen == new == load_case(1, study)
+    assert seen_tests == seen and len(new_tests) == 13 and set(new_tests) | set(seen) == set(study.tasks)
+
+
 def test_floor_rows_score_the_other_subjects_mean_against_the_held_out_subject(gait, study):
     fold = generalization.make_fold(gait, HELD_OUT, study)
     train, test = generalization.setting_tasks("new person, new condition", study)
@@ -110,7 +121,7 @@ def test_linear_dnn_wrap_jump_is_read_from_its_predictions(smoke_batch):
 
 # The parts beyond the paper through the batch are read from conftest's `locohub_study`: the GRU's periodic runs
 # (both cases), one LOSO fold (both settings) and its personalisation, on a 3 x 5 grid from the LocoHub format.
-N_TASKS, N_CASE1_TEST = 15, 7
+N_TASKS, N_CASE1_TRAIN, N_CASE1_TEST = 15, 8, 7
 
 
 def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
@@ -124,7 +135,7 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
         params = yaml.safe_load((folder / "params.yaml").read_text())
         assert params["phase_encoding"] == "periodic"
         assert pd.read_csv(folder / "continuity.csv")["wrap_jump_deg"].max() < 1e-4  # rounding only
-    for setting, n_tasks in (("new-person", N_TASKS), ("new-person-new-condition", N_CASE1_TEST)):
+    for setting, n_tasks in (("new-person", N_CASE1_TRAIN), ("new-person-new-condition", N_CASE1_TEST)):
         for model in LOSO_MODELS:
             combined = pd.read_csv(out / "loso" / setting / model / "errors.csv")
             assert list(combined.columns) == generalization.LOSO_COLUMNS
@@ -137,6 +148,14 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
                 ending = fold["convergence"][1]
                 assert ending["recipe"] == "converge" and ending["epochs_run"] >= 1 and ending["wall_s"] > 0
     assert (out / "loso" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").is_file()  # notebook 05: one job, both settings
+    # one training serves both settings: the very same record (its wall time included) in both folds' params
+    records = [yaml.safe_load((out / "loso" / setting / "gru" / LOCOHUB_SUBJECT / "params.yaml").read_text())
+               for setting in ("new-person", "new-person-new-condition")]
+    assert records[0]["convergence"] == records[1]["convergence"]
+    assert records[0]["trained_for"] == records[1]["trained_for"] == ["new person", "new person, new condition"]
+    assert records[0]["train_tasks"] == records[1]["train_tasks"] == records[0]["test_tasks"]
+    executed = (out / "loso" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").read_text()
+    assert executed.count("one training per model and seed") == 1
     # interpolation on the tasks it was fitted on reproduces the N-1 mean: exactly the floor
     interp = pd.read_csv(out / "loso" / "new-person" / "interp" / "errors.csv")
     np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
@@ -159,13 +178,21 @@ def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_stu
         np.testing.assert_allclose(population["rmse"], population["population_rmse"])
         params = yaml.safe_load((out / "personal" / model / LOCOHUB_SUBJECT / "params.yaml").read_text())
         assert params["calibration_task"] == [1.0, 0.0] and set(params["recommended"]) == {"1", "2", "5", "all"}
-    # the population model's RMSE is the LOSO fold's own at the same tasks
-    loso = pd.read_csv(out / "loso" / "new-person" / "basis" / "errors.csv")
+    # the population model's RMSE is the LOSO fold's own at the same tasks (both settings: every grid task)
+    loso = pd.concat([pd.read_csv(out / "loso" / setting / "basis" / "errors.csv")
+                      for setting in ("new-person", "new-person-new-condition")], ignore_index=True)
     loso = loso[~((loso["speed"] == 1.0) & (loso["incline"] == 0.0))]
     personal = pd.read_csv(out / "personal" / "basis" / "errors.csv")
     assert np.isclose(personal[personal["method"] == "population"]["rmse"].mean(), loso["rmse"].mean())
+    # its tables keep the tasks the population model trained on (Case 1's training tasks) apart
+    trained = {tuple(t) for t in yaml.safe_load((out / "loso" / "new-person" / "basis" / LOCOHUB_SUBJECT
+                                                 / "params.yaml").read_text())["train_tasks"]}
+    marked = personal.drop_duplicates(["speed", "incline"])
+    assert {(s, i) for s, i, t in zip(marked["speed"], marked["incline"], marked["trained"]) if t} == \
+        trained - {(1.0, 0.0)}
     t10 = pd.read_csv(out / "tables" / "T10_personalization.csv")
     assert set(t10["model"]) == set(LOSO_MODELS) and (t10["n_subjects"] == 1).all()
+    assert set(t10["tasks"]) == {"all", "trained", "not trained"}
     assert (out / "figures" / "F8_personalization.png").stat().st_size > 10_000
     assert "Personalisation" in (out / "reports" / "index.html").read_text()
     assert "Personalisation (STUDY.md 15" in (out / "tables" / "results.md").read_text()

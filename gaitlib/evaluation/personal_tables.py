@@ -1,7 +1,9 @@
 """Table T10 and figure F8's numbers: personalisation per model, method and k (STUDY.md section 15).
 
 Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalisation``) and, for the floor,
-``loso/new-person/<model>/errors.csv``. Per model, method and k: the RMSE (mean over each subject's tasks,
+both LOSO settings' ``loso/<setting>/<model>/errors.csv`` (together they cover every grid task). Per model,
+tasks (``all``; ``trained``: the tasks the population model trained on, Case 1's training tasks;
+``not trained``: the others), method and k: the RMSE (mean over each subject's tasks,
 joints and draws, then over subjects) with a 95 % bootstrap CI over subjects; its ratio to ``population``
 with a paired bootstrap CI over subjects; the share of (subject, task, joint) cells where it is worse than
 ``population``; and the method ``recommended`` chose most often.
@@ -15,14 +17,15 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study
-from gaitlib.common.runs import LOSO_BASELINES, read_params, study_for
+from gaitlib.common.runs import LOSO_BASELINES, LOSO_SETTINGS, read_params, study_for
 
 from .statistics import reduction, seed_mean
 
-T10_COLUMNS = ["model", "method", "k", "rmse_deg", "ci_low", "ci_high", "ratio", "ratio_ci_low", "ratio_ci_high",
-               "worse_share", "floor_rmse_deg", "n_subjects", "chosen"]
+T10_COLUMNS = ["model", "tasks", "method", "k", "rmse_deg", "ci_low", "ci_high", "ratio", "ratio_ci_low",
+               "ratio_ci_high", "worse_share", "floor_rmse_deg", "n_subjects", "chosen"]
 K_ORDER = ("1", "2", "5", "all")
 METHOD_ORDER = ("population", "offset", "deviation", "map", "recommended")
+TASK_SCOPES = ("all", "trained", "not trained")  # STUDY.md 15: the tasks the population trained on, and the others
 
 
 def collect_personal(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
@@ -36,10 +39,11 @@ def collect_personal(output_dir: Path | str, study: Study | None = None) -> pd.D
 
 def _floor(output_dir: Path, model: str, subjects: list[str], tasks: set) -> float:
     """The LOSO floor (the N-1 subjects' mean scored against s) at the scored tasks, mean over subjects."""
-    path = output_dir / "loso" / "new-person" / model / "errors.csv"
-    if not path.is_file():
+    paths = [output_dir / "loso" / setting / model / "errors.csv" for setting in LOSO_SETTINGS]
+    frames = [pd.read_csv(path) for path in paths if path.is_file()]
+    if not frames:
         return np.nan
-    loso = pd.read_csv(path)
+    loso = pd.concat(frames, ignore_index=True).drop_duplicates(["subject", "speed", "incline", "joint"])
     loso = loso[loso["subject"].isin(subjects)]
     loso = loso[[(s, i) in tasks for s, i in zip(loso["speed"], loso["incline"])]]
     return float(loso.groupby("subject")["floor_rmse"].mean().mean()) if len(loso) else np.nan
@@ -59,6 +63,23 @@ def _chosen(output_dir: Path, model: str, subjects: list[str]) -> dict[str, str]
     return found
 
 
+def _t10_rows(output_dir: Path, model: str, scope: str, mine: pd.DataFrame, chosen: dict[str, str]) -> list[tuple]:
+    """T10's rows of one model at one scope of tasks, per method and k."""
+    subjects = sorted(set(mine["subject"]))
+    floor = _floor(output_dir, model, subjects, set(zip(mine["speed"], mine["incline"])))
+    rows = []
+    for (method, k), group in mine.groupby(["method", "k"], sort=False):
+        per_subject = group.groupby("subject")[["rmse", "population_rmse"]].mean()
+        value = seed_mean(per_subject["rmse"].to_numpy())
+        ratio = reduction(per_subject["rmse"].to_numpy(), per_subject["population_rmse"].to_numpy())
+        cells = group.groupby(["subject", "speed", "incline", "joint"])[["rmse", "population_rmse"]].mean()
+        worse = float((cells["rmse"] > cells["population_rmse"] + 1e-12).mean())
+        rows.append((model, scope, method, k, value.value, value.ci_low, value.ci_high, 1 - ratio.value,
+                     1 - ratio.ci_high, 1 - ratio.ci_low, worse, floor, len(per_subject),
+                     chosen.get(k, "") if method == "recommended" else ""))
+    return rows
+
+
 def t10_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """T10 (module docstring); empty when no personalisation ran."""
     study = study or study_for(output_dir)
@@ -67,25 +88,21 @@ def t10_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFram
     if rows_in.empty:
         return pd.DataFrame(columns=T10_COLUMNS)
     rows_in["k"] = rows_in["k"].astype(str)
+    if "trained" not in rows_in:
+        rows_in["trained"] = np.nan  # written before the split was kept: only 'all' can be shown
     rows = []
-    for model, mine in rows_in.groupby("model", sort=False):
-        subjects = sorted(set(mine["subject"]))
-        tasks = set(zip(mine["speed"], mine["incline"]))
-        floor, chosen = _floor(output_dir, model, subjects, tasks), _chosen(output_dir, model, subjects)
-        for (method, k), group in mine.groupby(["method", "k"], sort=False):
-            per_subject = group.groupby("subject")[["rmse", "population_rmse"]].mean()
-            value = seed_mean(per_subject["rmse"].to_numpy())
-            ratio = reduction(per_subject["rmse"].to_numpy(), per_subject["population_rmse"].to_numpy())
-            cells = group.groupby(["subject", "speed", "incline", "joint"])[["rmse", "population_rmse"]].mean()
-            worse = float((cells["rmse"] > cells["population_rmse"] + 1e-12).mean())
-            rows.append((model, method, k, value.value, value.ci_low, value.ci_high, 1 - ratio.value,
-                         1 - ratio.ci_high, 1 - ratio.ci_low, worse, floor, len(per_subject),
-                         chosen.get(k, "") if method == "recommended" else ""))
+    for model, of_model in rows_in.groupby("model", sort=False):
+        chosen = _chosen(output_dir, model, sorted(set(of_model["subject"])))
+        for scope in TASK_SCOPES:
+            mine = of_model if scope == "all" else of_model[of_model["trained"] == (scope == "trained")]
+            if len(mine):
+                rows += _t10_rows(output_dir, model, scope, mine, chosen)
     table = pd.DataFrame(rows, columns=T10_COLUMNS)
     order = {m: n for n, m in enumerate((*study.model_names, *LOSO_BASELINES))}
     table = table.assign(_m=table["model"].map(order), _k=table["k"].map({k: n for n, k in enumerate(K_ORDER)}),
-                         _t=table["method"].map({m: n for n, m in enumerate(METHOD_ORDER)}))
-    return table.sort_values(["_m", "_k", "_t"]).drop(columns=["_m", "_k", "_t"]).reset_index(drop=True)
+                         _t=table["method"].map({m: n for n, m in enumerate(METHOD_ORDER)}),
+                         _s=table["tasks"].map({s: n for n, s in enumerate(TASK_SCOPES)}))
+    return table.sort_values(["_m", "_s", "_k", "_t"]).drop(columns=["_m", "_s", "_k", "_t"]).reset_index(drop=True)
 
 
 def joint_means(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
@@ -104,7 +121,7 @@ def summary_line(table: pd.DataFrame, study: Study) -> str:
     subjects) for the best learned model and the basis model, and with 1 stride."""
     if table.empty:
         return ""
-    rec = table[table["method"] == "recommended"]
+    rec = table[(table["method"] == "recommended") & (table["tasks"] == "all")]
     learned = rec[rec["model"].isin(study.model_names) & (rec["k"] == "5")]
     parts = []
     if len(learned):

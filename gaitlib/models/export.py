@@ -213,6 +213,46 @@ def _add_personal_population(spec: dict, arrays: dict) -> None:
     spec["personal"]["note"] += "; personal_population (T, J, 150): this model's own curves there (float64)"
 
 
+def controller_content(model: keras.Model, study: Study, include_recurrent: bool = False, *, train_tasks,
+                       phase_encoding: str = "linear", personal: dict | None = None) -> tuple[dict, dict]:
+    """(spec, arrays): what ``export_controller`` writes for ``model``, in memory (its arguments)."""
+    arrays = _Arrays()
+    members = [_member_spec(m, arrays, include_recurrent, phase_encoding) for m in _members(model)]
+    spec = _add_trained(_header(study, model.name, "keras"), train_tasks)
+    spec.update(phase_encoding=phase_encoding, model_inputs=list(MODEL_INPUTS[phase_encoding]),
+                architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
+                members=members, combine="mean", evaluation=ONE_STEP_NOTE,
+                recurrent_kernels_included=bool(include_recurrent))
+    _add_personal(spec, arrays.arrays, personal)
+    _add_personal_population(spec, arrays.arrays)
+    return spec, arrays.arrays
+
+
+def controller_of(spec: dict, arrays: dict[str, np.ndarray], dtype=np.float32) -> Controller:
+    """The controller a file of this spec and these arrays holds, without writing it (its spec through JSON,
+    as a loaded file has it)."""
+    content = _content(spec, arrays)
+    return Controller(json.loads(str(content.pop("spec"))), content, dtype=dtype)
+
+
+def check_against_model(controller: Controller, model: keras.Model, phase_encoding: str, where: str) -> None:
+    """ValueError naming ``where`` when ``controller`` differs from ``model(x)`` on a few hundred points by more
+    than 1e-3 deg (per 100 deg of output)."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
+    encoded = encode_phase(x, phase_encoding).astype(np.float32)
+    theirs = np.asarray(keras.ops.convert_to_numpy(model(encoded, training=False)), dtype=np.float64)
+    ours = controller.predict_normalised(x)
+    worst = float(np.max(np.abs(ours - theirs)))
+    if not worst <= 1e-3 * max(1.0, float(np.abs(theirs).max()) / 100):
+        raise ValueError(f"{where}: the exported controller differs from the Keras model by {worst:.3g} deg")
+
+
+def write_controller(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]) -> Path:
+    """``controller_content``'s spec and arrays as one controller ``.npz``, written atomically."""
+    return _write_npz(path, spec, arrays)
+
+
 def export_controller(model: keras.Model, path: Path | str, study: Study, include_recurrent: bool = False,
                       verify: bool = True, *, train_tasks, phase_encoding: str = "linear",
                       personal: dict | None = None) -> Path:
@@ -228,25 +268,11 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
     With ``verify`` (default) the written file is loaded back and checked against
     ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).
     """
-    arrays = _Arrays()
-    members = [_member_spec(m, arrays, include_recurrent, phase_encoding) for m in _members(model)]
-    spec = _add_trained(_header(study, model.name, "keras"), train_tasks)
-    spec.update(phase_encoding=phase_encoding, model_inputs=list(MODEL_INPUTS[phase_encoding]),
-                architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
-                members=members, combine="mean", evaluation=ONE_STEP_NOTE,
-                recurrent_kernels_included=bool(include_recurrent))
-    _add_personal(spec, arrays.arrays, personal)
-    _add_personal_population(spec, arrays.arrays)
-    path = _write_npz(path, spec, arrays.arrays)
+    spec, arrays = controller_content(model, study, include_recurrent, train_tasks=train_tasks,
+                                      phase_encoding=phase_encoding, personal=personal)
+    path = _write_npz(path, spec, arrays)
     if verify:
-        rng = np.random.default_rng(0)
-        x = rng.uniform(0, 1, (256, 3)).astype(np.float32)
-        encoded = encode_phase(x, phase_encoding).astype(np.float32)
-        theirs = np.asarray(keras.ops.convert_to_numpy(model(encoded, training=False)), dtype=np.float64)
-        ours = load_controller(path).predict_normalised(x)
-        worst = float(np.max(np.abs(ours - theirs)))
-        if not worst <= 1e-3 * max(1.0, float(np.abs(theirs).max()) / 100):
-            raise ValueError(f"{path}: the exported controller differs from the Keras model by {worst:.3g} deg")
+        check_against_model(load_controller(path), model, phase_encoding, str(path))
     return path
 
 

@@ -347,7 +347,9 @@ def best_learned_run(output_dir: Path | str, E_table: pd.DataFrame, encoding: st
 
 def personal_figure(t10: pd.DataFrame, title: str) -> plt.Figure:
     """F8: RMSE against k per method, one panel per population model, with 95 % CIs over subjects; the
-    population model's level and the LOSO floor as lines (STUDY.md 15)."""
+    population model's level and the LOSO floor as lines (STUDY.md 15); over all scored tasks."""
+    if "tasks" in t10:
+        t10 = t10[t10["tasks"] == "all"]
     models = list(dict.fromkeys(t10["model"]))
     columns = min(3, len(models))
     rows = int(np.ceil(len(models) / columns))

@@ -139,11 +139,14 @@ def _personal_markdown(built) -> list[str]:
     t10 = getattr(built, "personal", pd.DataFrame())
     if t10.empty:
         return []
+    by_scope = {scope: t10[t10["tasks"] == scope] for scope in ("all", "trained", "not trained")}
+    t10 = by_scope["all"]
     rec = t10[t10["method"] == "recommended"]
     ks = [k for k in ("1", "2", "5", "all") if k in set(rec["k"].astype(str))]
     lines = [summary_line(t10, getattr(built, 'study', None) or load_study()), "",
-             "| model | " + " | ".join(f"k = {k}: RMSE, ratio (chosen)" for k in ks) + " | population RMSE | floor |",
-             "|---|" + "---|" * (len(ks) + 2)]
+             "| model | " + " | ".join(f"k = {k}: RMSE, ratio (chosen)" for k in ks)
+             + " | k = 5 ratio: trained / other tasks | population RMSE | floor |",
+             "|---|" + "---|" * (len(ks) + 3)]
     for model, mine in rec.groupby("model", sort=False):
         cells = []
         for k in ks:
@@ -152,9 +155,17 @@ def _personal_markdown(built) -> list[str]:
                                              f"[{r.iloc[0].ratio_ci_low:.2f}, {r.iloc[0].ratio_ci_high:.2f}] "
                                              f"({r.iloc[0].chosen})")
         population = t10[(t10["model"] == model) & (t10["method"] == "population")]["rmse_deg"].mean()
-        lines.append(f"| {plots.label(model)} | " + " | ".join(cells)
+        split = [_ratio_at(by_scope[scope], model, "5") for scope in ("trained", "not trained")]
+        lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + f" | {split[0]} / {split[1]}"
                      + f" | {population:.2f} | {mine['floor_rmse_deg'].iloc[0]:.2f} |")
-    return lines + ["", "Every method and k: `tables/T10_personalization.csv`.", ""]
+    return lines + ["", "Trained tasks: those the population model trained on (Case 1's training tasks); other "
+                    "tasks: the rest. Every method, k and scope of tasks: `tables/T10_personalization.csv`.", ""]
+
+
+def _ratio_at(t10: pd.DataFrame, model: str, k: str) -> str:
+    """The recommended method's ratio to the population model for ``model`` at ``k`` strides ('-' if absent)."""
+    row = t10[(t10["model"] == model) & (t10["method"] == "recommended") & (t10["k"].astype(str) == k)]
+    return "-" if row.empty else f"{row.iloc[0].ratio:.2f}"
 
 
 def _continuity_markdown(t9: pd.DataFrame) -> list[str]:

@@ -1,17 +1,18 @@
 """New people: leave one subject out (STUDY.md section 13).
 
-For each held-out subject s, the targets (mean, SE) come from the other N-1 subjects, every model
-is trained on them as usual, and is scored against s's own mean curve per task: RMSE over the
-150 phase points and the largest absolute error, in degrees. The floor is the N-1 subjects' own
-mean scored the same way: what a perfect population model would get. Two settings:
+For each held-out subject s, the targets (mean, SE) come from the other N-1 subjects at Case 1's
+training tasks; every model is trained on them once, as usual, and scored against s's own mean
+curve per task: RMSE over the 150 phase points and the largest absolute error, in degrees. The
+floor is the N-1 subjects' own mean scored the same way: what a perfect population model would
+get. The one training serves both settings, which differ by the condition alone:
 
-* ``new-person``: trained on every grid task of the N-1, tested on every grid task of s;
-* ``new-person-new-condition``: trained on Case 1's training tasks of the N-1, tested on
-  Case 1's test tasks of s.
+* ``new-person``: tested on Case 1's training tasks of s (conditions seen, a person not);
+* ``new-person-new-condition``: tested on Case 1's test tasks of s.
 
 A fold writes ``loso/<setting>/<model>/<subject>/errors.csv`` (and ``params.yaml``) for every
-model; ``loso/<setting>/<model>/errors.csv`` gathers the folds present (rewritten under a lock
-after each fold, so folds can run as parallel jobs).
+model and setting, and the model's curves at every grid task (``curves.npz``, in the
+``new-person`` folder) for personalisation; ``loso/<setting>/<model>/errors.csv`` gathers the
+folds present (rewritten under a lock after each fold, so folds can run as parallel jobs).
 """
 
 from __future__ import annotations
@@ -41,11 +42,11 @@ from gaitlib.common.runs import (
 )
 from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
 from gaitlib.data import GaitData
-from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, task_inputs, training_arrays
+from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, training_arrays
 
-NEW_CONDITION_CASE = 1  # the split of the `new person, new condition` setting
-PERSONAL_SETTING = "new-person"  # personalisation runs inside these folds (STUDY.md 15)
-CURVES = "curves.npz"  # a new-person fold's population curves at every task (seeds, T, 150, J), degrees
+TRAINING_CASE = 1  # a fold trains on this case's training tasks; its test tasks are the new conditions
+PERSONAL_SETTING = "new-person"  # personalisation reads the fold's curves from this setting's folder (STUDY.md 15)
+CURVES = "curves.npz"  # a fold's population curves at every grid task (seeds, T, 150, J), degrees
 
 
 LOSO_STAGE = ("gaitlib.study.generalization",)  # the code a fold's result depends on
@@ -66,10 +67,10 @@ def check_models(model: str | list[str], study: Study) -> list[str]:
 
 
 def setting_tasks(setting: str, study: Study) -> tuple[list[Task], list[Task]]:
-    """(training tasks, test tasks) of a setting."""
+    """(training tasks, test tasks) of a setting: the training tasks are Case 1's in both."""
+    train = load_case(TRAINING_CASE, study)
     if check_setting(setting) == "new-person":
-        return list(study.tasks), list(study.tasks)
-    train = load_case(NEW_CONDITION_CASE, study)
+        return train, list(train)
     keys = {task_key(*t) for t in train}
     return train, [t for t in study.tasks if t not in keys]
 
@@ -123,22 +124,21 @@ def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None =
     return {"profile": profile, "seeds": list(block["seeds"]), "training": training}
 
 
-def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
+def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
                      settings: dict[str, Any], seeds: list[int], study: Study, label: str,
                      ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]]]:
-    """{(model, seed): (test tasks, phase, joints)} for the learned models asked for: each single
-    model trained once per seed, each ensemble the mean of its members' predictions; the seconds
-    per model; each single model's convergence record per seed (STUDY.md 16)."""
+    """{(model, seed): (tasks, phase, joints)} for the learned models asked for: each single model trained
+    once per seed, its curves from its controller (not Keras' predict), each ensemble the mean of its members'
+    curves; the seconds per model; each single model's convergence record per seed (STUDY.md 16)."""
+    from gaitlib.models.export import controller_content, controller_of
     from gaitlib.models.training import configure_threads, set_seed
 
-    from .training import fit_model
+    from .training import fit_model, predict_tasks
 
     configure_threads(study.training_threads)
     singles = sorted({m for name in names for m in study.ensembles.get(name, (name,))},
                      key=list(study.model_names).index)
     arrays = training_arrays(fold.targets, train_tasks, study)
-    x_test = task_inputs(test_tasks, study)
-    shape = (len(test_tasks), study.n_phase, len(study.joints))
     predictions, seconds, convergence = {}, {}, {}
     for name in singles:
         start = time.perf_counter()
@@ -147,61 +147,71 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], test
             model, history = fit_model(name, "proposed", arrays, settings["training"], seed, study,
                                        label=f"{label}{name} seed {seed} ", verbose=False)
             convergence.setdefault(name, {})[int(seed)] = history.attrs["convergence"]
-            predictions[name, seed] = model.predict(x_test, batch_size=4096, verbose=0).reshape(shape)
+            controller = controller_of(*controller_content(model, study, train_tasks=train_tasks))
+            predictions[name, seed] = predict_tasks(controller, tasks, study)
         seconds[name] = round(time.perf_counter() - start, 1)
     for name in names:
         if name in study.ensembles:
             for seed in seeds:
                 predictions[name, seed] = np.mean([predictions[m, seed] for m in study.ensembles[name]], axis=0)
-    for name in names:
-        if name in study.ensembles:
             convergence[name] = {int(seed): {m: convergence[m][int(seed)] for m in study.ensembles[name]}
                                  for seed in seeds}
     return {key: value for key, value in predictions.items() if key[0] in names}, seconds, convergence
 
 
-def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], test_tasks: list[Task],
+def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], tasks: list[Task],
                       study: Study) -> tuple[np.ndarray, dict[str, Any]]:
     from gaitlib.baselines import fit_baseline
 
     model = fit_baseline(name, fold.targets, train_tasks, study)  # basis: orders by CV on these tasks
-    speed, incline = np.array(test_tasks, dtype=float).T
+    speed, incline = np.array(tasks, dtype=float).T
     pred = model.predict(fold.targets.phase[None, :], incline[:, None], speed[:, None])
     return pred, model.get_params()
 
 
-def run_fold(output_dir: Path | str, gait: GaitData, setting: str, subject: str, models: list[str],
-             settings: dict[str, Any], study: Study, curves=None, record: dict[str, Any] | None = None,
-             ) -> dict[str, pd.DataFrame]:
-    """Train and score every model of one fold; write each model's fold folder; return its rows."""
-    setting = check_setting(setting)
-    train_tasks, test_tasks = setting_tasks(setting, study)
+def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[str], settings: dict[str, Any],
+             study: Study, curves=None, record: dict[str, Any] | None = None,
+             asked: list[str] | tuple[str, ...] = tuple(SETTINGS)) -> dict[tuple[str, str], pd.DataFrame]:
+    """Train every model of one fold once, on Case 1's training tasks of the N-1 subjects; score it in each
+    setting asked; write each (setting, model) fold folder; return its rows by (setting, model)."""
+    asked = [check_setting(s) for s in asked]
+    train_tasks = load_case(TRAINING_CASE, study)
+    tasks = list(study.tasks)  # every grid task: the settings' test tasks and personalisation's
     fold = make_fold(gait, subject, study, curves)
-    label = f"[loso {setting} without {subject}] "
-    print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks, "
-          f"{len(test_tasks)} test tasks", flush=True)
+    label = f"[loso without {subject}] "
+    print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks (Case "
+          f"{TRAINING_CASE}); one training per model and seed for {', '.join(SETTINGS[s] for s in asked)}",
+          flush=True)
     learned = [m for m in models if m not in BASELINES]
-    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, test_tasks, settings,
+    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, tasks, settings,
                                                          settings["seeds"], study, label) if learned else ({}, {}, {})
-    results, extra, curves_of = {}, {}, {}
+    curves_of, extra = {}, {}
     for name in models:
         if name in BASELINES:
-            pred, extra[name] = _predict_baseline(name, fold, train_tasks, test_tasks, study)
-            results[name] = score_fold(fold, pred, test_tasks, None)
+            pred, extra[name] = _predict_baseline(name, fold, train_tasks, tasks, study)
             curves_of[name] = np.asarray(pred)[None]
         else:
-            results[name] = pd.concat([score_fold(fold, predictions[name, seed], test_tasks, seed)
-                                       for seed in settings["seeds"]], ignore_index=True)
             curves_of[name] = np.stack([predictions[name, seed] for seed in settings["seeds"]])
-    for name, frame in results.items():  # written only once every model of the fold is done
+    results = {}
+    for setting in asked:
+        test_tasks = setting_tasks(setting, study)[1]
+        rows = [tasks.index(t) for t in test_tasks]
+        for name in models:
+            seeds = [None] if name in BASELINES else settings["seeds"]
+            results[setting, name] = pd.concat([score_fold(fold, curves_of[name][k][rows], test_tasks, seed)
+                                                for k, seed in enumerate(seeds)], ignore_index=True)
+    for (setting, name), frame in results.items():  # written only once every model of the fold is done
+        test_tasks = setting_tasks(setting, study)[1]
         with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
             write_csv(frame, tmp / "errors.csv")
             if setting == PERSONAL_SETTING:  # what personalisation needs, so that it never retrains a fold
-                np.savez(tmp / CURVES, tasks=np.array(test_tasks, dtype=float), curves=curves_of[name],
-                         seeds=np.array([0] if name in BASELINES else settings["seeds"]))
+                np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=curves_of[name],
+                         seeds=np.array([0] if name in BASELINES else settings["seeds"]),
+                         train_tasks=np.array(train_tasks, dtype=float))
             write_yaml({"setting": SETTINGS[setting], "model": name, "held_out": subject,
                         "train_subjects": [s for s in gait.subjects if s != subject],
                         "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],
+                        "trained_for": [SETTINGS[s] for s in asked],  # one training serves these settings
                         **({"baseline_params": extra[name]} if name in extra else
                            {"profile": settings["profile"], "seeds": settings["seeds"],
                             "training": settings["training"], "seconds": seconds.get(name),
@@ -237,9 +247,9 @@ def check_settings(setting: str | list[str]) -> list[str]:
 def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: str | list[str] = "all",
              model: str | list[str] = "all", profile: str = "quick", seeds: list[int] | None = None,
              subject: str | list[str] = "", overrides: dict[str, Any] | None = None) -> LosoRun:
-    """Leave-one-subject-out for the models and settings asked for (``setting='all'``: both): every
-    fold (``subject=''``) or only the named held-out subject(s) (the batch runs one job per subject,
-    both settings in it); then each model's combined errors.csv per setting."""
+    """Leave-one-subject-out for the models and settings asked for (``setting='all'``: both, from one
+    training per model and fold): every fold (``subject=''``) or only the named held-out subject(s) (the
+    batch runs one job per subject); then each model's combined errors.csv per setting."""
     from gaitlib.common.provenance import file_sha256, git_state, source_digest
     from gaitlib.common.runs import data_dir, resolve_data_path
     from gaitlib.common.validation import check_seeds
@@ -270,9 +280,8 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
               "synthetic": bool(gait.synthetic)}
     curves = subject_curves(gait, study)
     for number, held_out in enumerate(wanted, 1):
-        for setting in asked:
-            print(f"fold {number} of {len(wanted)}: {SETTINGS[setting]}, {held_out} held out", flush=True)
-            run_fold(output_dir, gait, setting, held_out, names, settings, study, curves, record)
+        print(f"fold {number} of {len(wanted)}: {held_out} held out", flush=True)
+        run_fold(output_dir, gait, held_out, names, settings, study, curves, record, asked)
     combined = {(setting, name): combine_loso(output_dir, setting, name, gait.subjects)
                 for setting in asked for name in names}
     errors = {key: pd.read_csv(path) for key, path in combined.items() if path is not None}

@@ -1,12 +1,13 @@
 """What notebooks/06_personalization runs: STUDY.md section 15's protocol inside each leave-one-subject-out fold.
 
-For a held-out subject s (setting ``new person``): the population models are the fold's own (its learned
-models at their first seed, basis and interpolation: their curves at every task, ``curves.npz`` of the LOSO
-fold, so nothing is retrained); the training subjects are the other N-1, their own mean curves and pooled
-stride SD; the calibration strides are k of s's kept strides at the calibration task (``personalization`` in
-params/study.yaml), drawn without replacement, seeded, R draws per k. Every method of
+For a held-out subject s: the population models are the LOSO fold's own, trained on Case 1's training tasks
+of the other N-1 (its learned models at their first seed, basis and interpolation: their curves at every grid
+task, ``curves.npz`` of the fold, so nothing is retrained); the training subjects are the other N-1, their own
+mean curves and pooled stride SD; the calibration strides are k of s's kept strides at the calibration task
+(``personalization`` in params/study.yaml), drawn without replacement, seeded, R draws per k. Every method of
 ``gaitlib.personalization`` is scored against s's own mean curve at each of the other tasks: RMSE over the
-150 phase points and the largest absolute error per task and joint, with the population model's RMSE beside.
+150 phase points and the largest absolute error per task and joint, with the population model's RMSE beside
+and whether the population model trained on that task (``trained``).
 
 Writes ``personal/<model>/<subject>/errors.csv`` (and ``params.yaml``) per fold and model, and
 ``personal/<model>/errors.csv`` over the folds present.
@@ -40,8 +41,8 @@ from gaitlib.deploy.personal import personalize as personalize_curves
 
 from .generalization import CURVES, PERSONAL_SETTING, check_models
 
-PERSONAL_COLUMNS = ["subject", "model", "method", "k", "draw", "speed", "incline", "joint", "rmse", "max_abs",
-                    "population_rmse"]
+PERSONAL_COLUMNS = ["subject", "model", "method", "k", "draw", "speed", "incline", "trained", "joint", "rmse",
+                    "max_abs", "population_rmse"]  # trained: the population model trained on that task
 PERSONAL_STAGE = ("gaitlib.study.personalisation",)
 
 
@@ -74,8 +75,9 @@ def protocol(study: Study) -> Protocol:
     return Protocol(task_key(*task), strides, int(block["draws"]))
 
 
-def _population(output_dir: Path, model: str, subject: str, tasks: list[Task]) -> np.ndarray:
-    """The fold's population curves (T, J, 150) at ``tasks``: its first seed's, from the LOSO fold's curves.npz."""
+def _population(output_dir: Path, model: str, subject: str, tasks: list[Task]) -> tuple[np.ndarray, set[Task]]:
+    """The fold's population curves (T, J, 150) at ``tasks`` (its first seed's, from the LOSO fold's curves.npz)
+    and the tasks it trained on."""
     path = fold_dir(output_dir, PERSONAL_SETTING, model, subject) / CURVES
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no population curves of {model} for the fold without {subject}; "
@@ -83,10 +85,14 @@ def _population(output_dir: Path, model: str, subject: str, tasks: list[Task]) -
     with np.load(path) as saved:
         keys = [task_key(*t) for t in saved["tasks"]]
         curves = saved["curves"][0]                     # (T, 150, J), the first seed
+        if "train_tasks" not in saved:
+            raise ValueError(f"{path}: no train_tasks (written before a fold trained once for both settings); "
+                             "rerun its leave-one-subject-out fold")
+        trained = {task_key(*t) for t in saved["train_tasks"]}
     missing = [t for t in tasks if t not in keys]
     if missing:
         raise ValueError(f"{path}: lacks tasks {missing}")
-    return np.transpose(curves[[keys.index(t) for t in tasks]], (0, 2, 1))
+    return np.transpose(curves[[keys.index(t) for t in tasks]], (0, 2, 1)), trained
 
 
 def _draws(n: int, k: int | str, draws: int, seed: tuple[int, ...]) -> list[np.ndarray]:
@@ -117,7 +123,8 @@ def personalise_fold(output_dir: Path, gait, subject: str, models: list[str], st
     joint = np.tile(joints, n_tasks)
     results, chosen = {}, {}
     for name in models:
-        population = _population(output_dir, name, subject, tasks)
+        population, trained = _population(output_dir, name, subject, tasks)
+        seen = np.repeat([tasks[t] in trained for t in scored], len(joints))
         population_rmse = np.sqrt(np.mean((population[scored] - truth) ** 2, axis=-1)).ravel()
         rows, picks = [], {}
         for k in setup.strides:
@@ -132,7 +139,7 @@ def personalise_fold(output_dir: Path, gait, subject: str, models: list[str], st
                     error = person[scored] - truth
                     rows.append(pd.DataFrame({
                         "subject": subject, "model": name, "method": method, "k": str(k), "draw": draw,
-                        "speed": speed, "incline": incline, "joint": joint,
+                        "speed": speed, "incline": incline, "trained": seen, "joint": joint,
                         "rmse": np.sqrt(np.mean(error ** 2, axis=-1)).ravel(),
                         "max_abs": np.max(np.abs(error), axis=-1).ravel(), "population_rmse": population_rmse}))
         results[name] = pd.concat(rows, ignore_index=True)[PERSONAL_COLUMNS]

@@ -40,7 +40,7 @@ from gaitlib.data.preprocess import (
     task_inputs,
     training_arrays,
 )
-from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_frame
+from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_array, predictions_frame
 
 
 @dataclass
@@ -277,7 +277,8 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         if best:
             params["tuned"] = best
     personal = personal or _Personal(output_dir, study, targets.tasks)
-    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal.arrays(), timing)
+    return _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal.arrays(), timing,
+                       [path.parent for path, _ in members.values()] if members is not None else None)
 
 
 def _maybe_csv(path: Path) -> pd.DataFrame | None:
@@ -387,34 +388,56 @@ def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
             "errors_sha256": file_sha256(folder / "errors.csv")}
 
 
-def predict_tasks(keras_model, tasks: list[Task], study: Study, encoding: str = "linear") -> np.ndarray:
-    """(tasks, 150, joints) predictions in degrees."""
-    pred = keras_model.predict(task_inputs(tasks, study, encoding), batch_size=4096, verbose=0)
-    return pred.reshape(len(tasks), study.n_phase, len(study.joints))
+def predict_tasks(controller, tasks: list[Task], study: Study) -> np.ndarray:
+    """(tasks, 150, joints) predictions in degrees from a controller (``models.export.controller_of``), which
+    applies the model's phase encoding itself."""
+    pred = controller.predict_normalised(task_inputs(tasks, study))
+    return np.asarray(pred, dtype=np.float64).reshape(len(tasks), study.n_phase, len(study.joints))
 
 
 TIMING = "timing.yaml"  # a seed's training wall time: not a result, so no job or table depends on its bytes
 
 
+def _mean_of_members(members: list[Path], name: str) -> pd.DataFrame:
+    """A member-averaged file (``predictions.csv``, ``surface.csv``): an ensemble's output is its members' mean,
+    so it is read from their saved files, never predicted again."""
+    frames = [pd.read_csv(folder / name) for folder in members]
+    keys = [c for c in frames[0].columns if c != "pred"]
+    for folder, frame in zip(members[1:], frames[1:]):
+        if not frame[keys].equals(frames[0][keys]):
+            raise ValueError(f"{folder / name}: its rows differ from {members[0] / name}'s; rerun the members")
+    return frames[0].assign(pred=np.mean([f["pred"].to_numpy() for f in frames], axis=0))
+
+
 def _write_seed(folder, params, study, targets, train_tasks, keras_model, history, personal=None,
-                timing=None) -> TrainedSeed:
+                timing=None, members: list[Path] | None = None) -> TrainedSeed:
+    """A seed's folder from its trained Keras model (an ensemble's: ``members``, its members' seed folders).
+    The predictions come from the controller it exports (or the members' saved ones), not Keras' predict."""
     from gaitlib.models import save_model
-    from gaitlib.models.export import export_controller
+    from gaitlib.models.export import check_against_model, controller_content, controller_of, write_controller
 
     encoding = params.get("phase_encoding", "linear")
-    pred = predict_tasks(keras_model, targets.tasks, study, encoding)
+    spec, arrays = controller_content(keras_model, study, train_tasks=train_tasks, phase_encoding=encoding,
+                                      personal=personal)
+    controller = controller_of(spec, arrays)
+    check_against_model(controller, keras_model, encoding, str(folder / "controller.npz"))
+    if members:
+        predictions = _mean_of_members(members, "predictions.csv")
+        surface = _mean_of_members(members, "surface.csv")
+        pred = predictions_array(predictions, targets)
+    else:
+        pred = predict_tasks(controller, targets.tasks, study)
+        predictions = predictions_frame(targets, pred)
+        surface = surface_frame(lambda phase, incline, speed: controller.predict_normalised(
+            model_inputs(phase, incline, speed, study)), study)
     if not np.all(np.isfinite(pred)):
         raise FloatingPointError(f"{params['model']}-{params['loss']} seed {params['seed']}: the trained model "
                                  f"predicts NaN or inf; nothing was written to {folder}")
-    predictions = predictions_frame(targets, pred)
     errors = errors_frame(targets, pred, train_tasks)
     continuity = continuity_frame(targets, pred, train_tasks)
-    surface = surface_frame(lambda phase, incline, speed: keras_model.predict(
-        model_inputs(phase, incline, speed, study, encoding), batch_size=8192, verbose=0), study)
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
-        export_controller(keras_model, tmp / "controller.npz", study, train_tasks=train_tasks,
-                          phase_encoding=encoding, personal=personal)
+        write_controller(tmp / "controller.npz", spec, arrays)
         if history is not None:
             write_csv(history, tmp / "history.csv")
         write_csv(predictions, tmp / "predictions.csv")
