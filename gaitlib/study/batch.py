@@ -3,8 +3,10 @@
     python -m gaitlib.batch --profile quick            # the whole study (what `make study` runs)
     python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke --seeds 2
 
-Jobs run in waves (preprocessing; single models and baselines; ensembles; report), up to
-``--jobs`` papermill processes at a time (default: one per core). Every training job uses the
+A job starts once the jobs that write its inputs are done (``gaitlib.study.schedule``: preprocessing
+first; an ensemble after its members; a personalisation fold after its LOSO fold; the report last), the
+longest ready job first, up to ``--jobs`` papermill processes at a time (default: one per core); the
+progress bar's ETA comes from the jobs' expected costs. Every training job uses the
 same fixed thread count (``training_threads`` in params/study.yaml), so results never depend
 on ``--jobs``. A job is skipped only when its stamp matches: its notebook, parameters, the
 params files, the ``gaitlib`` source, its inputs' content (the data file's for preprocessing)
@@ -24,7 +26,7 @@ import shutil
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,6 +77,8 @@ class Job:
     why: str = ""             # why it ran: what changed since its last success
     stamp: dict | None = None  # what it ran with, taken before it started
     attempts: int = 0         # papermill runs: more than 1 when a kernel never started (``ran_no_cell``)
+    cost: float = 0.0         # expected CPU seconds (gaitlib.study.schedule): the start order and the ETA
+    cpu_seconds: float | None = None  # the papermill process's CPU time, its kernel's included (local runs)
 
     @property
     def slug(self) -> str:
@@ -100,13 +104,40 @@ def ran_no_cell(notebook: Path) -> bool:
     return not any(cell.get("cell_type") == "code" and cell.get("execution_count") for cell in cells)
 
 
+def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...]) -> tuple[int, float]:
+    """Run ``command`` to its end with its output in ``log``: its return code and its CPU seconds (user + system,
+    with those of the children it waited for, such as papermill's kernel)."""
+    child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, pass_fds=pass_fds)
+    try:
+        _, status, usage = os.wait4(child.pid, 0)
+    except BaseException:
+        child.kill()
+        child.wait()
+        raise
+    child.returncode = os.waitstatus_to_exitcode(status)
+    return child.returncode, usage.ru_utime + usage.ru_stime
+
+
+def progress_bar(jobs: list[Job]) -> tqdm:
+    """A bar over the jobs' expected cost, so that its ETA weighs a long training more than a report."""
+    bar = tqdm(total=round(sum(job.cost for job in jobs), 1), desc=f"study: 0/{len(jobs)} jobs", file=sys.stdout,
+               unit="cost-s", bar_format="{desc}, {percentage:3.0f}% of the expected cost |{bar:20}| "
+                                         "[{elapsed} elapsed, ETA {remaining}]")
+    bar.jobs_done, bar.jobs_total = 0, len(jobs)
+    return bar
+
+
 PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
 # subject out; personalisation inside its folds (STUDY.md 15)
 
 
 def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],
-               encoding: str, targets: Path) -> Job:
+               encoding: str, targets: Path, settings: dict) -> Job:
     """One model x loss x case (x phase encoding) over its seeds; ensembles wait for their members."""
+    from gaitlib.common.config import load_case
+
+    from .schedule import JOB_START_S, SMALL_JOB_S, training_seconds
+
     folder = run_dir(out, case, model, loss, encoding)
     members = study.ensembles.get(model, ())
     names = [n for n in SEED_OUTPUTS if not (members and n == "history.csv")]  # an ensemble is never trained
@@ -118,8 +149,11 @@ def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str,
     parameters = {**common, "case": case, "model": model, "loss": loss, "profile": profile, "seeds": list(seeds)}
     if encoding != "linear":
         parameters["phase_encoding"] = encoding
+    rows = len(load_case(case, study)) * study.n_phase
+    cost = SMALL_JOB_S["ensemble"] if members else JOB_START_S + training_seconds(
+        [model], study, rows, len(seeds), settings, n_inputs=4 if encoding == "periodic" else 3)
     return Job(f"train case{case} {folder.name}", "02_train.ipynb", parameters, folder / "02_train.ipynb", outputs,
-               [targets, *member_inputs], wave=2 if members else 1)
+               [targets, *member_inputs], wave=2 if members else 1, cost=cost)
 
 
 def loso_subjects(data_path: str, study) -> list[str]:
@@ -143,11 +177,13 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     the baselines; ``continuity``: every learned model with the periodic phase encoding (the
     profile's ``periodic`` seeds); ``loso``: one job per held-out subject, both settings (notebook 05;
     ``subjects``: only those folds, default every subject of the data); then the report."""
-    from gaitlib.common.config import list_cases
+    from gaitlib.common.config import list_cases, load_case
     from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
     from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
     from gaitlib.evaluation.study_tables import table_files
-    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING
+    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING, TRAINING_CASE, loso_settings
+
+    from .schedule import JOB_START_S, SMALL_JOB_S, training_seconds
 
     study = load_study()
     out = Path(output_dir)
@@ -158,10 +194,10 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
                 out / "data" / "01_preprocess.ipynb",
                 [targets, out / "data" / "source.json", out / "data" / "continuity.csv",
                  out / "data" / GRID_FILE], wave=0,
-                data_file=data_path)]
+                data_file=data_path, cost=SMALL_JOB_S["preprocess"])]
     settings = load_profile(profile, study)
     if "main" in parts:
-        jobs += [_train_job(out, common, study, case, model, loss, profile, seeds, "linear", targets)
+        jobs += [_train_job(out, common, study, case, model, loss, profile, seeds, "linear", targets, settings)
                  for case, model, loss in study_runs(study, cases, models)]
         for case in cases:
             folder = out / "baselines" / f"case{case}"
@@ -169,22 +205,26 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
                             folder / "03_baselines.ipynb",
                             [folder / b / name for b in BASELINE_NAMES for name in BASELINE_OUTPUTS]
                             + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
-                            [targets], wave=1))
+                            [targets], wave=1, cost=SMALL_JOB_S["baselines"]))
     if "continuity" in parts:
         periodic_seeds = (settings["periodic"] or {"seeds": settings["seeds"]})["seeds"]  # none given: all
-        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, periodic_seeds, "periodic", targets)
-                 for case in cases for model in models]
+        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, periodic_seeds, "periodic", targets,
+                            settings) for case in cases for model in models]
     if "loso" in parts:
         loso_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
-        for subject in folds:  # one job per held-out subject, both settings: one start-up, not two
+        fold_settings = loso_settings(profile, study)
+        singles = dict.fromkeys(m for name in models for m in study.ensembles.get(name, (name,)))
+        fold_cost = JOB_START_S + training_seconds(singles, study, len(load_case(TRAINING_CASE, study)) * study.n_phase,
+                                                   len(fold_settings["seeds"]), fold_settings["training"])
+        for subject in folds:  # one job per held-out subject: one training serves both settings
             outputs = [fold_dir(out, setting, m, subject) / name for setting in SETTINGS for m in loso_models
                        for name in ("errors.csv", "params.yaml")]
             outputs += [fold_dir(out, PERSONAL_SETTING, m, subject) / CURVES for m in loso_models]
             jobs.append(Job(f"loso {subject}", "05_generalization.ipynb",
                             {**common, "setting": "all", "model": loso_models, "profile": profile,
                              "subject": subject}, out / "loso" / "folds" / f"{subject}.ipynb",
-                            outputs, [targets, out / "data" / "source.json"], wave=1))
+                            outputs, [targets, out / "data" / "source.json"], wave=1, cost=fold_cost))
     if "personal" in parts:
         personal_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
@@ -195,7 +235,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
             jobs.append(Job(f"personal {subject}", "06_personalization.ipynb",
                             {**common, "model": personal_models, "subject": subject},
                             out / "personal" / "folds" / f"{subject}.ipynb", outputs,
-                            [targets, out / "data" / "source.json", *curves], wave=2))
+                            [targets, out / "data" / "source.json", *curves], wave=2, cost=SMALL_JOB_S["personal"]))
     # The report reads every result file (and each run's params.yaml, for like with like); it writes every
     # table, and rebuilds the combined LOSO files from the folds: all of them watched, edited or deleted.
     results = [o for job in jobs[1:] for o in job.outputs if o.suffix in (".csv", ".yaml")]
@@ -203,7 +243,8 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     combined = [loso_dir(out, s, m) / "errors.csv" for s in SETTINGS for m in [*models, *LOSO_BASELINES]
                 ] if "loso" in parts else []
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
-                    [*tables_written, *combined], [targets, out / "data" / "continuity.csv", *results], wave=3))
+                    [*tables_written, *combined], [targets, out / "data" / "continuity.csv", *results], wave=3,
+                    cost=SMALL_JOB_S["report"]))
     return jobs
 
 
@@ -278,6 +319,8 @@ class Runner:
         """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
         state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs, root=self.output_dir),
                  "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
+        if job.cpu_seconds is not None:
+            state["cpu_seconds"] = round(job.cpu_seconds, 1)
         self.state.mkdir(parents=True, exist_ok=True)
         self._state_file(job).write_text(json.dumps(state, indent=1))
 
@@ -335,9 +378,9 @@ class Runner:
             return self._run_on_cluster(job, command, append)
         with open(job.log, "a" if append else "w") as log:
             # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
-            result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=self._environment(),
-                                    pass_fds=self.lock_fds)
-        return result.returncode, scratch, None
+            returncode, cpu = run_child(command, log, self._environment(), self.lock_fds)
+        job.cpu_seconds = (job.cpu_seconds or 0.0) + cpu
+        return returncode, scratch, None
 
     def _run_on_cluster(self, job: Job, command: list[str], append: bool = False) -> tuple[int, Path, float | None]:
         """The job's command as a Dask task (gaitlib.study.cluster.run_job): its return code, scratch notebook, seconds.
@@ -361,28 +404,49 @@ class Runner:
         return result["returncode"], Path(result["scratch"]), result["seconds"]
 
     def run(self, jobs: list[Job]) -> list[Job]:
-        bar = tqdm(total=len(jobs), unit="job", desc="study", file=sys.stdout)
+        """Every job, each once the jobs writing its inputs are done, the longest ready one first; when the
+        preprocessing fails, nothing else runs."""
+        from .schedule import dependencies, previous_cost, start_order
+
+        for job in jobs:  # the last batch's measured time beats the estimate
+            job.cost = previous_cost(self._state_file(job)) or job.cost
+        needs = dependencies(jobs)
+        finished: set[str] = set()
+        pending = list(jobs)
+        # On a cluster the scheduler decides how many run at once (one per worker slot).
+        slots = self.parallel if self.client is None else max(1, len(jobs))
+        bar = progress_bar(jobs)
         try:
-            for wave in sorted({job.wave for job in jobs}):
-                batch = [job for job in jobs if job.wave == wave]
-                if wave == 0:
-                    for job in batch:
-                        self._finish(self.run_job(job), bar)
-                    if any(job.status == "failed" for job in batch):  # nothing can run without targets
-                        for job in jobs:
-                            if job.status == "pending":
-                                job.status = "not run"
-                                bar.update(1)
-                        break
-                    continue
-                # On a cluster the scheduler decides how many run at once (one per worker slot).
-                with ThreadPoolExecutor(self.parallel if self.client is None else max(1, len(batch))) as pool:
-                    for future in as_completed([pool.submit(self.run_job, job) for job in batch]):
+            with ThreadPoolExecutor(slots) as pool:
+                running: dict = {}
+                while pending or running:
+                    ready = start_order([job for job in pending if needs[job.name] <= finished])
+                    for job in ready[:slots - len(running)]:
+                        pending.remove(job)
+                        running[pool.submit(self.run_job, job)] = job
+                    if not running:
+                        raise RuntimeError(f"jobs wait for each other: {', '.join(j.name for j in pending)}")
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        job = running.pop(future)
                         self._finish(future.result(), bar)
+                        finished.add(job.name)
+                        if job.wave == 0 and job.status == "failed":  # nothing can run without targets
+                            for other in pending:
+                                other.status = "not run"
+                                self._advance(other, bar)
+                            pending = []
         finally:
             bar.close()
             shutil.rmtree(self.scratch, ignore_errors=True)
         return jobs
+
+    @staticmethod
+    def _advance(job: Job, bar) -> None:
+        """The bar moves by the job's expected cost; its postfix counts jobs."""
+        bar.jobs_done += 1
+        bar.set_description_str(f"study: {bar.jobs_done}/{bar.jobs_total} jobs", refresh=False)
+        bar.update(job.cost)
 
     def _finish(self, job: Job, bar) -> None:
         retried = f"; its kernel started at attempt {job.attempts}" if job.attempts > 1 else ""
@@ -390,7 +454,7 @@ class Runner:
         if job.name in self.workers:
             detail += f" on {self.workers[job.name]}"
         bar.write(f"{job.status:>7}  {job.name}{detail}")
-        bar.update(1)
+        self._advance(job, bar)
 
     def render_reports(self, jobs: list[Job]) -> None:
         """HTML for every executed notebook, and the index page (after the report notebook)."""
@@ -582,7 +646,10 @@ def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_p
     write_json({"profile": profile, "seeds": seeds, "data_path": data_path or "(synthetic stand-in)",
                 "jobs": parallel, "seconds": round(seconds, 1), "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
                 "status": {job.name: job.status for job in jobs},
-                "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"}},
+                "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"},
+                "job_cpu_seconds": {job.name: round(job.cpu_seconds, 1) for job in jobs
+                                    if job.status == "ok" and job.cpu_seconds is not None},
+                "expected_cost_s": {job.name: round(job.cost, 1) for job in jobs}},
                output_dir / "batch.json")
 
 
