@@ -17,6 +17,16 @@ REPO = Path(__file__).resolve().parent.parent
 KERNEL = os.environ["GAITLIB_KERNEL"]
 
 
+def _share_compiled_epochs() -> None:
+    """The tests' own trainings reuse compiled epochs as the batch's jobs do (before TensorFlow starts)."""
+    from gaitlib.common.processes import with_xla_cache
+
+    os.environ.update(with_xla_cache(dict(os.environ)))
+
+
+_share_compiled_epochs()
+
+
 def _fix_threads() -> None:
     """Training in this process (tests call train_run directly) uses the study's fixed thread count, as every
     notebook does; it must be set before TensorFlow's runtime starts, so here, at collection."""

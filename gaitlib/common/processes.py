@@ -6,11 +6,57 @@
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
+import platform
 import signal
 import sys
+from pathlib import Path
 
 ADDRESS_VARIABLE = "DASK_SCHEDULER_ADDRESS"
+XLA_CACHE_VARIABLE = "GAITLIB_XLA_CACHE"  # a folder for compiled epochs shared by processes; '' or 'off': none
+XLA_CACHE_FLAG = "--tf_xla_persistent_cache_directory"
+
+
+def _machine() -> str:
+    """The TensorFlow version and this CPU (its model and instruction sets): compiled code is kept per both."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    for name in ("tensorflow-cpu", "tensorflow", "tensorflow_cpu"):
+        try:
+            tf_version = version(name)
+            break
+        except PackageNotFoundError:
+            tf_version = "unknown"
+    try:
+        cpu = [line for line in Path("/proc/cpuinfo").read_text().splitlines()
+               if line.startswith(("model name", "flags"))][:2]
+    except OSError:
+        cpu = [platform.processor()]
+    return f"tf{tf_version}-{platform.machine()}-{hashlib.sha256(repr(cpu).encode()).hexdigest()[:10]}"
+
+
+def xla_cache_dir() -> Path | None:
+    """Where XLA's persistent compilation cache lives: ``$GAITLIB_XLA_CACHE`` ('' or 'off': none), else
+    ``~/.cache/gaitlib/xla``; one folder per TensorFlow version and CPU. No digest or result reads it: it only
+    spares a process the compile of an epoch another process compiled (tests/test_compile_cache.py checks that
+    the trained numbers are bit-identical with and without it)."""
+    chosen = os.environ.get(XLA_CACHE_VARIABLE)
+    if chosen is not None and chosen.strip().lower() in ("", "off"):
+        return None
+    cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return (Path(chosen) if chosen else cache_home / "gaitlib" / "xla") / _machine()
+
+
+def with_xla_cache(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with ``TF_XLA_FLAGS`` naming the persistent compilation cache (other flags there are kept; a cache
+    flag already there wins). For a process that has not started TensorFlow yet."""
+    folder = xla_cache_dir()
+    flags = env.get("TF_XLA_FLAGS", "")
+    if folder is None or XLA_CACHE_FLAG in flags:
+        return dict(env)
+    folder.mkdir(parents=True, exist_ok=True)
+    return {**env, "TF_XLA_FLAGS": f"{flags} {XLA_CACHE_FLAG}={folder}".strip()}
 
 
 class ClusterError(RuntimeError):

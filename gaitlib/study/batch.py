@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from gaitlib.baselines import BASELINE_NAMES
 from gaitlib.common.config import ParamsError, load_profile, load_study
+from gaitlib.common.processes import with_xla_cache
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import (
     ERRORS_SEEDS,
@@ -332,6 +333,7 @@ class Runner:
         env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
                    OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+        env = with_xla_cache(env)  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds)
         if self.lock_token:
             env[TOKEN_VARIABLE] = self.lock_token
         return env
