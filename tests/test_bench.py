@@ -11,7 +11,8 @@ import pandas as pd
 
 REPO = Path(__file__).resolve().parent.parent
 REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "keras_query_us", "numpy_query_us",
-            "query_speedup", "fast_gflops", "peak_gflops", "personal_query_us", "personal_query_ratio",
+            "query_speedup", "fast_gflops", "peak_gflops", "study_s_per_epoch", "study_gflops", "study_peak_percent",
+            "personal_query_us", "personal_query_ratio",
             "personalize_5_strides_ms"]
 MODELS = ["dnn", "gru", "bilstm_bigru"]
 
@@ -31,6 +32,7 @@ def test_quick_bench_fills_every_column(tmp_path):
     assert (frame[REQUIRED[1:]] > 0).all().all()
     assert (frame["controller_max_abs_diff_deg"] < 1e-4).all()
     summary = (tmp_path / "bench" / "bench.md").read_text()
-    assert "plain `model.fit`" in summary and "bilstm_bigru" in summary
+    assert "plain `model.fit`" in summary and "bilstm_bigru" in summary and "Training throughput" in summary
+    assert (frame["study_peak_percent"] < 150).all()  # a percentage of a peak measured at the same threads
     assert "Personalisation in the NumPy controller" in summary and set(frame["personal_method"]) <= {
         "population", "offset", "deviation", "map"}

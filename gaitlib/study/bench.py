@@ -14,7 +14,11 @@ each model it measures:
   analytically from the layers it computes, training FLOPs = 3 x 2 x MACs, times samples
   per second; ``fast_gflops_keras_equiv`` counts instead every matmul Keras itself runs
   (recurrent kernels and forget gates included). The machine's peak is estimated in the
-  same run by timing a 2048 x 2048 float32 matmul with TensorFlow (and NumPy; the larger);
+  same run, at the study's training thread count (``training_threads``, fixed for TensorFlow before it
+  starts and for NumPy's BLAS by threadpoolctl), by timing a 2048 x 2048 float32 matmul with TensorFlow
+  and NumPy (the larger);
+* throughput as the study trains: seconds per epoch of ``fit_fast`` at the study's batch size
+  (``params/profiles/quick.yaml``) on the whole Case 1 epoch, its GFLOP/s and its percentage of that peak;
 * latency of one query and of one 150-point stride: Keras ``model(x, training=False)`` on a
   tf tensor (in this process) vs the NumPy evaluator of ``gaitlib.deploy.controller`` (median and
   99th percentile), timed in a child process that never imports TensorFlow, as a controller
@@ -101,21 +105,39 @@ def _data(output_dir: Path, quick: bool, study):
     return x.astype("float32"), pack_targets(y, se), source
 
 
-def peak_gflops(repeats: int = 5, n: int = 2048) -> tuple[float, str]:
-    """Best of a few timed n x n float32 matmuls, TensorFlow and NumPy: an estimate of the peak."""
+def peak_gflops(threads: int, repeats: int = 5, n: int = 2048) -> tuple[float, str]:
+    """Best of a few timed n x n float32 matmuls, TensorFlow (on its configured pool) and NumPy (BLAS limited to
+    ``threads``): an estimate of the peak a training of that many threads can reach."""
     import tensorflow as tf
+    from threadpoolctl import threadpool_limits
 
     a = np.random.default_rng(0).random((n, n), dtype=np.float32)
     ta = tf.constant(a)
     results = {}
     matmul = tf.function(tf.matmul, autograph=False)
-    for name, run in (("tensorflow", lambda: matmul(ta, ta).numpy()), ("numpy", lambda: a @ a)):
-        run()
-        best = min(_timed(run) for _ in range(repeats))
-        results[name] = 2 * n ** 3 / best / 1e9
+    with threadpool_limits(limits=threads, user_api="blas"):
+        for name, run in (("tensorflow", lambda: matmul(ta, ta).numpy()), ("numpy", lambda: a @ a)):
+            run()
+            best = min(_timed(run) for _ in range(repeats))
+            results[name] = 2 * n ** 3 / best / 1e9
     name = max(results, key=results.get)
-    return results[name], f"{n}x{n} float32 matmul, best of {repeats}: " + ", ".join(
+    return results[name], f"{n}x{n} float32 matmul on {threads} thread(s), best of {repeats}: " + ", ".join(
         f"{k} {v:.1f} GFLOP/s" for k, v in results.items())
+
+
+def bench_throughput(name: str, x, y, batch_size: int, epochs: int, seed: int, full_samples: int) -> dict:
+    """``fit_fast`` as the study trains (its batch size, a fixed number of epochs after a warm-up one): seconds
+    per full Case 1 epoch and the GFLOP/s the fast path computes."""
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+
+    training.set_seed(seed)
+    model = models.build_model(name)
+    history = fastfit.fit_fast(model, x, y, loss="proposed", learning_rate=LEARNING_RATE, batch_size=batch_size,
+                               epochs=1 + epochs, verbose=False, seed=seed)
+    seconds = float(np.mean(history.attrs["epoch_seconds"][1:])) * full_samples / len(x)
+    flops = fastfit.training_flops_per_sample(fastfit.build_plan(model)) * full_samples
+    return {"study_batch_size": batch_size, "study_s_per_epoch": seconds, "study_gflops": flops / seconds / 1e9}
 
 
 def _timed(fn) -> float:
@@ -312,9 +334,12 @@ def paper_hours(name: str, s_per_epoch: float) -> float:
 def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epochs: int | None = None,
         log=print) -> pd.DataFrame:
     from gaitlib import models
-    from gaitlib.common.config import load_study
+    from gaitlib.common.config import load_profile, load_study
+    from gaitlib.models.training import configure_threads
 
     study = load_study()
+    configure_threads(study.training_threads)  # as every training of the study: the peak is measured the same way
+    study_batch = int(load_profile("quick", study)["batch_size"])
     started = time.perf_counter()
     epochs = epochs or (1 if quick else 3)
     keras_calls, keras_budget = (100, 0.5) if quick else (1000, 3.0)
@@ -324,7 +349,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     if quick:
         keep = np.random.default_rng(seed).permutation(len(x))[:QUICK_SAMPLES]
         x, y = x[keep], y[keep]
-    peak, peak_note = peak_gflops(3 if quick else 5)
+    peak, peak_note = peak_gflops(study.training_threads, 3 if quick else 5)
     log(f"peak estimate: {peak_note}")
     log(f"data: {source}; {len(x)} of {full} Case 1 samples, batch size {BATCH_SIZE}, "
         f"{epochs} epoch(s) timed after 1 warm-up epoch, both ways")
@@ -336,6 +361,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
         for name in singles:
             log(f"[{time.perf_counter() - started:5.0f} s] {name}: training both ways ...")
             row = bench_training(name, x, y, epochs, seed, full)
+            row.update(bench_throughput(name, x, y, study_batch, 2 if quick else 5, seed, full))
             trained[name] = row.pop("_model")
             row.update(bench_keras_latency(trained[name], study, keras_calls, keras_budget, Path(tmp), personal))
             rows[name] = row
@@ -349,8 +375,11 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
             parts = [rows[m] for m in members]
             row = {"model": name, "fast_path": "members"}
             for key in ("plain_s_per_epoch", "fast_s_per_epoch", "plain_first_epoch_s", "fast_first_epoch_s",
-                        "train_flops_per_sample", "keras_train_flops_per_sample", "plain_loss", "fast_loss"):
+                        "train_flops_per_sample", "keras_train_flops_per_sample", "plain_loss", "fast_loss",
+                        "study_s_per_epoch"):
                 row[key] = float(sum(p[key] for p in parts))
+            row.update(study_batch_size=study_batch, study_gflops=sum(
+                p["study_gflops"] * p["study_s_per_epoch"] for p in parts) / row["study_s_per_epoch"])
             row.update(train_speedup=row["plain_s_per_epoch"] / row["fast_s_per_epoch"],
                        n_samples_measured=len(x), epochs_measured=epochs)
             row.update(bench_keras_latency(ensemble, study, keras_calls, keras_budget, Path(tmp), personal))
@@ -363,6 +392,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     frame["fast_gflops_keras_equiv"] = frame["keras_train_flops_per_sample"] * per_second / 1e9
     frame["peak_gflops"] = peak
     frame["fast_peak_fraction"] = frame["fast_gflops"] / peak
+    frame["study_peak_percent"] = 100 * frame["study_gflops"] / peak
     frame["paper_profile_hours_plain"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["plain_s_per_epoch"])]
     frame["paper_profile_hours_fast"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["fast_s_per_epoch"])]
     frame = frame[COLUMNS + [c for c in frame.columns if c not in COLUMNS]]
@@ -430,6 +460,16 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
          "LSTM forget gate, which only ever multiply the zero initial state); fast_gflops_keras_equiv counts "
          "every matmul Keras runs. At batch size 10 the steps are small: memory traffic (Adam reads and "
          "writes every weight every step) rather than arithmetic bounds them."),
+        "",
+        f"## Training throughput as the study trains (batch size {int(frame['study_batch_size'].iloc[0])})",
+        "",
+        _markdown_table(frame, ["model", "study_s_per_epoch", "study_gflops", "study_peak_percent"],
+                        {"study_s_per_epoch": "{:.3f}", "study_gflops": "{:.1f}", "study_peak_percent": "{:.0f} %"}),
+        "",
+        ("`fit_fast` at the quick profile's batch size on the whole Case 1 epoch (2100 samples), at the study's "
+         "training thread count; GFLOP/s as above (what the fast path computes), and its percentage of the "
+         f"peak measured in this run at the same thread count ({frame['peak_gflops'].iloc[0]:.1f} GFLOP/s). "
+         "Ensembles: their members' epochs together."),
         "",
         "## One query and one 150-point stride: Keras `model(x, training=False)` vs NumPy controller",
         "",
