@@ -338,9 +338,10 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
               seed: int, study: Study, label: str = "", verbose: bool = True):
     """Build one single model for the inputs' width and train it on (X, mean, SE) with ``settings``'
     recipe, epochs (a cap under the converge recipe), learning rate, batch size, path and shuffle; the
-    caller has set the seed. The history's ``attrs["convergence"]`` says how training ended."""
+    caller has set the seed. The history's ``attrs["convergence"]`` says how training ended, with the
+    no-skill loss and the noise floor of these targets that its loss is judged against (STUDY.md 16)."""
     from gaitlib.models import build_model
-    from gaitlib.models.losses import pack_targets
+    from gaitlib.models.losses import no_skill_loss, noise_floor, pack_targets
     from gaitlib.models.training import fit
 
     x, y, se = arrays
@@ -349,6 +350,10 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
                   epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
                   seed=int(seed), verbose=verbose, recipe=study_recipe(settings, study))
+    # Recorded with the seed (main runs and LOSO folds alike), so the report judges it without the targets.
+    history.attrs["convergence"] = {**history.attrs["convergence"],
+                                    "no_skill_loss": no_skill_loss(y, se, loss, study.n_phase),
+                                    "noise_floor": noise_floor(se, loss)}
     return keras_model, history
 
 
