@@ -63,7 +63,11 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
         assert len(pd.read_csv(out / "baselines" / "case1" / name / "errors.csv")) == 81
     comparisons = pd.read_csv(out / "tables" / "comparisons.csv")
     assert list(comparisons.columns) == ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement",
-                                         "n_seeds", "comparable", "diverged"]
+                                         "n_seeds", "comparable", "n_failed", "failed_seeds",
+                                         "reduction_without_failed", "ci_low_without_failed",
+                                         "ci_high_without_failed", "p_improvement_without_failed",
+                                         "n_seeds_without_failed", "direction_all", "direction_without_failed",
+                                         "direction"]
     assert (comparisons["comparable"] == "yes").all()  # one batch, one profile: every pair made alike
     row = comparisons[(comparisons["a"] == "gru-proposed") & (comparisons["b"] == "dnn-proposed")].iloc[0]
     assert row.n_seeds == 2 and row.ci_low <= row.reduction <= row.ci_high

@@ -49,13 +49,15 @@ def test_periodic_against_linear_is_a_paired_comparison(study):
     from gaitlib.evaluation.tables import compare_pairs, comparisons_table
 
     compared = compare_pairs(_errors(2.0), study, periodic=_errors(1.0))
-    interval, p, differs, diverged = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
-    assert interval.value == pytest.approx(0.5) and interval.n_seeds == 5 and differs == diverged == ""
+    comparison = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
+    interval, p = comparison.interval, comparison.p_improvement
+    assert interval.value == pytest.approx(0.5) and interval.n_seeds == 5
+    assert comparison.differs == "" and comparison.n_failed == 0
     assert interval.ci_low == pytest.approx(0.5) and p == 1.0  # every periodic seed below every linear one
     row = comparisons_table(compared).set_index(["a", "b"]).loc[("dnn-proposed-periodic", "dnn-proposed")]
     assert row["comparable"] == "yes"
     fewer = compare_pairs(_errors(2.0), study, periodic=_errors(1.0, seeds=(1, 2)))
-    assert fewer[(1, "dnn-proposed-periodic", "dnn-proposed")][0].n_seeds == 2  # paired on the common seeds
+    assert fewer[(1, "dnn-proposed-periodic", "dnn-proposed")].interval.n_seeds == 2  # paired on the common seeds
 
 
 def test_t9_shows_no_ci_from_fewer_than_five_seeds():
@@ -75,28 +77,6 @@ def test_the_report_jobs_outputs_are_exactly_what_it_writes(tmp_path, study):
 
     written = write_tables(tmp_path, study) + [write_results_summary(tmp_path, study)]
     assert sorted(p.name for p in written) == sorted(table_files(list_cases(study)))
-
-
-def test_the_diverged_rule():
-    from gaitlib.evaluation.tables import diverged_among
-
-    assert diverged_among({1: 1.0, 2: 1.1, 3: 0.9, 4: 1.0, 5: 1.05}) == []
-    assert diverged_among({1: 1.0, 2: 1.1, 3: 2.3, 4: 1.0, 5: float("nan")}) == [3, 5]  # > 2 x median, non-finite
-    assert diverged_among({1: 1.0, 2: 2.0}) == []  # 2 x exactly is not more than 2 x
-    assert diverged_among({1: 5.0}) == []          # no sibling: only a non-finite loss diverges
-
-
-def test_a_claim_that_uses_a_diverged_seed_is_inconclusive(study):
-    from gaitlib.evaluation.claims import DIVERGED, check_claims
-
-    frames = [_errors(scale, case=case, loss=loss) for case in (1, 2)
-              for loss, scale in (("proposed", 1.0), ("mae", 2.0), ("mse", 3.0))]
-    errors = pd.concat(frames, ignore_index=True)
-    clean = check_claims(errors, study).set_index("id")
-    assert clean.loc[4, "verdict"] == "holds"  # the DNN's losses, by construction: 50 % and 33 % better
-    flagged = check_claims(errors, study, diverged={(2, "dnn", "mae"): [3]}).set_index("id")
-    assert flagged.loc[4, "verdict"] == DIVERGED and flagged.loc[4, "direction"] == DIVERGED
-    assert "dnn-mae seed 3" not in flagged.loc[4, "numbers"] and DIVERGED in flagged.loc[4, "numbers"]
 
 
 def test_a_smaller_loso_budget_is_said_wherever_loso_is_shown(tmp_path):

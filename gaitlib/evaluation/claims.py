@@ -12,6 +12,11 @@ so inconclusive). A claim with a direction and a size gets both verdicts: the di
 checks over cases and models: ``not run`` if a run it needs is missing, ``does not hold`` if any
 check does not hold, ``holds`` if all hold, else ``inconclusive``.
 
+Failed seeds (section 16). Every check and claim is judged twice: on all seeds, and on the seed
+indices that failed in none of the runs it compares. Where the two verdicts agree, that verdict
+stands, marked with the number of failed seeds it includes (``n_failed``); where they differ, it
+is ``inconclusive (failed seed)``, and both are shown.
+
 The ranges, where the paper says "about":
 
 1. "LSTM and GRU have about 40 % less error than the DNN": per case, LSTM vs DNN and GRU vs
@@ -37,12 +42,14 @@ import pandas as pd
 
 from gaitlib.common.config import Study, load_study
 
-from .statistics import Interval, combine_verdicts, verdict_in_range
+from .statistics import FAILED_SEED, Interval, combine_verdicts, paired_verdict
 from .tables import (
     LEARNED_MEAN,
     PROPOSED,
     SHARED_CASES,
+    WITHOUT_FAILED,
     Compared,
+    Comparison,
     E_by_run,
     compare_pairs,
     run_label,
@@ -50,8 +57,7 @@ from .tables import (
 )
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
-NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
-DIVERGED = "inconclusive (diverged seed)"  # a comparison that uses a diverged seed (STUDY.md 16)
+FAILED = FAILED_SEED  # a verdict that changes without the failed seeds (STUDY.md 16)
 POSITIVE = (0.0, np.inf)  # r > 0: the CI must lie above 0, not touch it
 ABOUT_40 = (0.25, 0.55)
 BASELINE_RANGE = (0.20, 0.50)
@@ -59,10 +65,25 @@ MAE_MIN = 0.15
 STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle, per seed; "
              "r = 1 - mean(E_A) / mean(E_B) with a paired-bootstrap 95 % CI over seeds (2,000 resamples)")
 RULE = ("holds: the whole 95 % CI inside the range; does not hold: wholly outside; inconclusive: "
-        "neither, or fewer than 5 seeds; not run: a run is missing")
-CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", "direction", "size", "verdict", "missing", "statistic"]
+        "neither, or fewer than 5 seeds; not run: a run is missing; each judged on all seeds and again without "
+        "the failed seeds (STUDY.md 16): inconclusive (failed seed) where the two differ")
+VERDICTS = ("direction", "size", "verdict")
+CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", *VERDICTS, "n_failed", "failed_seeds",
+                 *(f"{v}_all" for v in VERDICTS), *(f"{v}{WITHOUT_FAILED}" for v in VERDICTS), "missing", "statistic"]
 DETAIL_COLUMNS = ["id", "case", "a", "b", "check", "range", "reduction", "ci_low", "ci_high", "p_improvement",
-                  "n_seeds", "verdict"]
+                  "n_seeds", "verdict", "n_failed", "failed_seeds", f"reduction{WITHOUT_FAILED}",
+                  f"ci_low{WITHOUT_FAILED}", f"ci_high{WITHOUT_FAILED}", f"n_seeds{WITHOUT_FAILED}", "verdict_all",
+                  f"verdict{WITHOUT_FAILED}"]
+
+
+def shown_verdict(verdict: str, on_all_seeds: str, without_failed: str, n_failed: int) -> str:
+    """A verdict as the report shows it: alone; marked with the failed seeds it includes where they do not
+    change it; and with both verdicts where they do (then it is ``inconclusive (failed seed)``)."""
+    if on_all_seeds != without_failed:
+        return f"{verdict}: {on_all_seeds} on all seeds, {without_failed} without the failed seeds"
+    if n_failed and verdict in (HOLDS, FAILS, INCONCLUSIVE):  # 'not run', 'not comparable', '-' decide nothing
+        return f"{verdict} (includes {n_failed} failed seed{'s' if n_failed > 1 else ''})"
+    return verdict
 
 
 @dataclass
@@ -72,18 +93,20 @@ class Check:
     b: str
     kind: str             # "direction" or "size"
     bounds: tuple[float, float]
-    interval: Interval
-    p_improvement: float
-    differs: str = ""     # the fields in which the two runs were made differently: then no verdict
-    diverged: str = ""    # the diverged seeds the comparison uses: then inconclusive (STUDY.md 16)
+    comparison: Comparison  # r on all seeds and without the failed ones; how the runs were made
+
+    @property
+    def interval(self) -> Interval:
+        return self.comparison.interval
+
+    @property
+    def verdicts(self) -> tuple[str, str, str]:
+        """(the verdict, on all seeds, without the failed seeds)."""
+        return self.comparison.verdicts(*self.bounds, open_low=self.bounds == POSITIVE)
 
     @property
     def verdict(self) -> str:
-        if self.differs:
-            return f"{NOT_COMPARABLE} ({self.differs})"
-        if self.diverged:
-            return DIVERGED
-        return verdict_in_range(self.interval, *self.bounds, open_low=self.bounds == POSITIVE)
+        return self.verdicts[0]
 
     def range_text(self) -> str:
         low, high = self.bounds
@@ -113,23 +136,34 @@ class _Claim:
         if (case, a_name, b_name) not in self.compared:
             self.missing.append(f"case {case}: {a_name} vs {b_name} was not compared")
             return
-        interval, p, differs, diverged = self.compared[(case, a_name, b_name)]
-        if interval.n_seeds == 0:
+        comparison = self.compared[(case, a_name, b_name)]
+        if comparison.interval.n_seeds == 0:
             self.missing.append(f"case {case}: {a_name} and {b_name} share no seed")
         for kind, bounds in ranges:
-            self.checks.append(Check(case, a_name, b_name, kind, bounds, interval, p, differs, diverged))
+            self.checks.append(Check(case, a_name, b_name, kind, bounds, comparison))
 
-    def verdicts(self) -> tuple[str, str, str]:
-        def of(kind: str) -> str:
-            mine = [c.verdict for c in self.checks if c.kind == kind]
+    def failed_seeds(self) -> list[str]:
+        """The failed seeds its comparisons use, each once."""
+        return list(dict.fromkeys(name for c in self.checks for name in c.comparison.failed))
+
+    def verdicts(self) -> dict[str, str]:
+        """The direction, size and overall verdicts on all seeds ('_all'), without the failed seeds
+        (WITHOUT_FAILED), and the ones that stand: each claim judged twice (STUDY.md 16)."""
+        def of(kind: str, index: int) -> str:
+            mine = [c.verdicts[index] for c in self.checks if c.kind == kind]
             if self.missing:
                 mine.append(NOT_RUN)
             return combine_verdicts(mine)
 
-        direction = of("direction")
-        size = of("size") if self.sized else "-"
-        overall = combine_verdicts([direction] + ([size] if size != "-" else []))
-        return direction, size, overall
+        found = {}
+        for suffix, index in (("_all", 1), (WITHOUT_FAILED, 2)):
+            direction = of("direction", index)
+            size = of("size", index) if self.sized else "-"
+            overall = combine_verdicts([direction] + ([size] if size != "-" else []))
+            found.update({f"direction{suffix}": direction, f"size{suffix}": size, f"verdict{suffix}": overall})
+        for name in VERDICTS:
+            found[name] = paired_verdict(found[f"{name}_all"], found[f"{name}{WITHOUT_FAILED}"])
+        return found
 
 
 def _pair(claim: _Claim, case: int, a: tuple[str, str], b: tuple[str, str], *ranges) -> None:
@@ -219,35 +253,53 @@ def _numbers(checks: list[Check]) -> str:
         groups.setdefault((str(check.case), check.a, check.b), []).append(check)
     parts = []
     for (case, a, b), mine in groups.items():
-        verdicts = ", ".join(f"{c.kind} {c.range_text()}: {c.verdict}" for c in mine)
-        parts.append(f"case {case}: {a} vs {b}: r = {mine[0].interval.text(percent=True)} ({verdicts})")
+        comparison = mine[0].comparison
+        verdicts = ", ".join(f"{c.kind} {c.range_text()}: {shown_verdict(*c.verdicts, comparison.n_failed)}"
+                             for c in mine)
+        text = f"case {case}: {a} vs {b}: r = {comparison.interval.text(percent=True)}"
+        if comparison.n_failed:
+            text += (f"; without the failed seeds ({', '.join(comparison.failed)}): "
+                     f"r = {comparison.without_failed[0].text(percent=True)}")
+        parts.append(f"{text} ({verdicts})")
     return "; ".join(parts) or "-"
 
 
 def claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
-    verdicts, and the runs it needed but did not find (tables/claims.csv)."""
+    verdicts that stand, the failed seeds they include, the same verdicts on all seeds and without the failed
+    seeds (STUDY.md 16), and the runs it needed but did not find (tables/claims.csv)."""
     rows = []
     for number, text, rule, claim in judged:
-        direction, size, overall = claim.verdicts()
-        rows.append({"id": number, "claim": text, "rule": rule,
-                     "numbers": _numbers(claim.checks),
-                     "direction": direction, "size": size, "verdict": overall,
+        failed = claim.failed_seeds()
+        rows.append({"id": number, "claim": text, "rule": rule, "numbers": _numbers(claim.checks),
+                     **claim.verdicts(), "n_failed": len(failed), "failed_seeds": ", ".join(failed),
                      "missing": ", ".join(dict.fromkeys(claim.missing)), "statistic": STATISTIC})
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
 
+def shown_claim_verdict(row, name: str = "verdict") -> str:
+    """One claim's direction, size or overall verdict (a row of ``claim_table``) as the report shows it."""
+    return shown_verdict(getattr(row, name), getattr(row, f"{name}_all"), getattr(row, f"{name}{WITHOUT_FAILED}"),
+                         int(row.n_failed))
+
+
 def detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     """One row per check of every claim (tables/claims_detail.csv)."""
-    rows = [(number, c.case, c.a, c.b, c.kind, c.range_text(), c.interval.value, c.interval.ci_low,
-             c.interval.ci_high, c.p_improvement, c.interval.n_seeds, c.verdict)
-            for number, _, _, claim in judged for c in claim.checks]
+    rows = []
+    for number, _, _, claim in judged:
+        for c in claim.checks:
+            kept = c.comparison.without_failed[0]
+            verdict, on_all, without = c.verdicts
+            rows.append((number, c.case, c.a, c.b, c.kind, c.range_text(), c.interval.value, c.interval.ci_low,
+                         c.interval.ci_high, c.comparison.p_improvement, c.interval.n_seeds, verdict,
+                         c.comparison.n_failed, ", ".join(c.comparison.failed), kept.value, kept.ci_low, kept.ci_high,
+                         kept.n_seeds, on_all, without))
     return pd.DataFrame(rows, columns=DETAIL_COLUMNS)
 
 
 def check_claims(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
-                 diverged: dict[tuple, list[int]] | None = None) -> pd.DataFrame:
+                 failed: dict[tuple, list[int]] | None = None) -> pd.DataFrame:
     """The claims table for a frame of errors (``collect_errors``'), e.g. one changed by hand; ``settings``:
-    how each run was made (``tables.run_settings``); ``diverged``: each run's diverged seeds."""
+    how each run was made (``tables.run_settings``); ``failed``: each run's failed seeds (``failed_by_run``)."""
     study = study or load_study()
-    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, diverged=diverged), study))
+    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, failed=failed), study))

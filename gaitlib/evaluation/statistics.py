@@ -127,17 +127,27 @@ def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.
     return "inconclusive"
 
 
+NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
+FAILED_SEED = "inconclusive (failed seed)"  # a verdict that changes without the failed seeds (STUDY.md 16)
+
+
+def paired_verdict(on_all_seeds: str, without_failed: str) -> str:
+    """The one verdict of a check made on all seeds and again without the failed ones (STUDY.md 16): the
+    verdict where the two agree, else FAILED_SEED."""
+    return on_all_seeds if on_all_seeds == without_failed else FAILED_SEED
+
+
 def combine_verdicts(verdicts: list[str]) -> str:
     """A conjunction of checks: any ``not run`` -> not run; then any ``not comparable (...)`` (runs made
-    differently) -> the first of those; then any ``inconclusive (diverged seed)`` -> that; any ``does not
+    differently) -> the first of those; then any ``inconclusive (failed seed)`` -> that; any ``does not
     hold`` -> does not hold; all ``holds`` -> holds; otherwise inconclusive."""
     if not verdicts or "not run" in verdicts:
         return "not run"
-    mixed = [v for v in verdicts if v.startswith("not comparable")]
+    mixed = [v for v in verdicts if v.startswith(NOT_COMPARABLE)]
     if mixed:
         return mixed[0]
-    if "inconclusive (diverged seed)" in verdicts:  # a claim that uses a diverged seed gets no verdict
-        return "inconclusive (diverged seed)"
+    if FAILED_SEED in verdicts:  # a verdict that a failed seed decides decides nothing
+        return FAILED_SEED
     if "does not hold" in verdicts:
         return "does not hold"
     return "holds" if all(v == "holds" for v in verdicts) else "inconclusive"

@@ -16,6 +16,7 @@ from gaitlib.common.runs import study_for, write_atomic, write_csv
 
 from . import claims as claims_check
 from . import personal_tables
+from .failures import RULES
 from .tables import (
     ENCODINGS,
     SEEDS_NOTE,
@@ -27,9 +28,10 @@ from .tables import (
     comparisons_table,
     continuity_table,
     convergence_summary,
-    diverged_by_run,
     error_table,
     expected_runs,
+    failed_by_run,
+    failed_seed_text,
     flat_columns,
     g_table,
     g_table_wide,
@@ -57,8 +59,8 @@ class StudyTables:
     errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
     errors_by_encoding: dict[str, pd.DataFrame]
     settings: dict[tuple, dict]               # how each run was made (tables.run_settings)
-    diverged: dict[tuple, list[int]]          # each learned run's diverged seeds (STUDY.md 16)
-    final_losses: pd.DataFrame                # case, model, loss, encoding, seed, final_loss, diverged
+    failed: dict[tuple, list[int]]            # each learned run's failed seeds (STUDY.md 16)
+    final_losses: pd.DataFrame                # per trained seed: its losses, failed or not and why (FINAL_LOSS_COLUMNS)
     missing: list[str]
     cases: list[int]
     g_tidy: dict[int, pd.DataFrame]           # T3/T4, tidy
@@ -105,10 +107,20 @@ def load_tables(output_dir: Path | str) -> StudyTables | None:
     return built if isinstance(built, StudyTables) else None
 
 
-def diverged_text(built: StudyTables) -> str:
-    """The diverged seeds named, run by run ('none' when every seed converged by STUDY.md 16's rule)."""
-    named = [f"case{case} {model}-{loss} seed {', '.join(map(str, seeds))}"
-             for (case, model, loss), seeds in sorted(built.diverged.items()) if seeds]
+def failed_text(built: StudyTables) -> str:
+    """The failed seeds named, run by run, each with the rule it broke and its numbers (an ensemble's: with its
+    member's); 'none' when no seed failed by STUDY.md 16's rule."""
+    final = built.final_losses
+    named = []
+    for (case, model, loss), seeds in sorted(built.failed.items()):
+        if not seeds:
+            continue
+        base, _, encoding = loss.partition("-")
+        mine = final[(final["case"] == case) & (final["model"] == model) & (final["loss"] == base)
+                     & (final["encoding"] == (encoding or "linear")) & final["failed"].astype(bool)]
+        seeds_text = ([failed_seed_text(row) for row in mine.itertuples()] if len(mine)
+                      else [f"seed {', '.join(map(str, seeds))} (with its member's)"])
+        named.append(f"case{case} {model}-{loss} {', '.join(seeds_text)}")
     return "; ".join(named) if named else "none"
 
 
@@ -122,24 +134,24 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     cases = sorted(set(expected_runs(study)["case"]) | set(errors["case"]))
     g_tidy = {case: g_table(errors, case, study) for case in cases}
     final = run_final_losses(output_dir, study)
-    diverged = diverged_by_run(final, study)
-    compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], diverged)
+    failed = failed_by_run(final, study)
+    compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], failed)
     judged = claims_check.judge(E_by_run(errors), compared, study)
     loso = loso_table(output_dir, study)
     return StudyTables(
         study=study, synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,
-        settings=settings, diverged=diverged, final_losses=final,
+        settings=settings, failed=failed, final_losses=final,
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},
         level_walking=level_walking_table(errors, study), loss_ablation=loss_ablation_table(errors, study),
-        E=error_table(errors, study, diverged), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
+        E=error_table(errors, study, failed), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
         claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
         continuity=continuity_table(output_dir, study, errors_by_encoding),
         loso=loso, loso_budget=loso_budget_note(loso),
         personal=personal_tables.t10_table(output_dir, study), personal_joints=personal_tables.joint_means(output_dir,
                                                                                                           study),
-        E_by_encoding={encoding: error_table(frame, study, diverged, "" if encoding == "linear" else f"-{encoding}")
+        E_by_encoding={encoding: error_table(frame, study, failed, "" if encoding == "linear" else f"-{encoding}")
                        for encoding, frame in errors_by_encoding.items()})
 
 
@@ -207,8 +219,9 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
                    "their ratio with a paired CI over subjects", synthetic, built.loso_budget)
     written += _write_table(built.loso, folder, "loso", text)
-    text = caption("Training (STUDY.md 16): every trained seed's final training loss, whether it diverged (non-finite "
-                   "or above 2 x its siblings' median), and how its training ended", synthetic,
+    text = caption("Training (STUDY.md 16): every trained seed's kept (best) and final training loss, whether it "
+                   f"failed and by which rule ({'; '.join(f'{r}: {why}' for r, why in RULES.items())}), the noise "
+                   "floor, its siblings' median and its run's no-skill loss, and how its training ended", synthetic,
                    convergence_summary(built.final_losses))
     written += _write_table(built.final_losses, folder, "convergence", text)
     text = caption("T10: personalisation from k strides at the calibration task (STUDY.md 15): RMSE against the "

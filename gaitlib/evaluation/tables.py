@@ -11,6 +11,7 @@ Whatever runs are missing are simply absent, and ``missing_runs`` names them.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +38,21 @@ from gaitlib.common.runs import (
 )
 from gaitlib.common.validation import PARALLELISM_SETTINGS
 
+from .failures import NOT_RECORDED, RULES, SeedLoss, seed_failures, seed_loss
 from .labels import synthetic_label
 from .metrics import ERROR_COLUMNS
-from .statistics import MIN_SEEDS, Interval, mean_reduction, probability_of_improvement, reduction, seed_mean, seed_sd
+from .statistics import (
+    MIN_SEEDS,
+    NOT_COMPARABLE,
+    Interval,
+    mean_reduction,
+    paired_verdict,
+    probability_of_improvement,
+    reduction,
+    seed_mean,
+    seed_sd,
+    verdict_in_range,
+)
 
 BASELINES = BASELINE_NAMES
 LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
@@ -48,9 +61,12 @@ RUN_COLUMNS = ["case", "model", "loss", "kind", "path"]
 COLLECTED_COLUMNS = ["case", "model", "loss", "kind", "seed", *ERROR_COLUMNS]
 KEYS = ["case", "model", "loss", "kind"]
 CI_COLUMNS = ["ci_low", "ci_high", "n_seeds"]
-E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS, "n_diverged"]
+E_COLUMNS = [*KEYS, "E", "sd", *CI_COLUMNS, "n_failed"]
+WITHOUT_FAILED = "_without_failed"  # the suffix of a statistic or verdict made again without the failed seeds
 COMPARISON_COLUMNS = ["case", "a", "b", "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds", "comparable",
-                      "diverged"]
+                      "n_failed", "failed_seeds", *(f"{c}{WITHOUT_FAILED}" for c in (
+                          "reduction", "ci_low", "ci_high", "p_improvement", "n_seeds")),
+                      "direction_all", f"direction{WITHOUT_FAILED}", "direction"]
 LEARNED_MEAN = "learned models (mean)"
 SHARED_CASES = "2 vs 1 (shared test tasks)"  # claim 5's "case"
 SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
@@ -213,20 +229,6 @@ def run_settings(output_dir: Path | str, encoding: str = "linear") -> dict[tuple
     return found
 
 
-DIVERGED_FACTOR = 2.0  # STUDY.md 16: a final training loss above this many times its siblings' median
-
-
-def diverged_among(final_losses: dict[int, float]) -> list[int]:
-    """The seeds whose final training loss is non-finite or more than DIVERGED_FACTOR x the median of their
-    siblings' (the other seeds of the same run) (STUDY.md 16)."""
-    found = []
-    for seed, loss in sorted(final_losses.items()):
-        others = [v for s, v in final_losses.items() if s != seed and np.isfinite(v)]
-        if not np.isfinite(loss) or (others and loss > DIVERGED_FACTOR * float(np.median(others))):
-            found.append(int(seed))
-    return found
-
-
 def final_losses(run_folder: Path) -> dict[int, float]:
     """{seed: its last epoch's training loss} from each seed's history.csv (seeds of errors_seeds.csv)."""
     gathered = run_folder / ERRORS_SEEDS
@@ -241,31 +243,46 @@ def final_losses(run_folder: Path) -> dict[int, float]:
     return found
 
 
-CONVERGENCE_FIELDS = ("recipe", "epochs_run", "epoch_cap", "stop_reason", "best_epoch", "best_loss", "wall_s")
-FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", "final_loss", "diverged", *CONVERGENCE_FIELDS]
+CONVERGENCE_FIELDS = ("recipe", "epochs_run", "epoch_cap", "stop_reason", "best_epoch", "wall_s")
+# Per seed: whether it failed (STUDY.md 16), by which rule, and the numbers the rule judged it by.
+FAILURE_COLUMNS = ["failed", "failed_rule", "best_loss", "noise_floor", "siblings_median", "no_skill_loss",
+                   "not_checked"]
+FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", *FAILURE_COLUMNS, "final_loss",
+                      *CONVERGENCE_FIELDS]
+
+
+def _not_checked_text(rules: str) -> str:
+    return "; ".join(f"({rule}) {NOT_RECORDED[rule]}" for rule in rules.split(", ") if rule)
 
 
 def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
-    """Each trained seed's final training loss (its history.csv read once), whether it diverged, and how its
-    training ended (params.yaml's ``convergence``, STUDY.md 16; empty for a seed trained before it was kept)."""
+    """Each trained seed's losses (its history.csv read once) and how its training ended (params.yaml's
+    ``convergence``; empty for a seed trained before it was kept), and whether it failed, by which rule, with
+    the noise floor, its siblings' median and its run's no-skill loss (STUDY.md 16)."""
     rows = []
     for encoding in ENCODINGS:
         runs = find_runs(output_dir, encoding)
         for run in runs[(runs["kind"] == "model") & ~runs["model"].isin(list(study.ensembles))].itertuples():
-            losses = final_losses(Path(run.path))
-            bad = set(diverged_among(losses))
-            for seed, loss in losses.items():
+            records, seeds = {}, {}
+            for seed, loss in final_losses(Path(run.path)).items():
                 folder = Path(run.path) / f"seed{seed}"
                 record = dict((read_params(folder) or {}).get("convergence") or {})
                 if (folder / "timing.yaml").is_file():  # the wall time, kept apart from params.yaml
                     record.update(yaml.safe_load((folder / "timing.yaml").read_text()) or {})
-                rows.append((run.case, run.model, run.loss, encoding, seed, loss, seed in bad,
+                records[seed] = (loss, record)
+                seeds[seed] = seed_loss(record, run.loss, loss)
+            for seed, failure in seed_failures(seeds).items():
+                loss, record = records[seed]
+                rows.append((run.case, run.model, run.loss, encoding, seed, failure.failed, failure.rules,
+                             seeds[seed].loss, seeds[seed].floor, failure.siblings_median, seeds[seed].no_skill,
+                             _not_checked_text(failure.not_checked), loss,
                              *(record.get(field) for field in CONVERGENCE_FIELDS)))
     return pd.DataFrame(rows, columns=FINAL_LOSS_COLUMNS)
 
 
 def convergence_summary(final: pd.DataFrame) -> str:
-    """One line on how every trained seed's training ended: stop reasons, epochs run, diverged count."""
+    """One line on how every trained seed's training ended: stop reasons, epochs run, how many failed and by
+    which rule, and which rule could not be checked for want of a recorded reference."""
     if final.empty:
         return "no trained seed"
     reasons = final["stop_reason"].fillna("not recorded").value_counts()
@@ -274,16 +291,31 @@ def convergence_summary(final: pd.DataFrame) -> str:
     if len(epochs):
         text += (f"; epochs run: median {int(epochs.median())}, range {int(epochs.min())}-{int(epochs.max())}"
                  f" (cap {', '.join(str(int(c)) for c in sorted(set(final['epoch_cap'].dropna())))})")
-    return text + f"; diverged: {int(final['diverged'].sum())}"
+    broken = [set(str(rules).split(", ")) for rules in final["failed_rule"].fillna("")]
+    by_rule = [f"({rule}) {why}: {n}" for rule, why in RULES.items() if (n := sum(rule in b for b in broken))]
+    text += f"; failed: {int(final['failed'].sum())}" + (f" ({'; '.join(by_rule)})" if by_rule else "")
+    unchecked = final["not_checked"].fillna("").astype(str)
+    for rule, why in NOT_RECORDED.items():
+        n = int(unchecked.str.contains(f"({rule})", regex=False).sum())
+        if n:
+            text += f"; rule ({rule}) not checked for {n} seed(s): {why} (trained before it was kept)"
+    return text
 
 
-def diverged_by_run(final: pd.DataFrame, study: Study) -> dict[tuple, list[int]]:
-    """{(case, model, loss): its diverged seeds} from ``run_final_losses``' frame (the loss carries '-periodic'
-    for the periodic runs); an ensemble's seed is diverged when a member's seed is (it is never trained)."""
+def failed_seed_text(row) -> str:
+    """One failed seed of ``run_final_losses``' frame, named with the rule it broke and the numbers it broke it by."""
+    no_skill = "not recorded" if pd.isna(row.no_skill_loss) else f"{row.no_skill_loss:.3g}"
+    return (f"seed {int(row.seed)} (rule {row.failed_rule}: best loss {row.best_loss:.3g}, noise floor "
+            f"{row.noise_floor:.3g}, siblings' median {row.siblings_median:.3g}, no-skill loss {no_skill})")
+
+
+def failed_by_run(final: pd.DataFrame, study: Study) -> dict[tuple, list[int]]:
+    """{(case, model, loss): its failed seeds} from ``run_final_losses``' frame (the loss carries '-periodic'
+    for the periodic runs); an ensemble's seed fails with its member's (it is never trained)."""
     found: dict[tuple, list[int]] = {}
     for (case, model, loss, encoding), rows in final.groupby(["case", "model", "loss", "encoding"], sort=False):
         suffix = "" if encoding == "linear" else f"-{encoding}"
-        found[(case, model, loss + suffix)] = sorted(int(s) for s in rows.loc[rows["diverged"], "seed"])
+        found[(case, model, loss + suffix)] = sorted(int(s) for s in rows.loc[rows["failed"].astype(bool), "seed"])
     for name, members in study.ensembles.items():
         for case, model, loss in list(found):
             if model == members[0]:
@@ -463,17 +495,17 @@ def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.
             for key, group in per_seed.groupby(["case", "model", "loss"], sort=False)}
 
 
-def error_table(errors: pd.DataFrame, study: Study | None = None, diverged: dict[tuple, list[int]] | None = None,
+def error_table(errors: pd.DataFrame, study: Study | None = None, failed: dict[tuple, list[int]] | None = None,
                 suffix: str = "") -> pd.DataFrame:
     """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds, and how
-    many of those seeds diverged (``diverged``: ``diverged_by_run``'s; ``suffix``: its loss suffix, '-periodic')."""
+    many of those seeds failed (``failed``: ``failed_by_run``'s; ``suffix``: its loss suffix, '-periodic')."""
     study = study or load_study()
-    diverged = diverged or {}
+    failed = failed or {}
     per_seed = seed_errors(errors)
     rows = []
     for key, group in per_seed.groupby(KEYS, sort=False, dropna=False):
         interval = seed_mean(group["E"].to_numpy())
-        bad = set(diverged.get((key[0], key[1], f"{key[2]}{suffix}"), [])) & set(group["seed"].dropna().astype(int))
+        bad = set(failed.get((key[0], key[1], f"{key[2]}{suffix}"), [])) & set(group["seed"].dropna().astype(int))
         rows.append((*key, interval.value, seed_sd(group["E"].to_numpy()), interval.ci_low, interval.ci_high,
                      interval.n_seeds, len(bad)))
     return _sorted(pd.DataFrame(rows, columns=E_COLUMNS), study)
@@ -521,30 +553,91 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
     return np.vstack([s.loc[common].to_numpy() for s in series]), list(common)
 
 
-Compared = dict[tuple, tuple[Interval, float, str, str]]
+@dataclass(frozen=True)
+class Comparison:
+    """One comparison A vs B (STUDY.md 12), made on all seeds and again on the seed indices that failed in none
+    of its runs (STUDY.md 16)."""
+
+    interval: Interval                  # r = 1 - E_A / E_B on all seeds, with its paired 95 % CI
+    p_improvement: float                # P(E_A < E_B) over all seed pairs
+    differs: str = ""                   # the fields in which the runs were made differently: then no verdict
+    failed: tuple[str, ...] = ()        # the failed seeds the all-seed comparison uses ('case1 dnn-mae seed 3')
+    kept: Interval | None = None        # r without them (None: no failed seed, the same as ``interval``)
+    kept_p_improvement: float = np.nan
+
+    @property
+    def n_failed(self) -> int:
+        return len(self.failed)
+
+    @property
+    def without_failed(self) -> tuple[Interval, float]:
+        """r and P(E_A < E_B) on the seeds that did not fail."""
+        return (self.interval, self.p_improvement) if self.kept is None else (self.kept, self.kept_p_improvement)
+
+    def verdicts(self, low: float = 0.0, high: float = np.inf, open_low: bool = True) -> tuple[str, str, str]:
+        """(the verdict, on all seeds, without the failed seeds) of 'r in [low, high]' (STUDY.md 12 and 16)."""
+        if self.differs:
+            made = f"{NOT_COMPARABLE} ({self.differs})"
+            return made, made, made
+        on_all = verdict_in_range(self.interval, low, high, open_low)
+        kept = self.without_failed[0]
+        # No seed left without the failed ones: the run exists, its result is undecided, not missing.
+        without = "inconclusive" if kept.n_seeds == 0 < self.interval.n_seeds else verdict_in_range(
+            kept, low, high, open_low)
+        return paired_verdict(on_all, without), on_all, without
+
+
+Compared = dict[tuple, Comparison]
+
+
+def _without(series: pd.Series, seeds: set[int]) -> pd.Series:
+    """A run's E per seed less ``seeds``; a baseline (one deterministic run, no seed) as it is."""
+    return series[~series.index.isin(list(seeds))] if len(seeds) else series
+
+
+def _mean_of_runs(series: list[pd.Series]) -> pd.Series:
+    """The mean E over several runs per seed, on the seeds they all have."""
+    common = series[0].index
+    for other in series[1:]:
+        common = common.intersection(other.index)
+    return pd.Series(np.vstack([s.loc[common].to_numpy() for s in series]).mean(axis=0), index=common)
+
+
+def _seeds_used(a: pd.Series, b: pd.Series) -> set[int]:
+    """The seed indices a paired comparison of A and B uses (``paired``'s)."""
+    if a.index.isna().all():
+        return {int(s) for s in b.index}
+    if b.index.isna().all():
+        return {int(s) for s in a.index}
+    return {int(s) for s in a.index.intersection(b.index)}
 
 
 def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
-                  periodic: pd.DataFrame | None = None, diverged: dict[tuple, list[int]] | None = None
+                  periodic: pd.DataFrame | None = None, failed: dict[tuple, list[int]] | None = None
                   ) -> Compared:
-    """The one list of comparisons the study makes, each computed once: {(case, a, b): (r with its paired 95 %
-    CI, P(E_A < E_B))}, in the order of comparisons.csv. The claims read their pairs from it: every learned
-    model against the DNN (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their
-    mean against each baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test
-    tasks (claim 5); and, with ``periodic`` (``collect_errors(..., encoding='periodic')``), each learned model's
-    periodic phase encoding against its linear one, paired on their common seeds (STUDY.md 14). The third value
-    names the fields in which the runs were made differently (``settings``:
-    ``run_settings``); such a pair is ``not comparable`` and gets no verdict. The fourth names the diverged
-    seeds it uses (``diverged``: ``diverged_by_run``); such a pair is ``inconclusive (diverged seed)``."""
+    """The one list of comparisons the study makes, each computed once: {(case, a, b): ``Comparison``}, in the
+    order of comparisons.csv. The claims read their pairs from it: every learned model against the DNN
+    (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their mean against each
+    baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test tasks (claim 5);
+    and, with ``periodic`` (``collect_errors(..., encoding='periodic')``), each learned model's periodic phase
+    encoding against its linear one, paired on their common seeds (STUDY.md 14). Each names the fields in
+    which its runs were made differently (``settings``: ``run_settings``): such a pair is ``not comparable``
+    and gets no verdict. Each is made on all seeds and again without every seed index that failed in any of
+    its runs (``failed``: ``failed_by_run``), the failed seeds it uses named (STUDY.md 16)."""
     study = study or load_study()
-    settings, diverged = settings or {}, diverged or {}
+    settings, failed = settings or {}, failed or {}
     E = E_by_run(errors)
     compared: Compared = {}
 
-    def put(key: tuple, runs: list[tuple], result: tuple[Interval, float]) -> None:
-        bad = [f"{run_name(model, loss)} seed {seed}" for case_, model, loss in runs
-               for seed in diverged.get((case_, model, loss), [])]
-        compared[key] = (*result, made_differently(settings, runs), ", ".join(bad))
+    def put(key: tuple, runs: list[tuple], a: pd.Series | list[pd.Series], b: pd.Series) -> None:
+        a = _mean_of_runs(a) if isinstance(a, list) else a
+        used = _seeds_used(a, b)
+        named = [(f"case{case_} {run_name(model, loss)} seed {seed}", seed) for case_, model, loss in runs
+                 for seed in failed.get((case_, model, loss), []) if seed in used]
+        interval, p = compare(a, b)
+        bad = {seed for _, seed in named}
+        kept = compare(_without(a, bad), _without(b, bad)) if bad else (None, np.nan)
+        compared[key] = Comparison(interval, p, made_differently(settings, runs), tuple(n for n, _ in named), *kept)
 
     models = list(study.model_names)
     cases = sorted({key[0] for key in E})
@@ -555,43 +648,48 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
         for a, b in pairs:
             if (case, b, PROPOSED) in E and (case, a, PROPOSED) in E:
                 put((case, run_name(a, PROPOSED), run_name(b, PROPOSED)), [(case, a, PROPOSED), (case, b, PROPOSED)],
-                    compare(E[(case, a, PROPOSED)], E[(case, b, PROPOSED)]))
+                    E[(case, a, PROPOSED)], E[(case, b, PROPOSED)])
         for baseline in BASELINES:                                                  # claim 3, and each model
             if (case, baseline, "") not in E:
                 continue
             for m in have:
                 put((case, run_name(m, PROPOSED), baseline), [(case, m, PROPOSED), (case, baseline, "")],
-                    compare(E[(case, m, PROPOSED)], E[(case, baseline, "")]))
-            matrix = learned_matrix(E, case, have)
-            if matrix is not None:
+                    E[(case, m, PROPOSED)], E[(case, baseline, "")])
+            if learned_matrix(E, case, have) is not None:
                 put((case, LEARNED_MEAN, baseline), [*((case, m, PROPOSED) for m in have), (case, baseline, "")],
-                    compare(matrix[0], E[(case, baseline, "")]))
+                    [E[(case, m, PROPOSED)] for m in have], E[(case, baseline, "")])
         for a, b in ((PROPOSED, "mae"), (PROPOSED, "mse"), ("mae", "mse")):         # claim 4
             if (case, "dnn", a) in E and (case, "dnn", b) in E:
                 put((case, run_name("dnn", a), run_name("dnn", b)), [(case, "dnn", a), (case, "dnn", b)],
-                    compare(E[(case, "dnn", a)], E[(case, "dnn", b)]))
+                    E[(case, "dnn", a)], E[(case, "dnn", b)])
     E_periodic = E_by_run(periodic) if periodic is not None and len(periodic) else {}
     for case in cases:                                                              # the periodic ablation
         for m in models:
             if (case, m, PROPOSED) in E and (case, m, PROPOSED) in E_periodic:
                 put((case, f"{run_name(m, PROPOSED)}-periodic", run_name(m, PROPOSED)),
                     [(case, m, f"{PROPOSED}-periodic"), (case, m, PROPOSED)],
-                    compare(E_periodic[(case, m, PROPOSED)], E[(case, m, PROPOSED)]))
+                    E_periodic[(case, m, PROPOSED)], E[(case, m, PROPOSED)])
     shared = E_by_run(errors, shared_test_tasks(study)) if {1, 2} <= set(cases) else {}
     for m in models:                                                                # claim 5
         if (2, m, PROPOSED) in shared and (1, m, PROPOSED) in shared:
             put((SHARED_CASES, f"case2 {run_name(m, PROPOSED)}", f"case1 {run_name(m, PROPOSED)}"),
-                [(2, m, PROPOSED), (1, m, PROPOSED)], compare(shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)]))
+                [(2, m, PROPOSED), (1, m, PROPOSED)], shared[(2, m, PROPOSED)], shared[(1, m, PROPOSED)])
     return compared
 
 
 def comparisons_table(compared: Compared) -> pd.DataFrame:
     """tables/comparisons.csv: per comparison, the reduction r = 1 - E_A / E_B, its paired 95 % CI,
-    P(E_A < E_B), n_seeds, ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently) and
-    ``diverged`` (the diverged seeds it uses, STUDY.md 16)."""
-    rows = [(case, a, b, interval.value, interval.ci_low, interval.ci_high, p, interval.n_seeds,
-             f"not comparable ({differs})" if differs else "yes", bad)
-            for (case, a, b), (interval, p, differs, bad) in compared.items()]
+    P(E_A < E_B), n_seeds, ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently), the
+    failed seeds it uses (``n_failed``, ``failed_seeds``) and the same statistics without them, and the verdict
+    on r > 0 (A below B) on all seeds, without the failed seeds, and the one that stands (STUDY.md 16)."""
+    rows = []
+    for (case, a, b), c in compared.items():
+        kept, kept_p = c.without_failed
+        verdict, on_all, without = c.verdicts()
+        rows.append((case, a, b, c.interval.value, c.interval.ci_low, c.interval.ci_high, c.p_improvement,
+                     c.interval.n_seeds, f"{NOT_COMPARABLE} ({c.differs})" if c.differs else "yes", c.n_failed,
+                     ", ".join(c.failed), kept.value, kept.ci_low, kept.ci_high, kept_p, kept.n_seeds, on_all, without,
+                     verdict))
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
@@ -694,7 +792,7 @@ def continuity_table(output_dir: Path | str, study: Study | None = None,
 
 LOSO_TABLE_COLUMNS = ["setting", "model", "joint", "rmse_deg", "ci_low", "ci_high", "floor_rmse_deg", "ratio",
                       "ratio_ci_low", "ratio_ci_high", "max_abs_deg", "n_subjects", "n_seeds", "made_with",
-                      "diverged_folds"]
+                      "failed_folds"]
 
 
 def rebuild_loso(output_dir: Path | str, study: Study) -> list[Path]:
@@ -734,25 +832,24 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
     return f"{profile}, {', '.join(smaller)} (main runs {main['epochs']})" if smaller else str(profile)
 
 
-def loso_diverged(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> list[str]:
-    """The held-out subjects whose fold diverged for this model (STUDY.md 16's rule, the siblings being the
-    other folds at the same seed): a final training loss non-finite or above 2 x their median. An ensemble's
-    fold diverged when a member's did. From each fold's params.yaml ``convergence``; [] when not recorded."""
+def loso_failed(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> dict[str, str]:
+    """{held-out subject: the rules broken} for the folds of this model that failed (STUDY.md 16's rule, the
+    siblings being the other folds at the same seed); an ensemble's fold fails with a member's. From each
+    fold's params.yaml ``convergence``; {} when not recorded."""
     folder_name = next((k for k, v in LOSO_SETTINGS.items() if v == setting), setting)
-    losses: dict[tuple[str, int], dict[str, float]] = {}  # (member, seed) -> {subject: final loss}
+    seeds: dict[tuple[str, int], dict[str, SeedLoss]] = {}  # (member, seed) -> {subject: its losses}
     for subject in subjects:
         record = (read_params(loso_dir(output_dir, folder_name, model) / subject) or {}).get("convergence") or {}
         for seed, entry in record.items():
             members = entry if "final_loss" not in entry else {model: entry}
             for member, fields in members.items():
-                value = pd.to_numeric(pd.Series([fields.get("final_loss")]), errors="coerce").iloc[0]
-                losses.setdefault((member, int(seed)), {})[subject] = float(value)
-    found = set()
-    for by_subject in losses.values():
-        order = list(by_subject)
-        flagged = diverged_among({k: by_subject[name] for k, name in enumerate(order)})
-        found.update(order[k] for k in flagged)
-    return sorted(found)
+                seeds.setdefault((member, int(seed)), {})[subject] = seed_loss(fields, PROPOSED)  # LOSO: proposed
+    found: dict[str, set[str]] = {}
+    for by_subject in seeds.values():
+        for subject, failure in seed_failures(by_subject).items():
+            if failure.failed:
+                found.setdefault(subject, set()).update(failure.rules.split(", "))
+    return {subject: ", ".join(sorted(rules)) for subject, rules in sorted(found.items())}
 
 
 def loso_budget_note(table: pd.DataFrame) -> str:
@@ -787,10 +884,11 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
     if rows_in.empty:
         return pd.DataFrame(columns=LOSO_TABLE_COLUMNS)
     both = pd.concat([rows_in, rows_in.assign(joint="all")], ignore_index=True)
-    made, diverged = {}, {}
+    made, failed = {}, {}
     for (setting, model), group in rows_in.groupby(["setting", "model"], sort=False):
         made[setting, model] = loso_made(output_dir, setting, model, sorted(set(group["subject"])))
-        diverged[setting, model] = ", ".join(loso_diverged(output_dir, setting, model, sorted(set(group["subject"]))))
+        folds = loso_failed(output_dir, setting, model, sorted(set(group["subject"])))
+        failed[setting, model] = ", ".join(f"{subject} (rule {rules})" for subject, rules in folds.items())
     for (setting, model, joint), group in both.groupby(["setting", "model", "joint"], sort=False):
         per_subject = group.groupby("subject")[["rmse", "floor_rmse"]].mean()
         model_rmse = seed_mean(per_subject["rmse"].to_numpy())
@@ -798,7 +896,7 @@ def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFra
         rows.append((setting, model, joint, model_rmse.value, model_rmse.ci_low, model_rmse.ci_high,
                      float(per_subject["floor_rmse"].mean()), 1 - ratio.value, 1 - ratio.ci_high, 1 - ratio.ci_low,
                      float(group["max_abs"].max()), len(per_subject), int(group["seed"].nunique()),
-                     made[setting, model], diverged[setting, model]))
+                     made[setting, model], failed[setting, model]))
     table = pd.DataFrame(rows, columns=LOSO_TABLE_COLUMNS)
     table = table.assign(rank=_rank(table["model"], model_order(study)),
                          joint_rank=_rank(table["joint"], [*study.joints, "all"]))

@@ -27,7 +27,8 @@ from nbconvert import HTMLExporter
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import GRID_FILE, read_source, study_for, write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text, write_tables
+from gaitlib.evaluation.failures import RULE_TEXT
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, write_tables
 
 from . import plots
 from .results import write_results_summary
@@ -164,7 +165,8 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
             "F6": "F6: predicted surfaces over phase and incline, combined models",
             "F7": "F7: hip, knee and ankle over a 20-stride walk through the NumPy controller, best linear and best "
                   "periodic model, stride boundaries marked, with a zoom on one heel strike",
-            "training": "Each trained seed's final training loss per run and case, diverged seeds as red crosses",
+            "training": "Each trained seed's kept training loss per run and case, failed seeds as red crosses labelled "
+                        "with the rule they broke, each run's no-skill loss and noise floor as marks beside its seeds",
             "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
                     "over subjects, the floor as dashed lines, both settings",
             "F8": "F8: RMSE against the number of calibration strides per personalisation method, one panel per "
@@ -289,9 +291,8 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     headline = figures / "E_per_model.png"
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))
-    parts.append(f"<p><strong>Diverged seeds</strong> (STUDY.md 16: a final training loss that is non-finite or "
-                 f"above 2 x its siblings' median; every comparison using one is inconclusive): "
-                 f"{html.escape(diverged_text(built))}.</p>")
+    parts.append(f"<p><strong>Failed seeds</strong> ({html.escape(RULE_TEXT)}; every comparison and claim is "
+                 f"judged again without them): {html.escape(failed_text(built))}.</p>")
     parts.append(f"<p><strong>Training</strong> (STUDY.md 16; per seed: tables/convergence.csv): "
                  f"{html.escape(tables.convergence_summary(built.final_losses))}.</p>")
     training = figures / "training_final_loss.png"
@@ -300,7 +301,9 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     parts.append(f"<h3>The paper's claims</h3><p>Statistic: {html.escape(claims.STATISTIC)}. "
                  f"Rule: {html.escape(claims.RULE)}. Ranges: gaitlib/evaluation/claims.py.</p>")
     verdicts = built.claims
-    parts.append(_frame_html(verdicts[["id", "claim", "direction", "size", "verdict", "rule"]], "Verdicts"))
+    shown = verdicts.assign(**{name: [claims.shown_claim_verdict(row, name) for row in verdicts.itertuples()]
+                               for name in claims.VERDICTS})  # one verdict; both where the failed seeds change it
+    parts.append(_frame_html(shown[["id", "claim", "direction", "size", "verdict", "rule"]], "Verdicts"))
     parts.append(_frame_html(built.E, "E per model, loss and case (mean over seeds, seed SD, 95 % CI, n_seeds)"))
     if missing:
         parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no results; "

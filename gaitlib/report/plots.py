@@ -16,6 +16,7 @@ from gaitlib.common.config import Study, task_key
 from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, study_for, write_figure
 from gaitlib.data.preprocess import Targets, load_targets
 from gaitlib.evaluation import tables
+from gaitlib.evaluation.failures import RULES
 from gaitlib.evaluation.labels import LABELS, label, synthetic_label
 
 if TYPE_CHECKING:  # built by the evaluation stage and handed in, never imported at run time
@@ -192,11 +193,13 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
 
 
 def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
-    """Each trained run's final training loss per seed (log scale), one panel per case, diverged seeds (STUDY.md
-    16) as red crosses: whether training worked, at a glance."""
+    """Each trained run's kept training loss (``best_loss``) per seed (log scale), one panel per case, failed
+    seeds (STUDY.md 16) as red crosses labelled with the rule they broke, and beside each run's seeds its
+    no-skill loss and noise floor: whether training worked, at a glance."""
     names = [label(model) + ("" if loss == tables.PROPOSED else f" ({loss})") + (" periodic" if enc != "linear" else "")
              for model, loss, enc in zip(final["model"], final["loss"], final["encoding"])]
-    final = final.assign(run=names)
+    final = final.assign(run=names, failed=final["failed"].astype(bool),
+                         best_loss=pd.to_numeric(final["best_loss"], errors="coerce"))
     cases = sorted(set(final["case"]))
     fig, axes = plt.subplots(1, max(len(cases), 1), figsize=(6.5 * max(len(cases), 1), 4.2), squeeze=False,
                              sharey=True)
@@ -204,14 +207,25 @@ def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
         mine = final[final["case"] == case]
         order = list(dict.fromkeys(mine["run"]))
         position = {name: k for k, name in enumerate(order)}
-        for diverged, style in ((False, dict(marker="o", color="C0", label="converged")),
-                                (True, dict(marker="x", color="red", s=70, label="diverged"))):
-            rows = mine[mine["diverged"] == diverged]
+        finite = mine["best_loss"][np.isfinite(mine["best_loss"])]
+        top = 2 * float(finite.max()) if len(finite) else 1.0  # where a non-finite loss is drawn: above the rest
+        shown = mine.assign(y=mine["best_loss"].where(np.isfinite(mine["best_loss"]), top).clip(lower=1e-12))
+        for failed, style in ((False, dict(marker="o", color="C0", label="seed")),
+                              (True, dict(marker="x", color="red", s=70, label="failed seed (rule)"))):
+            rows = shown[shown["failed"] == failed]
             if len(rows):
-                ax.scatter([position[r] for r in rows["run"]], rows["final_loss"].clip(lower=1e-12), alpha=0.8,
-                           **style)
+                ax.scatter([position[r] for r in rows["run"]], rows["y"], alpha=0.8, **style)
+            for r in rows.itertuples() if failed else ():
+                ax.annotate(str(r.failed_rule), (position[r.run], r.y), xytext=(5, 3), textcoords="offset points",
+                            color="red", fontsize="x-small")
+        per_run = mine.groupby("run", sort=False)[["no_skill_loss", "noise_floor"]].median()
+        for column, style in (("no_skill_loss", dict(color="0.4", label="no-skill loss")),
+                              ("noise_floor", dict(color="C2", label="noise floor"))):
+            values = pd.to_numeric(per_run[column], errors="coerce").dropna()
+            if len(values):  # a short line beside the run's seeds; none where the run did not record it
+                ax.scatter([position[r] + 0.25 for r in values.index], values, marker="_", s=200, **style)
         ax.set_xticks(range(len(order)), order, rotation=40, ha="right", fontsize="small")
-        ax.set(yscale="log", title=f"Case {case}", ylabel="final training loss (one point per seed)")
+        ax.set(yscale="log", title=f"Case {case}", ylabel="kept training loss (one point per seed)")
         ax.legend(fontsize="small")
     fig.suptitle(title)
     fig.tight_layout()
@@ -219,11 +233,12 @@ def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
 
 
 def write_training_figure(output_dir: Path | str, built: StudyTables) -> Path | None:
-    """figures/training_final_loss.png: every trained seed's final loss, diverged seeds marked."""
+    """figures/training_final_loss.png: every trained seed's kept loss, failed seeds marked with their rule."""
     if built.final_losses.empty:
         return None
-    title = synthetic_label("Training: each seed's final training loss; red crosses: diverged (non-finite, or above "
-                            "2 x its siblings' median)", built.synthetic)
+    rules = "; ".join(f"{rule}: {why}" for rule, why in RULES.items())
+    title = synthetic_label(f"Training: each seed's kept training loss; red crosses: failed, with the rule broken\n"
+                            f"(STUDY.md 16: {rules})", built.synthetic)
     fig = training_figure(built.final_losses, title)
     path = write_figure(fig, Path(output_dir) / "figures" / "training_final_loss.png")
     plt.close(fig)

@@ -11,7 +11,8 @@ import pandas as pd
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import study_for, write_atomic
 from gaitlib.evaluation import claims, tables
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, diverged_text
+from gaitlib.evaluation.failures import RULE_TEXT
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text
 from gaitlib.report import plots
 
 
@@ -60,14 +61,15 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
         lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
-    lines += ["", f"Diverged seeds (STUDY.md 16: final training loss non-finite or above 2 x its siblings' median; "
-              f"a comparison or claim that uses one is inconclusive): {diverged_text(built)}."]
+    lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on all seeds and again without "
+              f"them, inconclusive (failed seed) where the two differ): {failed_text(built)}."]
     lines += ["", f"Training (STUDY.md 16; per seed: `tables/convergence.csv`): "
               f"{tables.convergence_summary(built.final_losses)}."]
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
-    for row in built.claims.itertuples():
-        lines.append(f"| {row.id} | {row.claim} | {row.direction} | {row.size} | **{row.verdict}** |")
+    for row in built.claims.itertuples():  # one verdict; both where the failed seeds change it
+        direction, size, verdict = (claims.shown_claim_verdict(row, name) for name in claims.VERDICTS)
+        lines.append(f"| {row.id} | {row.claim} | {direction} | {size} | **{verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
     lines += (_parts_markdown(record) + _loso_markdown(built.loso, built.loso_budget)
               + _personal_markdown(built) + _continuity_markdown(built.continuity))
@@ -125,9 +127,9 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
         lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + " |")
     floors = rows.groupby("setting", sort=False)["floor_rmse_deg"].first()
     lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + "."]
-    diverged = rows[rows.get("diverged_folds", pd.Series("", index=rows.index)).fillna("").astype(str) != ""]
-    named = [f"{plots.label(r.model)} ({r.setting}): {r.diverged_folds}" for r in diverged.itertuples()]
-    lines += [f"Diverged folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
+    failed = rows[rows.get("failed_folds", pd.Series("", index=rows.index)).fillna("").astype(str) != ""]
+    named = [f"{plots.label(r.model)} ({r.setting}): {r.failed_folds}" for r in failed.itertuples()]
+    lines += [f"Failed folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
     return lines
 
 
