@@ -215,9 +215,10 @@ def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
             rows = shown[shown["failed"] == failed]
             if len(rows):
                 ax.scatter([position[r] for r in rows["run"]], rows["y"], alpha=0.8, **style)
-            for r in rows.itertuples() if failed else ():
-                ax.annotate(str(r.failed_rule), (position[r.run], r.y), xytext=(5, 3), textcoords="offset points",
-                            color="red", fontsize="x-small")
+            for r in rows.itertuples() if failed else ():  # each failed seed named with its rule and numbers
+                ax.annotate(f"seed {r.seed}, {r.failed_rule}: {r.best_loss:.3g} (floor {r.noise_floor:.3g}, "
+                            f"median {r.siblings_median:.3g})", (position[r.run], r.y), xytext=(5, 3),
+                            textcoords="offset points", color="red", fontsize="x-small")
         per_run = mine.groupby("run", sort=False)[["no_skill_loss", "noise_floor"]].median()
         for column, style in (("no_skill_loss", dict(color="0.4", label="no-skill loss")),
                               ("noise_floor", dict(color="C2", label="noise floor"))):
