@@ -97,18 +97,32 @@ def outputs_copy(synthetic_outputs, tmp_path):
     return target
 
 
-# `make test-fast` (pytest -m "not slow"): the unit tests, without papermill, batches, servers or model training.
-SLOW_MODULES = {"test_batch", "test_bench", "test_browser", "test_cluster", "test_controller", "test_fastfit",
-                "test_personal_controller", "test_locohub_study",
-                "test_generalization", "test_like_with_like", "test_models", "test_notebooks", "test_report",
-                "test_velocity"}
-SLOW_TESTS = {"test_train_notebook_refuses_bad_parameter_and_keeps_good_run",  # papermill
-              "test_a_folder_of_files_and_the_format_recorded",                # preprocesses a LocoHub folder
-              "test_command_line_writes_the_stand_in",                          # writes the stand-in twice
-              "test_same_seed_same_bytes_other_seed_other_bytes",              # writes the stand-in three times
-              "test_entry_points_answer_help",                                 # imports TensorFlow in children
-              "test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report",
-              "test_versions_include_keras_tuner"}                             # imports TensorFlow
+# Tiers (`make test-fast` is pytest -m "not slow"): a test is slow when it uses a fixture of SLOW_FIXTURES, directly
+# or through another fixture: one that runs a batch (``smoke_batch``, ``locohub_study``), trains Keras models in this
+# process (``keras_training``), or starts the study's programs as child processes (``child_processes``: papermill
+# kernels, batches, Dask workers, command lines).
+# Every other test is in the fast tier, whatever its module.
+SLOW_FIXTURES = {"smoke_batch", "locohub_study", "keras_training", "child_processes"}
+
+
+@pytest.fixture(scope="session")
+def keras_training():
+    """Declares that the test trains (or runs Keras' own fit or predict on) models in this process: the slow tier.
+    The thread count every training uses is fixed at collection (``_fix_threads``)."""
+    return load_study_training_threads()
+
+
+@pytest.fixture(scope="session")
+def child_processes():
+    """Declares that the test starts the study's programs as child processes (papermill kernels, batches, Dask
+    workers, command lines), each of which imports its own libraries: the slow tier."""
+    return KERNEL
+
+
+def load_study_training_threads() -> int:
+    from gaitlib.common.config import load_study
+
+    return load_study().training_threads
 
 
 def pytest_configure(config):
@@ -117,7 +131,7 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.module.__name__.rpartition(".")[2] in SLOW_MODULES or item.originalname in SLOW_TESTS:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
 
 
@@ -152,8 +166,15 @@ def failed_logs(output_dir, result, lines: int = 40) -> str:
     return "\n".join(text)
 
 
+def copy_outputs(source: Path, target: Path) -> Path:
+    """A private copy of a shared batch's output folder, for a test that reruns or extends it: the copy's stamps
+    are relative to it, so a batch on the copy skips what is done there, and the shared folder stays untouched."""
+    shutil.copytree(source, target, symlinks=True, ignore=shutil.ignore_patterns("lock"))
+    return target
+
+
 @pytest.fixture(scope="session")
-def smoke_batch(tmp_path_factory):
+def smoke_batch(tmp_path_factory, child_processes):
     """One smoke batch shared by the batch, browser and cluster tests: dnn (all three losses) and gru on both
     cases with the smoke profile's 2 seeds, 2 jobs at a time, and a model that does not exist."""
     out = tmp_path_factory.mktemp("batch") / "outputs"
@@ -191,10 +212,11 @@ class LocoHubStudy:
         self.out = folder / "out"
         self.first = self.batch(timeout=1800)
 
-    def batch(self, timeout: int = 900):
-        return run_batch(self.out, "--data-path", str(self.data), *self.ARGS, "--jobs", "2", timeout=timeout)
+    def batch(self, timeout: int = 900, out: Path | None = None):
+        """The study's batch again, on its own folder or on ``out`` (a copy of it, ``copy_outputs``)."""
+        return run_batch(out or self.out, "--data-path", str(self.data), *self.ARGS, "--jobs", "2", timeout=timeout)
 
 
 @pytest.fixture(scope="session")
-def locohub_study(tmp_path_factory, study):
+def locohub_study(tmp_path_factory, study, child_processes):
     return LocoHubStudy(tmp_path_factory.mktemp("locohub_study"), study)

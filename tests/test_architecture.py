@@ -166,7 +166,7 @@ def test_controller_imports_without_tensorflow_or_the_rest_of_gaitlib():
 
 
 @pytest.mark.parametrize("module", ["gaitlib.batch", "gaitlib.bench", "gaitlib.report"])
-def test_entry_points_answer_help(module):
+def test_entry_points_answer_help(module, child_processes):
     done = subprocess.run([sys.executable, "-m", module, "--help"], cwd=REPO, capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 0, done.stderr

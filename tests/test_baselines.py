@@ -342,8 +342,9 @@ def test_params_file_is_valid(study):
     assert 0 <= baselines.cv_tolerance(params) < 0.05
 
 
-def test_notebook_runs(study, train, tmp_path):
-    papermill = pytest.importorskip("papermill")
+def test_notebook_runs(study, train, tmp_path, child_processes):
+    import papermill
+
     phase, speed, incline = task_grids(study)
     mean = np.stack([np.stack([mean_curve(joint, s, i, phase[0]) for s, i in study.tasks])
                      for joint in study.joints], axis=-1)

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import KERNEL, REPO, failed_logs, run_batch
+from conftest import KERNEL, REPO, copy_outputs, failed_logs, run_batch
 
 
 def command(output_dir, *args):
@@ -85,8 +85,9 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     assert (out / ".batch" / "lock").read_text() == ""  # released
 
 
-def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
-    out, _ = smoke_batch
+def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch, tmp_path):
+    shared_before = _tree_digest(smoke_batch[0])
+    out = copy_outputs(smoke_batch[0], tmp_path / "outputs")  # the shared batch stays as it was
     seed_errors = out / "runs" / "case1" / "dnn-mae" / "seed2" / "errors.csv"
     model = out / "runs" / "case1" / "dnn-proposed" / "seed1" / "model.keras"
     before, model_time = seed_errors.read_text(), model.stat().st_mtime_ns
@@ -109,13 +110,21 @@ def test_rerun_skips_what_is_done_and_reruns_what_was_changed(smoke_batch):
     assert fourth.returncode == 0, fourth.stdout + fourth.stderr
     executed = (out / "runs" / "case1" / "gru-proposed" / "02_train.ipynb").read_text()
     assert "seeds [1, 2, 3] (2 reused)" in executed and gru.stat().st_mtime_ns == gru_time
+    # ... on the copy: the shared batch's every file is as it was, and it has no seed 3
+    assert _tree_digest(smoke_batch[0]) == shared_before
+    assert not (smoke_batch[0] / "runs" / "case1" / "gru-proposed" / "seed3").exists()
+
+
+def _tree_digest(folder) -> dict[str, tuple[int, int]]:
+    """{path: (size, mtime)} of every file under ``folder``: what a rerun or an extension would change."""
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_numbers_do_not_depend_on_jobs(smoke_batch, tmp_path):
     """A notebook run by hand, alone and with TensorFlow's default thread environment, gives the very same
     errors as the batch's --jobs 2 (the cluster test compares two workers with it too)."""
     out, _ = smoke_batch
-    # each seed's own file: the rerun test may have added a seed 3 to the batch's run since
     reference = {seed: (out / "runs" / "case1" / "gru-proposed" / seed / "errors.csv").read_bytes()
                  for seed in ("seed1", "seed2")}
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS") and "OP_THREADS" not in k}
@@ -140,7 +149,7 @@ def wait_for(predicate, seconds=120):
     return False
 
 
-def test_one_batch_per_output_folder(tmp_path):
+def test_one_batch_per_output_folder(tmp_path, child_processes):
     out = tmp_path / "outputs"
     lock = out / ".batch" / "lock"
     first = subprocess.Popen(command(out, "--models", "dnn"), cwd=REPO, stdout=subprocess.PIPE,
@@ -224,7 +233,7 @@ def _notebook(path, *sources):
     return path
 
 
-def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(tmp_path, monkeypatch):
+def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(tmp_path, monkeypatch, child_processes):
     """papermill's kernels started side by side can race for a port (papermill issue 511): such a run executed
     no cell, so the batch runs it again; a job that failed in a cell fails at once."""
     import sys

@@ -17,7 +17,7 @@ REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "
 MODELS = ["dnn", "gru", "bilstm_bigru"]
 
 
-def test_quick_bench_fills_every_column(tmp_path):
+def test_quick_bench_fills_every_column(tmp_path, child_processes):
     done = subprocess.run([sys.executable, "-m", "gaitlib.bench", "--quick", "--models", *MODELS,
                            "--output-dir", str(tmp_path)],
                           capture_output=True, text=True, cwd=REPO, timeout=600,

@@ -80,7 +80,7 @@ class LoopbackCluster:
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
+def cluster(tmp_path_factory, child_processes):
     folder = tmp_path_factory.mktemp("dask")
     started = LoopbackCluster.__new__(LoopbackCluster)
     started.processes = []
@@ -206,7 +206,7 @@ def test_a_worker_with_other_code_or_another_folder_is_refused(cluster, tmp_path
         _stop(other)
 
 
-def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):
+def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path, child_processes):
     from gaitlib.models.losses import pack_targets
     from gaitlib.models.tuning import bayesian_search
 
@@ -231,7 +231,7 @@ def test_distributed_search_uses_both_tuners_and_returns_the_best(tmp_path):
         assert json.loads((project / f"trial_{trial_id}" / "ran_by.json").read_text())["tuner_id"] == "tuner1"
 
 
-def test_a_tuned_run_records_which_tuner_ran_each_trial(outputs_copy):
+def test_a_tuned_run_records_which_tuner_ran_each_trial(outputs_copy, child_processes):
     """tune + search_workers through the training code: two local tuner processes, best values written."""
     import yaml
 

@@ -13,11 +13,7 @@ import shutil
 import subprocess
 import sys
 
-import pytest
-
 from conftest import REPO
-
-pytestmark = pytest.mark.slow
 
 TRAIN = ("import os\n"
          "from gaitlib.common.processes import with_xla_cache\n"
@@ -37,7 +33,7 @@ def _train(out, cache) -> str:
     return result.stdout
 
 
-def test_trained_numbers_are_bit_identical_with_and_without_the_cache(synthetic_outputs, tmp_path):
+def test_trained_numbers_are_bit_identical_with_and_without_the_cache(synthetic_outputs, tmp_path, child_processes):
     source, _ = synthetic_outputs
     cache = tmp_path / "xla"
     folders = {}

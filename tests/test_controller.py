@@ -165,9 +165,7 @@ def test_clamp(exported):
 
 
 def test_basis_export_matches_basis_model(tmp_path, study):
-    baselines = pytest.importorskip("gaitlib.baselines", reason="gaitlib/baselines/ is not there yet")
-    if not hasattr(baselines, "BasisModel"):
-        pytest.skip("gaitlib.baselines has no BasisModel yet")
+    from gaitlib import baselines
     from gaitlib.common.config import load_case
     from gaitlib.data.preprocess import Targets
     from gaitlib.deploy import controller

@@ -126,7 +126,8 @@ def _batch(repo: Path, output_dir: Path) -> tuple[subprocess.CompletedProcess, l
     return done, ran
 
 
-def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report(tmp_path):
+def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report(
+        tmp_path, child_processes):
     """A batch, then its output folder and a copy of the repository both moved: nothing reruns. Then a one-line
     change to the report code: the report alone reruns, no errors.csv is rewritten, index.html is."""
     first_out = tmp_path / "outputs"

@@ -25,7 +25,7 @@ def data(study):
 
 
 @pytest.mark.parametrize("name", ["dnn", "lstm"])
-def test_losses_within_5_percent_of_plain_fit(study, data, name):
+def test_losses_within_5_percent_of_plain_fit(study, data, name, keras_training):
     from gaitlib import models
     from gaitlib.models import fastfit, training
 
@@ -44,7 +44,7 @@ def test_losses_within_5_percent_of_plain_fit(study, data, name):
 
 
 @pytest.mark.parametrize("name", ["lstm", "gru"])
-def test_same_updates_as_keras_train_on_batch(study, data, name):
+def test_same_updates_as_keras_train_on_batch(study, data, name, keras_training):
     """Same batches in the same order: fit_fast's weights equal Keras' own train step + Adam."""
     import keras
 
@@ -96,7 +96,7 @@ def _recorder(n_in: int = 3, n_out: int = 3):
     return model, seen
 
 
-def test_keras_order_is_the_one_model_fit_uses():
+def test_keras_order_is_the_one_model_fit_uses(keras_training):
     """Keras 3's fit(shuffle=True) on arrays: one stateless permutation, reused every epoch."""
     import tensorflow as tf
 
@@ -111,7 +111,7 @@ def test_keras_order_is_the_one_model_fit_uses():
     np.testing.assert_array_equal(np.concatenate(seen[4:]), expected)
 
 
-def test_deterministic_partial_batch_and_validation(study, data, capsys):
+def test_deterministic_partial_batch_and_validation(study, data, capsys, keras_training):
     from gaitlib import models
     from gaitlib.models import fastfit, training
 
@@ -151,7 +151,7 @@ def test_epoch_orders_fresh_each_epoch_and_fixed_by_the_seed():
 
 
 @pytest.mark.parametrize("shuffle", ["epoch", "keras", "none"])
-def test_plain_path_uses_the_shared_orders(shuffle):
+def test_plain_path_uses_the_shared_orders(shuffle, keras_training):
     from gaitlib.models import training
     from gaitlib.models.losses import pack_targets
 
@@ -175,7 +175,7 @@ def test_plain_path_uses_the_shared_orders(shuffle):
         np.testing.assert_array_equal(got, want)
 
 
-def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch):
+def test_epoch_shuffle_same_orders_on_both_paths(study, data, monkeypatch, keras_training):
     """shuffle="epoch" with one seed: both paths take the same per-epoch orders, so make the same updates."""
     from gaitlib import models
     from gaitlib.models import fastfit, training
@@ -228,7 +228,7 @@ def test_fit_passes_shuffle_and_seed_to_both_paths(monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["gru", "bilstm"])
-def test_a_kept_trainer_trains_the_next_seed_bit_for_bit_as_a_new_one(study, data, name):
+def test_a_kept_trainer_trains_the_next_seed_bit_for_bit_as_a_new_one(study, data, name, keras_training):
     """The seeds of a run share one compiled epoch (no second trace); the second seed's losses, weights and
     stop are exactly those of a trainer made for it alone, under the study's recipe."""
     from gaitlib import models

@@ -13,7 +13,7 @@ from gaitlib.evaluation import tables
 from gaitlib.evaluation.metrics import boundary_jumps
 from gaitlib.study import generalization
 
-from conftest import LOCOHUB_SUBJECT
+from conftest import LOCOHUB_SUBJECT, copy_outputs
 
 HELD_OUT = "AB03"  # the unit tests' fold on the Embry grid
 LOSO_MODELS = ("gru", "basis", "interp")
@@ -217,17 +217,17 @@ def test_report_gets_t9_f7_and_the_loso_table(locohub_study, study):
     assert "leave one subject out" in index and "stride boundary" in index
 
 
-def test_rerun_of_every_part_skips_everything(locohub_study):
-    again = locohub_study.batch()
+def test_rerun_of_every_part_skips_everything(locohub_study, tmp_path):
+    again = locohub_study.batch(out=copy_outputs(locohub_study.out, tmp_path / "out"))
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  " not in again.stdout.replace("skipped", "")
 
 
-def test_every_file_the_report_reads_is_watched(locohub_study):
+def test_every_file_the_report_reads_is_watched(locohub_study, tmp_path):
     """A combined LOSO file edited and another deleted, a table deleted and a seed's history.csv deleted: the next
     batch rebuilds each from what made it (the report from the folds; the seed by its training job), and the
-    report matches the clean one."""
-    out = locohub_study.out
+    report matches the clean one. On a copy: the shared study stays as it was."""
+    out = copy_outputs(locohub_study.out, tmp_path / "out")
     clean = {name: (out / "tables" / name).read_bytes() for name in ("loso.csv", "T9_continuity.csv")}
     edited = out / "loso" / "new-person" / "gru" / "errors.csv"
     deleted = out / "loso" / "new-person" / "basis" / "errors.csv"
@@ -238,7 +238,7 @@ def test_every_file_the_report_reads_is_watched(locohub_study):
     (out / "tables" / "T7_level_walking.md").unlink()
     history = out / "runs" / "case1" / "gru-proposed-periodic" / "seed1" / "history.csv"
     history.unlink()
-    again = locohub_study.batch()
+    again = locohub_study.batch(out=out)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  report" in again.stdout and "ok  train case1 gru-proposed-periodic" in again.stdout
     assert "ok  loso" not in again.stdout  # the folds were untouched: no fold reruns

@@ -81,7 +81,7 @@ def test_not_parquet_and_missing(tmp_path):
         read_locohub(tmp_path / "none.parquet")
 
 
-def test_command_line_writes_the_stand_in(tmp_path):
+def test_command_line_writes_the_stand_in(tmp_path, child_processes):
     import subprocess
     import sys
 

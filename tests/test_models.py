@@ -9,9 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-keras = pytest.importorskip("keras")
-
-from gaitlib.models import (  # noqa: E402
+from gaitlib.models import (
     MODEL_NAMES,
     SINGLE_MODELS,
     build_model,
@@ -61,7 +59,7 @@ def test_unknown_names_list_the_valid_ones():
 
 
 @pytest.mark.parametrize("name", SINGLE_MODELS)
-def test_each_model_builds_trains_and_predicts(name):
+def test_each_model_builds_trains_and_predicts(name, keras_training):
     set_seed(5)
     model = build_model(name, (8, 16, 4))
     x = np.random.default_rng(0).uniform(size=(64, 3)).astype("float32")
@@ -79,7 +77,7 @@ def test_hidden_sizes_come_from_params(study):
 
 
 @pytest.mark.parametrize("name, members", [("lstm_gru", ("lstm", "gru")), ("bilstm_bigru", ("bilstm", "bigru"))])
-def test_ensemble_is_the_mean_of_its_members_and_reloads(tmp_path, name, members):
+def test_ensemble_is_the_mean_of_its_members_and_reloads(tmp_path, name, members, keras_training):
     set_seed(2)
     built = [build_model(m, (8, 16, 4)) for m in members]
     ensemble = ensemble_model(name, built)
@@ -92,7 +90,7 @@ def test_ensemble_is_the_mean_of_its_members_and_reloads(tmp_path, name, members
 
 
 @pytest.mark.parametrize("loss", ["proposed", "mse"])
-def test_training_learns_a_known_target(loss):
+def test_training_learns_a_known_target(loss, keras_training):
     """A smooth periodic target in phase and incline: the fit beats a constant predictor by far."""
     set_seed(11)
     rng = np.random.default_rng(0)
@@ -108,7 +106,7 @@ def test_training_learns_a_known_target(loss):
     assert residual < 0.1 * constant
 
 
-def test_bayesian_search_runs_and_reports_best(tmp_path):
+def test_bayesian_search_runs_and_reports_best(tmp_path, keras_training):
     from gaitlib.models.tuning import bayesian_search
 
     rng = np.random.default_rng(0)
@@ -185,7 +183,7 @@ def _line(stdout: str, key: str) -> str:
     return next(line for line in stdout.splitlines() if line.startswith(key + " "))[len(key) + 1:]
 
 
-def test_configured_threads_give_identical_weights_whatever_the_environment():
+def test_configured_threads_give_identical_weights_whatever_the_environment(child_processes):
     out = _threads_children({
         "configured": (1, {}),
         "configured, env asks for 2": (1, {"TF_NUM_INTRAOP_THREADS": "2", "TF_NUM_INTEROP_THREADS": "2",

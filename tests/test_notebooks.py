@@ -15,7 +15,7 @@ def execute(name, output, **parameters):
                                       kernel_name=KERNEL, progress_bar=False, cwd=str(REPO))
 
 
-def test_preprocess_notebook_writes_targets_and_figures(tmp_path):
+def test_preprocess_notebook_writes_targets_and_figures(tmp_path, child_processes):
     execute("01_preprocess.ipynb", tmp_path / "logs" / "01.ipynb", output_dir=str(tmp_path))
     targets = pd.read_csv(tmp_path / "data" / "targets.csv")
     assert list(targets.columns) == ["speed", "incline", "phase", "joint", "mean", "se", "n_subjects"]
@@ -26,7 +26,7 @@ def test_preprocess_notebook_writes_targets_and_figures(tmp_path):
         assert (tmp_path / "figures" / figure).stat().st_size > 10_000
 
 
-def test_failed_preprocessing_keeps_good_outputs(tmp_path, synthetic_outputs):
+def test_failed_preprocessing_keeps_good_outputs(tmp_path, synthetic_outputs, child_processes):
     import shutil
 
     source, _ = synthetic_outputs
@@ -57,7 +57,7 @@ def check_run(folder, targets, case_tasks):
     assert len(pd.read_csv(folder / "surface.csv")) == 150 * 150 * 3
 
 
-def test_train_notebook_dnn_and_lstm_gru(outputs_copy, study):
+def test_train_notebook_dnn_and_lstm_gru(outputs_copy, study, child_processes):
     """One seed given as ``seed``; the ensemble trains its missing members. (The DNN's other losses run through
     the same notebook in the smoke batch, tests/test_batch.py.)"""
     from gaitlib.common.config import load_case
@@ -90,7 +90,7 @@ def test_train_notebook_dnn_and_lstm_gru(outputs_copy, study):
     assert params["git"]["commit"] and "dirty" in params["git"] and params["gaitlib_source"]
 
 
-def test_seeds_resume_one_seed_at_a_time(outputs_copy):
+def test_seeds_resume_one_seed_at_a_time(outputs_copy, keras_training):
     from gaitlib.study.training import train_run
 
     first = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seeds=[3, 4])
@@ -114,7 +114,7 @@ def _tree_bytes(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def test_ensemble_never_averages_or_rewrites_mismatched_members(outputs_copy, capfd):
+def test_ensemble_never_averages_or_rewrites_mismatched_members(outputs_copy, capfd, keras_training):
     """An ensemble run by hand with other settings than a member's refuses, naming the member and the field,
     and leaves every member folder byte for byte as it was; with matching settings it uses them as they are."""
     from gaitlib.common.config import ParamsError
@@ -135,7 +135,7 @@ def test_ensemble_never_averages_or_rewrites_mismatched_members(outputs_copy, ca
         "epochs"] == 1
 
 
-def test_relative_output_dir_starts_at_the_repository_root(synthetic_outputs):
+def test_relative_output_dir_starts_at_the_repository_root(synthetic_outputs, child_processes):
     """Jupyter starts a notebook's kernel in notebooks/: a relative output_dir must still mean <repo>/..."""
     import shutil
     import uuid
@@ -188,13 +188,13 @@ def test_case_naming_a_task_the_data_lack(outputs_copy, study):
     assert not (outputs_copy / "runs").exists()
 
 
-def test_bad_name_through_papermill(outputs_copy):
+def test_bad_name_through_papermill(outputs_copy, child_processes):
     with pytest.raises(papermill.PapermillExecutionError, match="valid models: dnn, lstm"):
         execute("02_train.ipynb", outputs_copy / "logs" / "bad.ipynb", output_dir=str(outputs_copy),
                 model="cnn", profile="smoke")
 
 
-def test_tuned_run_writes_its_best_values(outputs_copy):
+def test_tuned_run_writes_its_best_values(outputs_copy, keras_training):
     from gaitlib.study.training import train_run
 
     run = train_run(output_dir=outputs_copy, model="dnn", profile="smoke", seed=3, overrides={"tune": True})

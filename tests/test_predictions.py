@@ -38,7 +38,7 @@ def _built(name: str, encoding: str, seed: int) -> object:
 
 @pytest.mark.parametrize("encoding", ["linear", "periodic"])
 @pytest.mark.parametrize("name", ["dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"])
-def test_controller_predictions_equal_keras_predict(name, encoding, study):
+def test_controller_predictions_equal_keras_predict(name, encoding, study, keras_training):
     model = _built(name, encoding, seed=len(name))
     controller = controller_of(*controller_content(model, study, train_tasks=load_case(1, study),
                                                    phase_encoding=encoding))
@@ -55,7 +55,7 @@ def test_controller_predictions_equal_keras_predict(name, encoding, study):
                                atol=ATOL_DEG * max(1.0, np.abs(keras_surface).max() / 10))
 
 
-def test_an_ensemble_is_the_mean_of_its_members_saved_predictions(study, tmp_path):
+def test_an_ensemble_is_the_mean_of_its_members_saved_predictions(study, tmp_path, keras_training):
     """What ``_write_seed`` does for an ensemble (averages its members' predictions.csv) equals Keras' predict
     of the ensemble model, and a member whose rows differ is refused by name."""
     import pandas as pd

@@ -404,8 +404,9 @@ def test_build_reports(full, figures):
     assert "SYNTHETIC DATA" in summary and "| LSTM+GRU |" in summary and "**holds**" in summary
 
 
-def test_report_notebook_runs_with_papermill(reduced, study):
-    papermill = pytest.importorskip("papermill")
+def test_report_notebook_runs_with_papermill(reduced, study, child_processes):
+    import papermill
+
     out = reduced / "tables" / "04_report.ipynb"
     papermill.execute_notebook(str(REPO / "notebooks" / "04_report.ipynb"), str(out),
                                parameters={"output_dir": str(reduced)}, cwd=str(REPO),

@@ -279,7 +279,7 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.parametrize("key, value", [("epochs", -5), ("epochs", 2.5), ("batch_size", 0), ("learning_rate", -1)])
-def test_train_notebook_refuses_bad_parameter_and_keeps_good_run(key, value, outputs_copy, tmp_path):
+def test_train_notebook_refuses_bad_parameter_and_keeps_good_run(key, value, outputs_copy, tmp_path, child_processes):
     # A good earlier run, written by hand so the test does not depend on the run folder layout.
     run = outputs_copy / "runs" / "case1" / "dnn-proposed"
     (run / "seed1").mkdir(parents=True)
