@@ -15,7 +15,7 @@ import pytest
 
 from gaitlib.common.provenance import PACKAGE, files_digest, module_closure, notebook_modules, source_digest
 
-from conftest import KERNEL, REPO
+from conftest import KERNEL, REPO, copy_outputs
 
 TRAINING = ("gaitlib.study.training",)
 LOSO = ("gaitlib.study.generalization",)
@@ -113,33 +113,35 @@ def _repository_copy(target: Path) -> Path:
     return target
 
 
+SMOKE_ARGS = ("--models", "dnn", "gru", "nosuchmodel", "--cases", "1", "2", "--jobs", "2")  # conftest's smoke_batch
+
+
 def _batch(repo: Path, output_dir: Path) -> tuple[subprocess.CompletedProcess, list[str]]:
-    """The smoke batch, the GRU on Case 1 (one training job: the DNN would add its loss ablation), run from
-    ``repo``; with the names of the jobs that ran."""
-    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--cases", "1", "--models", "gru",
-               "--only", "main", "--jobs", "2", "--output-dir", str(output_dir), "--kernel", KERNEL]
+    """The shared smoke batch's command (conftest ``smoke_batch``: its one failing job, an unknown model, fails
+    again), run from ``repo``; with the names of the jobs that ran and succeeded."""
+    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--only", "main", "--output-dir",
+               str(output_dir), "--kernel", KERNEL, *SMOKE_ARGS]
     env = {**os.environ, "PYTHONPATH": f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     done = subprocess.run(command, cwd=repo, capture_output=True, text=True, timeout=1800, env=env)
-    assert done.returncode == 0, done.stdout + done.stderr
+    failed = [line for line in done.stdout.splitlines() if line.startswith("FAILED ")]
+    assert all("nosuchmodel" in line for line in failed), done.stdout + done.stderr
     ran = [line.split(" in ")[0].split("ok", 1)[1].strip() for line in done.stdout.splitlines()
            if line.strip().startswith("ok ")]
     return done, ran
 
 
 def test_moving_the_checkout_and_the_outputs_reruns_nothing_and_a_report_fix_reruns_only_the_report(
-        tmp_path, child_processes):
-    """A batch, then its output folder and a copy of the repository both moved: nothing reruns. Then a one-line
-    change to the report code: the report alone reruns, no errors.csv is rewritten, index.html is."""
-    first_out = tmp_path / "outputs"
-    first, ran = _batch(REPO, first_out)
-    assert "report" in ran and any(name.startswith("train") for name in ran), first.stdout
-    out = tmp_path / "moved" / "outputs"
-    shutil.copytree(first_out, out, symlinks=True)
+        smoke_batch, tmp_path):
+    """The shared smoke batch, its output folder copied elsewhere and run from a copy of the repository: nothing
+    reruns. Then a one-line change to the report code: the report alone reruns, no errors.csv is rewritten,
+    index.html is."""
+    first_out = smoke_batch[0]
+    out = copy_outputs(first_out, tmp_path / "moved" / "outputs")
     repo = _repository_copy(tmp_path / "moved" / "repo")
     moved, ran = _batch(repo, out)
     assert ran == [], moved.stdout + moved.stderr
     errors = sorted(out.glob("runs/case*/*/seed*/errors.csv")) + sorted(out.glob("baselines/case*/*/errors.csv"))
-    assert len(errors) == 2 + 3  # the GRU's 2 seeds, 3 baselines
+    assert len(errors) == 2 * (4 * 2 + 3)  # per case: the DNN's 3 losses and the GRU, 2 seeds each; 3 baselines
     before = {path: path.stat().st_mtime_ns for path in errors}
     index = out / "reports" / "index.html"
     index_before = index.stat().st_mtime_ns
