@@ -27,12 +27,14 @@ $(VENV)/.installed: $(REQUIREMENTS) pyproject.toml
 setup: $(VENV)/.installed
 
 # JOBS empty: one papermill job per core. The numbers do not depend on it (fixed threads per training).
-# On the synthetic data in outputs/, the measured summary is copied to docs/ for the README.
+# On the synthetic data in outputs/, the measured summary is copied to docs/ (its timing section refreshed from
+# outputs/batch.json, which the batch writes after its report job) and, for the quick profile, into the README.
 study: setup
 	$(PY) -m gaitlib.batch --profile $(PROFILE) $(if $(JOBS),--jobs $(JOBS)) --output-dir $(OUTPUT) --data-path "$(DATA)"
 	@if [ -z "$(DATA)" ] && [ "$(OUTPUT)" = "outputs" ] && [ -f outputs/tables/results.md ]; then \
-		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && echo "wrote docs/results_$(PROFILE).md"; \
-		if [ "$(PROFILE)" = quick ]; then $(PY) -m gaitlib.report --results docs/results_quick.md --readme README.md; fi; fi
+		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && \
+		$(PY) -m gaitlib.report --results docs/results_$(PROFILE).md --batch-record outputs/batch.json \
+			$(if $(filter quick,$(PROFILE)),--readme README.md); fi
 
 test: setup
 	$(PY) -m pytest -q

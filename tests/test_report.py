@@ -468,3 +468,29 @@ def test_rendered_pages_leave_out_tensorflow_chatter_only(tmp_path):
     assert "oneDNN" not in page and "NodeDef" not in page and "WARNING:tensorflow" not in page
     assert "member lstm seed 2 differs: retraining it" in page and "E0000 stays on stdout" in page
     assert nbformat.read(path, as_version=4).cells[0].outputs[0]["text"].startswith("I0000")  # file untouched
+
+
+def test_the_timing_section_is_refreshed_from_the_batch_record(tmp_path):
+    """The report runs inside its batch, before that batch's batch.json exists: `make study` refreshes the summary's
+    timing section from it afterwards, so the README's timing line is the batch's own."""
+    import json
+
+    from gaitlib.report.results import TIMING_BEGIN, TIMING_END, include_results, refresh_timing, timing_section
+
+    summary = tmp_path / "results.md"
+    summary.write_text("# Results\n\nE table\n\n" + "\n".join(timing_section({})) + "\nClaims\n")
+    record = {"seconds": 1860.0, "jobs": 2, "finished": "now",
+              "job_seconds": {"train case1 dnn-proposed": 300.0, "loso AB01": 600.0, "report": 60.0},
+              "job_cpu_seconds": {"train case1 dnn-proposed": 290.0, "loso AB01": 590.0, "report": 66.0}}
+    (tmp_path / "batch.json").write_text(json.dumps(record))
+    refresh_timing(summary, tmp_path / "batch.json")
+    text = summary.read_text()
+    assert text.count(TIMING_BEGIN) == text.count(TIMING_END) == 1 and text.endswith("Claims\n")
+    assert "3 job(s) in 31.0 min of wall time, 2 at a time" in text
+    assert "| loso | 1 | 10.0 | 9.8 |" in text and "| all | 3 | 16.0 | 15.8 |" in text
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- results:begin -->\nold\n<!-- results:end -->\nrest\n")
+    include_results(readme, summary)
+    assert "31.0 min of wall time" in readme.read_text() and "old" not in readme.read_text()
+    with pytest.raises(ValueError, match="batch.json"):
+        refresh_timing(summary, tmp_path / "missing" / "batch.json")

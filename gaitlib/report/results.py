@@ -34,11 +34,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     else:
         profile_line = f"profile `{next(iter(profiles), None) or record.get('profile')}`" if (
             profiles or "profile" in record) else None
-    settings = [profile_line,
-                f"{len(seeds)} seeds {seeds}" if seeds else None,
-                f"the last batch ran {len(record.get('job_seconds') or {})} job(s) in "
-                f"{record['seconds'] / 60:.0f} min, {record.get('jobs')} at a time (the others were up to date)"
-                if "seconds" in record else None]
+    settings = [profile_line, f"{len(seeds)} seeds {seeds}" if seeds else None]
     lines += ["Written by `gaitlib.report.results.write_results_summary` from the runs under the output folder: "
               + "; ".join(s for s in settings if s) + ".", ""]
     lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
@@ -71,7 +67,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
         direction, size, verdict = (claims.shown_claim_verdict(row, name) for name in claims.VERDICTS)
         lines.append(f"| {row.id} | {row.claim} | {direction} | {size} | **{verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
-    lines += (_parts_markdown(record) + _loso_markdown(built.loso, built.loso_budget)
+    lines += (timing_section(record) + _loso_markdown(built.loso, built.loso_budget)
               + _personal_markdown(built) + _continuity_markdown(built.continuity))
     return "\n".join(lines)
 
@@ -86,22 +82,57 @@ def _part_of(job: str) -> str:
     return "report" if job == "report" else "main"
 
 
+PARTS = ("main", "continuity", "loso", "personal", "report")
+TIMING_BEGIN, TIMING_END = "<!-- timing:begin -->", "<!-- timing:end -->"
+
+
 def _parts_markdown(record: dict) -> list[str]:
-    """Time per part of the study: the sum of its jobs' times (jobs run side by side, so the wall
-    time of the batch is less than the sum), from batch.json."""
+    """The last batch's wall time and, per part of the study, its jobs' wall and CPU time (jobs run side by side,
+    so the batch's wall time is less than the sum), from batch.json."""
     seconds = record.get("job_seconds") or {}
-    if not seconds:
-        return []
-    parts: dict[str, list[float]] = {}
-    for job, value in seconds.items():
-        parts.setdefault(_part_of(job), []).append(value)
-    lines = [f"Time per part in the last batch (the sum of the times of the jobs it ran; {record.get('jobs')} job(s) "
-             f"at a time, {record['seconds'] / 60:.1f} min in all):", "", "| part | jobs | job time (min) |",
-             "|---|---|---|"]
-    for part in ("main", "continuity", "loso", "report"):
+    if not seconds or "seconds" not in record:
+        return ["No batch has recorded its times yet (`batch.json`)."]
+    cpu = record.get("job_cpu_seconds") or {}
+    parts: dict[str, list[str]] = {}
+    for job in seconds:
+        parts.setdefault(_part_of(job), []).append(job)
+    lines = [f"The last batch ran {len(seconds)} job(s) in {record['seconds'] / 60:.1f} min of wall time, "
+             f"{record.get('jobs')} at a time (finished {record.get('finished', '?')}; jobs already up to date were "
+             "skipped). Per part, the sum over its jobs:", "", "| part | jobs | wall (min) | CPU (min) |",
+             "|---|---|---|---|"]
+    for part in PARTS:
         if part in parts:
-            lines.append(f"| {part} | {len(parts[part])} | {sum(parts[part]) / 60:.1f} |")
-    return lines + [""]
+            mine = parts[part]
+            used = [cpu[j] for j in mine if j in cpu]
+            lines.append(f"| {part} | {len(mine)} | {sum(seconds[j] for j in mine) / 60:.1f} | "
+                         + (f"{sum(used) / 60:.1f} |" if len(used) == len(mine) else "- |"))
+    total_cpu = [cpu[j] for j in seconds if j in cpu]
+    if len(total_cpu) == len(seconds):
+        lines.append(f"| all | {len(seconds)} | {sum(seconds.values()) / 60:.1f} | {sum(total_cpu) / 60:.1f} |")
+    return lines
+
+
+def timing_section(record: dict) -> list[str]:
+    """``_parts_markdown`` between markers: the report runs inside a batch, before that batch's batch.json exists,
+    so `make study` refreshes the section afterwards (``refresh_timing``)."""
+    return [TIMING_BEGIN, *_parts_markdown(record), TIMING_END, ""]
+
+
+def refresh_timing(results: Path | str, batch_record: Path | str) -> Path:
+    """Rewrite the timing section of a results summary from a batch.json (after the batch that wrote it)."""
+    results, batch_record = Path(results), Path(batch_record)
+    try:
+        record = json.loads(batch_record.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{batch_record}: not a readable batch record ({err})") from None
+    page = results.read_text()
+    section = "\n".join(timing_section(record)[:-1])
+    if TIMING_BEGIN in page and TIMING_END in page:
+        head, rest = page.split(TIMING_BEGIN, 1)
+        page = head + section + rest.split(TIMING_END, 1)[1]
+    else:
+        page = page.rstrip("\n") + "\n\n" + section + "\n"
+    return write_atomic(results, lambda tmp: Path(tmp).write_text(page))
 
 
 def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
