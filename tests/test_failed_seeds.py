@@ -1,4 +1,4 @@
-"""Failed seeds (STUDY.md 16): the rule on constructed losses, the references it is judged against, the run folders
+"""Failed seeds (docs/study.md 16): the rule on constructed losses, the references it is judged against, the run folders
 and LOSO folds it reads, and the comparisons and claims it makes twice, on all seeds and without the failed ones."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""New people and continuous walking (STUDY.md 13-14): leave-one-subject-out folds, the stride
+"""New people and continuous walking (docs/study.md 13-14): leave-one-subject-out folds, the stride
 boundary, the periodic phase encoding, and both parts run by the batch (notebook 05 included)."""
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def test_fold_targets_are_the_other_subjects_mean_and_se(gait, study):
 
 
 def test_both_settings_train_on_case_1_and_differ_by_the_condition_alone(study):
-    """STUDY.md 13: one training per fold, on Case 1's training tasks; `new person` is tested on those tasks,
+    """docs/study.md 13: one training per fold, on Case 1's training tasks; `new person` is tested on those tasks,
     `new person, new condition` on Case 1's test tasks."""
     from gaitlib.common.config import load_case
 
@@ -162,7 +162,7 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
 
 
 def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_study, study):
-    """STUDY.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
+    """docs/study.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
     from gaitlib.study.personalisation import PERSONAL_COLUMNS
 
     out = locohub_study.out
@@ -266,7 +266,7 @@ def test_only_plans_the_parts_asked_for(tmp_path, study):
     assert not any("periodic" in n or n.startswith("loso") for n in main) and "baselines case2" in main
     jobs = plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",))
     periodic = [j for j in jobs if "periodic" in j.name]
-    # the periodic ablation on the linear runs' seeds (STUDY.md 14: a paired comparison)
+    # the periodic ablation on the linear runs' seeds (docs/study.md 14: a paired comparison)
     assert periodic[0].parameters["seeds"] == [1, 2, 3, 4, 5] and periodic[0].parameters["phase_encoding"] == "periodic"
 
 
@@ -279,7 +279,7 @@ def test_part_blocks_are_checked(study):
         load_profile("quick", study, {"periodic": {"seeds": [1], "shuffle": "none"}})
     settings = generalization.loso_settings("quick", study)
     main = load_profile("quick", study)
-    # quick: LOSO on the main runs' recipe and budget (STUDY.md 13, 16); a profile may still give it its own
+    # quick: LOSO on the main runs' recipe and budget (docs/study.md 13, 16); a profile may still give it its own
     assert settings["seeds"] == [1] and settings["training"]["tune"] is False
     assert all(settings["training"][k] == main[k] for k in ("epochs", "learning_rate", "batch_size", "recipe"))
     smaller = generalization.loso_settings("quick", study, {"loso": {"seeds": [1], "epochs": 30}})

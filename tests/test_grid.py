@@ -1,4 +1,4 @@
-"""The task grid and the splits from the data (STUDY.md 17)."""
+"""The task grid and the splits from the data (docs/study.md 17)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 from gaitlib.common.config import ParamsError, grid_of_tasks, load_case, splits
 
-# The paper's split lists as params/cases listed them before the rule (STUDY.md 3): the rule must give them.
+# The paper's split lists as params/cases listed them before the rule (docs/study.md 3): the rule must give them.
 EMBRY_CASE1 = [(0.8, -10.0), (0.8, -5.0), (0.8, 0.0), (0.8, 5.0), (0.8, 10.0), (1.0, -7.5), (1.0, -2.5), (1.0, 2.5),
                (1.0, 7.5), (1.2, -10.0), (1.2, -5.0), (1.2, 0.0), (1.2, 5.0), (1.2, 10.0)]
 EMBRY_CASE2 = sorted(EMBRY_CASE1 + [(0.8, 7.5), (1.0, 10.0)])

@@ -1,4 +1,4 @@
-"""The LocoHub phase-indexed reader and writer (STUDY.md 17): a round trip, and errors that name the fault."""
+"""The LocoHub phase-indexed reader and writer (docs/study.md 17): a round trip, and errors that name the fault."""
 
 from __future__ import annotations
 

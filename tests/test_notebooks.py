@@ -73,7 +73,7 @@ def test_train_notebook_dnn_and_lstm_gru(outputs_copy, study, child_processes):
         assert set(seeds["seed"]) == {7} and len(seeds) == 81
     history = pd.read_csv(outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "history.csv")
     assert list(history["epoch"]) == [1, 2] and "learning_rate" in history
-    # STUDY.md 16: how the seed's training ended, in its params.yaml (smoke: 2 epochs, inside the hold)
+    # docs/study.md 16: how the seed's training ended, in its params.yaml (smoke: 2 epochs, inside the hold)
     ending = yaml.safe_load((outputs_copy / "runs" / "case1" / "dnn-proposed" / "seed7" / "params.yaml").read_text())
     assert ending["convergence"]["stop_reason"] == "epoch cap" and ending["convergence"]["epochs_run"] == 2
     assert ending["convergence"]["best_loss"] <= history["loss"].max() and "wall_s" not in ending["convergence"]

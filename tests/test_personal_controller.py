@@ -1,4 +1,4 @@
-"""Controller.personalized (STUDY.md 15): NumPy only, equal to personalize at the grid tasks, continuous,
+"""Controller.personalized (docs/study.md 15): NumPy only, equal to personalize at the grid tasks, continuous,
 saved and reloaded, and refusing what it cannot do."""
 
 from __future__ import annotations

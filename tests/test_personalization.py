@@ -1,4 +1,4 @@
-"""Personalisation (STUDY.md 15) on constructed people: what each method must recover, and the errors."""
+"""Personalisation (docs/study.md 15) on constructed people: what each method must recover, and the errors."""
 
 from __future__ import annotations
 

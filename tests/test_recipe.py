@@ -1,4 +1,4 @@
-"""The training recipe (STUDY.md 16): the stop rule, the schedule, the non-finite stop, the weights
+"""The training recipe (docs/study.md 16): the stop rule, the schedule, the non-finite stop, the weights
 kept, its thresholds' checks, and the fast and plain paths equal under it."""
 
 from __future__ import annotations

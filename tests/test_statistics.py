@@ -1,4 +1,4 @@
-"""The seed statistics of STUDY.md section 12 on hand-made E arrays."""
+"""The seed statistics of docs/study.md section 12 on hand-made E arrays."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The paper's baselines (STUDY.md section 8): the basis model with its order CV, the FSM and interpolation.
+"""The paper's baselines (docs/study.md section 8): the basis model with its order CV, the FSM and interpolation.
 
 NumPy/SciPy only. Takes in: ``Targets`` and a case's training tasks. Gives out: fitted baselines that predict any
 (phase, incline, speed), and their (tasks, 150, joints) predictions (``gaitlib.study.baseline_runs.run_baselines``

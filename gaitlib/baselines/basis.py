@@ -1,4 +1,4 @@
-"""Embry et al.'s basis model (STUDY.md section 8): Fourier series in phase x Bernstein polynomials in speed
+"""Embry et al.'s basis model (docs/study.md section 8): Fourier series in phase x Bernstein polynomials in speed
 and incline, fitted by weighted least squares, with its orders chosen by leave-one-task-out CV on the
 case's training tasks within the grid in params/baselines.yaml."""
 

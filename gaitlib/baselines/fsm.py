@@ -1,4 +1,4 @@
-"""The finite-state-machine baseline (STUDY.md section 8): a task outside the trained set gets the
+"""The finite-state-machine baseline (docs/study.md section 8): a task outside the trained set gets the
 trajectory of the nearest trained task."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The interpolation baseline (STUDY.md section 8): linear interpolation between neighbouring trained
+"""The interpolation baseline (docs/study.md section 8): linear interpolation between neighbouring trained
 tasks."""
 
 from __future__ import annotations

@@ -51,8 +51,8 @@ class Study:
     losses: tuple[str, ...]
     synthetic: dict[str, Any]
     params_dir: Path
-    recipe: dict[str, Any] | None = None  # the `converge` recipe's thresholds (STUDY.md 16)
-    personalization: dict[str, Any] | None = None  # calibration task, strides k, draws R (STUDY.md 15)
+    recipe: dict[str, Any] | None = None  # the `converge` recipe's thresholds (docs/study.md 16)
+    personalization: dict[str, Any] | None = None  # calibration task, strides k, draws R (docs/study.md 15)
 
     @property
     def tasks(self) -> list[Task]:
@@ -60,7 +60,7 @@ class Study:
         return [task_key(s, i) for s in self.speeds for i in self.inclines]
 
     def with_grid(self, speeds, inclines) -> "Study":
-        """The same study on another task grid (the data's: STUDY.md 17); the splits follow by rule."""
+        """The same study on another task grid (the data's: docs/study.md 17); the splits follow by rule."""
         speeds, inclines = check_grid(speeds, inclines)
         return dataclasses.replace(self, speeds=speeds, inclines=inclines)
 
@@ -120,7 +120,7 @@ def list_cases(study: Study) -> list[int]:
     return sorted(int(stem) for stem in stems if stem.isdigit())
 
 
-MIN_SPEEDS, MIN_INCLINES = 2, 3  # the smallest grid that holds a split (STUDY.md 17)
+MIN_SPEEDS, MIN_INCLINES = 2, 3  # the smallest grid that holds a split (docs/study.md 17)
 SPLIT_RULES = ("checkerboard",)
 
 
@@ -136,7 +136,7 @@ def check_grid(speeds, inclines, where: str = "task grid") -> tuple[tuple[float,
 
 
 def grid_of_tasks(subjects_per_task: dict[Task, int], where: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The task grid of a data set (STUDY.md 17): the speeds and inclines present, every combination recorded
+    """The task grid of a data set (docs/study.md 17): the speeds and inclines present, every combination recorded
     for at least 2 subjects; ParamsError naming the gaps, or a grid too small for a split."""
     counts = {task_key(*task): n for task, n in subjects_per_task.items()}
     speeds, inclines = check_grid([t[0] for t in counts], [t[1] for t in counts], where)
@@ -163,7 +163,7 @@ def load_case(case: int | str, study: Study) -> list[Task]:
     """The training tasks of a case on the study's task grid; every other grid task is a test task.
 
     A case file gives either a ``rule`` (``checkerboard``: the tasks whose speed index + incline index is
-    even, STUDY.md 3), with ``add``: grid positions of further training tasks (STUDY.md 17's Case 2), or an
+    even, docs/study.md 3), with ``add``: grid positions of further training tasks (docs/study.md 17's Case 2), or an
     explicit ``train`` list of [speed, incline] tasks."""
     number = case_number(case)
     path = study.params_dir / "cases" / f"case{number}.yaml"

@@ -148,7 +148,7 @@ def data_identity(path: Path | str, cache_file: Path | str | None = None) -> dic
     """A data file's path, size, mtime and content hash; the hash is cached under (path, size, mtime),
     so a 1.4 GB file is hashed once, and again only when it changes."""
     path = Path(path).resolve()
-    if path.is_dir():  # a folder of parquet files (LocoHub, STUDY.md 17): its files' paths and contents
+    if path.is_dir():  # a folder of parquet files (LocoHub, docs/study.md 17): its files' paths and contents
         files = sorted(path.glob("*.parquet"))
         stats = [f.stat() for f in files]
         return {"path": str(path), "size": sum(st.st_size for st in stats),

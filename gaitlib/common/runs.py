@@ -1,4 +1,4 @@
-"""Where runs write (STUDY.md section 11), writing so that a failed run loses nothing, and one writer per output
+"""Where runs write (docs/study.md section 11), writing so that a failed run loses nothing, and one writer per output
 folder at a time (its lock, taken by a batch or by any entry point run by hand)."""
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ PERIODIC_SUFFIX = "-periodic"
 
 
 def run_folder_name(model: str, loss: str, encoding: str = "linear") -> str:
-    """'dnn-proposed' for the paper's linear phase input; 'dnn-proposed-periodic' for sin/cos (STUDY.md 14)."""
+    """'dnn-proposed' for the paper's linear phase input; 'dnn-proposed-periodic' for sin/cos (docs/study.md 14)."""
     return f"{model}-{loss}" + (PERIODIC_SUFFIX if encoding == "periodic" else "")
 
 
@@ -85,7 +85,7 @@ def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
     return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
 
 
-# Leave one subject out (STUDY.md 13): loso/<setting>/<model>/ (errors.csv) and its fold folders <subject>/
+# Leave one subject out (docs/study.md 13): loso/<setting>/<model>/ (errors.csv) and its fold folders <subject>/
 LOSO_SETTINGS = {"new-person": "new person", "new-person-new-condition": "new person, new condition"}
 LOSO_BASELINES = ("basis", "interp")
 
@@ -107,7 +107,7 @@ def fold_dir(output_dir: Path | str, setting: str, model: str, subject: str) -> 
     return loso_dir(output_dir, setting, model) / subject
 
 
-# loso/<setting>/<model>/errors.csv and each fold's (STUDY.md 13)
+# loso/<setting>/<model>/errors.csv and each fold's (docs/study.md 13)
 LOSO_COLUMNS = ["subject", "speed", "incline", "joint", "seed", "rmse", "max_abs", "floor_rmse", "floor_max_abs"]
 
 
@@ -225,7 +225,7 @@ def read_source(output_dir: Path | str) -> dict[str, Any]:
 
 class DataSource:
     """What results were made from, for their labels: truthy for the synthetic stand-in (every label then says
-    SYNTHETIC DATA), and the data set's name, which labels of real data carry (STUDY.md 17)."""
+    SYNTHETIC DATA), and the data set's name, which labels of real data carry (docs/study.md 17)."""
 
     def __init__(self, synthetic: bool, dataset: str = ""):
         self.synthetic, self.dataset = bool(synthetic), str(dataset or "")
@@ -253,7 +253,7 @@ def data_source(output_dir: Path | str) -> DataSource:
     return DataSource(source.get("synthetic", True), source.get("dataset", ""))
 
 
-GRID_FILE = "grid.json"  # data/grid.json: the data's task grid and every case's split (STUDY.md 17)
+GRID_FILE = "grid.json"  # data/grid.json: the data's task grid and every case's split (docs/study.md 17)
 
 
 def study_for(output_dir: Path | str, study: Study | None = None) -> Study:

@@ -218,11 +218,11 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "tune": boolean,
     "validation_tasks": positive_int,
     "search": search_block,
-    # beyond the paper (STUDY.md 14 and 13): the seeds (and for LOSO the budget) of those parts
+    # beyond the paper (docs/study.md 14 and 13): the seeds (and for LOSO the budget) of those parts
     "periodic": part_block("periodic", ()),
     "loso": part_block("loso", ("epochs", "learning_rate", "batch_size")),
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
-    # STUDY.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml) or paper
+    # docs/study.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml) or paper
     "recipe": one_of("converge", "paper"),
 }
 # Settings a profile may leave out, with the value they then take.

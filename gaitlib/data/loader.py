@@ -58,7 +58,7 @@ class GaitData:
         return sorted({(key[1], key[2]) for key in self.strides})
 
     def without(self, subject: str) -> "GaitData":
-        """The same data with one subject left out (a leave-one-subject-out fold, STUDY.md 13)."""
+        """The same data with one subject left out (a leave-one-subject-out fold, docs/study.md 13)."""
         if subject not in self.subjects:
             raise KeyError(f"{self.source}: no subject {subject!r} (subjects: {', '.join(self.subjects)})")
         kept = {key: angles for key, angles in self.strides.items() if key[0] != subject}

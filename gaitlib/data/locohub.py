@@ -1,4 +1,4 @@
-"""The LocoHub phase-indexed standard (STUDY.md section 17): read it into ``GaitData``, and write it.
+"""The LocoHub phase-indexed standard (docs/study.md section 17): read it into ``GaitData``, and write it.
 
 A parquet table (or a folder of them) with one row per phase sample, exactly 150 samples per gait cycle, and
 the columns ``subject``, ``task``, ``task_id``, ``task_info`` (``key:value`` pairs separated by commas, e.g.

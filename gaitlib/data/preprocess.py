@@ -1,4 +1,4 @@
-"""From strides to targets: outlier removal, subject means, inter-subject mean and SE (STUDY.md 2-3)."""
+"""From strides to targets: outlier removal, subject means, inter-subject mean and SE (docs/study.md 2-3)."""
 
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ class Targets:
 
 def _kept_strides(gait: GaitData, study: Study):
     """(task index, joint index, subject, its kept strides (n, 150)): outliers dropped from the pooled strides
-    of the subjects present (STUDY.md section 2); subjects with no kept stride are left out."""
+    of the subjects present (docs/study.md section 2); subjects with no kept stride are left out."""
     for t, (speed, incline) in enumerate(gait.tasks):
         subjects = [s for s in gait.subjects if (s, speed, incline) in gait.strides]
         for j, joint in enumerate(study.joints):
@@ -114,7 +114,7 @@ def _kept_strides(gait: GaitData, study: Study):
 
 def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[str, np.ndarray]]:
     """{(task index, joint index): {subject: mean stride}}: outliers dropped from the pooled strides
-    of the subjects present, then each subject's kept strides averaged (STUDY.md section 2)."""
+    of the subjects present, then each subject's kept strides averaged (docs/study.md section 2)."""
     means: dict[tuple[int, int], dict[str, np.ndarray]] = {
         (t, j): {} for t in range(len(gait.tasks)) for j in range(len(study.joints))}
     for t, j, subject, kept in _kept_strides(gait, study):
@@ -182,7 +182,7 @@ def n_model_inputs(encoding: str = "linear") -> int:
 
 
 def encode_phase(x: np.ndarray, encoding: str = "linear") -> np.ndarray:
-    """(..., 3) normalised (phase, incline, speed) -> the model's inputs under ``encoding`` (STUDY.md 14).
+    """(..., 3) normalised (phase, incline, speed) -> the model's inputs under ``encoding`` (docs/study.md 14).
 
     ``periodic`` replaces phase by sin 2 pi phase and cos 2 pi phase, so phase 0 and phase 1 are
     the same input and a model cannot jump at heel strike.
@@ -242,7 +242,7 @@ def load_targets(output_dir: Path | str, study: Study) -> Targets:
 
 
 def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[str, np.ndarray]:
-    """What a controller.npz carries for personalisation (STUDY.md 15): the grid ``tasks`` (T, 2), every
+    """What a controller.npz carries for personalisation (docs/study.md 15): the grid ``tasks`` (T, 2), every
     subject's own mean curve there (S, T, J, 150; subjects lacking a task are left out) and the pooled
     stride-to-stride SD (J, 150)."""
     subjects, curves = subject_curves(gait, study)
@@ -256,7 +256,7 @@ def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[
 
 def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> np.ndarray:
     """(n, 150, J): one subject's strides at one task that survive the stepsout and the pooled outlier step
-    (STUDY.md section 2) in every joint: a person's calibration strides (STUDY.md 15)."""
+    (docs/study.md section 2) in every joint: a person's calibration strides (docs/study.md 15)."""
     if task not in gait.tasks:
         raise ValueError(f"{gait.source}: task {list(task)} is not in the data")
     speed, incline = task
@@ -277,7 +277,7 @@ def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> n
 
 
 def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> dict | None:
-    """The training subjects' curves a run's controller.npz carries for personalisation (STUDY.md 15), from
+    """The training subjects' curves a run's controller.npz carries for personalisation (docs/study.md 15), from
     the strides the targets came from (data/source.json); None when the folder has no such record."""
     from gaitlib.common.runs import read_source
 

@@ -2,7 +2,7 @@
 
 It is *not* the real data. Each joint's inter-subject mean is a smooth periodic
 curve through key points (phase %, angle) read off the published basis-model
-fit of the real data at -10, 0 and +10 deg (STUDY.md section 1); the -5 and +5
+fit of the real data at -10, 0 and +10 deg (docs/study.md section 1); the -5 and +5
 deg anchors add the strongly non-linear knee heel-strike flexion. Key points
 are interpolated across incline with monotone cubics, so peak timing moves
 smoothly with the task; speed scales each joint's excursion. Subjects differ
@@ -160,7 +160,7 @@ def write_synthetic(path: Path | str, study: Study, seed: int | None = None) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(study.seed if seed is None else seed)
     cfg = study.synthetic
-    # As in the real file (STUDY.md section 1): heel strike to the next heel strike inclusive,
+    # As in the real file (docs/study.md section 1): heel strike to the next heel strike inclusive,
     # phi_i = i / 149, so samples 0 and 149 are the same instant of the (periodic) cycle.
     phase = np.arange(N_PHASE) / (N_PHASE - 1)
     joints = tuple(study.joints)

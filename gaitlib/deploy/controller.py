@@ -610,7 +610,7 @@ class Controller:
         slope = (twin.predict_normalised(ahead) - twin.predict_normalised(behind)) / (2.0 * step)
         return slope.reshape(shape + (len(self.joints),)) * rate[..., None]
 
-    # -- personalisation (STUDY.md 15)
+    # -- personalisation (docs/study.md 15)
 
     def _normalised_tasks(self, tasks) -> np.ndarray:
         """(T, 2) (speed m/s, incline deg) tasks as the model's normalised (speed, incline)."""
@@ -620,7 +620,7 @@ class Controller:
 
     def personalized(self, strides_deg, speed_mps: float, incline_deg: float,
                      method: str = "recommended") -> "Controller":
-        """A controller for one person from a few of their strides at one task (STUDY.md 15).
+        """A controller for one person from a few of their strides at one task (docs/study.md 15).
 
         ``strides_deg``: (k, 150, J) (or one stride, (150, J)) joint angles in degrees, sample i at phase
         i/149, recorded at ``speed_mps`` and ``incline_deg`` (inside the trained range). ``method``: one of

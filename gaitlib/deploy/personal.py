@@ -1,4 +1,4 @@
-"""Personalisation (STUDY.md section 15): a population model's curves turned into one person's, from a few
+"""Personalisation (docs/study.md section 15): a population model's curves turned into one person's, from a few
 of their strides at one task. NumPy only, so the controller can do it on the device.
 
 Every method adds a deviation to the population curves ``population`` (T, J, 150):
@@ -156,7 +156,7 @@ def _scores(population, subjects, calibration_task: int, stride_sd, n_strides: i
 
 
 def fit_map(population, subjects, calibration_task: int, stride_sd=None, n_strides: int = 1) -> PersonalMap:
-    """The map of STUDY.md 15 for this calibration task and number of strides (its ridge by LOO-CV)."""
+    """The map of docs/study.md 15 for this calibration task and number of strides (its ridge by LOO-CV)."""
     deviations, noise_var, scores = _scores(population, subjects, calibration_task, stride_sd, n_strides)
     ridge = min(RIDGES, key=lambda r: scores[f"map{r}"])
     mean, b = _coefficients(deviations, calibration_task, noise_var, ridge)
@@ -182,7 +182,7 @@ def personalize(population, subjects, calibration, calibration_task: int, method
 
 def personalize_and_choose(population, subjects, calibration, calibration_task: int, method: str = "recommended",
                            n_strides: int | None = None, stride_sd=None) -> tuple[np.ndarray, str]:
-    """One person's curves at the T tasks (T, J, 150), degrees, from their calibration strides (STUDY.md 15),
+    """One person's curves at the T tasks (T, J, 150), degrees, from their calibration strides (docs/study.md 15),
     and the method used (``recommended``: the one it chose).
 
     ``population`` (T, J, 150): the population model's curves; ``subjects`` (S, T, J, 150): the training

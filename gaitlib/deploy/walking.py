@@ -1,4 +1,4 @@
-"""A continuous walk through the NumPy controller (STUDY.md 14, figure F7): stride after stride while
+"""A continuous walk through the NumPy controller (docs/study.md 14, figure F7): stride after stride while
 speed and incline change, phase wrapping from 1 back to 0 at each heel strike."""
 
 from __future__ import annotations

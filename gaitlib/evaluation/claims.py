@@ -1,4 +1,4 @@
-"""The claims check of STUDY.md sections 10 and 12: each of the paper's claims, judged on the seeds that exist.
+"""The claims check of docs/study.md sections 10 and 12: each of the paper's claims, judged on the seeds that exist.
 
 The statistic. For a run and seed s, E_s = the mean over the case's test tasks of g (eq. 13),
 averaged over hip, knee and ankle. A comparison A vs B is the reduction
@@ -57,7 +57,7 @@ from .tables import (
 )
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
-FAILED = FAILED_SEED  # a verdict that changes without the failed seeds (STUDY.md 16)
+FAILED = FAILED_SEED  # a verdict that changes without the failed seeds (docs/study.md 16)
 POSITIVE = (0.0, np.inf)  # r > 0: the CI must lie above 0, not touch it
 ABOUT_40 = (0.25, 0.55)
 BASELINE_RANGE = (0.20, 0.50)
@@ -148,7 +148,7 @@ class _Claim:
 
     def verdicts(self) -> dict[str, str]:
         """The direction, size and overall verdicts on all seeds ('_all'), without the failed seeds
-        (WITHOUT_FAILED), and the ones that stand: each claim judged twice (STUDY.md 16)."""
+        (WITHOUT_FAILED), and the ones that stand: each claim judged twice (docs/study.md 16)."""
         def of(kind: str, index: int) -> str:
             mine = [c.verdicts[index] for c in self.checks if c.kind == kind]
             if self.missing:
@@ -267,7 +267,7 @@ def _numbers(checks: list[Check]) -> str:
 def claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
     """One row per claim: the rule in words, every check's r with its CI, the direction, size and overall
     verdicts that stand, the failed seeds they include, the same verdicts on all seeds and without the failed
-    seeds (STUDY.md 16), and the runs it needed but did not find (tables/claims.csv)."""
+    seeds (docs/study.md 16), and the runs it needed but did not find (tables/claims.csv)."""
     rows = []
     for number, text, rule, claim in judged:
         failed = claim.failed_seeds()

@@ -1,4 +1,4 @@
-"""Failed seeds (STUDY.md 16): which trained seeds failed, and by which rule, from the losses each one recorded.
+"""Failed seeds (docs/study.md 16): which trained seeds failed, and by which rule, from the losses each one recorded.
 
 A seed is ``failed`` when
 
@@ -84,7 +84,7 @@ def seed_loss(record: dict | None, loss: str, final_loss: float | None = None) -
 
 
 def seed_failures(seeds: dict[Key, SeedLoss]) -> dict[Key, Failure]:
-    """Every seed judged by STUDY.md 16's rule against its siblings (the other entries of ``seeds``)."""
+    """Every seed judged by docs/study.md 16's rule against its siblings (the other entries of ``seeds``)."""
     judged = {}
     for key, mine in seeds.items():
         others = [s.loss for k, s in seeds.items() if k != key and math.isfinite(s.loss)]
@@ -102,5 +102,5 @@ def seed_failures(seeds: dict[Key, SeedLoss]) -> dict[Key, Failure]:
 
 
 def failed_among(seeds: dict[Key, SeedLoss]) -> list[Key]:
-    """The keys of the seeds that failed (STUDY.md 16), sorted."""
+    """The keys of the seeds that failed (docs/study.md 16), sorted."""
     return sorted(key for key, failure in seed_failures(seeds).items() if failure.failed)

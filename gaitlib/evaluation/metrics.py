@@ -57,7 +57,7 @@ CONTINUITY_COLUMNS = ["speed", "incline", "split", "joint", "wrap_jump_deg", "sl
 
 def boundary_jumps(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Wrap jump |q(1) - q(0)| (deg) and slope jump |q'(1) - q'(0)| (deg per cycle) of (tasks, phase,
-    joints) curves sampled at phase i / (n - 1), q' by one-sided differences over one sample (STUDY.md 14)."""
+    joints) curves sampled at phase i / (n - 1), q' by one-sided differences over one sample (docs/study.md 14)."""
     curves = np.asarray(curves, dtype=float)
     per_cycle = curves.shape[1] - 1  # samples per cycle: 1 / step
     wrap = np.abs(curves[:, -1] - curves[:, 0])

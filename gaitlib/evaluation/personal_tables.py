@@ -1,4 +1,4 @@
-"""Table T10 and figure F8's numbers: personalisation per model, method and k (STUDY.md section 15).
+"""Table T10 and figure F8's numbers: personalisation per model, method and k (docs/study.md section 15).
 
 Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalisation``) and, for the floor,
 both LOSO settings' ``loso/<setting>/<model>/errors.csv`` (together they cover every grid task). Per model,
@@ -25,7 +25,7 @@ T10_COLUMNS = ["model", "tasks", "method", "k", "rmse_deg", "ci_low", "ci_high",
                "ratio_ci_high", "worse_share", "floor_rmse_deg", "n_subjects", "chosen"]
 K_ORDER = ("1", "2", "5", "all")
 METHOD_ORDER = ("population", "offset", "deviation", "map", "recommended")
-TASK_SCOPES = ("all", "trained", "not trained")  # STUDY.md 15: the tasks the population trained on, and the others
+TASK_SCOPES = ("all", "trained", "not trained")  # docs/study.md 15: the tasks the population trained on, and the others
 
 
 def collect_personal(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:

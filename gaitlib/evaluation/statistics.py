@@ -1,4 +1,4 @@
-"""Uncertainty over training seeds (STUDY.md section 12), on ``scipy.stats``.
+"""Uncertainty over training seeds (docs/study.md section 12), on ``scipy.stats``.
 
 A learned result is a set of per-seed errors E_s. Seeds are paired: seed k means the same k
 for every model, loss and case, so a comparison A vs B resamples *seed indices* and recomputes
@@ -128,11 +128,11 @@ def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.
 
 
 NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
-FAILED_SEED = "inconclusive (failed seed)"  # a verdict that changes without the failed seeds (STUDY.md 16)
+FAILED_SEED = "inconclusive (failed seed)"  # a verdict that changes without the failed seeds (docs/study.md 16)
 
 
 def paired_verdict(on_all_seeds: str, without_failed: str) -> str:
-    """The one verdict of a check made on all seeds and again without the failed ones (STUDY.md 16): the
+    """The one verdict of a check made on all seeds and again without the failed ones (docs/study.md 16): the
     verdict where the two agree, else FAILED_SEED."""
     return on_all_seeds if on_all_seeds == without_failed else FAILED_SEED
 

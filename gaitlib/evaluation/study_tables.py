@@ -59,7 +59,7 @@ class StudyTables:
     errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
     errors_by_encoding: dict[str, pd.DataFrame]
     settings: dict[tuple, dict]               # how each run was made (tables.run_settings)
-    failed: dict[tuple, list[int]]            # each learned run's failed seeds (STUDY.md 16)
+    failed: dict[tuple, list[int]]            # each learned run's failed seeds (docs/study.md 16)
     final_losses: pd.DataFrame                # per trained seed: its losses, failed or not and why (FINAL_LOSS_COLUMNS)
     missing: list[str]
     cases: list[int]
@@ -77,7 +77,7 @@ class StudyTables:
     loso: pd.DataFrame
     loso_budget: str                          # '' or the sentence a smaller LOSO budget adds wherever LOSO is shown
     E_by_encoding: dict[str, pd.DataFrame] = field(default_factory=dict)
-    personal: pd.DataFrame = field(default_factory=pd.DataFrame)  # T10 (STUDY.md 15)
+    personal: pd.DataFrame = field(default_factory=pd.DataFrame)  # T10 (docs/study.md 15)
     study: Study | None = None                # the study on the data's task grid these tables were built on
     personal_joints: pd.DataFrame = field(default_factory=pd.DataFrame)  # per joint, for "no joint worse"
 
@@ -109,7 +109,7 @@ def load_tables(output_dir: Path | str) -> StudyTables | None:
 
 def failed_text(built: StudyTables) -> str:
     """The failed seeds named, run by run, each with the rule it broke and its numbers (an ensemble's: with its
-    member's); 'none' when no seed failed by STUDY.md 16's rule."""
+    member's); 'none' when no seed failed by docs/study.md 16's rule."""
     final = built.final_losses
     named = []
     for (case, model, loss), seeds in sorted(built.failed.items()):

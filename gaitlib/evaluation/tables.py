@@ -1,4 +1,4 @@
-"""The paper's tables T3-T8 (STUDY.md section 7), over seeds (section 12), from the files runs leave behind.
+"""The paper's tables T3-T8 (docs/study.md section 7), over seeds (section 12), from the files runs leave behind.
 
 Every table is a tidy DataFrame (one row per observation); T3/T4 also come wide
 (rows: tasks with their split; columns: model x joint), as the paper prints them.
@@ -73,7 +73,7 @@ SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seed
               "fixed data); baselines are deterministic (one run, no CI)")
 # Paper numbering: (per-task g table, summary table) per case.
 TABLE_IDS = {1: ("T3", "T5"), 2: ("T4", "T6")}
-ENCODINGS = ("linear", "periodic")  # the phase encodings of STUDY.md 14
+ENCODINGS = ("linear", "periodic")  # the phase encodings of docs/study.md 14
 
 
 def _visible_dirs(folder: Path) -> list[Path]:
@@ -97,7 +97,7 @@ def find_runs(output_dir: Path | str, encoding: str = "linear", fresh: bool = Tr
 
     A model run's path is its ``runs/case<k>/<model>-<loss>/`` folder, which holds its seeds.
     ``encoding``: the phase encoding of the model runs listed ('periodic': the ``-periodic``
-    ablation of STUDY.md 14); baselines are listed with either. ``fresh``: leave out, with a warning, a model
+    ablation of docs/study.md 14); baselines are listed with either. ``fresh``: leave out, with a warning, a model
     run whose errors_seeds.csv disagrees with its seed folders (a later run replaced some seeds but did not
     finish), so that no table or figure reads it."""
     output_dir = Path(output_dir)
@@ -244,7 +244,7 @@ def final_losses(run_folder: Path) -> dict[int, float]:
 
 
 CONVERGENCE_FIELDS = ("recipe", "epochs_run", "epoch_cap", "stop_reason", "best_epoch", "wall_s")
-# Per seed: whether it failed (STUDY.md 16), by which rule, and the numbers the rule judged it by.
+# Per seed: whether it failed (docs/study.md 16), by which rule, and the numbers the rule judged it by.
 FAILURE_COLUMNS = ["failed", "failed_rule", "best_loss", "noise_floor", "siblings_median", "no_skill_loss",
                    "not_checked"]
 FINAL_LOSS_COLUMNS = ["case", "model", "loss", "encoding", "seed", *FAILURE_COLUMNS, "final_loss",
@@ -258,7 +258,7 @@ def _not_checked_text(rules: str) -> str:
 def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
     """Each trained seed's losses (its history.csv read once) and how its training ended (params.yaml's
     ``convergence``; empty for a seed trained before it was kept), and whether it failed, by which rule, with
-    the noise floor, its siblings' median and its run's no-skill loss (STUDY.md 16)."""
+    the noise floor, its siblings' median and its run's no-skill loss (docs/study.md 16)."""
     rows = []
     for encoding in ENCODINGS:
         runs = find_runs(output_dir, encoding)
@@ -475,7 +475,7 @@ def loss_ablation_table(errors: pd.DataFrame, study: Study | None = None) -> pd.
 # ---------------------------------------------------------------- E over seeds, and comparisons
 
 def seed_errors(errors: pd.DataFrame, tasks: list | None = None) -> pd.DataFrame:
-    """E per run and seed (STUDY.md section 12): the mean over test tasks of g, averaged over the joints.
+    """E per run and seed (docs/study.md section 12): the mean over test tasks of g, averaged over the joints.
     ``tasks`` restricts the test tasks (claim 5 uses the tasks both cases test)."""
     rows = errors[errors["split"] == "test"]
     if tasks is not None:
@@ -555,8 +555,8 @@ def learned_matrix(E: dict, case: int, models: list[str]) -> tuple[np.ndarray, l
 
 @dataclass(frozen=True)
 class Comparison:
-    """One comparison A vs B (STUDY.md 12), made on all seeds and again on the seed indices that failed in none
-    of its runs (STUDY.md 16)."""
+    """One comparison A vs B (docs/study.md 12), made on all seeds and again on the seed indices that failed in none
+    of its runs (docs/study.md 16)."""
 
     interval: Interval                  # r = 1 - E_A / E_B on all seeds, with its paired 95 % CI
     p_improvement: float                # P(E_A < E_B) over all seed pairs
@@ -575,7 +575,7 @@ class Comparison:
         return (self.interval, self.p_improvement) if self.kept is None else (self.kept, self.kept_p_improvement)
 
     def verdicts(self, low: float = 0.0, high: float = np.inf, open_low: bool = True) -> tuple[str, str, str]:
-        """(the verdict, on all seeds, without the failed seeds) of 'r in [low, high]' (STUDY.md 12 and 16)."""
+        """(the verdict, on all seeds, without the failed seeds) of 'r in [low, high]' (docs/study.md 12 and 16)."""
         if self.differs:
             made = f"{NOT_COMPARABLE} ({self.differs})"
             return made, made, made
@@ -620,10 +620,10 @@ def compare_pairs(errors: pd.DataFrame, study: Study | None = None, settings: di
     (claim 1) and LSTM+GRU against the others (claim 2); every learned model and their mean against each
     baseline (claim 3); the DNN's losses (claim 4); Case 2 vs Case 1 on their shared test tasks (claim 5);
     and, with ``periodic`` (``collect_errors(..., encoding='periodic')``), each learned model's periodic phase
-    encoding against its linear one, paired on their common seeds (STUDY.md 14). Each names the fields in
+    encoding against its linear one, paired on their common seeds (docs/study.md 14). Each names the fields in
     which its runs were made differently (``settings``: ``run_settings``): such a pair is ``not comparable``
     and gets no verdict. Each is made on all seeds and again without every seed index that failed in any of
-    its runs (``failed``: ``failed_by_run``), the failed seeds it uses named (STUDY.md 16)."""
+    its runs (``failed``: ``failed_by_run``), the failed seeds it uses named (docs/study.md 16)."""
     study = study or load_study()
     settings, failed = settings or {}, failed or {}
     E = E_by_run(errors)
@@ -681,7 +681,7 @@ def comparisons_table(compared: Compared) -> pd.DataFrame:
     """tables/comparisons.csv: per comparison, the reduction r = 1 - E_A / E_B, its paired 95 % CI,
     P(E_A < E_B), n_seeds, ``comparable`` ('yes', or 'not comparable (<fields>)': runs made differently), the
     failed seeds it uses (``n_failed``, ``failed_seeds``) and the same statistics without them, and the verdict
-    on r > 0 (A below B) on all seeds, without the failed seeds, and the one that stands (STUDY.md 16)."""
+    on r > 0 (A below B) on all seeds, without the failed seeds, and the one that stands (docs/study.md 16)."""
     rows = []
     for (case, a, b), c in compared.items():
         kept, kept_p = c.without_failed
@@ -723,7 +723,7 @@ T9_COLUMNS = [*CONTINUITY_KEYS, "E", "ci_low", "ci_high", "n_seeds", "joint", "w
 
 
 def collect_continuity(output_dir: Path | str) -> pd.DataFrame:
-    """Every continuity.csv present (STUDY.md 14): learned runs per seed (both encodings), baselines, and
+    """Every continuity.csv present (docs/study.md 14): learned runs per seed (both encodings), baselines, and
     the data's own mean curves (model DATA_MEAN, case 0); columns model, encoding, case, seed, then the file's."""
     output_dir = Path(output_dir)
     frames = []
@@ -763,7 +763,7 @@ def _ci_from_enough_seeds(interval: Interval) -> Interval:
 def continuity_table(output_dir: Path | str, study: Study | None = None,
                      errors: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """T9: per model, phase encoding and case: E (section 12, with its CI over seeds) and, per joint,
-    the mean and largest wrap jump and slope jump over all tasks (and seeds) (STUDY.md 14). ``errors``:
+    the mean and largest wrap jump and slope jump over all tasks (and seeds) (docs/study.md 14). ``errors``:
     ``collect_errors``' frame per encoding, when the caller has them."""
     study = study or study_for(output_dir)
     jumps = collect_continuity(output_dir)
@@ -833,7 +833,7 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
 
 
 def loso_failed(output_dir: Path | str, setting: str, model: str, subjects: list[str]) -> dict[str, str]:
-    """{held-out subject: the rules broken} for the folds of this model that failed (STUDY.md 16's rule, the
+    """{held-out subject: the rules broken} for the folds of this model that failed (docs/study.md 16's rule, the
     siblings being the other folds at the same seed); an ensemble's fold fails with a member's. From each
     fold's params.yaml ``convergence``; {} when not recorded."""
     folder_name = next((k for k, v in LOSO_SETTINGS.items() if v == setting), setting)
@@ -854,7 +854,7 @@ def loso_failed(output_dir: Path | str, setting: str, model: str, subjects: list
 
 def loso_budget_note(table: pd.DataFrame) -> str:
     """'' when every LOSO fold trained as the main runs did; else the sentence every LOSO table, caption, figure
-    and summary line carries (STUDY.md 13: a smaller budget must say so wherever a LOSO number is shown)."""
+    and summary line carries (docs/study.md 13: a smaller budget must say so wherever a LOSO number is shown)."""
     made = sorted({str(m) for m in table.get("made_with", pd.Series(dtype=str)) if "(main runs" in str(m)})
     if not made:
         return ""
@@ -877,7 +877,7 @@ def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataF
 def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """Per setting, model and joint (and 'all': the mean over joints): the mean over held-out subjects of
     their RMSE (over tasks and seeds) with a 95 % bootstrap CI over subjects, the floor's RMSE, and the
-    ratio of the two means with a paired-bootstrap CI over subjects (STUDY.md 13)."""
+    ratio of the two means with a paired-bootstrap CI over subjects (docs/study.md 13)."""
     study = study or study_for(output_dir)
     rows_in = collect_loso(output_dir, study)
     rows = []

@@ -1,4 +1,4 @@
-"""The seven gait models of STUDY.md section 4, in Keras 3."""
+"""The seven gait models of docs/study.md section 4, in Keras 3."""
 
 from __future__ import annotations
 

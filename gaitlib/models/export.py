@@ -188,7 +188,7 @@ PERSONAL_ARRAYS = ("personal_tasks", "personal_subjects", "personal_stride_sd")
 
 
 def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
-    """The training subjects' own curves a controller needs to personalise itself (STUDY.md 15)."""
+    """The training subjects' own curves a controller needs to personalise itself (docs/study.md 15)."""
     if personal is None:
         return
     missing = [k for k in PERSONAL_ARRAYS if k not in personal]

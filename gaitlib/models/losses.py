@@ -44,7 +44,7 @@ def get_loss(name: str):
 
 
 # NumPy float64 twins of the losses above, for the references a seed's training loss is judged against
-# (STUDY.md 16): computed once per training on its targets, never inside the training itself.
+# (docs/study.md 16): computed once per training on its targets, never inside the training itself.
 
 def numpy_loss(pred: np.ndarray, mean: np.ndarray, se: np.ndarray, loss: str) -> float:
     """The loss ``loss`` of predictions ``pred`` against (mean, SE), over every row and joint, in float64."""

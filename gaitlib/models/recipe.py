@@ -1,4 +1,4 @@
-"""The training recipe (STUDY.md section 16): how every training runs, on both training paths.
+"""The training recipe (docs/study.md section 16): how every training runs, on both training paths.
 
 ``converge`` (the study's): Adam with gradient clipping by global norm; the learning rate cut by
 ``lr_factor`` when the training loss has not improved by a relative ``min_delta`` for

@@ -1,4 +1,4 @@
-"""KerasTuner's Bayesian search over epochs, learning rate and batch size (STUDY.md section 6).
+"""KerasTuner's Bayesian search over epochs, learning rate and batch size (docs/study.md section 6).
 
 With ``search_workers: W`` (W > 0) the search uses KerasTuner's own distributed mode: a chief process
 (``KERASTUNER_TUNER_ID=chief``) serves the seeded oracle over gRPC at ``KERASTUNER_ORACLE_IP:PORT`` and W
@@ -50,7 +50,7 @@ class GaitHyperModel(keras_tuner.HyperModel):
     def __init__(self, model_name: str, hidden: tuple[int, ...], loss: str, search: dict[str, Any], fast: bool,
                  seed: int = 1, shuffle: str = "epoch", n_inputs: int = 3, recipe: Recipe = PAPER):
         super().__init__(name=model_name)
-        self.recipe = recipe  # every trial trains as the final fit will (STUDY.md 16); epochs is its cap
+        self.recipe = recipe  # every trial trains as the final fit will (docs/study.md 16); epochs is its cap
         self.model_name, self.hidden, self.loss, self.search, self.fast = model_name, hidden, loss, search, fast
         self.seed, self.shuffle = int(seed), shuffle
         self.n_inputs = int(n_inputs)  # the width of the training inputs (3, or 4 with a periodic phase)

@@ -222,7 +222,7 @@ def _basis_orders_html(output_dir: Path) -> str:
 
 
 def _beyond_html(built: StudyTables, figures: Path) -> str:
-    """New people (leave one subject out) and the stride boundary (T9, F7): STUDY.md 13-14."""
+    """New people (leave one subject out) and the stride boundary (T9, F7): docs/study.md 13-14."""
     parts = []
     loso = built.loso
     budget = built.loso_budget
@@ -262,7 +262,7 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
 
 
 def _grid_text(output_dir: Path) -> str:
-    """The data's task grid and each case's split sizes (data/grid.json, STUDY.md 17)."""
+    """The data's task grid and each case's split sizes (data/grid.json, docs/study.md 17)."""
     path = Path(output_dir) / "data" / GRID_FILE
     if not path.is_file():
         return "-"

@@ -194,7 +194,7 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
 
 def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
     """Each trained run's kept training loss (``best_loss``) per seed (log scale), one panel per case, failed
-    seeds (STUDY.md 16) as red crosses labelled with the rule they broke, and beside each run's seeds its
+    seeds (docs/study.md 16) as red crosses labelled with the rule they broke, and beside each run's seeds its
     no-skill loss and noise floor: whether training worked, at a glance."""
     names = [label(model) + ("" if loss == tables.PROPOSED else f" ({loss})") + (" periodic" if enc != "linear" else "")
              for model, loss, enc in zip(final["model"], final["loss"], final["encoding"])]
@@ -363,7 +363,7 @@ def best_learned_run(output_dir: Path | str, E_table: pd.DataFrame, encoding: st
 
 def personal_figure(t10: pd.DataFrame, title: str) -> plt.Figure:
     """F8: RMSE against k per method, one panel per population model, with 95 % CIs over subjects; the
-    population model's level and the LOSO floor as lines (STUDY.md 15); over all scored tasks."""
+    population model's level and the LOSO floor as lines (docs/study.md 15); over all scored tasks."""
     if "tasks" in t10:
         t10 = t10[t10["tasks"] == "all"]
     models = list(dict.fromkeys(t10["model"]))
@@ -396,7 +396,7 @@ def personal_figure(t10: pd.DataFrame, title: str) -> plt.Figure:
 
 def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Study | None = None) -> list[Path]:
     """F7 (the continuous walk through the NumPy controller of the best linear and the best periodic
-    model of Case 1, first seed) and figures/loso.png, each when its runs exist (STUDY.md 13-14)."""
+    model of Case 1, first seed) and figures/loso.png, each when its runs exist (docs/study.md 13-14)."""
     from gaitlib.deploy import controller
     from gaitlib.deploy.walking import continuous_walk, walk_inputs
 

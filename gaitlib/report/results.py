@@ -134,7 +134,7 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
 
 
 def _personal_markdown(built) -> list[str]:
-    """T10 in short (STUDY.md 15): per population model, the recommended method's RMSE and ratio to the
+    """T10 in short (docs/study.md 15): per population model, the recommended method's RMSE and ratio to the
     population model at each k, and the summary line."""
     from gaitlib.evaluation.personal_tables import summary_line
 

@@ -129,7 +129,7 @@ def progress_bar(jobs: list[Job]) -> tqdm:
 
 
 PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
-# subject out; personalisation inside its folds (STUDY.md 15)
+# subject out; personalisation inside its folds (docs/study.md 15)
 
 
 def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],

@@ -270,7 +270,7 @@ def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -
 
 
 def synthetic_personal_reference(study) -> dict:
-    """The synthetic stand-in's subjects' curves, as a study run's controller.npz carries them (STUDY.md 15)."""
+    """The synthetic stand-in's subjects' curves, as a study run's controller.npz carries them (docs/study.md 15)."""
     from gaitlib.data import load_incline_experiment
     from gaitlib.data.preprocess import personal_reference
     from gaitlib.data.synth import write_synthetic
@@ -402,7 +402,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
 
 
 def _personal_section(frame: pd.DataFrame) -> list[str]:
-    """Personalisation in the controller (STUDY.md 15): one query of the personalised controller against the
+    """Personalisation in the controller (docs/study.md 15): one query of the personalised controller against the
     population controller's, side by side in the same child process, and personalising from 5 strides."""
     if "personal_query_us" not in frame:
         return []

@@ -1,4 +1,4 @@
-"""New people: leave one subject out (STUDY.md section 13).
+"""New people: leave one subject out (docs/study.md section 13).
 
 For each held-out subject s, the targets (mean, SE) come from the other N-1 subjects at Case 1's
 training tasks; every model is trained on them once, as usual, and scored against s's own mean
@@ -45,7 +45,7 @@ from gaitlib.data import GaitData
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, training_arrays
 
 TRAINING_CASE = 1  # a fold trains on this case's training tasks; its test tasks are the new conditions
-PERSONAL_SETTING = "new-person"  # personalisation reads the fold's curves from this setting's folder (STUDY.md 15)
+PERSONAL_SETTING = "new-person"  # personalisation reads the fold's curves from this setting's folder (docs/study.md 15)
 CURVES = "curves.npz"  # a fold's population curves at every grid task (seeds, T, 150, J), degrees
 
 
@@ -129,7 +129,7 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
                      ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]]]:
     """{(model, seed): (tasks, phase, joints)} for the learned models asked for: each single model trained
     once per seed, its curves from its controller (not Keras' predict), each ensemble the mean of its members'
-    curves; the seconds per model; each single model's convergence record per seed (STUDY.md 16)."""
+    curves; the seconds per model; each single model's convergence record per seed (docs/study.md 16)."""
     from gaitlib.models.export import controller_content, controller_of
     from gaitlib.models.training import configure_threads, set_seed
 

@@ -1,4 +1,4 @@
-"""What notebooks/06_personalization runs: STUDY.md section 15's protocol inside each leave-one-subject-out fold.
+"""What notebooks/06_personalization runs: docs/study.md section 15's protocol inside each leave-one-subject-out fold.
 
 For a held-out subject s: the population models are the LOSO fold's own, trained on Case 1's training tasks
 of the other N-1 (its learned models at their first seed, basis and interpolation: their curves at every grid
@@ -58,7 +58,7 @@ class Protocol:
 
 
 def protocol(study: Study) -> Protocol:
-    """STUDY.md 15's settings from params/study.yaml ``personalization``; ValueError naming the key at fault."""
+    """docs/study.md 15's settings from params/study.yaml ``personalization``; ValueError naming the key at fault."""
     where = f"{study.params_dir / 'study.yaml'}: personalization"
     block = study.personalization
     if not isinstance(block, dict) or {"calibration_task", "strides", "draws"} - set(block):
@@ -163,7 +163,7 @@ class PersonalRun:
 @writes_output_folder
 def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model: str | list[str] = "all",
                  subject: str | list[str] = "") -> PersonalRun:
-    """STUDY.md 15 inside the LOSO folds of these subjects ('': every fold) for these models ('all': the
+    """docs/study.md 15 inside the LOSO folds of these subjects ('': every fold) for these models ('all': the
     seven learned models, basis and interpolation); then each model's combined errors.csv."""
     from gaitlib.common.provenance import file_sha256, git_state, source_digest
     from gaitlib.common.runs import data_dir, resolve_data_path

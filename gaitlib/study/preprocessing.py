@@ -29,7 +29,7 @@ from gaitlib.evaluation.metrics import continuity_frame
 
 
 def _format_of(data_path: str) -> dict[str, str]:
-    """source.json's record of the data's format and data set name (STUDY.md 17)."""
+    """source.json's record of the data's format and data set name (docs/study.md 17)."""
     from gaitlib.data.locohub import FORMAT, dataset_name, is_locohub
 
     if not data_path:
@@ -81,7 +81,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     output_dir = resolve_path(output_dir)
     data_path = resolve_data_path(data_path)
     gait = load_gait_data(data_path, output_dir, study, seed)
-    # The task grid is the data's (STUDY.md 17): the splits follow from it by the rules in params/cases.
+    # The task grid is the data's (docs/study.md 17): the splits follow from it by the rules in params/cases.
     study = study.with_grid(*grid_of_tasks(subjects_per_task(gait), gait.source))
     formats = _format_of(data_path)
     grid = grid_record(study, formats["dataset"])
@@ -93,7 +93,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     out = data_dir(output_dir)
     figures = Path(output_dir) / "figures"
     files = [write_csv(targets.to_frame(), out / "targets.csv"),
-             # the data's own stride-boundary gap: what a model's jump is measured against (STUDY.md 14)
+             # the data's own stride-boundary gap: what a model's jump is measured against (docs/study.md 14)
              write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          **formats, "side": study.side, "subjects": gait.subjects,

@@ -56,7 +56,7 @@ class TrainedSeed:
 
 @dataclass
 class TrainedRun:
-    """One model x loss x case over its seeds (STUDY.md section 12)."""
+    """One model x loss x case over its seeds (docs/study.md section 12)."""
 
     folder: Path
     params: dict[str, Any]
@@ -79,7 +79,7 @@ FINGERPRINT_KEYS = ("case", "model", "loss", "phase_encoding", "profile", "seed"
                     "study_params", "targets_sha256", "gaitlib_source", "versions")
 
 
-PART_SETTINGS = ("periodic", "loso")  # profile blocks of STUDY.md 14 and 13, not training settings
+PART_SETTINGS = ("periodic", "loso")  # profile blocks of docs/study.md 14 and 13, not training settings
 
 
 def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: list[int]) -> list[int]:
@@ -196,7 +196,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
               resume: bool = True, phase_encoding: str = "linear") -> TrainedRun:
     """Train (or, for an ensemble, combine) one model on one case for each seed, and write
     ``runs/case<k>/<model>-<loss>/seed<s>/`` per seed and ``errors_seeds.csv`` over them
-    (``<model>-<loss>-periodic/`` with ``phase_encoding='periodic'``, STUDY.md 14).
+    (``<model>-<loss>-periodic/`` with ``phase_encoding='periodic'``, docs/study.md 14).
 
     With ``resume``, a seed whose folder is complete and was made with the very same settings,
     targets, code and library versions is reused, so adding seeds later trains only the new ones.
@@ -340,7 +340,7 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
     """Build one single model for the inputs' width and train it on (X, mean, SE) with ``settings``'
     recipe, epochs (a cap under the converge recipe), learning rate, batch size, path and shuffle; the
     caller has set the seed. The history's ``attrs["convergence"]`` says how training ended, with the
-    no-skill loss and the noise floor of these targets that its loss is judged against (STUDY.md 16)."""
+    no-skill loss and the noise floor of these targets that its loss is judged against (docs/study.md 16)."""
     from gaitlib.models import build_model
     from gaitlib.models.losses import no_skill_loss, noise_floor, pack_targets
     from gaitlib.models.training import fit
