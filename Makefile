@@ -11,7 +11,7 @@ PY := $(VENV)/bin/python
 
 .PHONY: setup study test test-fast lint browser bench clean-outputs notebooks
 
-# GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see README "On a cluster".
+# GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see docs/cluster.md.
 GPU ?=
 REQUIREMENTS := $(if $(GPU),environment-gpu.txt,environment.txt)
 

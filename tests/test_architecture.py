@@ -2,7 +2,7 @@
 
 Read from the source with ``ast`` (``gaitlib.common.provenance.import_graph``, which the batch's code digests use
 too: every import, module-level or inside a function, but none under ``if TYPE_CHECKING:``), so nothing is imported.
-Stages, bottom to top (README "Layout"): common and deploy, data, models, baselines, evaluation, report, study,
+Stages, bottom to top (docs/layout.md): common and deploy, data, models, baselines, evaluation, report, study,
 then the entry points ``gaitlib.batch`` and ``gaitlib.bench``. ``common`` imports nothing of ours but itself and
 ``deploy`` nothing at all but itself, so a controller can be vendored alone.
 """

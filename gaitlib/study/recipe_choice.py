@@ -1,4 +1,4 @@
-"""How the training recipe's thresholds were chosen (README "Training to convergence"), rerunnable.
+"""How the training recipe's thresholds were chosen (docs/convergence.md), rerunnable.
 
     python -m gaitlib.study.recipe_choice --output-dir outputs/recipe_choice [--candidates paper study]
 
