@@ -2,7 +2,7 @@
 
 Read from the source with ``ast`` (``gaitlib.common.provenance.import_graph``, which the batch's code digests use
 too: every import, module-level or inside a function, but none under ``if TYPE_CHECKING:``), so nothing is imported.
-Stages, bottom to top (README "Layout"): common and deploy, data, models, baselines, evaluation, report, study,
+Stages, bottom to top (docs/layout.md): common and deploy, data, models, baselines, evaluation, report, study,
 then the entry points ``gaitlib.batch`` and ``gaitlib.bench``. ``common`` imports nothing of ours but itself and
 ``deploy`` nothing at all but itself, so a controller can be vendored alone.
 """
@@ -161,7 +161,7 @@ def test_controller_imports_without_tensorflow_or_the_rest_of_gaitlib():
     """)
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    # the controller and the personalisation maths it uses (STUDY.md 15), both NumPy only
+    # the controller and the personalisation maths it uses (docs/study.md 15), both NumPy only
     assert "ok ['gaitlib', 'gaitlib.deploy', 'gaitlib.deploy.controller', 'gaitlib.deploy.personal']" in done.stdout
 
 
