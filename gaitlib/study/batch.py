@@ -333,7 +333,8 @@ class Runner:
         env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
                    OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        env = with_xla_cache(env)  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds)
+        if self.client is None:  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds); a
+            env = with_xla_cache(env)  # cluster worker names its own cache, for its own CPU (cluster.run_job)
         if self.lock_token:
             env[TOKEN_VARIABLE] = self.lock_token
         return env

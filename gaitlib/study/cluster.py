@@ -29,6 +29,7 @@ from gaitlib.common.processes import (  # noqa: F401 - connect and the errors ar
     connect,
     die_with_parent,
     scheduler_address,
+    with_xla_cache,
     worker_address,
 )
 from gaitlib.common.runs import TOKEN_VARIABLE
@@ -167,7 +168,7 @@ def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, sl
         handle.write(f"# on Dask worker {worker} (host {socket.gethostname()}, PID {os.getpid()})\n")
         handle.flush()
         process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, cwd=cwd,
-                                   env={**os.environ, **env}, preexec_fn=die_with_parent)
+                                   env=with_xla_cache({**os.environ, **env}), preexec_fn=die_with_parent)
         returncode = _watch(process, alive, remote / f"cancel-{token}", {"token": token, "worker": worker,
                                                                           "job": slug})
     return {"returncode": returncode, "seconds": time.perf_counter() - start, "worker": worker,
