@@ -475,7 +475,14 @@ def test_the_timing_section_is_refreshed_from_the_batch_record(tmp_path):
     timing section from it afterwards, so the README's timing line is the batch's own."""
     import json
 
-    from gaitlib.report.results import TIMING_BEGIN, TIMING_END, include_results, refresh_timing, timing_section
+    from gaitlib.report.results import (
+        SUMMARY_END,
+        TIMING_BEGIN,
+        TIMING_END,
+        include_results,
+        refresh_timing,
+        timing_section,
+    )
 
     summary = tmp_path / "results.md"
     summary.write_text("# Results\n\nE table\n\n" + "\n".join(timing_section({})) + "\nClaims\n")
@@ -488,9 +495,12 @@ def test_the_timing_section_is_refreshed_from_the_batch_record(tmp_path):
     assert text.count(TIMING_BEGIN) == text.count(TIMING_END) == 1 and text.endswith("Claims\n")
     assert "3 job(s) in 31.0 min of wall time, 2 at a time" in text
     assert "| loso | 1 | 10.0 | 9.8 |" in text and "| all | 3 | 16.0 | 15.8 |" in text
+    summary.write_text(summary.read_text() + f"{SUMMARY_END}\n\nLOSO table\n")
     readme = tmp_path / "README.md"
     readme.write_text("intro\n<!-- results:begin -->\nold\n<!-- results:end -->\nrest\n")
     include_results(readme, summary)
-    assert "31.0 min of wall time" in readme.read_text() and "old" not in readme.read_text()
+    shown = readme.read_text()
+    assert "31.0 min of wall time" in shown and "old" not in shown and shown.endswith("rest\n")
+    assert "LOSO table" not in shown and "[results.md](results.md)" in shown  # the rest: on the full page
     with pytest.raises(ValueError, match="batch.json"):
         refresh_timing(summary, tmp_path / "missing" / "batch.json")

@@ -67,7 +67,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
         direction, size, verdict = (claims.shown_claim_verdict(row, name) for name in claims.VERDICTS)
         lines.append(f"| {row.id} | {row.claim} | {direction} | {size} | **{verdict}** |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
-    lines += (timing_section(record) + _loso_markdown(built.loso, built.loso_budget)
+    lines += timing_section(record) + [SUMMARY_END, ""]
+    lines += (_loso_markdown(built.loso, built.loso_budget)
               + _personal_markdown(built) + _continuity_markdown(built.continuity))
     return "\n".join(lines)
 
@@ -229,6 +230,14 @@ def write_results_summary(output_dir: Path | str, study: Study | None = None,
 
 
 RESULTS_BEGIN, RESULTS_END = "<!-- results:begin -->", "<!-- results:end -->"
+SUMMARY_END = "<!-- summary:end -->"  # the README carries the summary up to here; the full page is in docs/
+
+
+def _relative(target: Path | str, page: Path | str) -> str:
+    """``target``'s path as a link from ``page``'s folder."""
+    import os
+
+    return Path(os.path.relpath(Path(target).resolve(), Path(page).resolve().parent)).as_posix()
 
 
 def include_results(readme: Path | str, results: Path | str) -> Path:
@@ -239,6 +248,10 @@ def include_results(readme: Path | str, results: Path | str) -> Path:
     if RESULTS_BEGIN not in page or RESULTS_END not in page:
         raise ValueError(f"{readme}: no {RESULTS_BEGIN} ... {RESULTS_END} markers to put the results between")
     body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
+    if SUMMARY_END in body:  # E, failed seeds, claims and times; the parts beyond the paper stay in the full page
+        body = body.split(SUMMARY_END, 1)[0].rstrip() + (
+            f"\n\nLeave one subject out, personalisation and the stride boundary: [{Path(results).name}]"
+            f"({_relative(results, readme)}).")
     head, rest = page.split(RESULTS_BEGIN, 1)
     _, tail = rest.split(RESULTS_END, 1)
     return write_atomic(readme, lambda tmp: Path(tmp).write_text(f"{head}{RESULTS_BEGIN}\n{body.strip()}\n"
