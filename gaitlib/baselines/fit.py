@@ -7,13 +7,12 @@ from typing import Any
 import numpy as np
 
 from gaitlib.common.config import ParamsError, Study, Task, load_baseline_params
+from gaitlib.common.runs import BASELINE_NAMES
 from gaitlib.data.preprocess import Targets
 
 from .basis import ORDER_KEYS, BasisModel, cv_tolerance, default_cv_grid, select_basis_orders
 from .fsm import FSMModel
 from .interpolation import InterpModel
-
-BASELINE_NAMES = ("basis", "fsm", "interp")
 
 Baseline = BasisModel | FSMModel | InterpModel
 _CLASSES = {"basis": BasisModel, "fsm": FSMModel, "interp": InterpModel}

@@ -81,6 +81,9 @@ def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, see
     return run_dir(output_dir, case, model, loss, encoding) / f"seed{int(seed)}"
 
 
+BASELINE_NAMES = ("basis", "fsm", "interp")  # the paper's baselines (gaitlib.baselines fits them): baselines/<name>/
+
+
 def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:
     return Path(output_dir) / "baselines" / f"case{case_number(case)}" / name
 
