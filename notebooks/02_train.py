@@ -41,7 +41,7 @@ fast = None
 # %%
 import pandas as pd
 
-from gaitlib.evaluation import metrics, tables
+from gaitlib.evaluation import e_statistic, metrics
 from gaitlib.report import plots
 from gaitlib.study.training import train_run
 
@@ -59,9 +59,9 @@ print(f"wrote {run.folder}: seeds {[s.seed for s in run.seeds]} "
 
 # %%
 frame = run.errors_seeds.assign(case=run.params["case"], model=model, loss=loss, kind="model")
-per_seed = tables.seed_errors(frame)[["seed", "E"]]
+per_seed = e_statistic.seed_errors(frame)[["seed", "E"]]
 display(per_seed.round(3))
-tables.error_table(frame).drop(columns=["kind"]).round(3)
+e_statistic.error_table(frame).drop(columns=["kind"]).round(3)
 
 # %% [markdown]
 # ## Learning curves

@@ -31,7 +31,8 @@ subject = ""                # "": every fold; a subject id (e.g. "AB03"): that f
 
 # %%
 from gaitlib.common import runs
-from gaitlib.evaluation import tables
+from gaitlib.evaluation.loso_tables import loso_table
+from gaitlib.evaluation.runs_found import is_synthetic
 from gaitlib.report import plots
 from gaitlib.study.generalization import run_loso
 
@@ -45,11 +46,11 @@ print(f"{', '.join(run.settings)}: {len(run.subjects)} subjects; wrote {len(run.
 # Mean over the held-out subjects present (each subject: its mean over tasks and seeds), 95 % bootstrap CI over subjects; `ratio` = model RMSE / floor RMSE, with a paired CI over subjects. `all` is the mean over joints.
 
 # %%
-table = tables.loso_table(output_dir)
-table = table[table["setting"].isin([tables.LOSO_SETTINGS[s] for s in run.settings])]
+table = loso_table(output_dir)
+table = table[table["setting"].isin([runs.LOSO_SETTINGS[s] for s in run.settings])]
 table.round(2)
 
 # %%
-synthetic = tables.is_synthetic(output_dir)
+synthetic = is_synthetic(output_dir)
 plots.loso_figure(table, plots.synthetic_label("Leave one subject out: RMSE vs the held-out subject; dashed: the floor",
                                                synthetic));

@@ -120,7 +120,7 @@ def _record(best: float, **more) -> dict:
 
 
 def test_the_convergence_table_names_each_failed_seed_with_its_rule_and_numbers(tmp_path, study):
-    from gaitlib.evaluation.tables import convergence_summary, failed_by_run, failed_seed_text, run_final_losses
+    from gaitlib.evaluation.convergence import convergence_summary, failed_by_run, failed_seed_text, run_final_losses
 
     recorded = {"no_skill_loss": 40.0, "noise_floor": 1.0}
     _run(tmp_path, 1, "lstm-proposed", {1: _record(0.2, **recorded), 2: _record(0.3, **recorded),
@@ -147,7 +147,7 @@ def test_the_convergence_table_names_each_failed_seed_with_its_rule_and_numbers(
 
 
 def test_a_loso_fold_fails_by_the_same_rule_over_the_other_folds(tmp_path):
-    from gaitlib.evaluation.tables import loso_failed
+    from gaitlib.evaluation.loso_tables import loso_failed
 
     def fold(subject: str, model: str, convergence: dict) -> None:
         folder = tmp_path / "loso" / "new-person" / model / subject
@@ -181,7 +181,7 @@ DNN_LOSSES = {(case, loss): scale for case in (1, 2) for loss, scale in (("propo
 
 def test_a_comparison_is_made_again_without_the_failed_seed_on_both_sides(study):
     from gaitlib.evaluation.claims import FAILED
-    from gaitlib.evaluation.tables import compare_pairs, comparisons_table
+    from gaitlib.evaluation.comparisons import compare_pairs, comparisons_table
 
     errors = _errors((1, 2, 3, 4, 5), DNN_LOSSES)
     compared = compare_pairs(errors, study, failed={(2, "dnn", "mae"): [3]})

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from gaitlib.data import load_incline_experiment
-from gaitlib.evaluation import tables
+from gaitlib.evaluation import continuity_tables
 from gaitlib.evaluation.metrics import boundary_jumps
 from gaitlib.study import generalization
 
@@ -201,11 +201,11 @@ def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_stu
 def test_report_gets_t9_f7_and_the_loso_table(locohub_study, study):
     out = locohub_study.out
     t9 = pd.read_csv(out / "tables" / "T9_continuity.csv")
-    assert list(t9.columns) == tables.T9_COLUMNS
+    assert list(t9.columns) == continuity_tables.T9_COLUMNS
     periodic = t9[(t9["encoding"] == "periodic") & (t9["model"] == "gru")]
     assert sorted(periodic["case"]) == [1, 1, 1, 2, 2, 2]  # a row per case and joint
     assert (periodic["wrap_max_deg"] < 1e-4).all() and (periodic["n_seeds"] == 2).all()
-    assert (t9["model"] == tables.DATA_MEAN).sum() == 3
+    assert (t9["model"] == continuity_tables.DATA_MEAN).sum() == 3
     loso = pd.read_csv(out / "tables" / "loso.csv")
     assert set(loso["setting"]) == {"new person", "new person, new condition"}
     assert set(loso["joint"]) == {*study.joints, "all"} and (loso["n_subjects"] == 1).all()

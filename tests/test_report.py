@@ -16,8 +16,12 @@ import yaml
 from gaitlib.common.config import load_case, load_study
 from gaitlib.data.preprocess import Targets
 from gaitlib.data.synth import mean_curve
-from gaitlib.evaluation import claims, study_tables, tables
+from gaitlib.evaluation import claims, study_tables
+from gaitlib.evaluation.comparisons import COMPARISON_COLUMNS, LEARNED_MEAN, compare, learned_matrix, shared_test_tasks
+from gaitlib.evaluation.e_statistic import E_COLUMNS
 from gaitlib.evaluation.metrics import errors_frame, predictions_frame
+from gaitlib.evaluation.row_order import BASELINES
+from gaitlib.evaluation.runs_found import collect_errors, missing_runs
 from gaitlib.report import html as report_html
 from gaitlib.report import plots
 
@@ -138,13 +142,13 @@ def make_output(root: Path, study, models: dict[int, list[tuple[str, str]]], bas
     return root
 
 
-FULL_RUNS = [(m, "proposed") for m in OFFSETS if m not in tables.BASELINES] + [("dnn", "mae"), ("dnn", "mse")]
+FULL_RUNS = [(m, "proposed") for m in OFFSETS if m not in BASELINES] + [("dnn", "mae"), ("dnn", "mse")]
 
 
 @pytest.fixture(scope="module")
 def full(tmp_path_factory, study) -> Path:
     root = make_output(tmp_path_factory.mktemp("full") / "outputs", study, {1: FULL_RUNS, 2: FULL_RUNS},
-                       {1: list(tables.BASELINES), 2: list(tables.BASELINES)})
+                       {1: list(BASELINES), 2: list(BASELINES)})
     # Leftovers that must be ignored: a Staging scratch folder, an unexecuted notebook, a checkpoint.
     scratch = root / "runs" / "case1" / ".dnn-proposed.tmp-1234abcd"
     shutil.copytree(root / "runs" / "case1" / "dnn-proposed", scratch)
@@ -194,17 +198,17 @@ def E_of(frame: pd.DataFrame, study, tasks=None) -> np.ndarray:
 
 
 def test_collect_errors(full, study):
-    errors = tables.collect_errors(full, study)
+    errors = collect_errors(full, study)
     assert list(errors.columns) == ["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint", "g"]
     runs = errors.groupby(["case", "model", "loss", "kind"]).size()
     assert len(runs) == 2 * (9 + 3)
     assert (runs[runs.index.get_level_values("kind") == "model"] == 5 * 27 * 3).all()
     assert (runs[runs.index.get_level_values("kind") == "baseline"] == 27 * 3).all()
     baselines = errors[errors["kind"] == "baseline"]
-    assert set(baselines["model"]) == set(tables.BASELINES) and (baselines["loss"] == "").all()
+    assert set(baselines["model"]) == set(BASELINES) and (baselines["loss"] == "").all()
     assert baselines["seed"].isna().all() and set(errors.loc[errors["kind"] == "model", "seed"]) == set(SEEDS)
     assert errors["g"].max() < 999  # the scratch folder was skipped
-    assert tables.missing_runs(tables.collect_errors(full, study), study) == []
+    assert missing_runs(collect_errors(full, study), study) == []
 
 
 def test_g_tables_are_seed_means_of_the_errors_files(full, study):
@@ -257,19 +261,19 @@ def test_E_table_and_comparisons(full, study):
     study_tables.write_tables(full, study)
     E = pd.read_csv(full / "tables" / "E_summary.csv")
     E["loss"] = E["loss"].fillna("")
-    assert list(E.columns) == tables.E_COLUMNS
+    assert list(E.columns) == E_COLUMNS
     for r in E.itertuples():
         per_seed = E_of(raw[(r.case, r.model, r.loss)], study)
         assert r.E == pytest.approx(per_seed.mean()) and r.n_seeds == len(per_seed)
     comparisons = pd.read_csv(full / "tables" / "comparisons.csv")
-    assert list(comparisons.columns) == tables.COMPARISON_COLUMNS
+    assert list(comparisons.columns) == COMPARISON_COLUMNS
     pairs = set(zip(comparisons["case"].astype(str), comparisons["a"], comparisons["b"]))
     for case in ("1", "2"):
         for model in ("lstm", "gru", "bilstm", "bigru", "lstm_gru", "bilstm_bigru"):
             assert (case, f"{model}-proposed", "dnn-proposed") in pairs
         for model in study.model_names:
-            assert all((case, f"{model}-proposed", b) in pairs for b in tables.BASELINES)
-        assert (case, tables.LEARNED_MEAN, "fsm") in pairs and (case, "dnn-proposed", "dnn-mae") in pairs
+            assert all((case, f"{model}-proposed", b) in pairs for b in BASELINES)
+        assert (case, LEARNED_MEAN, "fsm") in pairs and (case, "dnn-proposed", "dnn-mae") in pairs
     assert ("2 vs 1 (shared test tasks)", "case2 lstm-proposed", "case1 lstm-proposed") in pairs
     row = comparisons[(comparisons["case"].astype(str) == "1") & (comparisons["a"] == "lstm-proposed")
                       & (comparisons["b"] == "dnn-proposed")].iloc[0]
@@ -316,7 +320,7 @@ def test_claims_verdicts_by_construction(full, study):
     details = pd.read_csv(full / "tables" / "claims_detail.csv")
     claim5 = details[details["id"] == 5]
     assert len(claim5) == len(study.model_names)
-    shared = tables.shared_test_tasks(study)
+    shared = shared_test_tasks(study)
     assert len(shared) == 11
     one = E_of(raw[(1, "gru", "proposed")], study, shared)
     two = E_of(raw[(2, "gru", "proposed")], study, shared)
@@ -328,7 +332,7 @@ def test_claims_verdicts_by_construction(full, study):
 
 def test_claims_follow_the_data(full, study):
     """LSTM+GRU made much worse: claim 2 fails. Made equal to LSTM up to seed noise: inconclusive."""
-    errors = tables.collect_errors(full, study)
+    errors = collect_errors(full, study)
     mine = errors["model"] == "lstm_gru"
     worse = errors.copy()
     worse.loc[mine, "g"] *= 2
@@ -347,7 +351,7 @@ def test_claims_follow_the_data(full, study):
 
 
 def test_missing_runs_give_not_run(reduced, study):
-    missing = tables.missing_runs(tables.collect_errors(reduced, study), study)
+    missing = missing_runs(collect_errors(reduced, study), study)
     assert "runs/case1/lstm_gru-proposed" in missing and "baselines/case2/fsm" in missing
     assert "runs/case1/dnn-proposed" not in missing
     study_tables.write_tables(reduced, study)
@@ -439,18 +443,18 @@ def test_a_half_rerun_run_is_left_out_not_mixed(full, study, tmp_path):
     frame = pd.read_csv(seed2)
     frame["g"] *= 1.1
     frame.to_csv(seed2, index=False)
-    errors = tables.collect_errors(root, study)
+    errors = collect_errors(root, study)
     assert not ((errors["case"] == 1) & (errors["model"] == "gru")).any()
-    assert "runs/case1/gru-proposed" in tables.missing_runs(errors, study)
+    assert "runs/case1/gru-proposed" in missing_runs(errors, study)
     assert claims.check_claims(errors, study).set_index("id").loc[1, "verdict"] == "not run"
 
 
 def test_runs_without_a_common_seed_are_not_compared(study):
     E = {(1, "lstm", "proposed"): pd.Series([1.0, 1.1], index=[1.0, 2.0]),
          (1, "dnn", "proposed"): pd.Series([2.0, 2.1], index=[3.0, 4.0])}
-    interval, _ = tables.compare(E[(1, "lstm", "proposed")], E[(1, "dnn", "proposed")])
+    interval, _ = compare(E[(1, "lstm", "proposed")], E[(1, "dnn", "proposed")])
     assert interval.n_seeds == 0 and np.isnan(interval.value)
-    assert tables.learned_matrix(E, 1, ["lstm", "dnn"]) is None
+    assert learned_matrix(E, 1, ["lstm", "dnn"]) is None
 
 
 def test_rendered_pages_leave_out_tensorflow_chatter_only(tmp_path):

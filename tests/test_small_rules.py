@@ -46,7 +46,7 @@ def _errors(scale: float, seeds=(1, 2, 3, 4, 5), case: int = 1, loss: str = "pro
 
 
 def test_periodic_against_linear_is_a_paired_comparison(study):
-    from gaitlib.evaluation.tables import compare_pairs, comparisons_table
+    from gaitlib.evaluation.comparisons import compare_pairs, comparisons_table
 
     compared = compare_pairs(_errors(2.0), study, periodic=_errors(1.0))
     comparison = compared[(1, "dnn-proposed-periodic", "dnn-proposed")]
@@ -61,8 +61,8 @@ def test_periodic_against_linear_is_a_paired_comparison(study):
 
 
 def test_t9_shows_no_ci_from_fewer_than_five_seeds():
+    from gaitlib.evaluation.continuity_tables import _ci_from_enough_seeds
     from gaitlib.evaluation.statistics import Interval
-    from gaitlib.evaluation.tables import _ci_from_enough_seeds
 
     assert np.isnan(_ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 2)).ci_low)
     assert _ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 5)).ci_low == 0.9
@@ -82,7 +82,7 @@ def test_the_report_jobs_outputs_are_exactly_what_it_writes(tmp_path, study):
 def test_a_smaller_loso_budget_is_said_wherever_loso_is_shown(tmp_path):
     import yaml
 
-    from gaitlib.evaluation.tables import loso_budget_note, loso_made
+    from gaitlib.evaluation.loso_tables import loso_budget_note, loso_made
 
     for subject, epochs in (("AB01", 30), ("AB02", 30)):
         folder = tmp_path / "loso" / "new-person" / "dnn" / subject

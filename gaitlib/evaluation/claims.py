@@ -41,20 +41,20 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, load_study
+from gaitlib.common.runs import PROPOSED
 
-from .statistics import FAILED_SEED, Interval, combine_verdicts, paired_verdict
-from .tables import (
+from .comparisons import (
     LEARNED_MEAN,
-    PROPOSED,
     SHARED_CASES,
     WITHOUT_FAILED,
     Compared,
     Comparison,
-    E_by_run,
     compare_pairs,
-    run_label,
     run_name,
 )
+from .e_statistic import E_by_run
+from .runs_found import run_label
+from .statistics import FAILED_SEED, Interval, combine_verdicts, paired_verdict
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
 FAILED = FAILED_SEED  # a verdict that changes without the failed seeds (docs/study.md 16)
@@ -300,6 +300,6 @@ def detail_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
 def check_claims(errors: pd.DataFrame, study: Study | None = None, settings: dict[tuple, dict] | None = None,
                  failed: dict[tuple, list[int]] | None = None) -> pd.DataFrame:
     """The claims table for a frame of errors (``collect_errors``'), e.g. one changed by hand; ``settings``:
-    how each run was made (``tables.run_settings``); ``failed``: each run's failed seeds (``failed_by_run``)."""
+    how each run was made (``runs_found.run_settings``); ``failed``: each run's failed seeds (``failed_by_run``)."""
     study = study or load_study()
     return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, failed=failed), study))

@@ -16,37 +16,25 @@ from gaitlib.common.runs import study_for, write_atomic, write_csv
 
 from . import claims as claims_check
 from . import personal_tables
+from .comparisons import compare_pairs, comparisons_table
+from .continuity_tables import continuity_table
+from .convergence import convergence_summary, failed_by_run, failed_seed_text, run_final_losses
+from .e_statistic import E_by_run, error_table, seed_errors
 from .failures import RULES
-from .tables import (
-    ENCODINGS,
+from .loso_tables import loso_budget_note, loso_table
+from .paper_tables import (
     SEEDS_NOTE,
     TABLE_IDS,
-    E_by_run,
     caption,
-    collect_errors,
-    compare_pairs,
-    comparisons_table,
-    continuity_table,
-    convergence_summary,
-    error_table,
-    expected_runs,
-    failed_by_run,
-    failed_seed_text,
     flat_columns,
     g_table,
     g_table_wide,
-    is_synthetic,
     level_walking_table,
-    loso_budget_note,
-    loso_table,
     loss_ablation_table,
-    missing_runs,
-    run_final_losses,
-    run_settings,
-    seed_errors,
     styled_g_table,
     summary_table,
 )
+from .runs_found import ENCODINGS, collect_errors, expected_runs, is_synthetic, missing_runs, run_settings
 
 PICKLE = "study_tables.pkl"  # tables/: what the report notebook built, for the batch's HTML step of the same job
 
@@ -58,7 +46,7 @@ class StudyTables:
     synthetic: bool
     errors: pd.DataFrame                      # every run's g per seed, task and joint (linear encoding)
     errors_by_encoding: dict[str, pd.DataFrame]
-    settings: dict[tuple, dict]               # how each run was made (tables.run_settings)
+    settings: dict[tuple, dict]               # how each run was made (runs_found.run_settings)
     failed: dict[tuple, list[int]]            # each learned run's failed seeds (docs/study.md 16)
     final_losses: pd.DataFrame                # per trained seed: its losses, failed or not and why (FINAL_LOSS_COLUMNS)
     missing: list[str]

@@ -26,8 +26,11 @@ from nbconvert import HTMLExporter
 
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.runs import GRID_FILE, read_source, study_for, write_atomic
-from gaitlib.evaluation import claims, tables
+from gaitlib.evaluation import claims
+from gaitlib.evaluation.convergence import convergence_summary
 from gaitlib.evaluation.failures import RULE_TEXT
+from gaitlib.evaluation.loso_tables import rebuild_loso
+from gaitlib.evaluation.paper_tables import TABLE_IDS, styled_g_table
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, write_tables
 
 from . import plots
@@ -294,7 +297,7 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     parts.append(f"<p><strong>Failed seeds</strong> ({html.escape(RULE_TEXT)}; every comparison and claim is "
                  f"judged again without them): {html.escape(failed_text(built))}.</p>")
     parts.append(f"<p><strong>Training</strong> (STUDY.md 16; per seed: tables/convergence.csv): "
-                 f"{html.escape(tables.convergence_summary(built.final_losses))}.</p>")
+                 f"{html.escape(convergence_summary(built.final_losses))}.</p>")
     training = figures / "training_final_loss.png"
     if training.is_file():
         parts.append(_image(training, _alt(training)))
@@ -318,10 +321,10 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
                  + _frame_html(built.comparisons, "Comparisons") + "</details>")
     parts.append("<h3>Summary statistics</h3>")
     for case in built.cases:
-        g_id, summary_id = tables.TABLE_IDS.get(case, ("Tg", "Tsummary"))
+        g_id, summary_id = TABLE_IDS.get(case, ("Tg", "Tsummary"))
         parts.append(_frame_html(built.summary[case], f"{summary_id}: summary statistic, Case {case}"))
         if len(built.g_tidy[case]):
-            styled = tables.styled_g_table(built.g_wide[case], f"{g_id}: g per task, Case {case}")
+            styled = styled_g_table(built.g_wide[case], f"{g_id}: g per task, Case {case}")
             parts.append(f"<details><summary>{g_id}: g per task, Case {case}</summary>{styled.to_html()}</details>")
     parts.append(_frame_html(built.level_walking, "T7: g at 1.0 m/s, 0 deg"))
     parts.append(_frame_html(built.loss_ablation, "T8: impact of the loss function (DNN)"))
@@ -353,7 +356,7 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
     F7 and LOSO figures always, being cheap). What notebooks/04_report.ipynb runs; returns the tables."""
     study = study or study_for(output_dir)
     output_dir = Path(output_dir)
-    tables.rebuild_loso(output_dir, study)  # from the folds: a combined file edited by hand never counts
+    rebuild_loso(output_dir, study)  # from the folds: a combined file edited by hand never counts
     built = build_tables(output_dir, study)
     write_tables(output_dir, study, built)
     write_results_summary(output_dir, study, built)

@@ -13,11 +13,13 @@ import pandas as pd
 import seaborn as sns
 
 from gaitlib.common.config import Study, task_key
-from gaitlib.common.runs import ERRORS_SEEDS, run_dir, seed_dir, study_for, write_figure
+from gaitlib.common.runs import ERRORS_SEEDS, PROPOSED, run_dir, seed_dir, study_for, write_figure
 from gaitlib.data.preprocess import Targets, load_targets
-from gaitlib.evaluation import tables
 from gaitlib.evaluation.failures import RULES
 from gaitlib.evaluation.labels import LABELS, label, synthetic_label
+from gaitlib.evaluation.paper_tables import LEVEL_TASK
+from gaitlib.evaluation.row_order import BASELINES, model_order
+from gaitlib.evaluation.runs_found import ENCODINGS, find_runs
 
 if TYPE_CHECKING:  # built by the evaluation stage and handed in, never imported at run time
     from gaitlib.evaluation.study_tables import StudyTables
@@ -149,7 +151,7 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
                  models: list[str] | None = None) -> plt.Figure:
     """The headline: E per learned model (proposed loss) with its 95 % CI over seeds, Case 1 and Case 2 side
     by side, the baselines as reference lines; beside it, each seed's E as a strip plot."""
-    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == tables.PROPOSED)]
+    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == PROPOSED)]
     models = models or [m for m in dict.fromkeys(learned["model"])]
     cases = sorted(set(E_table["case"]))
     fig, (ax, strip_ax) = plt.subplots(1, 2, figsize=(13, 4.6), sharey=True,
@@ -164,7 +166,7 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
         high = (rows["ci_high"] - rows["E"]).to_numpy()
         ax.errorbar(x + offset, rows["E"], yerr=np.vstack([low, high]), fmt="o", color=colour, capsize=4,
                     label=f"Case {case} (mean, 95 % CI)")
-        for baseline, style in zip(tables.BASELINES, ("--", ":", "-.")):
+        for baseline, style in zip(BASELINES, ("--", ":", "-.")):
             value = E_table[(E_table["case"] == case) & (E_table["model"] == baseline)]["E"]
             if len(value):
                 for axis in (ax, strip_ax):
@@ -173,7 +175,7 @@ def error_figure(E_table: pd.DataFrame, per_seed: pd.DataFrame, title: str,
     ax.set_xticks(x, [label(m) for m in models], rotation=30, ha="right")
     ax.set(ylabel="E: mean test-task g (max |error| / SE)", title="E per model, 95 % CI over seeds")
     handles, names = ax.get_legend_handles_labels()
-    seeds = per_seed[(per_seed["kind"] == "model") & (per_seed["loss"] == tables.PROPOSED)]
+    seeds = per_seed[(per_seed["kind"] == "model") & (per_seed["loss"] == PROPOSED)]
     seeds = seeds.assign(model_label=seeds["model"].map(label), case_label="Case " + seeds["case"].astype(str))
     if len(seeds):
         sns.stripplot(data=seeds, x="model_label", y="E", hue="case_label", order=[label(m) for m in models],
@@ -196,7 +198,7 @@ def training_figure(final: pd.DataFrame, title: str) -> plt.Figure:
     """Each trained run's kept training loss (``best_loss``) per seed (log scale), one panel per case, failed
     seeds (docs/study.md 16) as red crosses labelled with the rule they broke, and beside each run's seeds its
     no-skill loss and noise floor: whether training worked, at a glance."""
-    names = [label(model) + ("" if loss == tables.PROPOSED else f" ({loss})") + (" periodic" if enc != "linear" else "")
+    names = [label(model) + ("" if loss == PROPOSED else f" ({loss})") + (" periodic" if enc != "linear" else "")
              for model, loss, enc in zip(final["model"], final["loss"], final["encoding"])]
     final = final.assign(run=names, failed=final["failed"].astype(bool),
                          best_loss=pd.to_numeric(final["best_loss"], errors="coerce"))
@@ -351,12 +353,12 @@ def write_error_figure(output_dir: Path | str, built: StudyTables, study: Study 
 def best_learned_run(output_dir: Path | str, E_table: pd.DataFrame, encoding: str,
                      case: int = 1) -> tuple[str, Path] | None:
     """(model, its first seed's folder) of the learned model (proposed loss) with the lowest E in ``case``;
-    ``E_table``: ``tables.error_table`` of the runs with that phase encoding."""
-    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == tables.PROPOSED) & (E_table["case"] == case)]
+    ``E_table``: ``e_statistic.error_table`` of the runs with that phase encoding."""
+    learned = E_table[(E_table["kind"] == "model") & (E_table["loss"] == PROPOSED) & (E_table["case"] == case)]
     if learned.empty:
         return None
     model = str(learned.loc[learned["E"].idxmin(), "model"])
-    folder = run_dir(output_dir, case, model, tables.PROPOSED, encoding)
+    folder = run_dir(output_dir, case, model, PROPOSED, encoding)
     seed = shown_seed(folder)
     return (model, folder / f"seed{seed}") if seed is not None else None
 
@@ -405,7 +407,7 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
     synthetic = built.synthetic
     written = []
     walks = {}
-    for encoding in tables.ENCODINGS:
+    for encoding in ENCODINGS:
         best = best_learned_run(output_dir, built.E_by_encoding[encoding], encoding)
         if best is not None and (best[1] / "controller.npz").is_file():
             name = f"{label(best[0])}, {encoding} phase ({best[1].name})"
@@ -458,23 +460,23 @@ def write_figures(output_dir: Path | str, built: StudyTables, study: Study | Non
         if path is not None:
             written.append(path)
     targets = load_targets(output_dir, study) if (output_dir / "data" / "targets.csv").is_file() else None
-    level = targets is not None and tables.LEVEL_TASK in targets.tasks  # F2-F4's task, where the grid has it
+    level = targets is not None and LEVEL_TASK in targets.tasks  # F2-F4's task, where the grid has it
     if level and not (folder / "F2_mean_se.png").is_file():
         # F2 belongs to the preprocessing notebook; drawn here only so the report is never without it.
         save(mean_se_figure(targets), "F2_mean_se.png")
-    runs = tables.find_runs(output_dir)
-    paper = runs[(runs["kind"] == "baseline") | (runs["loss"] == tables.PROPOSED)]
-    order = tables.model_order(study)
+    runs = find_runs(output_dir)
+    paper = runs[(runs["kind"] == "baseline") | (runs["loss"] == PROPOSED)]
+    order = model_order(study)
     paper = paper.assign(rank=paper["model"].map(lambda m: order.index(m) if m in order else len(order)))
     combined = set(study.ensembles)
     for case, rows in paper.sort_values(["case", "rank"]).groupby("case"):
-        where = f"Case {case}, {tables.LEVEL_TASK[0]:.1f} m/s"
+        where = f"Case {case}, {LEVEL_TASK[0]:.1f} m/s"
         predictions = _read_each(rows, "predictions.csv", output_dir)
         if level and predictions:
             fid = FIGURE_IDS.get(case, "F3")
             title = synthetic_label(f"{fid}: predictions vs data mean +/- SE, {where}, "
-                                    f"{tables.LEVEL_TASK[1]:g} deg (learned models: first seed)", synthetic)
-            save(predictions_figure(targets, predictions, title, tables.LEVEL_TASK, tables.BASELINES),
+                                    f"{LEVEL_TASK[1]:g} deg (learned models: first seed)", synthetic)
+            save(predictions_figure(targets, predictions, title, LEVEL_TASK, BASELINES),
                  f"{fid}_predictions_case{case}.png")
         surfaces = _read_each(rows[rows["kind"] == "model"], "surface.csv", output_dir)
         for fid, names, what in (("F5", [m for m in surfaces if m not in combined], "single models"),

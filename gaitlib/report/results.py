@@ -9,8 +9,10 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, load_study
-from gaitlib.common.runs import study_for, write_atomic
-from gaitlib.evaluation import claims, tables
+from gaitlib.common.runs import PROPOSED, study_for, write_atomic
+from gaitlib.evaluation import claims
+from gaitlib.evaluation.continuity_tables import DATA_MEAN
+from gaitlib.evaluation.convergence import convergence_summary
 from gaitlib.evaluation.failures import RULE_TEXT
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text
 from gaitlib.report import plots
@@ -55,12 +57,12 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]")
             else:
                 cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
-        lines.append(f"| {plots.label(model)}{'' if loss in ('', tables.PROPOSED) else f' ({loss})'} | "
+        lines.append(f"| {plots.label(model)}{'' if loss in ('', PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
     lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on all seeds and again without "
               f"them, inconclusive (failed seed) where the two differ): {failed_text(built)}."]
     lines += ["", f"Training (STUDY.md 16; per seed: `tables/convergence.csv`): "
-              f"{tables.convergence_summary(built.final_losses)}."]
+              f"{convergence_summary(built.final_losses)}."]
     lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
     for row in built.claims.itertuples():  # one verdict; both where the failed seeds change it
@@ -205,8 +207,8 @@ def _ratio_at(t10: pd.DataFrame, model: str, k: str) -> str:
 def _continuity_markdown(t9: pd.DataFrame) -> list[str]:
     if t9.empty:
         return []
-    data = t9[t9["model"] == tables.DATA_MEAN]
-    runs = t9[t9["model"] != tables.DATA_MEAN]
+    data = t9[t9["model"] == DATA_MEAN]
+    runs = t9[t9["model"] != DATA_MEAN]
     lines = ["The stride boundary (STUDY.md 14): the largest wrap jump |q(1) - q(0)| over tasks, seeds and joints "
              "(deg), and the mean over joints of the mean slope jump (deg per cycle), with E; Case 1 and Case 2. "
              "The data's own mean curves: wrap jump at most "
