@@ -42,7 +42,8 @@ fast = None
 import pandas as pd
 
 from gaitlib.evaluation import e_statistic, metrics
-from gaitlib.report import plots
+from gaitlib.evaluation.labels import synthetic_label
+from gaitlib.report import figures
 from gaitlib.study.training import train_run
 
 overrides = dict(epochs=epochs, learning_rate=learning_rate, batch_size=batch_size, tune=tune, fast=fast)
@@ -69,9 +70,9 @@ e_statistic.error_table(frame).drop(columns=["kind"]).round(3)
 # %%
 if run.history is not None:
     histories = pd.concat([s.history.assign(seed=s.seed) for s in run.seeds if s.history is not None])
-    plots.learning_curves_figure(histories[histories["seed"] == run.seeds[0].seed].drop(columns="seed"),
-                                 plots.synthetic_label(f"{run.folder.name}, case {case}, seed {run.seeds[0].seed}: "
-                                                       "training loss", run.targets.synthetic))
+    figures.learning_curves_figure(histories[histories["seed"] == run.seeds[0].seed].drop(columns="seed"),
+                                   synthetic_label(f"{run.folder.name}, case {case}, seed {run.seeds[0].seed}: "
+                                                   "training loss", run.targets.synthetic))
 else:
     print(f"{model} is an ensemble: it is not trained itself; see its members' runs")
 
@@ -80,8 +81,8 @@ else:
 
 # %%
 mean_g = run.errors_seeds.groupby(["speed", "incline", "split", "joint"], as_index=False, sort=False)["g"].mean()
-plots.g_heatmap_figure(mean_g, plots.synthetic_label(f"{run.folder.name}, case {case}: g per task, mean over "
-                                                     f"{len(run.seeds)} seed(s)", run.targets.synthetic));
+figures.g_heatmap_figure(mean_g, synthetic_label(f"{run.folder.name}, case {case}: g per task, mean over "
+                                                 f"{len(run.seeds)} seed(s)", run.targets.synthetic));
 
 # %%
 metrics.summary(mean_g).round(2)

@@ -32,8 +32,8 @@ from gaitlib.common import runs
 from gaitlib.common.config import load_case
 from gaitlib.data.preprocess import load_targets
 from gaitlib.evaluation import metrics
-from gaitlib.report import plots
-from gaitlib.report.plots import synthetic_label
+from gaitlib.evaluation.labels import synthetic_label
+from gaitlib.report import figures
 from gaitlib.study.baseline_runs import run_baselines
 
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
@@ -69,6 +69,6 @@ if errors.orders is not None:
 predictions = {name: pd.read_csv(runs.baseline_dir(output_dir, case, name) / "predictions.csv") for name in errors}
 split = "training" if (1.0, 0.0) in train_tasks else "test"
 if (1.0, 0.0) in targets.tasks:  # on the data's grid
-    plots.predictions_figure(targets, predictions, synthetic_label(
+    figures.predictions_figure(targets, predictions, synthetic_label(
         f"Baselines vs data at 1.0 m/s, 0 deg ({split} task, case {case})", targets.synthetic),
         baselines=tuple(predictions));

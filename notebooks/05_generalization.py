@@ -32,8 +32,9 @@ subject = ""                # "": every fold; a subject id (e.g. "AB03"): that f
 # %%
 from gaitlib.common import runs
 from gaitlib.evaluation.loso_tables import loso_table
+from gaitlib.evaluation.labels import synthetic_label
 from gaitlib.evaluation.runs_found import is_synthetic
-from gaitlib.report import plots
+from gaitlib.report import figures
 from gaitlib.study.generalization import run_loso
 
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
@@ -52,5 +53,5 @@ table.round(2)
 
 # %%
 synthetic = is_synthetic(output_dir)
-plots.loso_figure(table, plots.synthetic_label("Leave one subject out: RMSE vs the held-out subject; dashed: the floor",
-                                               synthetic));
+figures.loso_figure(table, synthetic_label("Leave one subject out: RMSE vs the held-out subject; dashed: the floor",
+                                           synthetic));

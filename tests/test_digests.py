@@ -65,7 +65,8 @@ def test_a_change_reaches_exactly_the_stages_that_import_it(package_copy, module
 def test_training_stage_leaves_report_code_out():
     names = {path.relative_to(PACKAGE).as_posix() for path in module_closure(TRAINING)}
     assert "study/training.py" in names and "models/fastfit.py" in names and "models/tuning.py" in names
-    assert not {"report/html.py", "report/results.py", "report/plots.py", "evaluation/claims.py"} & names
+    assert not {"report/html.py", "report/results.py", "report/figures.py", "report/report_figures.py",
+                "report/figure_files.py", "evaluation/claims.py"} & names
 
 
 def test_notebooks_name_their_stage():

@@ -22,8 +22,8 @@ from gaitlib.evaluation.e_statistic import E_COLUMNS
 from gaitlib.evaluation.metrics import errors_frame, predictions_frame
 from gaitlib.evaluation.row_order import BASELINES
 from gaitlib.evaluation.runs_found import collect_errors, missing_runs
+from gaitlib.report import figure_files
 from gaitlib.report import html as report_html
-from gaitlib.report import plots
 
 REPO = Path(__file__).resolve().parent.parent
 SE = 1.5
@@ -370,7 +370,7 @@ def test_missing_runs_give_not_run(reduced, study):
 @pytest.fixture(scope="module")
 def figures(full, study) -> list[Path]:
     # Heat maps (seaborn redraws the figure per panel: seconds each) are checked on the reduced folder instead.
-    return plots.write_figures(full, study_tables.build_tables(full, study), study, heatmaps=False)
+    return figure_files.write_figures(full, study_tables.build_tables(full, study), study, heatmaps=False)
 
 
 def test_figures_exist(full, figures):

@@ -1,5 +1,6 @@
-"""The report: figures F2-F7 and the LOSO figure (``plots``), the HTML pages (``html``) and the results summary
-written by the code (``results``).
+"""The report: the figures (drawn by ``figures``, which the stage notebooks use too, and ``report_figures``; chosen,
+captioned and saved by ``figure_files``), the HTML pages (``html``) and the results summary written by the code
+(``results``).
 
 Takes in: an output folder's runs and the evaluation stage's tables (``StudyTables``). Gives out: figures/,
 reports/index.html with every executed notebook rendered, and tables/results.md (copied into the README by

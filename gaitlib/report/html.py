@@ -29,11 +29,12 @@ from gaitlib.common.runs import GRID_FILE, read_source, study_for, write_atomic
 from gaitlib.evaluation import claims
 from gaitlib.evaluation.convergence import convergence_summary
 from gaitlib.evaluation.failures import RULE_TEXT
+from gaitlib.evaluation.labels import synthetic_label
 from gaitlib.evaluation.loso_tables import rebuild_loso
 from gaitlib.evaluation.paper_tables import TABLE_IDS, styled_g_table
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, write_tables
 
-from . import plots
+from . import figure_files
 from .results import write_results_summary
 
 NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "personal", "tables")
@@ -279,7 +280,7 @@ def _grid_text(output_dir: Path) -> str:
 def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: dict[Path, str],
                 failed: dict[Path, str], skipped: list[Path], folder: Path) -> str:
     synthetic = built.synthetic
-    title = plots.synthetic_label("Gait-model study: report", synthetic)
+    title = synthetic_label("Gait-model study: report", synthetic)
     errors, missing = built.errors, built.missing
     figures = output_dir / "figures"
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
@@ -361,11 +362,11 @@ def write_report_files(output_dir: Path | str, study: Study | None = None, all_f
     write_tables(output_dir, study, built)
     write_results_summary(output_dir, study, built)
     if all_figures or not any(_figures(output_dir / "figures", prefix) for prefix in KEY_FIGURES[1:]):
-        plots.write_figures(output_dir, built, study)
+        figure_files.write_figures(output_dir, built, study)
     else:
-        plots.write_error_figure(output_dir, built, study)
-        plots.write_training_figure(output_dir, built)
-        plots.write_beyond_figures(output_dir, built, study)
+        figure_files.write_error_figure(output_dir, built, study)
+        figure_files.write_training_figure(output_dir, built)
+        figure_files.write_beyond_figures(output_dir, built, study)
     return built
 
 

@@ -14,8 +14,8 @@ from gaitlib.evaluation import claims
 from gaitlib.evaluation.continuity_tables import DATA_MEAN
 from gaitlib.evaluation.convergence import convergence_summary
 from gaitlib.evaluation.failures import RULE_TEXT
+from gaitlib.evaluation.labels import label
 from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text
-from gaitlib.report import plots
 
 
 def results_markdown(output_dir: Path | str, study: Study | None = None, built: StudyTables | None = None) -> str:
@@ -57,7 +57,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 cells.append(f"{r.E:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]")
             else:
                 cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
-        lines.append(f"| {plots.label(model)}{'' if loss in ('', PROPOSED) else f' ({loss})'} | "
+        lines.append(f"| {label(model)}{'' if loss in ('', PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
     lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on all seeds and again without "
               f"them, inconclusive (failed seed) where the two differ): {failed_text(built)}."]
@@ -158,11 +158,11 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
             r = r.iloc[0]
             cells += [f"{r.rmse_deg:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]",
                       f"{r.ratio:.2f} [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"]
-        lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label(model)} | " + " | ".join(cells) + " |")
     floors = rows.groupby("setting", sort=False)["floor_rmse_deg"].first()
     lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + "."]
     failed = rows[rows.get("failed_folds", pd.Series("", index=rows.index)).fillna("").astype(str) != ""]
-    named = [f"{plots.label(r.model)} ({r.setting}): {r.failed_folds}" for r in failed.itertuples()]
+    named = [f"{label(r.model)} ({r.setting}): {r.failed_folds}" for r in failed.itertuples()]
     lines += [f"Failed folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
     return lines
 
@@ -192,7 +192,7 @@ def _personal_markdown(built) -> list[str]:
                                              f"({r.iloc[0].chosen})")
         population = t10[(t10["model"] == model) & (t10["method"] == "population")]["rmse_deg"].mean()
         split = [_ratio_at(by_scope[scope], model, "5") for scope in ("trained", "not trained")]
-        lines.append(f"| {plots.label(model)} | " + " | ".join(cells) + f" | {split[0]} / {split[1]}"
+        lines.append(f"| {label(model)} | " + " | ".join(cells) + f" | {split[0]} / {split[1]}"
                      + f" | {population:.2f} | {mine['floor_rmse_deg'].iloc[0]:.2f} |")
     return lines + ["", "Trained tasks: those the population model trained on (Case 1's training tasks); other "
                     "tasks: the rest. Every method, k and scope of tasks: `tables/T10_personalization.csv`.", ""]
@@ -219,7 +219,7 @@ def _continuity_markdown(t9: pd.DataFrame) -> list[str]:
         E=("E", "first"), n=("n_seeds", "first"), wrap=("wrap_max_deg", "max"),
         slope=("slope_mean_deg_per_cycle", "mean")).reset_index()
     for r in summary.itertuples():
-        lines.append(f"| {plots.label(r.model)} | {r.encoding} | {r.case} | {r.E:.2f} | {r.n:.0f} | {r.wrap:.3f} | "
+        lines.append(f"| {label(r.model)} | {r.encoding} | {r.case} | {r.E:.2f} | {r.n:.0f} | {r.wrap:.3f} | "
                      f"{r.slope:.1f} |")
     return lines + [""]
 

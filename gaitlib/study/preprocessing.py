@@ -74,7 +74,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""
     from gaitlib.common.provenance import data_identity, git_state
     from gaitlib.common.runs import resolve_data_path, resolve_path
-    from gaitlib.report import plots
+    from gaitlib.report import figures
 
     study = study or load_study()
     seed = study.seed if seed is None else int(seed)
@@ -88,8 +88,8 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
     targets = compute_targets(gait, study)
     targets.synthetic = DataSource(gait.synthetic, formats["dataset"])  # figures name the data set
     # Everything is computed before anything is written, so a failure leaves old outputs alone.
-    f2 = plots.mean_se_figure(targets, (1.0, 0.0)) if (1.0, 0.0) in targets.tasks else None
-    overview = plots.task_overview_figure(targets)
+    f2 = figures.mean_se_figure(targets, (1.0, 0.0)) if (1.0, 0.0) in targets.tasks else None
+    overview = figures.task_overview_figure(targets)
     out = data_dir(output_dir)
     figures = Path(output_dir) / "figures"
     files = [write_csv(targets.to_frame(), out / "targets.csv"),
