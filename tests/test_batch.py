@@ -181,7 +181,8 @@ def test_one_batch_per_output_folder(tmp_path, child_processes):
 
 def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     """A job reruns when the gaitlib source, the data file's content or its outputs changed after it ran."""
-    from gaitlib.study import batch as runner
+    from gaitlib.study import runner
+    from gaitlib.study.job_plan import Job
 
     data = tmp_path / "InclineExperiment.mat"
     data.write_bytes(b"first content")
@@ -190,8 +191,8 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     output.write_text("a,b\n1,2\n")
     executed = tmp_path / "out" / "01.ipynb"
     executed.write_text("{}")
-    job = runner.Job("preprocess", "01_preprocess.ipynb", {"data_path": str(data)}, executed, [output],
-                     data_file=str(data))
+    job = Job("preprocess", "01_preprocess.ipynb", {"data_path": str(data)}, executed, [output],
+              data_file=str(data))
     run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
     assert run.why(job) == "no record of a finished run"
     run.record(job)
@@ -238,7 +239,8 @@ def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(t
     no cell, so the batch runs it again; a job that failed in a cell fails at once."""
     import sys
 
-    from gaitlib.study import batch as runner
+    from gaitlib.study import batch, runner
+    from gaitlib.study.job_plan import Job
 
     # A kernel whose first start dies before it answers, as a kernel that lost the port race does.
     script = tmp_path / "flaky_kernel.py"
@@ -254,15 +256,15 @@ def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(t
     ok = _notebook(tmp_path / "ok.ipynb", "target = ''", "open(target, 'w').write('done')")
     bad = _notebook(tmp_path / "bad.ipynb", "target = ''", "raise ValueError('a bad parameter')")
     run = runner.Runner(tmp_path / "out", "flaky", 1, force=False)
-    job = run.run_job(runner.Job("flaky ok", str(ok), {"target": str(done)}, tmp_path / "out" / "ok.ipynb", [done]))
+    job = run.run_job(Job("flaky ok", str(ok), {"target": str(done)}, tmp_path / "out" / "ok.ipynb", [done]))
     assert job.status == "ok" and job.attempts == 2 and done.read_text() == "done"
     assert "the kernel ran no cell (it did not start; papermill exit code 1): attempt 2 of 3" in job.log.read_text()
-    failed = run.run_job(runner.Job("flaky bad", str(bad), {"target": str(done)}, tmp_path / "out" / "bad.ipynb",
-                                    [tmp_path / "never.txt"]))
+    failed = run.run_job(Job("flaky bad", str(bad), {"target": str(done)}, tmp_path / "out" / "bad.ipynb",
+                             [tmp_path / "never.txt"]))
     assert failed.status == "failed" and failed.attempts == 1
     assert "a bad parameter" in failed.log.read_text() + failed.executed.read_text()
     assert not runner.ran_no_cell(failed.executed) and runner.ran_no_cell(tmp_path / "missing.ipynb")
     from gaitlib.common.config import ParamsError
 
     with pytest.raises(ParamsError, match="--kernel nosuchkernel: no Jupyter kernel of that name"):
-        runner.check_kernel("nosuchkernel")
+        batch.check_kernel("nosuchkernel")

@@ -100,7 +100,7 @@ def test_versions_include_keras_tuner():
 
 
 def test_batch_params_digest_reads_only_the_jobs_profile(tmp_path):
-    from gaitlib.study import batch as runner
+    from gaitlib.study import runner
 
     run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
     smoke = run._params_digest("smoke")

@@ -249,7 +249,7 @@ def test_every_file_the_report_reads_is_watched(locohub_study, tmp_path):
 
 
 def test_only_plans_the_parts_asked_for(tmp_path, study):
-    from gaitlib.study.batch import plan
+    from gaitlib.study.job_plan import plan
 
     def names(parts, subjects=None):
         return [job.name for job in plan(tmp_path, "quick", "", [1, 2], list(study.model_names), [1, 2, 3, 4, 5],
