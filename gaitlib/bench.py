@@ -1,6 +1,6 @@
-"""``python -m gaitlib.bench``: the benchmarks (``gaitlib.study.bench``)."""
+"""``python -m gaitlib.bench``: the benchmarks (``gaitlib.experiments.bench``)."""
 
-from gaitlib.study.bench import main
+from gaitlib.experiments.bench import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -3,7 +3,8 @@
 Read from the source with ``ast`` (``gaitlib.common.provenance.import_graph``, which the batch's code digests use
 too: every import, module-level or inside a function, but none under ``if TYPE_CHECKING:``), so nothing is imported.
 Stages, bottom to top (docs/layout.md): common and deploy, data, models, baselines, evaluation, report, study,
-then the entry points ``gaitlib.batch`` and ``gaitlib.bench``. ``common`` imports nothing of ours but itself and
+experiments (the benchmark and the recipe experiment, which may run the study's stages), then the entry points
+``gaitlib.batch`` and ``gaitlib.bench``. ``common`` imports nothing of ours but itself and
 ``deploy`` nothing at all but itself, so a controller can be vendored alone.
 """
 
@@ -23,7 +24,8 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "gaitlib"
 RANKS = {"root": -1, "common": 0, "deploy": 0, "data": 1, "models": 2, "baselines": 2, "personalization": 2,
          "evaluation": 3,
-         "report": 4, "study": 5, "": 6}  # root: gaitlib/__init__.py (no imports); "": the entry points
+         "report": 4, "study": 5, "experiments": 6,
+         "": 7}  # root: gaitlib/__init__.py (no imports); "": the entry points
 SELF_CONTAINED = ("common", "deploy")  # import no other stage
 
 

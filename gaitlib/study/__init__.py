@@ -1,6 +1,7 @@
 """The study's orchestration, on top of every stage: what the notebooks run (``preprocessing``, ``training``,
-``baseline_runs``, ``generalization``: leave one subject out), the batch of papermill jobs (``batch``) on local
-processes or a Dask cluster (``cluster``), and the benchmarks (``bench``).
+``baseline_runs``, ``generalization``: leave one subject out, ``personalisation``: inside its folds), and the
+batch of papermill jobs: its command line (``batch``), its jobs (``job_plan``), their order and expected cost
+(``schedule``), and their runner (``runner``) on local processes or a Dask cluster (``cluster``).
 
 Takes in: params, a data file and an output folder. Gives out: the whole study's run folders, stamps and report.
 """

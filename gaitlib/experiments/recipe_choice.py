@@ -1,6 +1,6 @@
 """How the training recipe's thresholds were chosen (docs/convergence.md), rerunnable.
 
-    python -m gaitlib.study.recipe_choice --output-dir outputs/recipe_choice [--candidates paper study]
+    python -m gaitlib.experiments.recipe_choice --output-dir outputs/recipe_choice [--candidates paper study]
 
 Each candidate (a recipe, a learning rate, a batch size) trains the hardest runs of the quick study
 (LSTM and BiGRU with the proposed loss, DNN with MAE; Case 2 and Case 1; seeds 1-5) on the case's
