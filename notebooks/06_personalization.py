@@ -29,7 +29,7 @@ subject = ""                # "": every fold; a subject id (e.g. "AB03"): that f
 # %%
 from gaitlib.common import runs
 from gaitlib.evaluation import personal_tables
-from gaitlib.study.personalisation import run_personal
+from gaitlib.study.personalization import run_personal
 
 output_dir = runs.resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
 run = run_personal(data_path, output_dir, model, subject)

@@ -163,7 +163,7 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
 
 def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_study, study):
     """docs/study.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
-    from gaitlib.study.personalisation import PERSONAL_COLUMNS
+    from gaitlib.study.personalization import PERSONAL_COLUMNS
 
     out = locohub_study.out
     assert (out / "personal" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").is_file()

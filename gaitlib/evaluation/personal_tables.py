@@ -1,6 +1,6 @@
 """Table T10 and figure F8's numbers: personalisation per model, method and k (docs/study.md section 15).
 
-Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalisation``) and, for the floor,
+Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalization``) and, for the floor,
 both LOSO settings' ``loso/<setting>/<model>/errors.csv`` (together they cover every grid task). Per model,
 tasks (``all``; ``trained``: the tasks the population model trained on, Case 1's training tasks;
 ``not trained``: the others), method and k: the RMSE (mean over each subject's tasks,

@@ -1,5 +1,5 @@
 """The study's orchestration, on top of every stage: what the notebooks run (``preprocessing``, ``training``,
-``baseline_runs``, ``generalization``: leave one subject out, ``personalisation``: inside its folds), and the
+``baseline_runs``, ``generalization``: leave one subject out, ``personalization``: inside its folds), and the
 batch of papermill jobs: its command line (``batch``), its jobs (``job_plan``), their order and expected cost
 (``schedule``), and their runner (``runner``) on local processes or a Dask cluster (``cluster``).
 

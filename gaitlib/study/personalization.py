@@ -43,7 +43,7 @@ from .generalization import CURVES, PERSONAL_SETTING, check_models
 
 PERSONAL_COLUMNS = ["subject", "model", "method", "k", "draw", "speed", "incline", "trained", "joint", "rmse",
                     "max_abs", "population_rmse"]  # trained: the population model trained on that task
-PERSONAL_STAGE = ("gaitlib.study.personalisation",)
+PERSONAL_STAGE = ("gaitlib.study.personalization",)
 
 
 def personal_dir(output_dir: Path | str, model: str) -> Path:
