@@ -86,7 +86,7 @@ def test_files_digest_is_relative_to_its_root(tmp_path):
 
 
 def test_fingerprint_leaves_out_parallelism_and_has_keras_tuner():
-    from gaitlib.study.training import fingerprint
+    from gaitlib.study.seed_reuse import fingerprint
 
     base = {"case": 1, "model": "dnn", "training": {"epochs": 2, "search_workers": 0}}
     assert fingerprint(base) == fingerprint({**base, "training": {"epochs": 2, "search_workers": 4}})
@@ -94,7 +94,7 @@ def test_fingerprint_leaves_out_parallelism_and_has_keras_tuner():
 
 
 def test_versions_include_keras_tuner():
-    from gaitlib.study.training import _versions
+    from gaitlib.study.seed_reuse import _versions
 
     assert _versions()["keras_tuner"]
 

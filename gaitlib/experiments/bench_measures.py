@@ -42,14 +42,14 @@ def bench_throughput(name: str, x, y, batch_size: int, epochs: int, seed: int, f
     """``fit_fast`` as the study trains (its batch size, a fixed number of epochs after a warm-up one): seconds
     per full Case 1 epoch and the GFLOP/s the fast path computes."""
     from gaitlib import models
-    from gaitlib.models import fastfit, training
+    from gaitlib.models import fast_plan, fastfit, training
 
     training.set_seed(seed)
     model = models.build_model(name)
     history = fastfit.fit_fast(model, x, y, loss="proposed", learning_rate=LEARNING_RATE, batch_size=batch_size,
                                epochs=1 + epochs, verbose=False, seed=seed)
     seconds = float(np.mean(history.attrs["epoch_seconds"][1:])) * full_samples / len(x)
-    flops = fastfit.training_flops_per_sample(fastfit.build_plan(model)) * full_samples
+    flops = fast_plan.training_flops_per_sample(fast_plan.build_plan(model)) * full_samples
     return {"study_batch_size": batch_size, "study_s_per_epoch": seconds, "study_gflops": flops / seconds / 1e9}
 
 
@@ -158,7 +158,7 @@ def keras_macs(model) -> int:
 
 def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -> dict:
     from gaitlib import models
-    from gaitlib.models import fastfit, training
+    from gaitlib.models import fast_plan, fastfit, training
 
     scale = full_samples / len(x)
     training.set_seed(seed)
@@ -170,13 +170,13 @@ def bench_training(name: str, x, y, epochs: int, seed: int, full_samples: int) -
                                batch_size=BATCH_SIZE, epochs=1 + epochs, verbose=False,
                                shuffle="keras")  # the order of _plain_epochs' model.fit(shuffle=True)
     fast_seconds = history.attrs["epoch_seconds"]
-    plan = fastfit.build_plan(fast_model)
+    plan = fast_plan.build_plan(fast_model)
     plain = float(np.mean(plain_seconds[1:])) * scale
     fast = float(np.mean(fast_seconds[1:])) * scale
     return {"model": name, "plain_s_per_epoch": plain, "fast_s_per_epoch": fast, "train_speedup": plain / fast,
             "plain_first_epoch_s": plain_seconds[0], "fast_first_epoch_s": fast_seconds[0],
             "plain_loss": float(plain_loss[-1]), "fast_loss": float(history["loss"].iloc[-1]),
-            "train_flops_per_sample": fastfit.training_flops_per_sample(plan),
+            "train_flops_per_sample": fast_plan.training_flops_per_sample(plan),
             "keras_train_flops_per_sample": 6.0 * keras_macs(fast_model),
             "n_samples_measured": len(x), "epochs_measured": epochs, "fast_path": history.attrs["path"],
             "_model": fast_model}

@@ -254,7 +254,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     from gaitlib.common.runs import data_dir, resolve_data_path
     from gaitlib.common.validation import check_seeds
 
-    from .training import _versions
+    from .seed_reuse import _versions
 
     output_dir = resolve_path(output_dir)
     study = study_for(output_dir)

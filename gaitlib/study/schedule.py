@@ -34,7 +34,7 @@ class CostedJob(Protocol):
 def forward_macs(model: str, hidden: Iterable[int], ensembles: dict[str, tuple[str, ...]], n_inputs: int = 3,
                  n_outputs: int = 3) -> int:
     """Multiply-accumulates per sample of one forward pass as the fast path computes it (one time step from a
-    zero state: no recurrent matmul, an LSTM's forget gate unused; ``fastfit.Plan.forward_macs``), without
+    zero state: no recurrent matmul, an LSTM's forget gate unused; ``fast_plan.Plan.forward_macs``), without
     building the model (the batch never imports TensorFlow); an ensemble's is the sum of its members'."""
     if model in ensembles:
         return sum(forward_macs(m, hidden, ensembles, n_inputs, n_outputs) for m in ensembles[model])
