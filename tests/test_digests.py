@@ -75,6 +75,51 @@ def test_notebooks_name_their_stage():
     assert "gaitlib.study.generalization" in notebook_modules(REPO / "notebooks" / "05_generalization.ipynb")
 
 
+STAGE_NOTEBOOKS = ("01_preprocess", "02_train", "03_baselines", "05_generalization", "06_personalization")
+NOTEBOOKS = (*STAGE_NOTEBOOKS, "04_report")
+CAPTIONS = "report/figure_files.py"  # the report's figures as files: which runs, their captions, the PNGs
+REPORT_ONLY = {CAPTIONS, "report/report_figures.py", "report/html.py", "report/results.py", "evaluation/claims.py",
+               "evaluation/study_tables.py", "evaluation/paper_tables.py", "evaluation/comparisons.py"}
+
+
+def notebook_closure(notebook: str, package: Path = PACKAGE) -> set[str]:
+    """The files of a notebook's code digest (what its jobs' stamps hash), relative to the package."""
+    roots = notebook_modules(REPO / "notebooks" / f"{notebook}.ipynb", package)
+    return {path.relative_to(package).as_posix() for path in module_closure(roots, package)}
+
+
+@pytest.mark.parametrize("notebook", STAGE_NOTEBOOKS)
+def test_stage_notebooks_leave_the_reports_figures_captions_tables_and_claims_out(notebook):
+    assert "F7: a continuous walk" in (PACKAGE / CAPTIONS).read_text()  # the captions are where this test looks
+    assert not REPORT_ONLY & notebook_closure(notebook)
+
+
+def test_training_notebook_has_its_own_figures_E_and_the_controller_it_exports():
+    names = notebook_closure("02_train")
+    assert {"study/training.py", "evaluation/e_statistic.py", "report/figures.py", "deploy/controller.py"} <= names
+    assert "report/figure_files.py" not in names and "report/report_figures.py" not in names
+
+
+@pytest.mark.parametrize("module, changed", [
+    (CAPTIONS, {"04_report"}),                                       # a caption of the report's figures
+    ("report/report_figures.py", {"04_report"}),                     # a figure only the report draws
+    ("evaluation/claims.py", {"04_report"}),
+    ("report/figures.py", {"01_preprocess", "02_train", "03_baselines", "05_generalization", "04_report"}),
+    ("deploy/controller.py", set(NOTEBOOKS)),                        # every stage exports or reads controllers
+])
+def test_a_change_reruns_exactly_the_notebooks_that_import_it(package_copy, module, changed):
+    copy, touch = package_copy
+
+    def notebook_digests() -> dict[str, str]:
+        return {name: source_digest.__wrapped__(notebook_modules(REPO / "notebooks" / f"{name}.ipynb", copy), copy)
+                for name in NOTEBOOKS}
+
+    before = notebook_digests()
+    touch(module)
+    after = notebook_digests()
+    assert {name for name in NOTEBOOKS if before[name] != after[name]} == changed
+
+
 def test_files_digest_is_relative_to_its_root(tmp_path):
     for folder in ("a", "b"):
         (tmp_path / folder / "data").mkdir(parents=True)
