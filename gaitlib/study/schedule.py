@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Protocol
 
-TRAINING_GFLOPS = 40.0    # the fast path's epochs on one core (make bench: 39-45 GFLOP/s for these models)
+TRAINING_GFLOPS = 20.0    # the fast path at the study's batch size on one core, two jobs side by side (19-21 measured)
 JOB_START_S = 15.0        # a papermill job before it computes: kernel start, TensorFlow import
 COMPILE_S = 5.0           # the first epoch of a new trainer: XLA compiles it
 WRITE_S = 1.0             # a seed's predictions, surface, controller and files
