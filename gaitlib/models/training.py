@@ -33,11 +33,12 @@ __all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_
            "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog", "Recipe"]
 
 def configure_threads(threads: int) -> None:
-    """Fix TensorFlow's intra-op and inter-op thread pools to ``threads`` threads each.
+    """Fix TensorFlow's intra-op and inter-op thread pools, and NumPy's BLAS, to ``threads`` threads each.
 
-    Floating-point sums (and so trained weights) depend on how work is split over threads, so
-    every training uses the same count (``training_threads`` in params/study.yaml), whatever
-    the machine, ``--jobs`` or environment (``TF_NUM_INTRAOP_THREADS`` etc. are overridden). The
+    Floating-point sums (and so trained weights, and the predictions the exported controller
+    computes with NumPy) depend on how work is split over threads, so every training uses the
+    same count (``training_threads`` in params/study.yaml), whatever the machine, ``--jobs`` or
+    environment (``TF_NUM_INTRAOP_THREADS``, ``OPENBLAS_NUM_THREADS`` etc. are overridden). The
     XLA-compiled fast path runs on the same intra-op pool. Must be called before TensorFlow
     initialises its runtime (its first op); calling it again with the same count is a no-op.
     RuntimeError if the runtime already runs with other thread settings.
@@ -45,6 +46,9 @@ def configure_threads(threads: int) -> None:
     threads = int(threads)
     if threads < 1:
         raise ValueError(f"threads={threads}: need at least 1 thread")
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=threads, user_api="blas")  # for the rest of the process: the BLAS sgemm's sums
     import tensorflow as tf
 
     current = (tf.config.threading.get_intra_op_parallelism_threads(),
