@@ -101,8 +101,9 @@ def outputs_copy(synthetic_outputs, tmp_path):
 # or through another fixture: one that runs a batch (``smoke_batch``, ``locohub_study``), trains Keras models in this
 # process (``keras_training``), or starts the study's programs as child processes (``child_processes``: papermill
 # kernels, batches, Dask workers, command lines).
+# ``heavy_files``: it writes whole data sets or a whole study's run folders and figures (tens of seconds).
 # Every other test is in the fast tier, whatever its module.
-SLOW_FIXTURES = {"smoke_batch", "locohub_study", "keras_training", "child_processes"}
+SLOW_FIXTURES = {"smoke_batch", "locohub_study", "keras_training", "child_processes", "heavy_files"}
 
 
 @pytest.fixture(scope="session")
@@ -117,6 +118,12 @@ def child_processes():
     """Declares that the test starts the study's programs as child processes (papermill kernels, batches, Dask
     workers, command lines), each of which imports its own libraries: the slow tier."""
     return KERNEL
+
+
+@pytest.fixture(scope="session")
+def heavy_files():
+    """Declares that the test writes whole data sets, or a whole study's run folders and figures: the slow tier."""
+    return True
 
 
 def load_study_training_threads() -> int:

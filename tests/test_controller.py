@@ -27,7 +27,7 @@ def _spread_weights(model, seed: int, x) -> None:
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory, study):
+def exported(tmp_path_factory, study, keras_training):
     """All seven models (random weights, set_seed first), exported; with their Keras predictions."""
     from gaitlib import models
     from gaitlib.common.config import load_case

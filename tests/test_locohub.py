@@ -33,7 +33,7 @@ def test_same_stand_in_from_mat_and_parquet_gives_identical_targets(stand_in, st
     np.testing.assert_array_equal(ours.n_subjects, theirs.n_subjects)
 
 
-def test_a_folder_of_files_and_the_format_recorded(stand_in, tmp_path, study):
+def test_a_folder_of_files_and_the_format_recorded(stand_in, tmp_path, study, heavy_files):
     from gaitlib.study.preprocessing import preprocess
 
     gait, path = stand_in

@@ -136,7 +136,7 @@ FAST_RULE = Recipe("converge", clipnorm=1.0, lr_factor=0.5, lr_patience=2, min_l
 
 
 @pytest.mark.parametrize("name", ["dnn", "gru"])
-def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name):
+def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name, keras_training):
     from gaitlib import models
     from gaitlib.models import fastfit, training
 

@@ -146,7 +146,7 @@ FULL_RUNS = [(m, "proposed") for m in OFFSETS if m not in BASELINES] + [("dnn", 
 
 
 @pytest.fixture(scope="module")
-def full(tmp_path_factory, study) -> Path:
+def full(tmp_path_factory, study, heavy_files) -> Path:
     root = make_output(tmp_path_factory.mktemp("full") / "outputs", study, {1: FULL_RUNS, 2: FULL_RUNS},
                        {1: list(BASELINES), 2: list(BASELINES)})
     # Leftovers that must be ignored: a Staging scratch folder, an unexecuted notebook, a checkpoint.
@@ -159,7 +159,7 @@ def full(tmp_path_factory, study) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reduced(tmp_path_factory, study) -> Path:
+def reduced(tmp_path_factory, study, heavy_files) -> Path:
     """Only DNN, LSTM and GRU on Case 1, no baselines, no notebooks."""
     return make_output(tmp_path_factory.mktemp("reduced") / "outputs", study,
                        {1: [("dnn", "proposed"), ("lstm", "proposed"), ("gru", "proposed")]}, {}, notebooks=False)

@@ -13,7 +13,7 @@ def digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path, study):
+def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path, study, heavy_files):
     a = write_synthetic(tmp_path / "a.mat", study, seed=7)
     b = write_synthetic(tmp_path / "b.mat", study, seed=7)
     c = write_synthetic(tmp_path / "c.mat", study, seed=8)

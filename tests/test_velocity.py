@@ -59,7 +59,7 @@ def _members(model):
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory, study):
+def exported(tmp_path_factory, study, keras_training):
     """Every model in both encodings: its controller file and a float64 Keras twin with the same weights."""
     training.set_seed(3)
     folder = tmp_path_factory.mktemp("velocity")
