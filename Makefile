@@ -9,7 +9,7 @@ DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
 
-.PHONY: setup study test test-fast lint browser bench clean-outputs notebooks
+.PHONY: setup study test test-fast lint browser bench clean-outputs notebooks explore
 
 # GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see docs/cluster.md.
 GPU ?=
@@ -36,12 +36,21 @@ study: setup
 		$(PY) -m gaitlib.report --results docs/results_$(PROFILE).md --batch-record outputs/batch.json \
 			$(if $(filter quick,$(PROFILE)),--readme README.md); fi
 
+# The explorer (notebooks/07_explore) as an app: Voila on localhost, on the study in $(OUTPUT); Ctrl-C stops it.
+EXPLORE_PORT ?= 8866
+explore: setup
+	@echo "explorer of $(abspath $(OUTPUT)): http://127.0.0.1:$(EXPLORE_PORT)/ (Ctrl-C stops it)"
+	GAITLIB_EXPLORE_OUTPUT="$(abspath $(OUTPUT))" $(VENV)/bin/voila notebooks/07_explore.ipynb --no-browser \
+		--port=$(EXPLORE_PORT) --Voila.ip=127.0.0.1 --show_tracebacks=True
+
+# One worker per logical CPU (pytest-xdist; TEST_JOBS=1: one process); tests sharing a batch share a worker.
+TEST_JOBS ?= logical
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup
 
 # The inner loop: the unit tests without papermill, batches, servers or training (tests/conftest.py: SLOW_*).
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "not slow"
 
 lint: setup
 	$(VENV)/bin/ruff check gaitlib tests

@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 01 Preprocessing: strides to targets
 #
-# Reads `InclineExperiment.mat` (or, with `data_path` empty, writes the synthetic stand-in in the same layout and reads it back through the same loader), drops `stepsout` strides and outliers, and writes the inter-subject mean and standard error per task, phase point and joint to `<output_dir>/data/targets.csv` (STUDY.md section 2), with figure F2 and an overview of all tasks. Relative paths start at the repository root, so the defaults work from Jupyter (whose kernel starts in `notebooks/`) as from the batch.
+# Reads `InclineExperiment.mat` (or, with `data_path` empty, writes the synthetic stand-in in the same layout and reads it back through the same loader), drops `stepsout` strides and outliers, and writes the inter-subject mean and standard error per task, phase point and joint to `<output_dir>/data/targets.csv` (docs/study.md section 2), with figure F2 and an overview of all tasks. Relative paths start at the repository root, so the defaults work from Jupyter (whose kernel starts in `notebooks/`) as from the batch.
 
 # %% tags=["parameters"]
 data_path = ""  # empty: the synthetic stand-in

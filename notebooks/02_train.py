@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 02 Training one gait model on one case, over seeds
 #
-# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts every task of the data's grid (`data/grid.json`; 27 on the Embry grid) and scores each with g, eq. 13 (STUDY.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed (`<model>-<loss>-periodic/` with `phase_encoding = "periodic"`) and `errors_seeds.csv` over them; each seed folder also holds `continuity.csv`, the jumps at the stride boundary (section 14). A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
+# Trains `model` with `loss` on the case's training tasks once per seed (an ensemble averages its trained members' models of the same seed, training any member that is missing or was made with other settings), predicts every task of the data's grid (`data/grid.json`; 27 on the Embry grid) and scores each with g, eq. 13 (docs/study.md sections 4-7 and 12). Writes `<output_dir>/runs/case<k>/<model>-<loss>/seed<s>/` per seed (`<model>-<loss>-periodic/` with `phase_encoding = "periodic"`) and `errors_seeds.csv` over them; each seed folder also holds `continuity.csv`, the jumps at the stride boundary (section 14). A seed whose folder was made with the very same settings, targets, code and library versions is reused (`resume = False` retrains it). Relative paths start at the repository root.
 
 # %% tags=["parameters"]
 data_path = ""  # only recorded: the targets come from 01_preprocess
@@ -30,7 +30,7 @@ profile = "quick"
 seeds = None  # a list, e.g. [1, 2, 3]; None: the profile's seeds
 seed = None   # one seed, when seeds is None
 resume = True
-phase_encoding = "linear"  # "periodic": sin 2 pi phase, cos 2 pi phase in place of phase (STUDY.md 14)
+phase_encoding = "linear"  # "periodic": sin 2 pi phase, cos 2 pi phase in place of phase (docs/study.md 14)
 # Any profile value can be overridden; None keeps the profile's
 epochs = None
 learning_rate = None

@@ -53,7 +53,7 @@ display(Image(filename=str(headline)) if headline.is_file()
 display(Markdown((output_dir / 'tables' / 'E_summary.md').read_text()))
 
 # %% [markdown]
-# ## Claims check (STUDY.md sections 10 and 12)
+# ## Claims check (docs/study.md sections 10 and 12)
 #
 # The statistic, the rule and the ranges are in `gaitlib/evaluation/claims.py`'s docstring; each verdict is computed from the comparisons below.
 
@@ -83,7 +83,7 @@ for prefix in ['F2', 'F3', 'F4', 'F5', 'F6']:
 # %% [markdown]
 # ## Beyond the paper: the stride boundary (T9, F7) and new people (leave one subject out)
 #
-# T9: E and the jumps at heel strike (phase 1 -> 0) per model, phase encoding and case, against the data's own mean curves (STUDY.md 14). F7: a 20-stride walk through the NumPy controller. Leave one subject out: RMSE against the held-out subject and its ratio to the floor, CIs over subjects (STUDY.md 13). Each appears once its runs exist.
+# T9: E and the jumps at heel strike (phase 1 -> 0) per model, phase encoding and case, against the data's own mean curves (docs/study.md 14). F7: a 20-stride walk through the NumPy controller. Leave one subject out: RMSE against the held-out subject and its ratio to the floor, CIs over subjects (docs/study.md 13). Each appears once its runs exist.
 
 # %%
 for name in ['T9_continuity', 'loso']:

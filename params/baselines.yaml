@@ -1,4 +1,4 @@
-# Baselines (STUDY.md section 8), read by gaitlib.baselines.
+# Baselines (docs/study.md section 8), read by gaitlib.baselines.
 #
 # Basis model (Embry et al.): Fourier series of order fourier_order in phase
 # x Bernstein polynomials of degree speed_degree in normalised speed

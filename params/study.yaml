@@ -1,4 +1,4 @@
-# The study's fixed facts (STUDY.md sections 1-4). One place for each.
+# The study's fixed facts (docs/study.md sections 1-4). One place for each.
 seed: 42                      # default seed for synthetic data and training
 side: right                   # leg whose angles are modelled
 joints: [hip, knee, ankle]    # model outputs, in this order
@@ -22,20 +22,20 @@ models:
 
 losses: [proposed, mae, mse]
 
-# Personalisation (STUDY.md 15): a new person from k strides at the calibration task, inside each LOSO fold
+# Personalisation (docs/study.md 15): a new person from k strides at the calibration task, inside each LOSO fold
 personalization:
   calibration_task: [1.0, 0.0]   # (speed m/s, incline deg): where the calibration strides are recorded
   strides: [1, 2, 5, all]        # k: strides drawn without replacement from the person's kept strides there
   draws: 5                       # R seeded draws per k ('all': one)
 
-# Synthetic stand-in (STUDY.md section 1)
+# Synthetic stand-in (docs/study.md section 1)
 synthetic:
   n_subjects: 10
   strides: [15, 30]           # strides per subject and trial, inclusive range
   outlier_fraction: 0.02      # share of strides replaced by gross outliers
   stepsout_fraction: 0.04     # share of strides the "lab" marks as bad
 
-# The training recipe `converge` (STUDY.md 16) of every training: main runs, the periodic ablation, LOSO
+# The training recipe `converge` (docs/study.md 16) of every training: main runs, the periodic ablation, LOSO
 # folds, the search's trials and final fit. A profile's `recipe: paper` trains as the paper did instead
 # (fixed epochs, no clipping, no schedule, the last epoch's weights). Chosen on training tasks only: README
 # "Training to convergence".

@@ -136,10 +136,19 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "slow: runs papermill, a batch, a server or trains models (not in test-fast)")
 
 
+# `make test` runs the suite on every core (pytest-xdist, --dist loadgroup): the tests that share a batch run in one
+# worker, so that each batch is made once, not once per worker.
+SHARED_BATCHES = ("smoke_batch", "locohub_study")
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+        fixtures = set(getattr(item, "fixturenames", ()))
+        if SLOW_FIXTURES & fixtures:
             item.add_marker(pytest.mark.slow)
+        shared = [name for name in SHARED_BATCHES if name in fixtures]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
 
 
 def pytest_addoption(parser):

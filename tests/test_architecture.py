@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "gaitlib"
 RANKS = {"root": -1, "common": 0, "deploy": 0, "data": 1, "models": 2, "baselines": 2, "personalization": 2,
          "evaluation": 3,
-         "report": 4, "study": 5, "experiments": 6,
+         "report": 4, "explore": 4, "study": 5, "experiments": 6,
          "": 7}  # root: gaitlib/__init__.py (no imports); "": the entry points
 SELF_CONTAINED = ("common", "deploy")  # import no other stage
 

@@ -80,3 +80,96 @@ def test_report_in_a_real_browser(smoke_batch, browser):
     pages = ["data.html", "runs-case1-dnn-proposed.html"]
     for name in pages:
         check_page(browser, reports / name)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture
+def explorer_server(smoke_batch, tmp_path, child_processes):
+    """``make explore``'s Voila on a private copy of the smoke batch (the notebook saves its view there), on loopback;
+    stopped, with its kernels, when the test ends."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    from conftest import REPO, copy_outputs
+
+    out = copy_outputs(smoke_batch[0], tmp_path / "outputs")
+    port = _free_port()
+    log = open(tmp_path / "voila.log", "w")
+    env = {**os.environ, "GAITLIB_EXPLORE_OUTPUT": str(out)}
+    voila = Path(sys.executable).with_name("voila")
+    server = subprocess.Popen([str(voila), "notebooks/07_explore.ipynb", "--no-browser", f"--port={port}",
+                               "--Voila.ip=127.0.0.1", "--show_tracebacks=True"], cwd=REPO, env=env, stdout=log,
+                              stderr=subprocess.STDOUT, start_new_session=True)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        for _ in range(120):
+            try:
+                urllib.request.urlopen(url + "api/kernelspecs", timeout=2)  # up: Voila answers without a kernel
+                break
+            except OSError:
+                if server.poll() is not None:
+                    raise RuntimeError((tmp_path / "voila.log").read_text()[-3000:]) from None
+                time.sleep(0.5)
+        yield url, out, tmp_path / "voila.log"
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(server.pid, signal.SIGKILL)
+        log.close()
+
+
+def test_explorer_in_a_real_browser(explorer_server, browser):
+    """The explorer as a person meets it: served by Voila, opened in Chromium; moving the speed slider and choosing
+    another model redraw the figure, and the title names what is drawn."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import Select, WebDriverWait
+
+    url, out, log = explorer_server
+    browser.get(url)
+
+    def title() -> str:
+        found = browser.find_elements(By.CSS_SELECTOR, ".explore-title")
+        return found[0].text if found else ""
+
+    def image() -> str:
+        return browser.find_element(By.CSS_SELECTOR, ".explore-image").get_attribute("src")
+
+    try:
+        WebDriverWait(browser, 300).until(lambda _: "m/s" in title())
+    except Exception:
+        raise AssertionError(f"the explorer never drew; Voila's log:\n{log.read_text()[-3000:]}") from None
+    first_title, first_image = title(), image()
+    assert "1.00 m/s" in first_title and first_image.startswith("blob:"), first_title
+    handle = browser.find_element(By.CSS_SELECTOR, ".explore-speed .noUi-handle")
+    handle.click()
+    for _ in range(3):
+        handle.send_keys(Keys.ARROW_RIGHT)
+    WebDriverWait(browser, 60).until(lambda _: "1.03 m/s" in title())
+    WebDriverWait(browser, 30).until(lambda _: image() != first_image)
+    readout = browser.find_element(By.CSS_SELECTOR, ".explore-speed .widget-readout").text
+    assert readout == "1.03" and "(+0.03 m/s" not in title() and "-0.03 m/s" in title(), (readout, title())
+    model = Select(browser.find_element(By.CSS_SELECTOR, ".explore-model select"))
+    before_model, before_image = title(), image()
+    other = next(o.text for o in model.options if o.text != model.first_selected_option.text)
+    model.select_by_visible_text(other)
+    WebDriverWait(browser, 60).until(lambda _: title().startswith(other))
+    WebDriverWait(browser, 30).until(lambda _: image() != before_image)
+    assert title() != before_model and "1.03 m/s" in title()
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]]
+    assert errors == [], errors
+    shot = out / "explore" / "explorer.png"
+    browser.save_screenshot(str(shot))
+    assert shot.stat().st_size > 20_000

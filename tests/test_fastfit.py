@@ -258,3 +258,18 @@ def test_a_kept_trainer_trains_the_next_seed_bit_for_bit_as_a_new_one(study, dat
     assert reused.attrs["convergence"]["stop_reason"] == alone.attrs["convergence"]["stop_reason"]
     for a, b in zip(reused_weights, alone_weights):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("encoding", ["linear", "periodic"])
+def test_schedule_counts_the_plans_macs(study, encoding, keras_training):
+    """The batch's cost model counts what the fast path computes without building a model (it never imports
+    TensorFlow): its forward MACs equal the built plan's for every single model and each phase input."""
+    from gaitlib.data.preprocess import n_model_inputs
+    from gaitlib.models import SINGLE_MODELS, build_model
+    from gaitlib.models.fast_plan import build_plan
+    from gaitlib.study.schedule import forward_macs
+
+    n_inputs = n_model_inputs(encoding)
+    for name in SINGLE_MODELS:
+        plan = build_plan(build_model(name, study.hidden, n_inputs=n_inputs))
+        assert forward_macs(name, study.hidden, study.ensembles, n_inputs) == plan.forward_macs, name

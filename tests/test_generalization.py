@@ -195,7 +195,7 @@ def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_stu
     assert set(t10["tasks"]) == {"all", "trained", "not trained"}
     assert (out / "figures" / "F8_personalization.png").stat().st_size > 10_000
     assert "Personalisation" in (out / "reports" / "index.html").read_text()
-    assert "Personalisation (STUDY.md 15" in (out / "tables" / "results.md").read_text()
+    assert "Personalisation (docs/study.md 15" in (out / "tables" / "results.md").read_text()
 
 
 def test_report_gets_t9_f7_and_the_loso_table(locohub_study, study):

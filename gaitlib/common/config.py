@@ -131,7 +131,7 @@ def check_grid(speeds, inclines, where: str = "task grid") -> tuple[tuple[float,
     if len(speeds) < MIN_SPEEDS or len(inclines) < MIN_INCLINES:
         raise ParamsError(f"{where}: {len(speeds)} speed(s) {list(speeds)} x {len(inclines)} incline(s) "
                           f"{list(inclines)}; a split needs at least {MIN_SPEEDS} speeds x {MIN_INCLINES} inclines "
-                          "(STUDY.md 17)")
+                          "(docs/study.md 17)")
     return speeds, inclines
 
 
@@ -144,7 +144,7 @@ def grid_of_tasks(subjects_per_task: dict[Task, int], where: str) -> tuple[tuple
             if counts.get((s, i), 0) < 2]
     if gaps:
         raise ParamsError(f"{where}: the task grid (speeds {list(speeds)} m/s x inclines {list(inclines)} deg) has "
-                          f"tasks recorded for fewer than 2 subjects: {'; '.join(gaps)} (STUDY.md 17)")
+                          f"tasks recorded for fewer than 2 subjects: {'; '.join(gaps)} (docs/study.md 17)")
     return speeds, inclines
 
 
@@ -181,7 +181,7 @@ def load_case(case: int | str, study: Study) -> list[Task]:
         if added and not set(added) - set(base):
             raise ParamsError(f"{path}: on this task grid (speeds {list(study.speeds)}, inclines "
                               f"{list(study.inclines)}) every added task {[list(t) for t in added]} already trains "
-                              "in the checkerboard, so the case adds none (STUDY.md 17)")
+                              "in the checkerboard, so the case adds none (docs/study.md 17)")
         return sorted(set(base) | set(added))
     if "train" not in raw or not isinstance(raw["train"], list):
         raise ParamsError(f"{path}: missing key 'rule' (e.g. checkerboard) or 'train' (a list of [speed, incline] "

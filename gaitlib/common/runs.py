@@ -281,7 +281,7 @@ def grid_record(study: Study, dataset: str) -> dict[str, Any]:
     if calibration is not None and task_key(*calibration) not in set(study.tasks):
         raise ParamsError(f"{study.params_dir / 'study.yaml'}: personalization.calibration_task "
                           f"{list(calibration)} is not on the data's task grid (speeds {list(study.speeds)} m/s, "
-                          f"inclines {list(study.inclines)} deg); choose one of its tasks (STUDY.md 15, 17)")
+                          f"inclines {list(study.inclines)} deg); choose one of its tasks (docs/study.md 15, 17)")
     as_lists = {case: {part: [list(t) for t in tasks] for part, tasks in split.items()}
                 for case, split in splits(study).items()}
     return {"dataset": dataset, "speeds_mps": list(study.speeds), "inclines_deg": list(study.inclines),

@@ -66,7 +66,7 @@ STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee an
              "r = 1 - mean(E_A) / mean(E_B) with a paired-bootstrap 95 % CI over seeds (2,000 resamples)")
 RULE = ("holds: the whole 95 % CI inside the range; does not hold: wholly outside; inconclusive: "
         "neither, or fewer than 5 seeds; not run: a run is missing; each judged on all seeds and again without "
-        "the failed seeds (STUDY.md 16): inconclusive (failed seed) where the two differ")
+        "the failed seeds (docs/study.md 16): inconclusive (failed seed) where the two differ")
 VERDICTS = ("direction", "size", "verdict")
 CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", *VERDICTS, "n_failed", "failed_seeds",
                  *(f"{v}_all" for v in VERDICTS), *(f"{v}{WITHOUT_FAILED}" for v in VERDICTS), "missing", "statistic"]

@@ -28,7 +28,7 @@ PROPOSED_FLOOR = 1.0  # the proposed loss of a fit missing every target by its S
 RULES = {"a": "non-finite loss",
          "b": "no better than the no-skill fit",
          "c": f"above the noise floor and more than {FAILED_FACTOR:g} x its siblings' median"}
-RULE_TEXT = ("STUDY.md 16: (a) a non-finite loss; (b) the kept weights' training loss no better than the no-skill "
+RULE_TEXT = ("docs/study.md 16: (a) a non-finite loss; (b) the kept weights' training loss no better than the no-skill "
              "fit (the mean curve over phase alone); (c) that loss above the noise floor (a fit missing every target "
              f"by its SE) and more than {FAILED_FACTOR:g} x its siblings' median")
 NOT_RECORDED = {"b": "no-skill loss not recorded", "c": "noise floor not recorded"}

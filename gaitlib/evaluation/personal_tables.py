@@ -133,7 +133,7 @@ def summary_line(table: pd.DataFrame, study: Study) -> str:
             parts.append(_ratio_text(row.iloc[0]))
     one = rec[rec["k"] == "1"]
     worst = float(one["ratio"].max()) if len(one) else np.nan
-    return ("Personalisation (STUDY.md 15; recommended method, 5 strides at the calibration task; ratio to the "
+    return ("Personalisation (docs/study.md 15; recommended method, 5 strides at the calibration task; ratio to the "
             "population model, 95 % CI over subjects): " + "; ".join(parts)
             + f". With 1 stride the worst model's ratio is {worst:.2f}.")
 

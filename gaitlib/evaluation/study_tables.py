@@ -207,12 +207,12 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
                    "their ratio with a paired CI over subjects", synthetic, built.loso_budget)
     written += _write_table(built.loso, folder, "loso", text)
-    text = caption("Training (STUDY.md 16): every trained seed's kept (best) and final training loss, whether it "
+    text = caption("Training (docs/study.md 16): every trained seed's kept (best) and final training loss, whether it "
                    f"failed and by which rule ({'; '.join(f'{r}: {why}' for r, why in RULES.items())}), the noise "
                    "floor, its siblings' median and its run's no-skill loss, and how its training ended", synthetic,
                    convergence_summary(built.final_losses))
     written += _write_table(built.final_losses, folder, "convergence", text)
-    text = caption("T10: personalisation from k strides at the calibration task (STUDY.md 15): RMSE against the "
+    text = caption("T10: personalisation from k strides at the calibration task (docs/study.md 15): RMSE against the "
                    "held-out subject's own mean curve at the other tasks (deg; mean over subjects, 95 % bootstrap CI "
                    "over subjects), its ratio to the population model (paired CI over subjects), the share of "
                    "(subject, task, joint) cells worse than the population model, the LOSO floor at the same tasks, "
@@ -221,7 +221,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
     written += _write_table(built.personal, folder, "T10_personalization", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))
-    text = caption("Claims check (STUDY.md sections 10 and 12)", synthetic,
+    text = caption("Claims check (docs/study.md sections 10 and 12)", synthetic,
                    f"Statistic: {claims_check.STATISTIC}. Rule: {claims_check.RULE}")
     body = built.claims.drop(columns="statistic").to_markdown(index=False)  # the statistic is in the caption, once
     written.append(write_atomic(folder / "claims.md", lambda tmp: Path(tmp).write_text(f"**{text}**\n\n{body}\n")))

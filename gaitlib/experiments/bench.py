@@ -57,6 +57,7 @@ from .bench_measures import (
     bench_keras_latency,
     bench_throughput,
     bench_training,
+    explorer_redraw,
     peak_gflops,
     synthetic_personal_reference,
 )
@@ -188,8 +189,10 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     frame["paper_profile_hours_plain"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["plain_s_per_epoch"])]
     frame["paper_profile_hours_fast"] = [paper_hours(m, s) for m, s in zip(frame["model"], frame["fast_s_per_epoch"])]
     frame = frame[COLUMNS + [c for c in frame.columns if c not in COLUMNS]]
+    log(f"[{time.perf_counter() - started:5.0f} s] the explorer's redraw on the study in {output_dir} ...")
+    explorer = pd.DataFrame(explorer_redraw(output_dir, 5 if quick else 20))
     write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
-          seconds=time.perf_counter() - started)
+          seconds=time.perf_counter() - started, explorer=explorer)
     return frame
 
 
@@ -216,11 +219,30 @@ def _markdown_table(frame: pd.DataFrame, columns: list[str], formats: dict[str, 
     return "\n".join(lines)
 
 
-def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float) -> Path:
+def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
+    """The explorer's redraw after a slider move against a bare controller query (issue 29: at most 150 ms)."""
+    if explorer.empty:
+        return ["## The explorer's redraw", "", f"No trained run in {output_dir}/runs: run the study first "
+                "(`make study`), then `make bench` measures the explorer on it.", ""]
+    return ["## The explorer's redraw", "",
+            _markdown_table(explorer, ["run", "query_ms", "redraw_ms", "redraw_p90_ms", "redraw_to_query"],
+                            {"query_ms": "{:.1f}", "redraw_ms": "{:.1f}", "redraw_p90_ms": "{:.1f}",
+                             "redraw_to_query": "{:.1f}x"}),
+            "", (f"On the study in {output_dir}: a redraw of notebooks/07_explore's live view after a speed slider "
+                 "move (the run's curve, the data at the nearest grid task, the baselines, the figure blitted and "
+                 "encoded as PNG; the browser's own display not included) against a bare controller query of the "
+                 "same 150-point stride, medians over the sweep, side by side. Budget (issue 29): 150 ms."), ""]
+
+
+def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float,
+          explorer: pd.DataFrame | None = None) -> Path:
     from gaitlib.common.runs import write_atomic, write_csv
 
     folder = Path(output_dir) / "bench"
     write_csv(frame, folder / "bench.csv")
+    explorer = pd.DataFrame() if explorer is None else explorer
+    if not explorer.empty:
+        write_csv(explorer, folder / "explorer.csv")
     singles = frame[frame["model"].isin(PAPER_TRAININGS)]
     complete = set(PAPER_TRAININGS) <= set(frame["model"])
     total = (f"{singles['paper_profile_hours_plain'].sum():.1f} h plain vs "
@@ -279,6 +301,7 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
          "machine wait for each other for milliseconds)."),
         "",
         *_personal_section(frame),
+        *_explorer_section(explorer, Path(output_dir)),
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
     return folder

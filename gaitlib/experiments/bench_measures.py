@@ -232,3 +232,35 @@ def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
         row["stride_speedup"] = row["keras_stride_us"] / row["numpy_stride_us"]
         row["controller_max_abs_diff_deg"] = float(np.max(np.abs(np.array(d["stride_values"])
                                                                   - row.pop("_keras_stride"))))
+
+
+def explorer_redraw(output_dir: Path | str, repeats: int = 20) -> list[dict]:
+    """The explorer's live redraw (``gaitlib.explore``) on a study's largest trained ensemble (BiLSTM+BiGRU when
+    there), at its first seed and at the seeds' mean: median milliseconds of a redraw after a slider move (a new
+    speed; the curves, the data and baselines at the nearest task, the figure rendered to PNG) against a bare
+    controller query of the same 150-point stride, side by side. Empty without a study in ``output_dir``."""
+    from gaitlib.explore import SEED_MEAN, Explorer, find_runs
+    from gaitlib.explore.view import PHASE
+
+    try:
+        runs = find_runs(output_dir)
+    except FileNotFoundError:
+        return []
+    order = ["bilstm_bigru", "lstm_gru", "bilstm", "bigru", "lstm", "gru", "dnn"]
+    run = min(runs, key=lambda r: (order.index(r.model) if r.model in order else len(order), r.case, r.loss))
+    rows = []
+    for seed in (run.seeds[0], SEED_MEAN):
+        explorer = Explorer(output_dir, model=f"{run.model}-{run.loss}", case=run.case, encoding=run.encoding,
+                            seed=seed)
+        low, high = explorer.controller.trained_ranges["speed_mps"]
+        speeds = np.linspace(low, high, repeats + 1)
+        explorer.draw(titled=False)  # the first draw renders the static background once
+        query_ms, redraw_ms = [], []
+        for speed in speeds[1:]:
+            query_ms.append(_timed(lambda e=explorer, s=speed: e.controller(PHASE, e.incline_deg, s)) * 1e3)
+            explorer.speed_mps = float(speed)
+            redraw_ms.append(_timed(lambda e=explorer: e.draw(titled=False)) * 1e3)
+        rows.append({"run": f"{run.label}, {explorer.seed_label()}", "query_ms": float(np.median(query_ms)),
+                     "redraw_ms": float(np.median(redraw_ms)), "redraw_p90_ms": float(np.percentile(redraw_ms, 90)),
+                     "redraw_to_query": float(np.median(redraw_ms) / np.median(query_ms))})
+    return rows

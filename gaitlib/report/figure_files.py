@@ -34,7 +34,7 @@ def write_training_figure(output_dir: Path | str, built: StudyTables) -> Path | 
         return None
     rules = "; ".join(f"{rule}: {why}" for rule, why in RULES.items())
     title = synthetic_label(f"Training: each seed's kept training loss; red crosses: failed, with the rule broken\n"
-                            f"(STUDY.md 16: {rules})", built.synthetic)
+                            f"(docs/study.md 16: {rules})", built.synthetic)
     fig = training_figure(built.final_losses, title)
     path = write_figure(fig, Path(output_dir) / "figures" / "training_final_loss.png")
     plt.close(fig)

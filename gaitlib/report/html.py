@@ -297,7 +297,7 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
         parts.append(_image(headline, _alt(headline)))
     parts.append(f"<p><strong>Failed seeds</strong> ({html.escape(RULE_TEXT)}; every comparison and claim is "
                  f"judged again without them): {html.escape(failed_text(built))}.</p>")
-    parts.append(f"<p><strong>Training</strong> (STUDY.md 16; per seed: tables/convergence.csv): "
+    parts.append(f"<p><strong>Training</strong> (docs/study.md 16; per seed: tables/convergence.csv): "
                  f"{html.escape(convergence_summary(built.final_losses))}.</p>")
     training = figures / "training_final_loss.png"
     if training.is_file():

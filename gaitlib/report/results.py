@@ -61,9 +61,9 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                      + " | ".join(cells) + " |")
     lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on all seeds and again without "
               f"them, inconclusive (failed seed) where the two differ): {failed_text(built)}."]
-    lines += ["", f"Training (STUDY.md 16; per seed: `tables/convergence.csv`): "
+    lines += ["", f"Training (docs/study.md 16; per seed: `tables/convergence.csv`): "
               f"{convergence_summary(built.final_losses)}."]
-    lines += ["", "Claims (STUDY.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
+    lines += ["", "Claims (docs/study.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
     lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
     for row in built.claims.itertuples():  # one verdict; both where the failed seeds change it
         direction, size, verdict = (claims.shown_claim_verdict(row, name) for name in claims.VERDICTS)
@@ -142,7 +142,7 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
     if table.empty:
         return []
     rows = table[table["joint"] == "all"]
-    lines = ["Leave one subject out (STUDY.md 13): RMSE against the held-out subject (deg, mean over joints, "
+    lines = ["Leave one subject out (docs/study.md 13): RMSE against the held-out subject (deg, mean over joints, "
              "tasks and subjects, 95 % CI over subjects) and its ratio to the floor (the other subjects' own mean "
              f"curve; {rows['n_subjects'].max()} subjects, {rows['n_seeds'].max()} seed(s) per fold)"
              + (f". {budget}." if budget else "") + ":", "",
@@ -163,7 +163,7 @@ def _loso_markdown(table: pd.DataFrame, budget: str) -> list[str]:
     lines += ["", "Floor RMSE: " + "; ".join(f"{s} {v:.2f} deg" for s, v in floors.items()) + "."]
     failed = rows[rows.get("failed_folds", pd.Series("", index=rows.index)).fillna("").astype(str) != ""]
     named = [f"{label(r.model)} ({r.setting}): {r.failed_folds}" for r in failed.itertuples()]
-    lines += [f"Failed folds (STUDY.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
+    lines += [f"Failed folds (docs/study.md 16's rule over the folds): {'; '.join(named) if named else 'none'}.", ""]
     return lines
 
 
@@ -209,7 +209,7 @@ def _continuity_markdown(t9: pd.DataFrame) -> list[str]:
         return []
     data = t9[t9["model"] == DATA_MEAN]
     runs = t9[t9["model"] != DATA_MEAN]
-    lines = ["The stride boundary (STUDY.md 14): the largest wrap jump |q(1) - q(0)| over tasks, seeds and joints "
+    lines = ["The stride boundary (docs/study.md 14): the largest wrap jump |q(1) - q(0)| over tasks, seeds and joints "
              "(deg), and the mean over joints of the mean slope jump (deg per cycle), with E; Case 1 and Case 2. "
              "The data's own mean curves: wrap jump at most "
              f"{data['wrap_max_deg'].max():.3f} deg, mean slope jump {data['slope_mean_deg_per_cycle'].mean():.1f} "

@@ -3,9 +3,9 @@
 epochs: 500
 learning_rate: 0.01
 batch_size: 10
-seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # training seeds, paired across models, losses and cases (STUDY.md section 12)
+seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # training seeds, paired across models, losses and cases (docs/study.md section 12)
 shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2, the paper); keras: Keras 3's one permutation
-recipe: converge        # STUDY.md 16: clipping, schedule, stop at convergence (epochs: the cap), best weights; paper: fixed epochs
+recipe: converge        # docs/study.md 16: clipping, schedule, stop at convergence (epochs: the cap), best weights; paper: fixed epochs
 fast: true
 tune: false
 validation_tasks: 2
@@ -15,7 +15,7 @@ search:
   epochs: [100, 500]
   learning_rate: [0.0001, 0.01]
   batch_size: [10, 32, 64]
-# Beyond the paper (STUDY.md 14, 13), in full: every seed, the profile's own training settings
+# Beyond the paper (docs/study.md 14, 13), in full: every seed, the profile's own training settings
 periodic:
   seeds: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
 loso:

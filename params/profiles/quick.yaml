@@ -3,9 +3,9 @@
 epochs: 300
 learning_rate: 0.01     # the peak rate, after the recipe's warm-up; the plateau schedule lowers it
 batch_size: 64
-seeds: [1, 2, 3, 4, 5]   # training seeds, paired across models, losses and cases (STUDY.md section 12)
+seeds: [1, 2, 3, 4, 5]   # training seeds, paired across models, losses and cases (docs/study.md section 12)
 shuffle: epoch          # epoch: a fresh seeded batch order every epoch (Keras 2, the paper); keras: Keras 3's one permutation
-recipe: converge        # STUDY.md 16: clipping, schedule, stop at convergence (epochs: the cap), best weights; paper: fixed epochs
+recipe: converge        # docs/study.md 16: clipping, schedule, stop at convergence (epochs: the cap), best weights; paper: fixed epochs
 fast: true
 tune: false
 validation_tasks: 2
@@ -15,7 +15,7 @@ search:
   epochs: [50, 200]
   learning_rate: [0.0003, 0.01]
   batch_size: [10, 32, 64]
-# Beyond the paper (STUDY.md 14, 13), cut to keep `make study` near 45 minutes on 2 cores (measured: 47.7):
+# Beyond the paper (docs/study.md 14, 13), cut to keep `make study` near 45 minutes on 2 cores (measured: 47.7):
 periodic:               # the periodic phase-encoding ablation of every learned model, both cases
   seeds: [1, 2, 3, 4, 5]  # the linear runs' seeds: periodic vs linear is a paired comparison
 loso:                   # leave one subject out: 10 folds x 2 settings, the main runs' recipe and budget

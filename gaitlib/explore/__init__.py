@@ -1,0 +1,22 @@
+"""Exploring a study's trained models live (notebooks/07_explore, ``make explore``).
+
+Takes in: a study's output folder (its runs' ``controller.npz`` files, ``data/targets.csv``, the baselines, the
+data's strides). Gives out: any trained run's hip, knee and ankle angles at any (speed, incline) in its trained
+range beside the data and the baselines, a personalised controller from a few strides, a continuous walk, and the
+curves and controllers on screen as files; ``explorer_widget`` wires it to ipywidgets.
+"""
+
+from .app import Explorer
+from .sources import SEED_MEAN, RunChoice, StudyData, find_runs, read_strides_csv, write_strides_csv
+
+
+def explorer_widget(output_dir, **choice):
+    """The explorer's widgets on ``output_dir`` (``choice``: ``Explorer``'s model, case, encoding, seed, speed,
+    incline and export folder)."""
+    from .widgets import ExplorerWidgets
+
+    return ExplorerWidgets(Explorer(output_dir, **choice))
+
+
+__all__ = ["Explorer", "SEED_MEAN", "RunChoice", "StudyData", "explorer_widget", "find_runs", "read_strides_csv",
+           "write_strides_csv"]

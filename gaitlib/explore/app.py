@@ -1,0 +1,190 @@
+"""The explorer: any trained run's joint angles at any (speed, incline) in its trained range, redrawn live, beside
+the data at the nearest grid task, the baselines and a personalised controller; and a continuous walk.
+
+``Explorer`` holds the state and computes what is drawn (tested without a browser); ``Explorer.widget()`` wires it
+to ipywidgets for a notebook or Voilà (``make explore``)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gaitlib.common.config import task_key
+from gaitlib.common.runs import GRID_FILE, data_dir
+from gaitlib.deploy.walking import continuous_walk, walk_inputs
+
+from .sources import SEED_MEAN, RunChoice, StudyData, find_runs, read_strides_csv
+from .view import PHASE, Curves, PhaseFigure, png, walk_figure, y_limits
+
+PERSONAL_SOURCES = ("none", "held-out subject", "CSV file")
+WALK_STRIDES = 12
+
+
+def _signed(value: float, unit: str, digits: int) -> str:
+    return f"{value:+.{digits}f} {unit}"
+
+
+class Explorer:
+    """The explorer's state on one study's output folder: the chosen run and seed, the query, the personalisation."""
+
+    def __init__(self, output_dir: Path | str, model: str = "", case: int | None = None, encoding: str = "linear",
+                 seed: int | str = SEED_MEAN, speed_mps: float | None = None, incline_deg: float | None = None,
+                 export_dir: Path | str | None = None):
+        self.output_dir = Path(output_dir)
+        self.data = StudyData(self.output_dir)
+        self.runs = find_runs(self.output_dir)
+        self.export_dir = Path(export_dir) if export_dir else self.output_dir / "explore"  # exports, saved figures
+        self.personal_note = ""
+        self.personal_controller = None
+        self.redraw_seconds: list[float] = []
+        self._figures: dict[int, PhaseFigure] = {}
+        self._limits = y_limits(self.data.targets.mean, self.data.targets.se, self.data.joints)
+        self.choose(self._find(model, case, encoding), seed)
+        calibration = self.data.calibration_task()
+        low_s, high_s = self.controller.trained_ranges["speed_mps"]
+        low_i, high_i = self.controller.trained_ranges["incline_deg"]
+        self.speed_mps = float(np.clip(calibration[0] if speed_mps is None else speed_mps, low_s, high_s))
+        self.incline_deg = float(np.clip(calibration[1] if incline_deg is None else incline_deg, low_i, high_i))
+
+    # ---- choosing -------------------------------------------------------------------------------------------
+    def _find(self, model: str, case: int | None, encoding: str) -> RunChoice:
+        """The run named by model ('lstm_gru' or 'lstm_gru-proposed'), case and encoding; the first that fits."""
+        for run in self.runs:
+            names = {run.model, f"{run.model}-{run.loss}"}
+            if (not model or model in names) and (case is None or run.case == case) and run.encoding == encoding:
+                return run
+        known = sorted({f"{r.model}-{r.loss} (case {r.case}, {r.encoding})" for r in self.runs})
+        raise ValueError(f"{self.output_dir}: no trained run model={model!r} case={case!r} encoding={encoding!r} "
+                         f"(trained: {', '.join(known)})")
+
+    def choose(self, run: RunChoice, seed: int | str = SEED_MEAN) -> None:
+        """Draw ``run`` at ``seed`` (or the seeds' mean) from now on; the personalisation is dropped."""
+        self.run, self.seed = run, seed
+        self.controller = run.controller(seed)
+        self.baselines = self.data.baselines(run.case, self.controller.train_tasks)
+        self.personal_controller, self.personal_note = None, ""
+        if run.case not in self._figures:
+            trained = [task_key(*t) for t in self.controller.train_tasks]
+            others = [t for t in self.data.targets.tasks if t not in trained]
+            self._figures[run.case] = PhaseFigure(self.data.joints, trained, self._case_test(run.case, others),
+                                                  self._limits)
+        self.figure = self._figures[run.case]
+
+    def _case_test(self, case: int, fallback: list) -> list:
+        """The case's test tasks (data/grid.json), else every grid task it did not train on."""
+        path = data_dir(self.output_dir) / GRID_FILE
+        try:
+            return [task_key(*t) for t in json.loads(path.read_text())["cases"][f"case{case}"]["test"]]
+        except (OSError, KeyError, ValueError, TypeError):
+            return fallback
+
+    def personalise(self, source: str, subject: str = "", n_strides: int = 5, csv_path: str = "",
+                    method: str = "recommended", calibration: tuple[float, float] | None = None) -> None:
+        """Personalise the chosen controller from a held-out subject's first ``n_strides`` calibration strides, or
+        from a CSV of strides (``sources.read_strides_csv``) recorded at ``calibration`` (speed m/s, incline deg)."""
+        if source not in PERSONAL_SOURCES:
+            raise ValueError(f"source={source!r}: expected one of {PERSONAL_SOURCES}")
+        if source == "none":
+            self.personal_controller, self.personal_note = None, ""
+            return
+        speed, incline = calibration or self.data.calibration_task()
+        if source == "held-out subject":
+            strides = self.data.subject_strides(subject, n_strides, task_key(speed, incline))
+            where = f"{len(strides)} stride(s) of {subject}"
+        else:
+            strides = read_strides_csv(csv_path, self.data.joints)
+            where = f"{len(strides)} stride(s) from {Path(csv_path).name}"
+        self.personal_controller = self.controller.personalized(strides, speed, incline, method)
+        chosen = self.personal_controller.personal
+        methods = ", ".join(chosen.get("methods", [chosen["method"]]))
+        self.personal_note = f"personalised ({method} -> {methods}) from {where} at {speed:g} m/s, {incline:+g} deg"
+
+    # ---- what is drawn --------------------------------------------------------------------------------------
+    def curves(self, speed_mps: float | None = None, incline_deg: float | None = None) -> Curves:
+        """Everything one view draws at the query (the current one unless given): the controller's own error
+        (ValueError naming the input and the trained range) when the query is outside the trained range."""
+        speed = self.speed_mps if speed_mps is None else float(speed_mps)
+        incline = self.incline_deg if incline_deg is None else float(incline_deg)
+        model = self.controller(PHASE, incline, speed)
+        personal = None if self.personal_controller is None else self.personal_controller(PHASE, incline, speed)
+        baselines = {name: curve(PHASE, incline, speed) for name, curve in self.baselines.items()}
+        return Curves(speed, incline, model, self.data.nearest(speed, incline), baselines, personal)
+
+    def seed_label(self) -> str:
+        return f"mean of {len(self.run.seeds)} seeds" if self.seed == SEED_MEAN else f"seed {self.seed}"
+
+    def title(self, curves: Curves) -> str:
+        data = curves.data
+        offset = (f"{_signed(data.speed_offset_mps, 'm/s', 2)}, {_signed(data.incline_offset_deg, 'deg', 1)}")
+        return (f"{self.run.label}, {self.seed_label()}: {curves.speed_mps:.2f} m/s, {curves.incline_deg:+.1f} deg"
+                f" | data: {data.task[0]:g} m/s, {data.task[1]:+g} deg ({offset} from the query)")
+
+    def set_query(self, speed_mps: float, incline_deg: float) -> None:
+        self.curves(speed_mps, incline_deg)  # raises, leaving the query as it was, when it is out of range
+        self.speed_mps, self.incline_deg = float(speed_mps), float(incline_deg)
+
+    def draw(self, titled: bool = True) -> tuple[bytes, str]:
+        """The live view's PNG at the current query (with its title drawn in, unless ``titled`` is False), and the
+        title."""
+        start = time.perf_counter()
+        curves = self.curves()
+        title = self.title(curves)
+        image = self.figure.update(curves, title if titled else "")
+        self.redraw_seconds.append(time.perf_counter() - start)
+        return image, title
+
+    def walk(self):
+        """The continuous walk (F7's ramps over the trained range) through the chosen controller, and the
+        personalised one when chosen: its figure."""
+        speeds, inclines = self.controller.trained_ranges["speed_mps"], self.controller.trained_ranges["incline_deg"]
+        inputs = walk_inputs(WALK_STRIDES, speed_mps=speeds, incline_deg=inclines)
+        walk = continuous_walk(self.controller, inputs)
+        personal = None if self.personal_controller is None else continuous_walk(self.personal_controller, inputs)
+        title = (f"{self.run.label}, {self.seed_label()}: a continuous walk, speed {speeds[0]:g}-{speeds[1]:g} m/s "
+                 f"and incline {inclines[0]:+g} to {inclines[1]:+g} deg and back, 1 stride/s")
+        return walk_figure(walk, self.data.joints, title, personal)
+
+    # ---- export ---------------------------------------------------------------------------------------------
+    def _stem(self) -> str:
+        seed = "mean" if self.seed == SEED_MEAN else f"seed{self.seed}"
+        encoding = "-periodic" if self.run.encoding == "periodic" else ""
+        return f"case{self.run.case}-{self.run.model}-{self.run.loss}{encoding}-{seed}"
+
+    def export_csv(self, path: Path | str | None = None) -> Path:
+        """The curves on screen as CSV (phase, then per joint the model, personalised, data mean and SE, baselines)."""
+        path = Path(path) if path else (self.export_dir / f"curve-{self._stem()}-{self.speed_mps:.2f}mps-"
+                                                          f"{self.incline_deg:+.1f}deg.csv")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.curves().frame(self.data.joints, "model").to_csv(path, index=False)
+        return path
+
+    def export_controller(self, path: Path | str | None = None) -> Path:
+        """The personalised controller as a controller.npz (one seed: the seeds' mean has no single file)."""
+        if self.personal_controller is None:
+            raise ValueError("no personalised controller: personalise first")
+        if self.seed == SEED_MEAN:
+            raise ValueError("the seeds' mean is several controllers: choose one seed to export its personalised "
+                             "controller.npz")
+        path = Path(path) if path else self.export_dir / f"controller-{self._stem()}-personalised.npz"
+        return self.personal_controller.save(path)
+
+    def save_figures(self, folder: Path | str | None = None) -> list[Path]:
+        """The live view and the walk as PNG files (what a headless run of the notebook leaves)."""
+        folder = Path(folder) if folder else self.export_dir
+        folder.mkdir(parents=True, exist_ok=True)
+        image, _ = self.draw()
+        phase_file, walk_file = folder / "explore.png", folder / "explore-walk.png"
+        phase_file.write_bytes(image)
+        walk_file.write_bytes(png(self.walk()))
+        return [phase_file, walk_file]
+
+
+def download_link(path: Path, text: str) -> str:
+    """An HTML link that downloads ``path``'s bytes from the page itself (Voilà serves no files of ours)."""
+    kind = "text/csv" if path.suffix == ".csv" else "application/octet-stream"
+    payload = base64.b64encode(path.read_bytes()).decode()
+    return f'<a download="{path.name}" href="data:{kind};base64,{payload}">{text}</a> (also saved as {path})'

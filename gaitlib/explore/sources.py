@@ -1,0 +1,213 @@
+"""What the explorer draws, read from a study's output folder: the trained runs' controllers (each seed, or the
+seeds' mean), the data's mean and SE at the nearest grid task, the baselines, and a person's calibration strides
+(a held-out subject's, or a CSV's)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gaitlib.baselines.interpolation import InterpModel
+from gaitlib.common.config import Study, Task, task_key
+from gaitlib.common.runs import baseline_dir, data_dir, parse_run_folder, read_source, study_for
+from gaitlib.data import load_gait
+from gaitlib.data.preprocess import kept_strides_of, load_targets, normalise
+from gaitlib.deploy import controller as controller_module
+from gaitlib.deploy.controller import Controller
+from gaitlib.evaluation.labels import label
+
+SEED_MEAN = "mean"          # the seed choice that averages every seed's controller
+N_PHASE = 150               # the data's phase samples: i / 149, i = 0..149
+STRIDES_COLUMNS = ("stride", "sample")  # a strides CSV: these, then one column per joint
+
+
+@dataclass(frozen=True)
+class RunChoice:
+    """One trained run of a study: a model, its loss and phase encoding on one case, with a controller per seed."""
+
+    case: int
+    model: str
+    loss: str
+    encoding: str
+    seeds: tuple[int, ...]
+    controller_files: tuple[Path, ...]
+
+    @property
+    def label(self) -> str:
+        periodic = ", periodic phase" if self.encoding == "periodic" else ""
+        return f"{label(self.model)} ({self.loss}{periodic}), case {self.case}"
+
+    def controller(self, seed: int | str = SEED_MEAN) -> "Controller | SeedMean":
+        """The run's controller at one seed, or (``seed="mean"``) the mean of every seed's."""
+        if seed == SEED_MEAN:
+            return SeedMean([controller_module.load(path) for path in self.controller_files])
+        if seed not in self.seeds:
+            raise ValueError(f"{self.label}: seed {seed!r} not trained (seeds {list(self.seeds)}, or 'mean')")
+        return controller_module.load(self.controller_files[self.seeds.index(seed)])
+
+
+def find_runs(output_dir: Path | str) -> list[RunChoice]:
+    """Every trained run under ``output_dir/runs`` with at least one seed's controller.npz, by case and model."""
+    root = Path(output_dir) / "runs"
+    choices = []
+    for case_folder in sorted(root.glob("case*")):
+        case = case_folder.name.removeprefix("case")
+        if not case.isdigit():
+            continue
+        for folder in sorted(p for p in case_folder.iterdir() if p.is_dir()):
+            parsed = parse_run_folder(folder.name)
+            seeds = sorted((int(p.name.removeprefix("seed")), p / "controller.npz") for p in folder.glob("seed*")
+                           if p.name.removeprefix("seed").isdigit() and (p / "controller.npz").is_file())
+            if parsed and seeds:
+                model, loss, encoding = parsed
+                choices.append(RunChoice(int(case), model, loss, encoding, tuple(s for s, _ in seeds),
+                                         tuple(f for _, f in seeds)))
+    if not choices:
+        raise FileNotFoundError(f"{root}: no trained run with a controller.npz; run the study first (make study)")
+    return choices
+
+
+class SeedMean:
+    """The mean of several seeds' controllers, called like one ``Controller`` (and personalised seed by seed)."""
+
+    def __init__(self, members: list[Controller]):
+        if not members:
+            raise ValueError("SeedMean: no controller to average")
+        first = members[0]
+        for member in members[1:]:
+            if member.joints != first.joints or member.trained_ranges != first.trained_ranges:
+                raise ValueError(f"{member.source}: joints or trained range differ from {first.source}")
+        self.members = members
+        self.joints, self.trained_ranges, self.train_tasks = first.joints, first.trained_ranges, first.train_tasks
+        self.name, self.source = first.name, f"mean of {len(members)} seeds"
+        personal = [m.personal for m in members if m.personal is not None]
+        self.personal = personal[0] | {"methods": sorted({p["method"] for p in personal})} if personal else None
+
+    def __call__(self, phase, incline_deg, speed_mps, **options) -> np.ndarray:
+        return np.mean([member(phase, incline_deg, speed_mps, **options) for member in self.members], axis=0)
+
+    def velocity(self, phase, incline_deg, speed_mps, **options) -> np.ndarray:
+        return np.mean([member.velocity(phase, incline_deg, speed_mps, **options) for member in self.members],
+                       axis=0)
+
+    def personalized(self, strides_deg, speed_mps: float, incline_deg: float,
+                     method: str = "recommended") -> "SeedMean":
+        return SeedMean([m.personalized(strides_deg, speed_mps, incline_deg, method) for m in self.members])
+
+
+@dataclass(frozen=True)
+class NearestTask:
+    task: Task              # (speed m/s, incline deg) of the grid task nearest the query
+    mean: np.ndarray        # (150, J) degrees: the inter-subject mean there
+    se: np.ndarray          # (150, J) degrees: its standard error
+    speed_offset_mps: float  # grid task minus query
+    incline_offset_deg: float
+
+
+class StudyData:
+    """The data a study's output folder was made from: its grid, targets (mean and SE per task), each case's
+    baselines, and its subjects' strides."""
+
+    def __init__(self, output_dir: Path | str, study: Study | None = None):
+        self.output_dir = Path(output_dir)
+        self.study = study_for(self.output_dir, study)
+        self.targets = load_targets(self.output_dir, self.study)
+        self.joints = tuple(self.targets.joints)
+        self._points = self._normalised(np.array(self.targets.tasks, dtype=float))
+        self._gait = None
+
+    def _normalised(self, tasks: np.ndarray) -> np.ndarray:
+        return np.stack([normalise(tasks[:, 0], "speed", self.study), normalise(tasks[:, 1], "incline", self.study)],
+                        axis=1)
+
+    @property
+    def speeds_mps(self) -> tuple[float, ...]:
+        return tuple(sorted({s for s, _ in self.targets.tasks}))
+
+    @property
+    def inclines_deg(self) -> tuple[float, ...]:
+        return tuple(sorted({i for _, i in self.targets.tasks}))
+
+    def nearest(self, speed_mps: float, incline_deg: float) -> NearestTask:
+        """The grid task nearest the query in normalised (speed, incline), ties to the lower speed, then incline."""
+        query = self._normalised(np.array([[speed_mps, incline_deg]], dtype=float))
+        distance = np.round(np.linalg.norm(self._points - query, axis=1), 9)
+        best = min(range(len(distance)), key=lambda k: (distance[k], self.targets.tasks[k]))
+        task = self.targets.tasks[best]
+        return NearestTask(task, self.targets.mean[best], self.targets.se[best],
+                           round(task[0] - speed_mps, 6), round(task[1] - incline_deg, 6))
+
+    def baselines(self, case: int, train_tasks) -> dict[str, object]:
+        """The case's basis controller (when its baseline run saved one) and the interpolation between its training
+        tasks: each called as ``curve(phase, incline_deg, speed_mps)`` -> (..., J) degrees."""
+        found: dict[str, object] = {}
+        basis = baseline_dir(self.output_dir, case, "basis") / "controller.npz"
+        if basis.is_file():
+            found["basis"] = controller_module.load(basis, clamp=True)
+        tasks = [task_key(*t) for t in train_tasks]
+        if tasks:
+            found["interp"] = InterpModel().fit(self.targets, tasks, self.study).predict
+        return found
+
+    def gait(self):
+        """The strides the targets came from (data/source.json's record), read once."""
+        if self._gait is None:
+            self._gait = load_gait(read_source(self.output_dir)["source"], side=self.study.side,
+                                   joints=self.study.joints)
+        return self._gait
+
+    def subjects(self) -> list[str]:
+        return list(self.gait().subjects)
+
+    def calibration_task(self) -> Task:
+        """Where the study's personalisation records a person's calibration strides (params ``personalization``)."""
+        return task_key(*self.study.personalization["calibration_task"])
+
+    def subject_strides(self, subject: str, n_strides: int, task: Task | None = None) -> np.ndarray:
+        """(k, 150, J): the first ``n_strides`` of a subject's kept strides at the calibration task."""
+        task = task or self.calibration_task()
+        if subject not in self.subjects():
+            raise ValueError(f"{data_dir(self.output_dir)}: no subject {subject!r} (subjects {self.subjects()})")
+        strides = kept_strides_of(self.gait(), self.study, subject, task)
+        if n_strides < 1:
+            raise ValueError(f"n_strides={n_strides}: expected at least 1")
+        return strides[:n_strides]
+
+
+def read_strides_csv(path: Path | str, joints: tuple[str, ...]) -> np.ndarray:
+    """(k, 150, J) strides from a CSV with columns ``stride, sample, <joint>...``: one row per stride and phase
+    sample (sample 0-149, at phase sample / 149), angles in degrees: the layout ``Controller.personalized`` takes."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: strides CSV not found")
+    frame = pd.read_csv(path)
+    missing = [c for c in (*STRIDES_COLUMNS, *joints) if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{path}: lacks columns {missing} (expected {', '.join((*STRIDES_COLUMNS, *joints))})")
+    samples = frame["sample"].to_numpy()
+    if not np.array_equal(np.sort(np.unique(samples)), np.arange(N_PHASE)):
+        raise ValueError(f"{path}: column sample must hold 0-{N_PHASE - 1} for every stride")
+    strides = []
+    for stride, rows in frame.groupby("stride", sort=True):
+        if len(rows) != N_PHASE or set(rows["sample"]) != set(range(N_PHASE)):
+            raise ValueError(f"{path}: stride {stride} has {len(rows)} rows, expected samples 0-{N_PHASE - 1} once")
+        strides.append(rows.sort_values("sample")[list(joints)].to_numpy(dtype=float))
+    values = np.stack(strides)
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{path}: contains empty, NaN or infinite angles")
+    return values
+
+
+def write_strides_csv(strides: np.ndarray, joints: tuple[str, ...], path: Path | str) -> Path:
+    """The inverse of ``read_strides_csv``: (k, 150, J) strides as a CSV of that layout."""
+    k, n_phase, _ = strides.shape
+    frame = pd.DataFrame({"stride": np.repeat(np.arange(k), n_phase), "sample": np.tile(np.arange(n_phase), k)})
+    for j, joint in enumerate(joints):
+        frame[joint] = strides[:, :, j].ravel()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(path, index=False)
+    return path

@@ -1,0 +1,109 @@
+"""The explorer (notebooks/07_explore, gaitlib.explore): what it draws is the controller's own curve, the personalised
+curve is ``Controller.personalized``'s, the notebook runs headless under papermill, and its redraw is benchmarked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gaitlib.deploy import controller as controller_module
+from gaitlib.explore import SEED_MEAN, Explorer, find_runs, read_strides_csv, write_strides_csv
+from gaitlib.explore.view import PHASE
+
+from conftest import KERNEL, REPO
+
+JOINTS = ("hip", "knee", "ankle")
+
+
+def test_strides_csv_round_trip_and_errors(tmp_path):
+    strides = np.random.default_rng(3).normal(size=(2, 150, 3))
+    path = write_strides_csv(strides, JOINTS, tmp_path / "strides.csv")
+    np.testing.assert_allclose(read_strides_csv(path, JOINTS), strides)
+    frame = pd.read_csv(path)
+    frame.drop(columns="knee").to_csv(tmp_path / "no_knee.csv", index=False)
+    with pytest.raises(ValueError, match=r"no_knee.csv: lacks columns \['knee'\]"):
+        read_strides_csv(tmp_path / "no_knee.csv", JOINTS)
+    frame.iloc[:-1].to_csv(tmp_path / "short.csv", index=False)
+    with pytest.raises(ValueError, match="short.csv: stride 1 has 149 rows"):
+        read_strides_csv(tmp_path / "short.csv", JOINTS)
+    frame.assign(hip=frame["hip"].where(frame.index != 5)).to_csv(tmp_path / "nan.csv", index=False)
+    with pytest.raises(ValueError, match="nan.csv: contains empty, NaN"):
+        read_strides_csv(tmp_path / "nan.csv", JOINTS)
+    with pytest.raises(FileNotFoundError, match="missing.csv"):
+        read_strides_csv(tmp_path / "missing.csv", JOINTS)
+
+
+def test_no_study_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no trained run with a controller.npz"):
+        find_runs(tmp_path)
+
+
+def test_drawn_curves_are_the_controllers(smoke_batch):
+    out, _ = smoke_batch
+    explorer = Explorer(out, model="gru", case=1, seed=SEED_MEAN, speed_mps=1.07, incline_deg=3.3)
+    files = explorer.run.controller_files
+    assert len(files) == 2, "the smoke profile trains 2 seeds"
+    members = [controller_module.load(f) for f in files]
+    curves = explorer.curves()
+    np.testing.assert_allclose(curves.model, np.mean([c(PHASE, 3.3, 1.07) for c in members], axis=0), atol=1e-6)
+    assert curves.data.task == (1.0, 2.5) and curves.data.speed_offset_mps == pytest.approx(-0.07)
+    assert set(curves.baselines) == {"basis", "interp"}
+    explorer.choose(explorer.run, explorer.run.seeds[1])
+    np.testing.assert_array_equal(explorer.curves().model, members[1](PHASE, 3.3, 1.07))
+    image, title = explorer.draw()
+    assert image[:8] == b"\x89PNG\r\n\x1a\n" and "1.07 m/s" in title and "seed" in title
+    # outside the trained range: the controller's own error, and the query stays where it was
+    with pytest.raises(ValueError, match="speed_mps = 1.3 is outside the trained range"):
+        explorer.set_query(1.3, 0.0)
+    assert explorer.speed_mps == pytest.approx(1.07)
+
+
+def test_personalised_curve_is_the_controllers(smoke_batch, tmp_path):
+    out, _ = smoke_batch
+    explorer = Explorer(out, model="dnn-proposed", case=1, seed=1, speed_mps=0.9, incline_deg=-4.0)
+    subject = explorer.data.subjects()[0]
+    explorer.personalise("held-out subject", subject, n_strides=3, method="offset")
+    strides = explorer.data.subject_strides(subject, 3)
+    expected = controller_module.load(explorer.run.controller_files[0]).personalized(strides, 1.0, 0.0, "offset")
+    drawn = explorer.curves()
+    np.testing.assert_array_equal(drawn.personal, expected(PHASE, -4.0, 0.9))
+    assert not np.allclose(drawn.personal, drawn.model), "personalising changed nothing"
+    assert "offset" in explorer.personal_note and subject in explorer.personal_note
+    # the same strides from a CSV give the same controller; the export reloads to the same curve
+    csv = write_strides_csv(strides, explorer.data.joints, tmp_path / "mine.csv")
+    explorer.personalise("CSV file", csv_path=str(csv), method="offset", calibration=(1.0, 0.0))
+    np.testing.assert_array_equal(explorer.curves().personal, drawn.personal)
+    saved = explorer.export_controller(tmp_path / "controller.npz")
+    np.testing.assert_array_equal(controller_module.load(saved)(PHASE, -4.0, 0.9), drawn.personal)
+    table = pd.read_csv(explorer.export_csv(tmp_path / "curve.csv"))
+    np.testing.assert_allclose(table["knee_personalised"], drawn.personal[:, 1], rtol=1e-6)
+    assert {"hip_model", "ankle_data_mean", "ankle_data_se", "knee_basis", "hip_interp"} <= set(table.columns)
+    explorer.choose(explorer.run, SEED_MEAN)
+    with pytest.raises(ValueError, match="personalise first"):
+        explorer.export_controller(tmp_path / "none.npz")
+
+
+def test_notebook_runs_headless(smoke_batch, tmp_path, child_processes):
+    import papermill
+
+    out, _ = smoke_batch
+    executed = tmp_path / "07_explore.ipynb"
+    papermill.execute_notebook(str(REPO / "notebooks" / "07_explore.ipynb"), str(executed), kernel_name=KERNEL,
+                               parameters={"output_dir": str(out), "export_dir": str(tmp_path / "explore")},
+                               progress_bar=False)
+    figures = sorted(p.name for p in (tmp_path / "explore").glob("*.png"))
+    assert figures == ["explore-walk.png", "explore.png"]
+    assert (tmp_path / "explore" / "explore.png").stat().st_size > 20_000
+    assert not (out / "explore").exists(), "the shared smoke batch was written into"
+
+
+def test_bench_measures_the_redraw(smoke_batch):
+    from gaitlib.experiments.bench_measures import explorer_redraw
+
+    out, _ = smoke_batch
+    rows = explorer_redraw(out, repeats=3)
+    assert [row["run"].split(",")[-1].strip() for row in rows] == ["seed 1", "mean of 2 seeds"]
+    for row in rows:
+        assert row["run"].startswith("GRU") and row["query_ms"] > 0
+        assert row["redraw_to_query"] > 1, "a redraw queries the controller and renders: it cannot cost less"
