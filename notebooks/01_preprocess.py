@@ -23,7 +23,7 @@
 # %% tags=["parameters"]
 data_path = ""  # empty: the synthetic stand-in
 output_dir = "outputs"
-seed = 42  # of the synthetic data
+data_seed = 42  # of the synthetic data (not a training seed)
 
 # %%
 from pathlib import Path
@@ -34,7 +34,7 @@ from gaitlib.common.runs import resolve_path
 from gaitlib.study.preprocessing import preprocess
 
 output_dir = resolve_path(output_dir)  # relative paths start at the repository root, as in the batch
-result = preprocess(data_path, output_dir, seed)
+result = preprocess(data_path, output_dir, data_seed)
 gait, targets = result.gait, result.targets
 
 # %%

@@ -209,18 +209,37 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     assert len(cache) == 1 and next(iter(cache.values())) == runner.data_identity(data)["sha256"]
 
 
-def test_seeds_option():
-    from gaitlib.common.config import ParamsError
-    from gaitlib.study.batch import resolve_seeds
+def test_seeds_have_one_grammar_and_name_their_part(study):
+    from gaitlib.common.config import ParamsError, load_profile
+    from gaitlib.common.profile import parse_seeds
+    from gaitlib.study.training import chosen_seeds
 
-    assert resolve_seeds(None, [1, 2, 3]) == [1, 2, 3]
-    assert resolve_seeds(["2"], [1, 2, 3]) == [1, 2]
-    assert resolve_seeds(["7", "9"], [1, 2, 3]) == [7, 9]
-    assert resolve_seeds(["7,"], [1, 2, 3]) == [7]
-    with pytest.raises(ParamsError, match="between 1 and the profile's 3 seeds"):
-        resolve_seeds(["5"], [1, 2, 3])
-    with pytest.raises(ParamsError, match="seeds"):
-        resolve_seeds(["0", "1"], [1, 2, 3])
+    # the command line's words, a notebook's int or list: one grammar
+    assert parse_seeds(["7", "9"]) == parse_seeds("7,9") == parse_seeds([7, 9]) == [7, 9]
+    assert parse_seeds(["7"]) == parse_seeds("7,") == parse_seeds(7) == [7]
+    with pytest.raises(ParamsError, match=r"^--seeds='x' \(from the command line\): expected one integer"):
+        parse_seeds(["x"], "--seeds")
+    assert chosen_seeds(None, None, (1, 2, 3)) == [1, 2, 3] and chosen_seeds(4, None, (1,)) == [4]
+    assert chosen_seeds(4, [5, 6], (1,)) == [5, 6]  # seeds wins over seed
+    smoke = load_profile("smoke", study)
+    assert (smoke.main.seeds, smoke.periodic.seeds, smoke.loso.seeds) == ((1, 2), (1, 2), (1,))
+    changed = smoke.with_seeds(main=["3"], loso=None)
+    assert (changed.main.seeds, changed.periodic.seeds, changed.loso.seeds) == ((3,), (1, 2), (1,))
+    with pytest.raises(ParamsError, match=r"^--loso-seeds=\[0, 1\]"):
+        smoke.with_seeds(loso=["0", "1"])
+    with pytest.raises(ParamsError, match=r"^--periodic-seeds=\[2, 2\].*repeated"):
+        smoke.with_seeds(periodic="2,2")
+
+
+def test_batch_help_names_the_part_each_seed_option_changes():
+    help_text = subprocess.run([sys.executable, "-m", "gaitlib.batch", "--help"], capture_output=True, text=True,
+                               check=True).stdout
+    flat = " ".join(help_text.split())
+    assert "--seeds SEEDS" in help_text or "--seeds SEEDS [SEEDS ...]" in flat
+    for option, part in (("--seeds", "main runs"), ("--periodic-seeds", "periodic ablation"),
+                         ("--loso-seeds", "leave-one-subject-out folds")):
+        assert f"training seeds of the {part}" in flat and option in flat
+    assert flat.count("it changes only this part") == 3
 
 
 def _notebook(path, *sources):

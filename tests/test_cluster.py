@@ -106,7 +106,7 @@ def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluste
     # The local run to match is the shared smoke batch (same profile and seeds, --jobs 2): the GRU on Case 1, one
     # training job, which the killed worker was running and the other one reruns.
     local, _ = smoke_batch
-    args = ["--cases", "1", "--models", "gru", "--seeds", "2", *_only_main()]
+    args = ["--cases", "1", "--models", "gru", "--seeds", "1", "2", *_only_main()]
 
     out = tmp_path / "cluster"
     command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir", str(out), "--kernel",

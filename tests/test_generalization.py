@@ -249,11 +249,14 @@ def test_every_file_the_report_reads_is_watched(locohub_study, tmp_path):
 
 
 def test_only_plans_the_parts_asked_for(tmp_path, study):
+    from gaitlib.common.config import load_profile
     from gaitlib.study.job_plan import plan
 
+    quick = load_profile("quick", study)
+
     def names(parts, subjects=None):
-        return [job.name for job in plan(tmp_path, "quick", "", [1, 2], list(study.model_names), [1, 2, 3, 4, 5],
-                                         parts=parts, subjects=subjects)]
+        return [job.name for job in plan(tmp_path, quick, "", [1, 2], list(study.model_names), parts=parts,
+                                         subjects=subjects)]
 
     loso = names(("loso",))
     assert loso[0] == "preprocess" and loso[-1] == "report"
@@ -264,10 +267,14 @@ def test_only_plans_the_parts_asked_for(tmp_path, study):
     assert names(("loso",), ["AB02"])[1:-1] == ["loso AB02"]
     main = names(("main",))
     assert not any("periodic" in n or n.startswith("loso") for n in main) and "baselines case2" in main
-    jobs = plan(tmp_path, "quick", "", [1], ["dnn"], [1], parts=("continuity",))
+    jobs = plan(tmp_path, quick.with_seeds(main=[1]), "", [1], ["dnn"], parts=("continuity",))
     periodic = [j for j in jobs if "periodic" in j.name]
-    # the periodic ablation on the linear runs' seeds (docs/study.md 14: a paired comparison)
+    # the periodic ablation on its own part's seeds, the linear runs' in quick (docs/study.md 14: a paired
+    # comparison): --seeds changes the main runs alone, --periodic-seeds this part
     assert periodic[0].parameters["seeds"] == [1, 2, 3, 4, 5] and periodic[0].parameters["phase_encoding"] == "periodic"
+    jobs = plan(tmp_path, quick.with_seeds(periodic="2,3", loso=[4]), "", [1], ["dnn"], parts=("continuity", "loso"))
+    assert [j.parameters["seeds"] for j in jobs if "periodic" in j.name] == [[2, 3]]
+    assert {tuple(j.parameters["seeds"]) for j in jobs if j.name.startswith("loso ")} == {(4,)}
 
 
 def test_part_blocks_are_checked(study):
@@ -278,7 +285,7 @@ def test_part_blocks_are_checked(study):
     with pytest.raises(ParamsError, match="unknown: 'shuffle'"):
         load_profile("quick", study, {"periodic": {"seeds": [1], "shuffle": "none"}})
     settings = generalization.loso_settings("quick", study)
-    main = load_profile("quick", study)
+    main = load_profile("quick", study).main.training
     # quick: LOSO on the main runs' recipe and budget (docs/study.md 13, 16); a profile may still give it its own
     assert settings["seeds"] == [1] and settings["training"]["tune"] is False
     assert all(settings["training"][k] == main[k] for k in ("epochs", "learning_rate", "batch_size", "recipe"))

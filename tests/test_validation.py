@@ -204,7 +204,14 @@ def test_no_tensorflow_import():
 @pytest.mark.parametrize("name", ["paper", "quick", "smoke"])
 def test_shipped_profiles_pass(name, study):
     profile = load_profile(name, study)
-    assert profile["name"] == name and set(profile) == set(validation.RULES) | {"name"}
+    assert profile.name == name and set(profile.settings) == set(validation.RULES) | {"name"}
+    # each part parsed once: its seeds apart, its training settings without seeds or part blocks
+    assert profile.main.seeds == tuple(profile.settings["seeds"])
+    for part in (profile.main, profile.periodic, profile.loso):
+        assert set(part.training) == set(validation.RULES) - {"seeds", "periodic", "loso"} and part.seeds
+    assert profile.loso.training["tune"] is False
+    with pytest.raises(TypeError):
+        profile.main.training["epochs"] = 1  # read-only: a consumer cannot change what another reads
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -231,7 +238,7 @@ def test_unknown_override_is_named(study):
 
 def test_good_overrides_are_normalised_and_none_keeps_the_profile(study):
     overrides = {"epochs": 3.0, "learning_rate": 1, "batch_size": None, "tune": True, "fast": None}
-    profile = load_profile("smoke", study, overrides)
+    profile = load_profile("smoke", study, overrides).main.training
     assert profile["epochs"] == 3 and type(profile["epochs"]) is int
     assert profile["learning_rate"] == 1.0 and profile["batch_size"] == 64 and profile["tune"] is True
 
@@ -250,7 +257,7 @@ def test_bad_profile_file_is_named(study, tmp_path):
     with pytest.raises(ParamsError, match=f"^{re.escape(f'epochs=2.5 (from {path}): expected an integer >= 1')}"):
         load_profile("bad", bad_study)
     # An override replaces the bad value, and then the error names the override, not the file.
-    assert load_profile("bad", bad_study, {"epochs": 4})["epochs"] == 4
+    assert load_profile("bad", bad_study, {"epochs": 4}).main.training["epochs"] == 4
     with pytest.raises(ParamsError, match=rf"^epochs=0 \(from {OVERRIDE_ORIGIN}\)"):
         load_profile("bad", bad_study, {"epochs": 0})
 

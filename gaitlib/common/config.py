@@ -9,7 +9,9 @@ from typing import Any
 
 import yaml
 
-from .validation import OVERRIDE_ORIGIN, ParamsError, validate_training
+from .profile import Profile, read_profile
+from .profile import list_profiles as profile_names
+from .validation import ParamsError
 
 PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
 
@@ -211,24 +213,10 @@ def splits(study: Study) -> dict[str, dict[str, list[Task]]]:
 
 
 def list_profiles(study: Study) -> list[str]:
-    return sorted(p.stem for p in (study.params_dir / "profiles").glob("*.yaml"))
+    return profile_names(study.params_dir)
 
 
-def load_profile(name: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A training profile, with any non-None override taking precedence, every value checked.
-
-    The rules are gaitlib.common.validation's: a bad or unknown key, in the file or in an override,
-    raises ParamsError naming the parameter, its value, the valid range and where it came from.
-    """
-    path = study.params_dir / "profiles" / f"{name}.yaml"
-    if not path.is_file():
-        raise ParamsError(f"profile {name!r}: no file {path} "
-                          f"(known profiles: {', '.join(list_profiles(study))})")
-    settings = load_yaml(path)
-    origin = dict.fromkeys(settings, str(path))
-    for key, value in (overrides or {}).items():
-        if value is not None:
-            settings[key], origin[key] = value, OVERRIDE_ORIGIN
-    profile = validate_training(settings, origin)
-    profile["name"] = name
-    return profile
+def load_profile(name: str, study: Study, overrides: dict[str, Any] | None = None) -> Profile:
+    """The training profile ``name`` of this study, parsed once (gaitlib.common.profile): every value checked,
+    any non-None override taking precedence, and its parts (main, periodic, LOSO) with their seeds."""
+    return read_profile(name, study.params_dir, overrides)

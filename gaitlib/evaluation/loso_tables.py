@@ -58,7 +58,7 @@ def loso_made(output_dir: Path | str, setting: str, model: str, subjects: list[s
     try:
         from gaitlib.common.config import load_profile
 
-        main = load_profile(str(profile), load_study())
+        main = load_profile(str(profile), load_study()).main.training
     except (ValueError, OSError):  # a profile that is no longer in params/: its name alone
         return str(profile)
     smaller = [f"{training[k]} {k.replace('_', ' ')}" for k in ("epochs",) if k in training and training[k] != main[k]]

@@ -132,7 +132,7 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
 
     study = load_study()
     configure_threads(study.training_threads)  # as every training of the study: the peak is measured the same way
-    study_batch = int(load_profile("quick", study)["batch_size"])
+    study_batch = int(load_profile("quick", study).main.training["batch_size"])
     started = time.perf_counter()
     epochs = epochs or (1 if quick else 3)
     keras_calls, keras_budget = (100, 0.5) if quick else (1000, 3.0)

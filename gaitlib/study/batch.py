@@ -1,7 +1,7 @@
 """The batch runner: every notebook of the study as a papermill job, resumable and fault-tolerant.
 
     python -m gaitlib.batch --profile quick            # the whole study (what `make study` runs)
-    python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke --seeds 2
+    python -m gaitlib.batch --models dnn lstm --cases 1 --profile smoke --seeds 1 2
 
 Its command line: the options checked, the jobs planned (``job_plan``) and run (``runner``: a job runs when
 its inputs are ready and its stamp changed, up to ``--jobs`` at a time, default one per core, or on a Dask
@@ -18,31 +18,12 @@ import time
 from pathlib import Path
 
 from gaitlib.common.config import ParamsError, load_profile, load_study
+from gaitlib.common.profile import PARTS as PROFILE_PARTS
+from gaitlib.common.profile import Profile
 from gaitlib.common.runs import BatchLock, BatchLocked, resolve_data_path, resolve_path
 
 from .job_plan import PARTS, Job, plan
 from .runner import Runner, summary
-
-
-def resolve_seeds(values: list[str] | None, profile_seeds: list[int]) -> list[int]:
-    """``--seeds N`` takes the profile's first N; ``--seeds 1 2 3`` or ``--seeds 7,`` lists them."""
-    from gaitlib.common.validation import check_seeds
-
-    if not values:
-        return list(profile_seeds)
-    parts = [p for value in values for p in str(value).split(",") if p.strip()]
-    try:
-        numbers = [int(p) for p in parts]
-    except ValueError:
-        raise ParamsError(f"--seeds {' '.join(values)}: expected a count or a list of integers") from None
-    if len(values) == 1 and "," not in values[0]:
-        count = numbers[0]
-        if not 1 <= count <= len(profile_seeds):
-            raise ParamsError(f"--seeds {count}: a count must be between 1 and the profile's "
-                              f"{len(profile_seeds)} seeds {profile_seeds}; give a list (e.g. --seeds 1 2 3 "
-                              "or --seeds 7,) for other seeds")
-        return list(profile_seeds[:count])
-    return check_seeds(numbers, "--seeds")
 
 
 def check_kernel(name: str) -> None:
@@ -74,11 +55,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cases", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--models", nargs="+", default=list(study.model_names),
                         help="models to train (default: all seven); the DNN also runs the mae/mse ablation")
+    seeds_help = ("training seeds of the {part}, one or a list (--seeds 7, --seeds 1 2 3 or 1,2,3); it changes only "
+                  "this part (default: the profile's {key})")
     parser.add_argument("--seeds", nargs="+", default=None,
-                        help="N: the profile's first N seeds; or a list, e.g. --seeds 1 2 3 (--seeds 7, for one)")
+                        help=seeds_help.format(part="main runs (the paper's models, losses and cases)", key="seeds"))
+    parser.add_argument("--periodic-seeds", nargs="+", default=None, metavar="SEEDS",
+                        help=seeds_help.format(part="periodic ablation's runs", key="periodic.seeds")
+                        + "; paired with the main runs' seeds of the same number")
+    parser.add_argument("--loso-seeds", nargs="+", default=None, metavar="SEEDS",
+                        help=seeds_help.format(part="leave-one-subject-out folds", key="loso.seeds"))
     parser.add_argument("--jobs", type=int, default=_cores(),
                         help=f"papermill processes at once (default: one per core, here {_cores()})")
-    parser.add_argument("--data-seed", type=int, default=study.seed, help="seed of the synthetic data")
+    parser.add_argument("--data-seed", type=int, default=study.seed,
+                        help="seed of the synthetic data, not a training seed (default: study.yaml's)")
     parser.add_argument("--force", action="store_true", help="rerun jobs even if their outputs are complete")
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
     parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
@@ -96,13 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     data_path = resolve_data_path(args.data_path)
     models = [m for part in args.models for m in part.split(",") if m]
     try:
-        seeds = resolve_seeds(args.seeds, load_profile(args.profile, study)["seeds"])
+        profile = load_profile(args.profile, study).with_seeds(main=args.seeds, periodic=args.periodic_seeds,
+                                                               loso=args.loso_seeds)
         if not (args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):  # a cluster's workers have their own
             check_kernel(args.kernel)
     except ParamsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    jobs = plan(output_dir, args.profile, data_path, args.cases, models, seeds, args.data_seed, tuple(args.only),
+    jobs = plan(output_dir, profile, data_path, args.cases, models, args.data_seed, tuple(args.only),
                 args.loso_subjects)
     client, scheduler = None, None
     try:
@@ -134,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"note: cancelled {len(cancelled)} job(s) of that batch still running on the cluster: "
                       + ", ".join(cancelled))
         at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
-        print(f"batch: profile {args.profile}, seeds {seeds}, parts {', '.join(args.only)}, {at_once}, "
+        seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
+        print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
         start = time.perf_counter()
         runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)
@@ -142,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         runner.lock_token = lock.token
         runner.run(jobs)
         seconds = time.perf_counter() - start
-        _write_batch_record(output_dir, args.profile, seeds, data_path, args.jobs, seconds, jobs)
+        _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs)
         runner.render_reports(jobs)
     finally:
         lock.release()
@@ -174,7 +165,7 @@ def _connect_cluster(option: str | None, output_dir: Path):
     return client, address
 
 
-def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_path: str, parallel: int,
+def _write_batch_record(output_dir: Path, profile: Profile, data_path: str, parallel: int,
                         seconds: float, jobs: list[Job]) -> None:
     """The settings and timing of the last batch that ran anything, for the report's summary."""
     from gaitlib.common.runs import write_json
@@ -182,7 +173,9 @@ def _write_batch_record(output_dir: Path, profile: str, seeds: list[int], data_p
     if not any(job.status in ("ok", "failed") for job in jobs):
         return
 
-    write_json({"profile": profile, "seeds": seeds, "data_path": data_path or "(synthetic stand-in)",
+    write_json({"profile": profile.name, "seeds": list(profile.main.seeds),
+                "part_seeds": {part: list(profile.part(part).seeds) for part in PROFILE_PARTS},
+                "data_path": data_path or "(synthetic stand-in)",
                 "jobs": parallel, "seconds": round(seconds, 1), "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
                 "status": {job.name: job.status for job in jobs},
                 "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"},

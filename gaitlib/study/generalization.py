@@ -117,11 +117,8 @@ def score_fold(fold: Fold, predictions: np.ndarray, tasks: list[Task], seed: int
 def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The profile's training settings with its ``loso`` block applied (its seeds, and any epochs,
     learning rate or batch size of its own). The search is not run per fold: the fixed values are."""
-    settings = load_profile(profile, study, overrides)
-    block = settings["loso"] or {"seeds": settings["seeds"][:1]}  # none given: the first seed, own values
-    training = {k: v for k, v in settings.items() if k not in ("name", "periodic", "loso", "seeds")}
-    training.update({k: v for k, v in block.items() if k != "seeds"}, tune=False)
-    return {"profile": profile, "seeds": list(block["seeds"]), "training": training}
+    part = load_profile(profile, study, overrides).loso
+    return {"profile": profile, "seeds": list(part.seeds), "training": dict(part.training)}
 
 
 def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
@@ -250,9 +247,9 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     """Leave-one-subject-out for the models and settings asked for (``setting='all'``: both, from one
     training per model and fold): every fold (``subject=''``) or only the named held-out subject(s) (the
     batch runs one job per subject); then each model's combined errors.csv per setting."""
+    from gaitlib.common.profile import parse_seeds
     from gaitlib.common.provenance import file_sha256, git_state, source_digest
     from gaitlib.common.runs import data_dir, resolve_data_path
-    from gaitlib.common.validation import check_seeds
 
     from .seed_reuse import _versions
 
@@ -267,7 +264,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
         check_study_baseline_params(load_baseline_params(study))  # as in the main study: no fixed basis orders
     settings = loso_settings(profile, study, overrides)
     if seeds is not None:
-        settings["seeds"] = check_seeds(seeds, "notebook/batch parameter")
+        settings["seeds"] = parse_seeds(seeds, "seeds", "notebook/batch parameter")
     source = read_source(output_dir)
     gait = load_gait(source, study)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))

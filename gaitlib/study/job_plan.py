@@ -9,7 +9,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gaitlib.common.config import load_profile, load_study
+from gaitlib.common.config import load_study
+from gaitlib.common.profile import Profile, StudyPart
 from gaitlib.common.runs import (
     BASELINE_NAMES,
     ERRORS_SEEDS,
@@ -53,13 +54,14 @@ PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study;
 # subject out; personalisation inside its folds (docs/study.md 15)
 
 
-def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, seeds: list[int],
-               encoding: str, targets: Path, settings: dict) -> Job:
+def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, part: StudyPart,
+               encoding: str, targets: Path) -> Job:
     """One model x loss x case (x phase encoding) over its seeds; ensembles wait for their members."""
     from gaitlib.common.config import load_case
 
     from .schedule import JOB_START_S, SMALL_JOB_S, training_seconds
 
+    seeds, settings = part.seeds, part.training
     folder = run_dir(out, case, model, loss, encoding)
     members = study.ensembles.get(model, ())
     names = [n for n in SEED_OUTPUTS if not (members and n == "history.csv")]  # an ensemble is never trained
@@ -92,9 +94,8 @@ def loso_subjects(data_path: str, study) -> list[str]:
         return []
 
 
-def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], models: list[str],
-         seeds: list[int], data_seed: int | None = None, parts: tuple[str, ...] = PARTS,
-         subjects: list[str] | None = None) -> list[Job]:
+def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], models: list[str],
+         data_seed: int | None = None, parts: tuple[str, ...] = PARTS, subjects: list[str] | None = None) -> list[Job]:
     """The study's jobs: preprocessing; ``main``: every model x case x loss (all seeds in one job) and
     the baselines; ``continuity``: every learned model with the periodic phase encoding (the
     profile's ``periodic`` seeds); ``loso``: one job per held-out subject, both settings (notebook 05;
@@ -103,7 +104,7 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
     from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
     from gaitlib.evaluation.study_tables import table_files
-    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING, TRAINING_CASE, loso_settings
+    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING, TRAINING_CASE
 
     from .schedule import JOB_START_S, SMALL_JOB_S, training_seconds
 
@@ -112,14 +113,13 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
     targets = out / "data" / "targets.csv"
     common = {"output_dir": str(out), "data_path": data_path}
     data_seed = study.seed if data_seed is None else data_seed
-    jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "seed": data_seed},
+    jobs = [Job("preprocess", "01_preprocess.ipynb", {**common, "data_seed": data_seed},
                 out / "data" / "01_preprocess.ipynb",
                 [targets, out / "data" / "source.json", out / "data" / "continuity.csv",
                  out / "data" / GRID_FILE], wave=0,
                 data_file=data_path, cost=SMALL_JOB_S["preprocess"])]
-    settings = load_profile(profile, study)
     if "main" in parts:
-        jobs += [_train_job(out, common, study, case, model, loss, profile, seeds, "linear", targets, settings)
+        jobs += [_train_job(out, common, study, case, model, loss, profile.name, profile.main, "linear", targets)
                  for case, model, loss in study_runs(study, cases, models)]
         for case in cases:
             folder = out / "baselines" / f"case{case}"
@@ -129,24 +129,24 @@ def plan(output_dir: Path, profile: str, data_path: str, cases: list[int], model
                             + [folder / "basis" / "cv.csv", folder / "basis" / "orders.yaml"],
                             [targets], wave=1, cost=SMALL_JOB_S["baselines"]))
     if "continuity" in parts:
-        periodic_seeds = (settings["periodic"] or {"seeds": settings["seeds"]})["seeds"]  # none given: all
-        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile, periodic_seeds, "periodic", targets,
-                            settings) for case in cases for model in models]
+        jobs += [_train_job(out, common, study, case, model, PROPOSED, profile.name, profile.periodic, "periodic",
+                            targets) for case in cases for model in models]
     if "loso" in parts:
         loso_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
-        fold_settings = loso_settings(profile, study)
+        fold = profile.loso
         singles = dict.fromkeys(m for name in models for m in study.ensembles.get(name, (name,)))
         fold_cost = JOB_START_S + training_seconds(singles, study, len(load_case(TRAINING_CASE, study)) * study.n_phase,
-                                                   len(fold_settings["seeds"]), fold_settings["training"])
+                                                   len(fold.seeds), fold.training)
         for subject in folds:  # one job per held-out subject: one training serves both settings
             outputs = [fold_dir(out, setting, m, subject) / name for setting in SETTINGS for m in loso_models
                        for name in ("errors.csv", "params.yaml")]
             outputs += [fold_dir(out, PERSONAL_SETTING, m, subject) / CURVES for m in loso_models]
             jobs.append(Job(f"loso {subject}", "05_generalization.ipynb",
-                            {**common, "setting": "all", "model": loso_models, "profile": profile,
-                             "subject": subject}, out / "loso" / "folds" / f"{subject}.ipynb",
-                            outputs, [targets, out / "data" / "source.json"], wave=1, cost=fold_cost))
+                            {**common, "setting": "all", "model": loso_models, "profile": profile.name,
+                             "seeds": list(fold.seeds), "subject": subject},
+                            out / "loso" / "folds" / f"{subject}.ipynb", outputs,
+                            [targets, out / "data" / "source.json"], wave=1, cost=fold_cost))
     if "personal" in parts:
         personal_models = [*models, *LOSO_BASELINES]
         folds = loso_subjects(data_path, study) if subjects is None else list(subjects)

@@ -47,17 +47,17 @@ def subjects_per_task(gait: GaitData) -> dict[tuple[float, float], int]:
     return {task: len(names) for task, names in subjects.items()}
 
 
-def synthetic_path(output_dir: Path | str, seed: int) -> Path:
-    return data_dir(output_dir) / f"InclineExperiment_synthetic_seed{seed}.mat"
+def synthetic_path(output_dir: Path | str, data_seed: int) -> Path:
+    return data_dir(output_dir) / f"InclineExperiment_synthetic_seed{data_seed}.mat"
 
 
-def load_gait_data(data_path: str, output_dir: Path | str, study: Study, seed: int) -> GaitData:
+def load_gait_data(data_path: str, output_dir: Path | str, study: Study, data_seed: int) -> GaitData:
     """The real file when a path is given, else the synthetic stand-in (written, then read back)."""
     if data_path:
         return load_gait(data_path, side=study.side, joints=study.joints)
     from gaitlib.data.synth import write_synthetic
 
-    path = write_synthetic(synthetic_path(output_dir, seed), study, seed=seed)
+    path = write_synthetic(synthetic_path(output_dir, data_seed), study, seed=data_seed)
     return load_incline_experiment(path, side=study.side, joints=study.joints)
 
 
@@ -69,18 +69,19 @@ class Preprocessed:
 
 
 @writes_output_folder
-def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: int | None = None,
+def preprocess(data_path: str = "", output_dir: Path | str = "outputs", data_seed: int | None = None,
                study: Study | None = None) -> Preprocessed:
-    """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview."""
+    """Write data/targets.csv, data/continuity.csv, data/source.json and figures F2 and the task overview
+    (``data_seed``: the synthetic stand-in's seed, study.yaml's by default; no training seed is read here)."""
     from gaitlib.common.provenance import data_identity, git_state
     from gaitlib.common.runs import resolve_data_path, resolve_path
     from gaitlib.report import figures
 
     study = study or load_study()
-    seed = study.seed if seed is None else int(seed)
+    data_seed = study.seed if data_seed is None else int(data_seed)
     output_dir = resolve_path(output_dir)
     data_path = resolve_data_path(data_path)
-    gait = load_gait_data(data_path, output_dir, study, seed)
+    gait = load_gait_data(data_path, output_dir, study, data_seed)
     # The task grid is the data's (docs/study.md 17): the splits follow from it by the rules in params/cases.
     study = study.with_grid(*grid_of_tasks(subjects_per_task(gait), gait.source))
     formats = _format_of(data_path)
@@ -97,7 +98,7 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", seed: in
              write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          **formats, "side": study.side, "subjects": gait.subjects,
-                         "seed": None if data_path else seed,
+                         "seed": None if data_path else data_seed,
                          "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
                                        if data_path else None),
                          "git": git_state()},

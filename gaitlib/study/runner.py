@@ -30,7 +30,6 @@ from gaitlib.common.config import load_profile, load_study
 from gaitlib.common.processes import with_xla_cache
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for
-from gaitlib.common.validation import PARALLELISM_SETTINGS
 
 from .cluster import CANCELLED
 from .job_plan import Job
@@ -107,7 +106,7 @@ class Runner:
             files = files_digest(read, root=folder)
             settings = {}
             if profile:
-                settings = {k: v for k, v in load_profile(profile, self.study).items() if k not in PARALLELISM_SETTINGS}
+                settings = load_profile(profile, self.study).record
             self.params_digests[key] = json.dumps({"files": files, "profile": settings}, sort_keys=True, default=str)
         return self.params_digests[key]
 

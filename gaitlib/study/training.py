@@ -73,17 +73,14 @@ class TrainedRun:
         return self.seeds[0].history
 
 
-PART_SETTINGS = ("periodic", "loso")  # profile blocks of docs/study.md 14 and 13, not training settings
-
-
-def resolve_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: list[int]) -> list[int]:
-    """``seeds`` (a list) wins over ``seed`` (one), which wins over the profile's list."""
-    from gaitlib.common.validation import check_seeds
+def chosen_seeds(seed: int | None, seeds: list[int] | int | None, profile_seeds: tuple[int, ...]) -> list[int]:
+    """``seeds`` (one or a list) wins over ``seed`` (one), which wins over the profile's main seeds."""
+    from gaitlib.common.profile import parse_seeds
 
     if seeds is not None:
-        return check_seeds(seeds, "notebook/batch parameter")
+        return parse_seeds(seeds, "seeds", "notebook/batch parameter")
     if seed is not None:
-        return check_seeds(seed, "notebook/batch parameter", name="seed")
+        return parse_seeds(seed, "seed", "notebook/batch parameter")
     return list(profile_seeds)
 
 
@@ -102,16 +99,14 @@ def resolve_run(case: int | str, model: str, loss: str, profile: str, seed: int 
         raise ValueError(f"unknown loss {loss!r}; valid losses: {', '.join(LOSS_NAMES)}")
     number = case_number(case)
     train_tasks = load_case(number, study)  # raises with the file at fault
-    settings = load_profile(profile, study, overrides)
-    if settings.get("tune") and not 0 < settings["validation_tasks"] < len(train_tasks):
+    main = load_profile(profile, study, overrides).main
+    training = dict(main.training)  # the parts beyond the paper keep their own blocks: these runs never read them
+    if training["tune"] and not 0 < training["validation_tasks"] < len(train_tasks):
         # Held back from the case's training tasks to score the search: at least one must be left to fit.
-        raise ParamsError(f"validation_tasks = {settings['validation_tasks']} (profile {profile!r}): must be between "
+        raise ParamsError(f"validation_tasks = {training['validation_tasks']} (profile {profile!r}): must be between "
                           f"1 and {len(train_tasks) - 1}, the case {number} training tasks less one")
-    run_seeds = resolve_seeds(seed, seeds, settings["seeds"])
-    # The parts beyond the paper keep their own settings: changing them never retrains these runs.
-    training = {k: v for k, v in settings.items() if k not in ("seeds", "name", *PART_SETTINGS)}
     return {"case": number, "model": model, "loss": loss, "phase_encoding": phase_encoding, "profile": profile,
-            "seeds": run_seeds, "training": training}
+            "seeds": chosen_seeds(seed, seeds, main.seeds), "training": training}
 
 
 def _check_tasks(targets: Targets, tasks: list[Task], case: int, study: Study) -> None:
