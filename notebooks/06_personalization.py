@@ -16,9 +16,9 @@
 # ---
 
 # %% [markdown]
-# # 06 Personalisation: a new person from a few strides
+# # 06 Personalization: a new person from a few strides
 #
-# Inside each leave-one-subject-out fold (docs/study.md section 15): the fold's population models, trained on Case 1's training tasks of the other subjects (its learned models at their first seed, basis and interpolation, from the fold's `curves.npz`: nothing is retrained), are personalised from k strides of the held-out subject at the calibration task (params/study.yaml `personalization`), k in 1, 2, 5 and all, R seeded draws per k, by every method of `gaitlib.personalization`, and scored against the subject's own mean curve at each of the other tasks. Writes `<output_dir>/personal/<model>/<subject>/errors.csv` per fold and `personal/<model>/errors.csv` over the folds present. Needs `05_generalization` for the same subjects.
+# Inside each leave-one-subject-out fold (docs/study.md section 15): the fold's population models, trained on Case 1's training tasks of the other subjects (its learned models at their first seed, basis and interpolation, from the fold's `curves.npz`: nothing is retrained), are personalized from k strides of the held-out subject at the calibration task (params/study.yaml `personalization`), k in 1, 2, 5 and all, R seeded draws per k, by every method of `gaitlib.personalization`, and scored against the subject's own mean curve at each of the other tasks. Writes `<output_dir>/personal/<model>/<subject>/errors.csv` per fold and `personal/<model>/errors.csv` over the folds present. Needs `05_generalization` for the same subjects.
 
 # %% tags=["parameters"]
 data_path = ""              # only recorded: the strides come from the file 01_preprocess read

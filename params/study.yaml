@@ -22,7 +22,7 @@ models:
 
 losses: [proposed, mae, mse]
 
-# Personalisation (docs/study.md 15): a new person from k strides at the calibration task, inside each LOSO fold
+# Personalization (docs/study.md 15): a new person from k strides at the calibration task, inside each LOSO fold
 personalization:
   calibration_task: [1.0, 0.0]   # (speed m/s, incline deg): where the calibration strides are recorded
   strides: [1, 2, 5, all]        # k: strides drawn without replacement from the person's kept strides there

@@ -163,7 +163,7 @@ def test_controller_imports_without_tensorflow_or_the_rest_of_gaitlib():
     """)
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    # the controller and the personalisation maths it uses (docs/study.md 15), both NumPy only
+    # the controller and the personalization maths it uses (docs/study.md 15), both NumPy only
     assert "ok ['gaitlib', 'gaitlib.deploy', 'gaitlib.deploy.controller', 'gaitlib.deploy.personal']" in done.stdout
 
 

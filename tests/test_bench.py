@@ -34,5 +34,5 @@ def test_quick_bench_fills_every_column(tmp_path, child_processes):
     summary = (tmp_path / "bench" / "bench.md").read_text()
     assert "plain `model.fit`" in summary and "bilstm_bigru" in summary and "Training throughput" in summary
     assert (frame["study_peak_percent"] < 150).all()  # a percentage of a peak measured at the same threads
-    assert "Personalisation in the NumPy controller" in summary and set(frame["personal_method"]) <= {
+    assert "Personalization in the NumPy controller" in summary and set(frame["personal_method"]) <= {
         "population", "offset", "deviation", "map"}

@@ -1,4 +1,4 @@
-"""The explorer (notebooks/07_explore, gaitlib.explore): what it draws is the controller's own curve, the personalised
+"""The explorer (notebooks/07_explore, gaitlib.explore): what it draws is the controller's own curve, the personalized
 curve is ``Controller.personalized``'s, the notebook runs headless under papermill, and its redraw is benchmarked."""
 
 from __future__ import annotations
@@ -59,28 +59,28 @@ def test_drawn_curves_are_the_controllers(smoke_batch):
     assert explorer.speed_mps == pytest.approx(1.07)
 
 
-def test_personalised_curve_is_the_controllers(smoke_batch, tmp_path):
+def test_personalized_curve_is_the_controllers(smoke_batch, tmp_path):
     out, _ = smoke_batch
     explorer = Explorer(out, model="dnn-proposed", case=1, seed=1, speed_mps=0.9, incline_deg=-4.0)
     subject = explorer.data.subjects()[0]
-    explorer.personalise("held-out subject", subject, n_strides=3, method="offset")
+    explorer.personalize("held-out subject", subject, n_strides=3, method="offset")
     strides = explorer.data.subject_strides(subject, 3)
     expected = controller_module.load(explorer.run.controller_files[0]).personalized(strides, 1.0, 0.0, "offset")
     drawn = explorer.curves()
     np.testing.assert_array_equal(drawn.personal, expected(PHASE, -4.0, 0.9))
-    assert not np.allclose(drawn.personal, drawn.model), "personalising changed nothing"
+    assert not np.allclose(drawn.personal, drawn.model), "personalizing changed nothing"
     assert "offset" in explorer.personal_note and subject in explorer.personal_note
     # the same strides from a CSV give the same controller; the export reloads to the same curve
     csv = write_strides_csv(strides, explorer.data.joints, tmp_path / "mine.csv")
-    explorer.personalise("CSV file", csv_path=str(csv), method="offset", calibration=(1.0, 0.0))
+    explorer.personalize("CSV file", csv_path=str(csv), method="offset", calibration=(1.0, 0.0))
     np.testing.assert_array_equal(explorer.curves().personal, drawn.personal)
     saved = explorer.export_controller(tmp_path / "controller.npz")
     np.testing.assert_array_equal(controller_module.load(saved)(PHASE, -4.0, 0.9), drawn.personal)
     table = pd.read_csv(explorer.export_csv(tmp_path / "curve.csv"))
-    np.testing.assert_allclose(table["knee_personalised"], drawn.personal[:, 1], rtol=1e-6)
+    np.testing.assert_allclose(table["knee_personalized"], drawn.personal[:, 1], rtol=1e-6)
     assert {"hip_model", "ankle_data_mean", "ankle_data_se", "knee_basis", "hip_interp"} <= set(table.columns)
     explorer.choose(explorer.run, SEED_MEAN)
-    with pytest.raises(ValueError, match="personalise first"):
+    with pytest.raises(ValueError, match="personalize first"):
         explorer.export_controller(tmp_path / "none.npz")
 
 

@@ -120,7 +120,7 @@ def test_linear_dnn_wrap_jump_is_read_from_its_predictions(smoke_batch):
 
 
 # The parts beyond the paper through the batch are read from conftest's `locohub_study`: the GRU's periodic runs
-# (both cases), one LOSO fold (both settings) and its personalisation, on a 3 x 5 grid from the LocoHub format.
+# (both cases), one LOSO fold (both settings) and its personalization, on a 3 x 5 grid from the LocoHub format.
 N_TASKS, N_CASE1_TRAIN, N_CASE1_TEST = 15, 8, 7
 
 
@@ -161,7 +161,7 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
     np.testing.assert_allclose(interp["rmse"], interp["floor_rmse"], atol=1e-9)
 
 
-def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_study, study):
+def test_personalization_runs_inside_the_fold_and_reaches_the_report(locohub_study, study):
     """docs/study.md 15 through the batch: notebook 06 after the LOSO fold, from its curves (no retraining)."""
     from gaitlib.study.personalization import PERSONAL_COLUMNS
 
@@ -194,8 +194,8 @@ def test_personalisation_runs_inside_the_fold_and_reaches_the_report(locohub_stu
     assert set(t10["model"]) == set(LOSO_MODELS) and (t10["n_subjects"] == 1).all()
     assert set(t10["tasks"]) == {"all", "trained", "not trained"}
     assert (out / "figures" / "F8_personalization.png").stat().st_size > 10_000
-    assert "Personalisation" in (out / "reports" / "index.html").read_text()
-    assert "Personalisation (docs/study.md 15" in (out / "tables" / "results.md").read_text()
+    assert "Personalization" in (out / "reports" / "index.html").read_text()
+    assert "Personalization (docs/study.md 15" in (out / "tables" / "results.md").read_text()
 
 
 def test_report_gets_t9_f7_and_the_loso_table(locohub_study, study):
@@ -242,7 +242,7 @@ def test_every_file_the_report_reads_is_watched(locohub_study, tmp_path):
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "ok  report" in again.stdout and "ok  train case1 gru-proposed-periodic" in again.stdout
     assert "ok  loso" not in again.stdout  # the folds were untouched: no fold reruns
-    assert "ok  personal" not in again.stdout  # nor the personalisation that reads them
+    assert "ok  personal" not in again.stdout  # nor the personalization that reads them
     assert {path: path.read_bytes() for path in combined} == combined
     assert history.is_file() and (out / "tables" / "T7_level_walking.md").is_file()
     assert {name: (out / "tables" / name).read_bytes() for name in clean} == clean

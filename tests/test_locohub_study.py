@@ -1,5 +1,5 @@
 """The whole smoke study on a 3 x 5 grid read from the LocoHub format (docs/study.md 17): through the batch, with
-LOSO, the periodic ablation and personalisation, every table and figure on the data's 15 tasks, labelled with the data
+LOSO, the periodic ablation and personalization, every table and figure on the data's 15 tasks, labelled with the data
 set's name. The batch is conftest's ``locohub_study``, which tests/test_generalization.py also reads."""
 
 from __future__ import annotations

@@ -61,11 +61,11 @@ def test_equals_personalize_at_the_grid_tasks(population, study, method):
     # the scalar query path gives the same
     assert np.abs(person(float(phase[40]), float(tasks[5, 1]), float(tasks[5, 0])) - expected[5, :, 40]).max() < 1e-4
     if method != "population":
-        assert np.abs(got - curves).max() > 0.1  # it did personalise
+        assert np.abs(got - curves).max() > 0.1  # it did personalize
 
 
-def test_the_file_carries_the_population_curves_it_personalises(population):
-    """The export stores the model's own curves at the subjects' tasks, so personalising never evaluates it there."""
+def test_the_file_carries_the_population_curves_it_personalizes(population):
+    """The export stores the model's own curves at the subjects' tasks, so personalizing never evaluates it there."""
     gait_controller, reference, _, path = population
     stored = np.load(path)["personal_population"]
     np.testing.assert_array_equal(stored, _population_curves(gait_controller, reference["personal_tasks"]))
@@ -104,7 +104,7 @@ def test_refuses_what_it_cannot_do(population, study, tmp_path):
         gait_controller.personalized(np.full_like(strides, np.nan), 1.0, 0.0)
     with pytest.raises(ValueError, match="method='magic'"):
         gait_controller.personalized(strides, 1.0, 0.0, method="magic")
-    with pytest.raises(ValueError, match="already personalised"):
+    with pytest.raises(ValueError, match="already personalized"):
         gait_controller.personalized(strides, 1.0, 0.0).personalized(strides, 1.0, 0.0)
     from gaitlib import models
 
@@ -114,7 +114,7 @@ def test_refuses_what_it_cannot_do(population, study, tmp_path):
         controller.load(bare).personalized(strides, 1.0, 0.0)
 
 
-def test_personalises_without_tensorflow(population, tmp_path):
+def test_personalizes_without_tensorflow(population, tmp_path):
     _, _, strides, path = population
     np.save(tmp_path / "strides.npy", strides)
     blocker = textwrap.dedent("""

@@ -1,4 +1,4 @@
-"""Personalisation (docs/study.md 15) on constructed people: what each method must recover, and the errors."""
+"""Personalization (docs/study.md 15) on constructed people: what each method must recover, and the errors."""
 
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ def test_recommended_is_chosen_on_the_training_subjects():
     population, subjects = _people(rng, wobble=0.2)
     quiet = np.full((J, P), 0.1)
     assert recommended_method(population, subjects, 0, quiet, 5) in ("deviation", "map")
-    # training subjects that are the population plus noise: nothing to personalise, whatever the strides
+    # training subjects that are the population plus noise: nothing to personalize, whatever the strides
     flat = population[None] + rng.normal(0, 0.01, (S, T, J, 1))
     assert recommended_method(population, flat, 0, np.full((J, P), 5.0), 1) in ("population", "map")
     strides = population[0][None] + 5.0 * rng.normal(0, 1, (1, J, P))

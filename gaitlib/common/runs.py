@@ -276,7 +276,7 @@ def study_for(output_dir: Path | str, study: Study | None = None) -> Study:
 
 def grid_record(study: Study, dataset: str) -> dict[str, Any]:
     """What data/grid.json holds: the grid's axes and tasks, each case's training and test tasks, the
-    calibration task of personalisation (checked to lie on the grid), and the data set's name."""
+    calibration task of personalization (checked to lie on the grid), and the data set's name."""
     calibration = (study.personalization or {}).get("calibration_task")
     if calibration is not None and task_key(*calibration) not in set(study.tasks):
         raise ParamsError(f"{study.params_dir / 'study.yaml'}: personalization.calibration_task "

@@ -124,7 +124,7 @@ def _subject_means(gait: GaitData, study: Study) -> dict[tuple[int, int], dict[s
 
 def pooled_stride_sd(gait: GaitData, study: Study) -> np.ndarray:
     """(J, 150): the stride-to-stride SD of one person at one task, pooled over subjects and tasks (the
-    root of the mean within-subject variance of the kept strides), what personalisation's noise model uses."""
+    root of the mean within-subject variance of the kept strides), what personalization's noise model uses."""
     variances: dict[int, list[np.ndarray]] = {}
     for _, j, _, kept in _kept_strides(gait, study):
         if len(kept) >= 2:
@@ -242,7 +242,7 @@ def load_targets(output_dir: Path | str, study: Study) -> Targets:
 
 
 def personal_reference(gait: GaitData, study: Study, tasks: list[Task]) -> dict[str, np.ndarray]:
-    """What a controller.npz carries for personalisation (docs/study.md 15): the grid ``tasks`` (T, 2), every
+    """What a controller.npz carries for personalization (docs/study.md 15): the grid ``tasks`` (T, 2), every
     subject's own mean curve there (S, T, J, 150; subjects lacking a task are left out) and the pooled
     stride-to-stride SD (J, 150)."""
     subjects, curves = subject_curves(gait, study)
@@ -277,7 +277,7 @@ def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> n
 
 
 def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> dict | None:
-    """The training subjects' curves a run's controller.npz carries for personalisation (docs/study.md 15), from
+    """The training subjects' curves a run's controller.npz carries for personalization (docs/study.md 15), from
     the strides the targets came from (data/source.json); None when the folder has no such record."""
     from gaitlib.common.runs import read_source
 
@@ -287,6 +287,6 @@ def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> 
         source = read_source(output_dir)
         gait = load_gait(source["source"], side=study.side, joints=study.joints)
     except (OSError, ValueError, KeyError) as err:
-        print(f"warning: controller.npz without the subjects' curves personalisation needs: {err}", flush=True)
+        print(f"warning: controller.npz without the subjects' curves personalization needs: {err}", flush=True)
         return None
     return personal_reference(gait, study, list(tasks))

@@ -1,4 +1,4 @@
-"""Deployment: the NumPy-only gait controller (``controller``), its personalisation maths (``personal``) and
+"""Deployment: the NumPy-only gait controller (``controller``), its personalization maths (``personal``) and
 continuous walking through it (``walking``).
 
 Takes in: a ``controller.npz`` exported by ``gaitlib.models.export`` (or written by hand), and optionally a few

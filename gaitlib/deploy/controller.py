@@ -450,15 +450,15 @@ class Controller:
                 self._one = self.engine.buffers_for(1)
 
     def _set_personal(self, spec: dict, arrays) -> None:
-        self.personal = spec.get("personal_for")  # set on a personalised controller: how it was made
+        self.personal = spec.get("personal_for")  # set on a personalized controller: how it was made
         self._correction, self._grid_population = None, None
         if self.personal is not None:
             grid = _personal.TaskGrid(self._normalised_tasks(arrays["personal_tasks"]))
             self._correction = _personal.Correction(grid, arrays["personal_correction"])
 
-    def _personalised_copy(self, spec: dict, arrays: dict, source: str) -> "Controller":
+    def _personalized_copy(self, spec: dict, arrays: dict, source: str) -> "Controller":
         """This controller with a personal correction: its layers shared (their weights are only read), its
-        own buffers, so that personalising never rebuilds the model."""
+        own buffers, so that personalizing never rebuilds the model."""
         clone = copy.copy(self)
         clone.spec, clone._spec_arrays, clone.source, clone._twin = spec, arrays, source, None
         clone._set_personal(spec, arrays)
@@ -486,7 +486,7 @@ class Controller:
     def predict_normalised(self, x) -> np.ndarray:
         """Angles (N, 3) for (N, 3) already normalised inputs (phase, incline, speed in [0, 1]); unchecked."""
         x = np.asarray(x, dtype=self.dtype).reshape(-1, 3)
-        if self._correction is not None:  # a personalised controller: the population's angles plus the person's
+        if self._correction is not None:  # a personalized controller: the population's angles plus the person's
             return self._population(x) + self._correction(x[:, 0], x[:, 2], x[:, 1]).astype(self.dtype)
         return self._population(x)
 
@@ -610,7 +610,7 @@ class Controller:
         slope = (twin.predict_normalised(ahead) - twin.predict_normalised(behind)) / (2.0 * step)
         return slope.reshape(shape + (len(self.joints),)) * rate[..., None]
 
-    # -- personalisation (docs/study.md 15)
+    # -- personalization (docs/study.md 15)
 
     def _normalised_tasks(self, tasks) -> np.ndarray:
         """(T, 2) (speed m/s, incline deg) tasks as the model's normalised (speed, incline)."""
@@ -631,11 +631,11 @@ class Controller:
         """
         where = self.source or "controller"
         if self.personal is not None:
-            raise ValueError(f"{where}: already personalised ({self.personal['method']}); personalise the "
+            raise ValueError(f"{where}: already personalized ({self.personal['method']}); personalize the "
                              "population controller")
         if "personal_subjects" not in self._spec_arrays:
             raise ValueError(f"{where}: this controller.npz carries no training subjects' curves "
-                             "(personal_subjects), which personalisation needs; export it with them")
+                             "(personal_subjects), which personalization needs; export it with them")
         if method not in _personal.CHOICES:
             raise ValueError(f"method={method!r}: expected one of {', '.join(_personal.CHOICES)}")
         strides = np.asarray(strides_deg, dtype=float)
@@ -670,7 +670,7 @@ class Controller:
         spec = {**self.spec, "personal_for": {"method": method, "n_strides": int(len(strides)),
                                               "calibration_task": [speed, incline]}}
         arrays = {**self._spec_arrays, "personal_correction": correction.astype(np.float64)}
-        return self._personalised_copy(spec, arrays, f"{where} (personalised)")
+        return self._personalized_copy(spec, arrays, f"{where} (personalized)")
 
     def population_at_personal_tasks(self) -> np.ndarray:
         """This model's curves (T, J, 150), float64 degrees, at the tasks of its training subjects' curves
@@ -688,7 +688,7 @@ class Controller:
         return self._grid_population
 
     def save(self, path: Path | str) -> Path:
-        """Write this controller (a personalised one included) as a controller.npz that ``load`` reads back."""
+        """Write this controller (a personalized one included) as a controller.npz that ``load`` reads back."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")

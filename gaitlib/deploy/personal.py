@@ -1,4 +1,4 @@
-"""Personalisation (docs/study.md section 15): a population model's curves turned into one person's, from a few
+"""Personalization (docs/study.md section 15): a population model's curves turned into one person's, from a few
 of their strides at one task. NumPy only, so the controller can do it on the device.
 
 Every method adds a deviation to the population curves ``population`` (T, J, 150):

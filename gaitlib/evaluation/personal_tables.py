@@ -1,4 +1,4 @@
-"""Table T10 and figure F8's numbers: personalisation per model, method and k (docs/study.md section 15).
+"""Table T10 and figure F8's numbers: personalization per model, method and k (docs/study.md section 15).
 
 Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalization``) and, for the floor,
 both LOSO settings' ``loso/<setting>/<model>/errors.csv`` (together they cover every grid task). Per model,
@@ -81,7 +81,7 @@ def _t10_rows(output_dir: Path, model: str, scope: str, mine: pd.DataFrame, chos
 
 
 def t10_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
-    """T10 (module docstring); empty when no personalisation ran."""
+    """T10 (module docstring); empty when no personalization ran."""
     study = study or study_for(output_dir)
     output_dir = Path(output_dir)
     rows_in = collect_personal(output_dir, study)
@@ -133,7 +133,7 @@ def summary_line(table: pd.DataFrame, study: Study) -> str:
             parts.append(_ratio_text(row.iloc[0]))
     one = rec[rec["k"] == "1"]
     worst = float(one["ratio"].max()) if len(one) else np.nan
-    return ("Personalisation (docs/study.md 15; recommended method, 5 strides at the calibration task; ratio to the "
+    return ("Personalization (docs/study.md 15; recommended method, 5 strides at the calibration task; ratio to the "
             "population model, 95 % CI over subjects): " + "; ".join(parts)
             + f". With 1 stride the worst model's ratio is {worst:.2f}.")
 

@@ -212,7 +212,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "floor, its siblings' median and its run's no-skill loss, and how its training ended", synthetic,
                    convergence_summary(built.final_losses))
     written += _write_table(built.final_losses, folder, "convergence", text)
-    text = caption("T10: personalisation from k strides at the calibration task (docs/study.md 15): RMSE against the "
+    text = caption("T10: personalization from k strides at the calibration task (docs/study.md 15): RMSE against the "
                    "held-out subject's own mean curve at the other tasks (deg; mean over subjects, 95 % bootstrap CI "
                    "over subjects), its ratio to the population model (paired CI over subjects), the share of "
                    "(subject, task, joint) cells worse than the population model, the LOSO floor at the same tasks, "

@@ -197,18 +197,18 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
 
 
 def _personal_section(frame: pd.DataFrame) -> list[str]:
-    """Personalisation in the controller (docs/study.md 15): one query of the personalised controller against the
-    population controller's, side by side in the same child process, and personalising from 5 strides."""
+    """Personalization in the controller (docs/study.md 15): one query of the personalized controller against the
+    population controller's, side by side in the same child process, and personalizing from 5 strides."""
     if "personal_query_us" not in frame:
         return []
-    return ["## Personalisation in the NumPy controller", "",
+    return ["## Personalization in the NumPy controller", "",
             _markdown_table(frame, ["model", "numpy_query_us", "personal_query_us", "personal_query_ratio",
                                     "personalize_5_strides_ms", "personal_method"],
                             {"numpy_query_us": "{:.0f}", "personal_query_us": "{:.0f}",
                              "personal_query_ratio": "{:.2f}x", "personalize_5_strides_ms": "{:.2f}"}),
             "", ("One query (median, us) of the population controller and of the one `Controller.personalized` "
                  "returns (the same model plus the person's correction, bilinear over the task grid); and the "
-                 "time to personalise from 5 strides at 1.0 m/s, 0 deg with `method='recommended'` (its choice, "
+                 "time to personalize from 5 strides at 1.0 m/s, 0 deg with `method='recommended'` (its choice, "
                  "leave-one-training-subject-out, included). Budget (issue 19): at most 2x, and under 10 ms."), ""]
 
 

@@ -102,7 +102,7 @@ for name, path in jobs["paths"].items():
     q = lat(lambda: ev(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
     s = lat(lambda: ev(phase, 2.5, 1.1), max(20, jobs["calls"] // 10), jobs["budget"])
     out[name] = {"query": q, "stride": s, "stride_values": ev(phase, 2.5, 1.1).tolist()}
-    if "personal_subjects" in ev._spec_arrays:  # personalisation from 5 strides, then a personalised query
+    if "personal_subjects" in ev._spec_arrays:  # personalization from 5 strides, then a personalized query
         strides = ev(phase, 0.0, 1.0)[None] + 2.0 + np.random.default_rng(0).normal(0, 1, (5, 150, 3))
         made = lat(lambda: ev.personalized(strides, 1.0, 0.0), max(10, jobs["calls"] // 100), jobs["budget"])
         person = ev.personalized(strides, 1.0, 0.0)

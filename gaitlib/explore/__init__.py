@@ -2,7 +2,7 @@
 
 Takes in: a study's output folder (its runs' ``controller.npz`` files, ``data/targets.csv``, the baselines, the
 data's strides). Gives out: any trained run's hip, knee and ankle angles at any (speed, incline) in its trained
-range beside the data and the baselines, a personalised controller from a few strides, a continuous walk, and the
+range beside the data and the baselines, a personalized controller from a few strides, a continuous walk, and the
 curves and controllers on screen as files; ``explorer_widget`` wires it to ipywidgets.
 """
 

@@ -1,5 +1,5 @@
 """The explorer: any trained run's joint angles at any (speed, incline) in its trained range, redrawn live, beside
-the data at the nearest grid task, the baselines and a personalised controller; and a continuous walk.
+the data at the nearest grid task, the baselines and a personalized controller; and a continuous walk.
 
 ``Explorer`` holds the state and computes what is drawn (tested without a browser); ``Explorer.widget()`` wires it
 to ipywidgets for a notebook or Voilà (``make explore``)."""
@@ -29,7 +29,7 @@ def _signed(value: float, unit: str, digits: int) -> str:
 
 
 class Explorer:
-    """The explorer's state on one study's output folder: the chosen run and seed, the query, the personalisation."""
+    """The explorer's state on one study's output folder: the chosen run and seed, the query, the personalization."""
 
     def __init__(self, output_dir: Path | str, model: str = "", case: int | None = None, encoding: str = "linear",
                  seed: int | str = SEED_MEAN, speed_mps: float | None = None, incline_deg: float | None = None,
@@ -62,7 +62,7 @@ class Explorer:
                          f"(trained: {', '.join(known)})")
 
     def choose(self, run: RunChoice, seed: int | str = SEED_MEAN) -> None:
-        """Draw ``run`` at ``seed`` (or the seeds' mean) from now on; the personalisation is dropped."""
+        """Draw ``run`` at ``seed`` (or the seeds' mean) from now on; the personalization is dropped."""
         self.run, self.seed = run, seed
         self.controller = run.controller(seed)
         self.baselines = self.data.baselines(run.case, self.controller.train_tasks)
@@ -82,9 +82,9 @@ class Explorer:
         except (OSError, KeyError, ValueError, TypeError):
             return fallback
 
-    def personalise(self, source: str, subject: str = "", n_strides: int = 5, csv_path: str = "",
+    def personalize(self, source: str, subject: str = "", n_strides: int = 5, csv_path: str = "",
                     method: str = "recommended", calibration: tuple[float, float] | None = None) -> None:
-        """Personalise the chosen controller from a held-out subject's first ``n_strides`` calibration strides, or
+        """Personalize the chosen controller from a held-out subject's first ``n_strides`` calibration strides, or
         from a CSV of strides (``sources.read_strides_csv``) recorded at ``calibration`` (speed m/s, incline deg)."""
         if source not in PERSONAL_SOURCES:
             raise ValueError(f"source={source!r}: expected one of {PERSONAL_SOURCES}")
@@ -101,7 +101,7 @@ class Explorer:
         self.personal_controller = self.controller.personalized(strides, speed, incline, method)
         chosen = self.personal_controller.personal
         methods = ", ".join(chosen.get("methods", [chosen["method"]]))
-        self.personal_note = f"personalised ({method} -> {methods}) from {where} at {speed:g} m/s, {incline:+g} deg"
+        self.personal_note = f"personalized ({method} -> {methods}) from {where} at {speed:g} m/s, {incline:+g} deg"
 
     # ---- what is drawn --------------------------------------------------------------------------------------
     def curves(self, speed_mps: float | None = None, incline_deg: float | None = None) -> Curves:
@@ -139,7 +139,7 @@ class Explorer:
 
     def walk(self):
         """The continuous walk (F7's ramps over the trained range) through the chosen controller, and the
-        personalised one when chosen: its figure."""
+        personalized one when chosen: its figure."""
         speeds, inclines = self.controller.trained_ranges["speed_mps"], self.controller.trained_ranges["incline_deg"]
         inputs = walk_inputs(WALK_STRIDES, speed_mps=speeds, incline_deg=inclines)
         walk = continuous_walk(self.controller, inputs)
@@ -155,7 +155,7 @@ class Explorer:
         return f"case{self.run.case}-{self.run.model}-{self.run.loss}{encoding}-{seed}"
 
     def export_csv(self, path: Path | str | None = None) -> Path:
-        """The curves on screen as CSV (phase, then per joint the model, personalised, data mean and SE, baselines)."""
+        """The curves on screen as CSV (phase, then per joint the model, personalized, data mean and SE, baselines)."""
         path = Path(path) if path else (self.export_dir / f"curve-{self._stem()}-{self.speed_mps:.2f}mps-"
                                                           f"{self.incline_deg:+.1f}deg.csv")
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -163,13 +163,13 @@ class Explorer:
         return path
 
     def export_controller(self, path: Path | str | None = None) -> Path:
-        """The personalised controller as a controller.npz (one seed: the seeds' mean has no single file)."""
+        """The personalized controller as a controller.npz (one seed: the seeds' mean has no single file)."""
         if self.personal_controller is None:
-            raise ValueError("no personalised controller: personalise first")
+            raise ValueError("no personalized controller: personalize first")
         if self.seed == SEED_MEAN:
-            raise ValueError("the seeds' mean is several controllers: choose one seed to export its personalised "
+            raise ValueError("the seeds' mean is several controllers: choose one seed to export its personalized "
                              "controller.npz")
-        path = Path(path) if path else self.export_dir / f"controller-{self._stem()}-personalised.npz"
+        path = Path(path) if path else self.export_dir / f"controller-{self._stem()}-personalized.npz"
         return self.personal_controller.save(path)
 
     def save_figures(self, folder: Path | str | None = None) -> list[Path]:

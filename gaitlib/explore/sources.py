@@ -71,7 +71,7 @@ def find_runs(output_dir: Path | str) -> list[RunChoice]:
 
 
 class SeedMean:
-    """The mean of several seeds' controllers, called like one ``Controller`` (and personalised seed by seed)."""
+    """The mean of several seeds' controllers, called like one ``Controller`` (and personalized seed by seed)."""
 
     def __init__(self, members: list[Controller]):
         if not members:
@@ -163,7 +163,7 @@ class StudyData:
         return list(self.gait().subjects)
 
     def calibration_task(self) -> Task:
-        """Where the study's personalisation records a person's calibration strides (params ``personalization``)."""
+        """Where the study's personalization records a person's calibration strides (params ``personalization``)."""
         return task_key(*self.study.personalization["calibration_task"])
 
     def subject_strides(self, subject: str, n_strides: int, task: Task | None = None) -> np.ndarray:

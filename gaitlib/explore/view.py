@@ -30,12 +30,12 @@ class Curves:
     model: np.ndarray                      # (150, J) degrees
     data: NearestTask
     baselines: dict[str, np.ndarray] = field(default_factory=dict)
-    personal: np.ndarray | None = None     # (150, J): the personalised curve, when one is chosen
+    personal: np.ndarray | None = None     # (150, J): the personalized curve, when one is chosen
 
     def frame(self, joints: tuple[str, ...], model_name: str) -> pd.DataFrame:
-        """The curves on screen as a table: phase, then per joint the model, personalised, data and baselines."""
+        """The curves on screen as a table: phase, then per joint the model, personalized, data and baselines."""
         columns = {"phase": PHASE, "speed_mps": self.speed_mps, "incline_deg": self.incline_deg}
-        drawn = {model_name: self.model, "personalised": self.personal, "data_mean": self.data.mean,
+        drawn = {model_name: self.model, "personalized": self.personal, "data_mean": self.data.mean,
                  "data_se": self.data.se, **self.baselines}
         for name, values in drawn.items():
             if values is not None:
@@ -70,7 +70,7 @@ class PhaseFigure:
                 self.lines[name].append(ax.plot(PHASE, np.zeros_like(PHASE), label=label(name), **style)[0])
             self.lines["model"].append(ax.plot(PHASE, np.zeros_like(PHASE), color="C0", lw=2, label="model")[0])
             self.lines["personal"].append(ax.plot(PHASE, np.zeros_like(PHASE), color="C3", lw=1.8, ls="--",
-                                                  label="personalised")[0])
+                                                  label="personalized")[0])
             ax.set(xlim=(0, 1), ylim=y_limits[joint], xlabel="gait phase", ylabel=f"{joint} angle (deg)")
             ax.grid(alpha=0.3)
         self.joint_axes[0].legend(loc="upper left", fontsize=7, framealpha=0.8)
@@ -149,7 +149,7 @@ def walk_figure(walk: pd.DataFrame, joints: tuple[str, ...], title: str,
     for ax, joint in zip(axes[1:], joints):
         ax.plot(time_s, walk[joint], color="C0", lw=1.2, label="model")
         if personal is not None:
-            ax.plot(time_s, personal[joint], color="C3", lw=1.0, ls="--", label="personalised")
+            ax.plot(time_s, personal[joint], color="C3", lw=1.0, ls="--", label="personalized")
         ax.set_ylabel(f"{joint} (deg)")
     for ax in axes:
         for strike in strikes:

@@ -1,4 +1,4 @@
-"""The explorer's controls (ipywidgets): run, seed, speed and incline, personalisation and export, wired to an
+"""The explorer's controls (ipywidgets): run, seed, speed and incline, personalization and export, wired to an
 ``Explorer``; every change redraws the view."""
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class ExplorerWidgets:
         self.walk_image = w.Image(format="png")
         self._build_personal(style)
         self.export_curve = w.Button(description="Export curve (CSV)", icon="download", layout=w.Layout(width="200px"))
-        self.export_npz = w.Button(description="Export personalised controller.npz", icon="download",
+        self.export_npz = w.Button(description="Export personalized controller.npz", icon="download",
                                    layout=w.Layout(width="300px"))
         self.exported = w.HTML()
         for control, name in ((self.model, "model"), (self.seed, "seed"), (self.speed, "speed"),
@@ -60,15 +60,15 @@ class ExplorerWidgets:
         self.speed.observe(lambda _: self._on_slider(), "value")
         self.incline.observe(lambda _: self._on_slider(), "value")
         self.query.observe(lambda _: self._on_query(), "value")
-        self.apply.on_click(lambda _: self._on_personalise())
+        self.apply.on_click(lambda _: self._on_personalize())
         self.export_curve.on_click(lambda _: self._on_export(e.export_csv, "the curve as CSV"))
-        self.export_npz.on_click(lambda _: self._on_export(e.export_controller, "the personalised controller"))
+        self.export_npz.on_click(lambda _: self._on_export(e.export_controller, "the personalized controller"))
         live = w.VBox([w.HBox([w.VBox([self.case, self.encoding, self.model, self.seed]),
                                w.VBox([self.speed, self.incline, self.grid_note, self.query])]),
                        self.title, self.image, self.status,
                        w.HBox([self.export_curve, self.export_npz]), self.exported])
         tabs = w.Tab([live, w.VBox([self.walk_image]), self.personal_box])
-        for k, name in enumerate(("live view", "walk", "personalise")):
+        for k, name in enumerate(("live view", "walk", "personalize")):
             tabs.set_title(k, name)
         self.box = w.VBox([tabs])
         self.redraw()
@@ -90,7 +90,7 @@ class ExplorerWidgets:
         self.calibration_speed = w.FloatText(value=speed, description="recorded at m/s", style=style)
         self.calibration_incline = w.FloatText(value=incline, description="and deg", style=style)
         self.method = w.Dropdown(options=CHOICES, value="recommended", description="method", style=style)
-        self.apply = w.Button(description="Personalise", button_style="primary")
+        self.apply = w.Button(description="Personalize", button_style="primary")
         self.personal_status = w.HTML()
         layout = (f"A CSV holds one row per stride and phase sample: columns <code>{', '.join(STRIDES_COLUMNS)}, "
                   f"{', '.join(e.data.joints)}</code>; <code>sample</code> 0-149 is phase sample/149; angles in "
@@ -172,10 +172,10 @@ class ExplorerWidgets:
             return
         self.speed.value, self.incline.value = speed, incline
 
-    def _on_personalise(self) -> None:
+    def _on_personalize(self) -> None:
         e = self.explorer
         try:
-            e.personalise(self.personal_source.value, self.subject.value or "", self.n_strides.value,
+            e.personalize(self.personal_source.value, self.subject.value or "", self.n_strides.value,
                           self.csv_path.value, self.method.value,
                           (self.calibration_speed.value, self.calibration_incline.value))
         except (OSError, ValueError) as err:

@@ -188,7 +188,7 @@ PERSONAL_ARRAYS = ("personal_tasks", "personal_subjects", "personal_stride_sd")
 
 
 def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
-    """The training subjects' own curves a controller needs to personalise itself (docs/study.md 15)."""
+    """The training subjects' own curves a controller needs to personalize itself (docs/study.md 15)."""
     if personal is None:
         return
     missing = [k for k in PERSONAL_ARRAYS if k not in personal]
@@ -203,7 +203,7 @@ def _add_personal(spec: dict, arrays: dict, personal: dict | None) -> None:
 
 def _add_personal_population(spec: dict, arrays: dict) -> None:
     """Add the model's own curves at the training subjects' tasks (``personal_population``) to a controller that
-    can be personalised, so that ``Controller.personalized`` never evaluates the model there on the device. They
+    can be personalized, so that ``Controller.personalized`` never evaluates the model there on the device. They
     come from the controller the file would hold (its spec through JSON, as a loaded file has it)."""
     if "personal_subjects" not in arrays:
         return
@@ -263,7 +263,7 @@ def export_controller(model: keras.Model, path: Path | str, study: Study, includ
     ``phase_encoding``: how the model was fed phase ('linear', or 'periodic': sin and cos of
     2 pi phase, four inputs); the controller applies it, so its API is the same for both.
     ``personal``: the training subjects' curves (``data.preprocess.personal_reference``) that
-    ``Controller.personalized`` needs; None: a controller that cannot be personalised.
+    ``Controller.personalized`` needs; None: a controller that cannot be personalized.
 
     With ``verify`` (default) the written file is loaded back and checked against
     ``model(x)`` on a few hundred grid points (max difference 1e-3 deg, else ValueError).

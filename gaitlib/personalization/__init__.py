@@ -1,4 +1,4 @@
-"""Personalisation (docs/study.md section 15): a new person from a few strides.
+"""Personalization (docs/study.md section 15): a new person from a few strides.
 
 Takes in: any population model's curves at the T tasks (T, J, 150), the training subjects' own mean curves
 at the same tasks (S, T, J, 150) and the new person's calibration strides at one task (k, J, 150), all in

@@ -129,7 +129,7 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
         plt.close(fig)
     personal = getattr(built, "personal", pd.DataFrame())
     if len(personal):
-        title = synthetic_label("F8: personalisation from k strides at the calibration task\nRMSE against the "
+        title = synthetic_label("F8: personalization from k strides at the calibration task\nRMSE against the "
                                 "held-out person (mean over subjects, 95 % CI over subjects)", synthetic)
         fig = personal_figure(personal, title)
         written.append(write_figure(fig, output_dir / "figures" / "F8_personalization.png"))

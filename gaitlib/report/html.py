@@ -173,7 +173,7 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
                         "with the rule they broke, each run's no-skill loss and noise floor as marks beside its seeds",
             "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
                     "over subjects, the floor as dashed lines, both settings",
-            "F8": "F8: RMSE against the number of calibration strides per personalisation method, one panel per "
+            "F8": "F8: RMSE against the number of calibration strides per personalization method, one panel per "
                   "population model, with the population level and the LOSO floor as lines"}
 
 
@@ -242,8 +242,8 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
     if len(personal):
         from gaitlib.evaluation.personal_tables import summary_line
 
-        parts.append("<h3>Personalisation: a new person from a few strides</h3><p>Inside each leave-one-subject-out "
-                     "fold, the fold's population models personalised from k strides of the held-out subject at the "
+        parts.append("<h3>Personalization: a new person from a few strides</h3><p>Inside each leave-one-subject-out "
+                     "fold, the fold's population models personalized from k strides of the held-out subject at the "
                      "calibration task, scored at the other tasks. CIs over subjects. "
                      f"{html.escape(summary_line(personal, built.study or load_study()))}</p>")
         parts.append(_frame_html(personal[personal["k"].astype(str).isin(["1", "5"])],

@@ -1,5 +1,5 @@
 """The figures only the report draws, over the whole study: E per model (the headline), each seed's training loss,
-the predicted surfaces (F5/F6), the continuous walk (F7) and personalisation (F8). Each takes data and returns its
+the predicted surfaces (F5/F6), the continuous walk (F7) and personalization (F8). Each takes data and returns its
 matplotlib Figure; nothing is shown, saved or read from an output folder here."""
 
 from __future__ import annotations

@@ -252,7 +252,7 @@ def include_results(readme: Path | str, results: Path | str) -> Path:
     body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
     if SUMMARY_END in body:  # E, failed seeds, claims and times; the parts beyond the paper stay in the full page
         body = body.split(SUMMARY_END, 1)[0].rstrip() + (
-            f"\n\nLeave one subject out, personalisation and the stride boundary: [{Path(results).name}]"
+            f"\n\nLeave one subject out, personalization and the stride boundary: [{Path(results).name}]"
             f"({_relative(results, readme)}).")
     head, rest = page.split(RESULTS_BEGIN, 1)
     _, tail = rest.split(RESULTS_END, 1)

@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
     parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
                         help="main: the paper's study (runs, baselines); continuity: the periodic phase-encoding "
-                             "ablation (T9, F7); loso: leave one subject out; personal: personalisation inside "
+                             "ablation (T9, F7); loso: leave one subject out; personal: personalization inside "
                              "the LOSO folds, which it reads (T10, F8) (default: all four; preprocessing and the "
                              "report always run)")
     parser.add_argument("--loso-subjects", nargs="+", default=None, metavar="SUBJECT",

@@ -11,7 +11,7 @@ get. The one training serves both settings, which differ by the condition alone:
 
 A fold writes ``loso/<setting>/<model>/<subject>/errors.csv`` (and ``params.yaml``) for every
 model and setting, and the model's curves at every grid task (``curves.npz``, in the
-``new-person`` folder) for personalisation; ``loso/<setting>/<model>/errors.csv`` gathers the
+``new-person`` folder) for personalization; ``loso/<setting>/<model>/errors.csv`` gathers the
 folds present (rewritten under a lock after each fold, so folds can run as parallel jobs).
 """
 
@@ -45,7 +45,7 @@ from gaitlib.data import GaitData
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, training_arrays
 
 TRAINING_CASE = 1  # a fold trains on this case's training tasks; its test tasks are the new conditions
-PERSONAL_SETTING = "new-person"  # personalisation reads the fold's curves from this setting's folder (docs/study.md 15)
+PERSONAL_SETTING = "new-person"  # personalization reads the fold's curves from this setting's folder (docs/study.md 15)
 CURVES = "curves.npz"  # a fold's population curves at every grid task (seeds, T, 150, J), degrees
 
 
@@ -173,7 +173,7 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
     setting asked; write each (setting, model) fold folder; return its rows by (setting, model)."""
     asked = [check_setting(s) for s in asked]
     train_tasks = load_case(TRAINING_CASE, study)
-    tasks = list(study.tasks)  # every grid task: the settings' test tasks and personalisation's
+    tasks = list(study.tasks)  # every grid task: the settings' test tasks and personalization's
     fold = make_fold(gait, subject, study, curves)
     label = f"[loso without {subject}] "
     print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks (Case "
@@ -201,7 +201,7 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
         test_tasks = setting_tasks(setting, study)[1]
         with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
             write_csv(frame, tmp / "errors.csv")
-            if setting == PERSONAL_SETTING:  # what personalisation needs, so that it never retrains a fold
+            if setting == PERSONAL_SETTING:  # what personalization needs, so that it never retrains a fold
                 np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=curves_of[name],
                          seeds=np.array([0] if name in BASELINES else settings["seeds"]),
                          train_tasks=np.array(train_tasks, dtype=float))

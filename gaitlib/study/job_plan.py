@@ -1,6 +1,6 @@
 """The study as papermill jobs: which notebook each job runs with which parameters, the files it must leave behind
 and the files whose content it reads (preprocessing; every model x case x loss over its seeds and the baselines;
-the periodic ablation; one LOSO and one personalisation job per held-out subject; the report). Nothing runs here.
+the periodic ablation; one LOSO and one personalization job per held-out subject; the report). Nothing runs here.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class Job:
 
 
 PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
-# subject out; personalisation inside its folds (docs/study.md 15)
+# subject out; personalization inside its folds (docs/study.md 15)
 
 
 def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, part: StudyPart,

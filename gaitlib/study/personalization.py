@@ -104,7 +104,7 @@ def _draws(n: int, k: int | str, draws: int, seed: tuple[int, ...]) -> list[np.n
     return [np.sort(rng.choice(n, size=k, replace=False)) for _ in range(draws)]
 
 
-def personalise_fold(output_dir: Path, gait, subject: str, models: list[str], study: Study, setup: Protocol,
+def personalize_fold(output_dir: Path, gait, subject: str, models: list[str], study: Study, setup: Protocol,
                      curves=None) -> tuple[dict[str, pd.DataFrame], dict[str, dict]]:
     """errors.csv rows per model for one held-out subject, and what each k's ``recommended`` chose."""
     subjects, all_curves = curves if curves is not None else subject_curves(gait, study)
@@ -188,7 +188,7 @@ def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model:
     for number, held_out in enumerate(wanted, 1):
         print(f"fold {number} of {len(wanted)}: {held_out} held out, calibration at "
               f"{setup.calibration_task[0]} m/s, {setup.calibration_task[1]} deg", flush=True)
-        results, chosen[held_out] = personalise_fold(output_dir, gait, held_out, names, study, setup, curves)
+        results, chosen[held_out] = personalize_fold(output_dir, gait, held_out, names, study, setup, curves)
         for name, frame in results.items():  # written only once every model of the fold is done
             with Staging(personal_dir(output_dir, name) / held_out) as tmp:
                 write_csv(frame, tmp / "errors.csv")

@@ -1,7 +1,7 @@
 """Runs the batch's jobs (``job_plan.Job``), resumable and fault-tolerant.
 
 A job starts once the jobs that write its inputs are done (``gaitlib.study.schedule``: preprocessing
-first; an ensemble after its members; a personalisation fold after its LOSO fold; the report last), the
+first; an ensemble after its members; a personalization fold after its LOSO fold; the report last), the
 longest ready job first, up to ``jobs`` papermill processes at a time (or on a Dask cluster); the
 progress bar's ETA comes from the jobs' expected costs. Every training job uses the
 same fixed thread count (``training_threads`` in params/study.yaml), so results never depend

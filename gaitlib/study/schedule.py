@@ -1,6 +1,6 @@
 """Which batch job starts when: each job's expected cost, the jobs it waits for, and the order ready jobs start in.
 
-A job waits for the jobs that write one of its inputs (an ensemble for its members, a personalisation fold for
+A job waits for the jobs that write one of its inputs (an ensemble for its members, a personalization fold for
 its LOSO fold, the report for everything). Among the jobs that are ready, the longest starts first, so that
 the last job to finish is a short one and the cores stay busy to the end. A job's cost is its CPU seconds in
 the last batch that ran it (``.batch/<job>.json``), else an estimate from its training's FLOPs: forward

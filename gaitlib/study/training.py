@@ -159,7 +159,7 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
 
 
 class _Personal:
-    """The subjects' curves every controller.npz of a run carries for personalisation, read once when needed."""
+    """The subjects' curves every controller.npz of a run carries for personalization, read once when needed."""
 
     def __init__(self, output_dir: Path, study: Study, tasks: list[Task]):
         self.output_dir, self.study, self.tasks, self._arrays, self._read = output_dir, study, tasks, None, False
