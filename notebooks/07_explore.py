@@ -36,11 +36,12 @@ import os
 from IPython.display import display
 
 from gaitlib.common import runs
-from gaitlib.explore import explorer_widget
+from gaitlib.explore import explorer_widget, query_choice
 
 output_dir = runs.resolve_path(os.environ.get("GAITLIB_EXPLORE_OUTPUT") or output_dir)
-app = explorer_widget(output_dir, model=model, case=case, encoding=encoding, seed=seed, speed_mps=speed_mps,
-                      incline_deg=incline_deg, export_dir=export_dir or None)
+choice = dict(model=model, case=case, encoding=encoding, seed=seed, speed_mps=speed_mps, incline_deg=incline_deg)
+choice.update(query_choice(os.environ.get("QUERY_STRING", "")))  # served by Voilà: the page address's ?model=...
+app = explorer_widget(output_dir, **choice, export_dir=export_dir or None)
 display(app.box)
 
 # %% [markdown]

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from gaitlib.deploy import controller as controller_module
-from gaitlib.explore import SEED_MEAN, Explorer, find_runs, read_strides_csv, write_strides_csv
+from gaitlib.explore import SEED_MEAN, Explorer, find_runs, query_choice, read_strides_csv, write_strides_csv
 from gaitlib.explore.view import PHASE
 
 from conftest import KERNEL, REPO
@@ -32,6 +32,19 @@ def test_strides_csv_round_trip_and_errors(tmp_path):
         read_strides_csv(tmp_path / "nan.csv", JOINTS)
     with pytest.raises(FileNotFoundError, match="missing.csv"):
         read_strides_csv(tmp_path / "missing.csv", JOINTS)
+
+
+def test_a_page_address_chooses_the_view():
+    assert query_choice("") == {}
+    assert query_choice("model=bilstm_bigru&case=2&speed_mps=1.05&incline_deg=6.5&seed=3") == {
+        "model": "bilstm_bigru", "case": 2, "speed_mps": 1.05, "incline_deg": 6.5, "seed": 3}
+    assert query_choice("seed=mean") == {"seed": SEED_MEAN}
+    with pytest.raises(ValueError, match=r"unknown key 'speed' \(known: model, case"):
+        query_choice("speed=1.0")
+    with pytest.raises(ValueError, match="speed_mps='fast' is not a number"):
+        query_choice("speed_mps=fast")
+    with pytest.raises(ValueError, match="case given 2 times"):
+        query_choice("case=1&case=2")
 
 
 def test_no_study_is_a_clear_error(tmp_path):

@@ -25,6 +25,14 @@ def load_gait(path, side: str = "right", joints: tuple[str, ...] = ("hip", "knee
     return read_locohub(path, joints) if is_locohub(path) else load_incline_experiment(path, side, joints)
 
 
+def load_study_gait(output_dir, study) -> GaitData:
+    """The strides a study's targets came from: the file ``data/source.json`` names (the real one or the
+    synthetic one), read with the study's side and joints. The one loader every stage after preprocessing uses."""
+    from gaitlib.common.runs import read_source
+
+    return load_gait(read_source(output_dir)["source"], side=study.side, joints=study.joints)
+
+
 def data_subjects(path) -> list[str]:
     """The subjects of any supported data file."""
     from .locohub import is_locohub
@@ -33,4 +41,4 @@ def data_subjects(path) -> list[str]:
 
 
 __all__ = ["N_PHASE", "SYNTHETIC_ATTR", "DataFileError", "GaitData", "load_incline_experiment", "parse_trial_name",
-           "subject_names", "trial_name", "load_gait", "data_subjects"]
+           "subject_names", "trial_name", "load_gait", "load_study_gait", "data_subjects"]

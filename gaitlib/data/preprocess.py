@@ -279,13 +279,10 @@ def kept_strides_of(gait: GaitData, study: Study, subject: str, task: Task) -> n
 def personal_reference_of(output_dir: Path | str, study: Study, tasks: list) -> dict | None:
     """The training subjects' curves a run's controller.npz carries for personalization (docs/study.md 15), from
     the strides the targets came from (data/source.json); None when the folder has no such record."""
-    from gaitlib.common.runs import read_source
-
-    from . import load_gait
+    from . import load_study_gait
 
     try:
-        source = read_source(output_dir)
-        gait = load_gait(source["source"], side=study.side, joints=study.joints)
+        gait = load_study_gait(output_dir, study)
     except (OSError, ValueError, KeyError) as err:
         print(f"warning: controller.npz without the subjects' curves personalization needs: {err}", flush=True)
         return None

@@ -6,7 +6,7 @@ range beside the data and the baselines, a personalized controller from a few st
 curves and controllers on screen as files; ``explorer_widget`` wires it to ipywidgets.
 """
 
-from .app import Explorer
+from .app import Explorer, query_choice
 from .sources import SEED_MEAN, RunChoice, StudyData, find_runs, read_strides_csv, write_strides_csv
 
 
@@ -18,5 +18,5 @@ def explorer_widget(output_dir, **choice):
     return ExplorerWidgets(Explorer(output_dir, **choice))
 
 
-__all__ = ["Explorer", "SEED_MEAN", "RunChoice", "StudyData", "explorer_widget", "find_runs", "read_strides_csv",
-           "write_strides_csv"]
+__all__ = ["Explorer", "query_choice", "SEED_MEAN", "RunChoice", "StudyData", "explorer_widget", "find_runs",
+           "read_strides_csv", "write_strides_csv"]

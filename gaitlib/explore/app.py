@@ -183,6 +183,35 @@ class Explorer:
         return [phase_file, walk_file]
 
 
+QUERY_KEYS = {"model": str, "case": int, "encoding": str, "seed": str, "speed_mps": float, "incline_deg": float}
+
+
+def query_choice(query: str) -> dict[str, object]:
+    """The choice a page address asks for (Voilà gives the kernel its ``QUERY_STRING``), e.g.
+    ``?model=bilstm_bigru&case=2&speed_mps=1.05&incline_deg=6.5``: each key of ``QUERY_KEYS`` once, converted;
+    ``seed`` is ``mean`` or a seed number. ValueError naming the key at fault; '' asks for nothing."""
+    from urllib.parse import parse_qs
+
+    try:
+        asked = parse_qs(query or "", keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError as err:
+        raise ValueError(f"page address ?{query}: not a query string ({err})") from None
+    choice: dict[str, object] = {}
+    for key, values in asked.items():
+        if key not in QUERY_KEYS:
+            raise ValueError(f"page address ?{query}: unknown key {key!r} (known: {', '.join(QUERY_KEYS)})")
+        if len(values) != 1:
+            raise ValueError(f"page address ?{query}: {key} given {len(values)} times")
+        kind, value = QUERY_KEYS[key], values[0]
+        if key == "seed" and value != SEED_MEAN:
+            kind = int
+        try:
+            choice[key] = kind(value)
+        except ValueError:
+            raise ValueError(f"page address ?{query}: {key}={value!r} is not a number") from None
+    return choice
+
+
 def download_link(path: Path, text: str) -> str:
     """An HTML link that downloads ``path``'s bytes from the page itself (Voilà serves no files of ours)."""
     kind = "text/csv" if path.suffix == ".csv" else "application/octet-stream"

@@ -12,8 +12,8 @@ import pandas as pd
 
 from gaitlib.baselines.interpolation import InterpModel
 from gaitlib.common.config import Study, Task, task_key
-from gaitlib.common.runs import baseline_dir, data_dir, parse_run_folder, read_source, study_for
-from gaitlib.data import load_gait
+from gaitlib.common.runs import baseline_dir, data_dir, parse_run_folder, study_for
+from gaitlib.data import load_study_gait
 from gaitlib.data.preprocess import kept_strides_of, load_targets, normalise
 from gaitlib.deploy import controller as controller_module
 from gaitlib.deploy.controller import Controller
@@ -155,8 +155,7 @@ class StudyData:
     def gait(self):
         """The strides the targets came from (data/source.json's record), read once."""
         if self._gait is None:
-            self._gait = load_gait(read_source(self.output_dir)["source"], side=self.study.side,
-                                   joints=self.study.joints)
+            self._gait = load_study_gait(self.output_dir, self.study)
         return self._gait
 
     def subjects(self) -> list[str]:

@@ -41,7 +41,7 @@ from gaitlib.common.runs import (
     writes_output_folder,
 )
 from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
-from gaitlib.data import GaitData
+from gaitlib.data import GaitData, load_study_gait
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, training_arrays
 
 TRAINING_CASE = 1  # a fold trains on this case's training tasks; its test tasks are the new conditions
@@ -217,13 +217,6 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
     return results
 
 
-def load_gait(source: dict[str, Any], study: Study) -> GaitData:
-    """The strides the targets came from (``read_source``'s record: the real file or the synthetic one)."""
-    from gaitlib.data import load_gait as load_any
-
-    return load_any(source["source"], side=study.side, joints=study.joints)
-
-
 @dataclass
 class LosoRun:
     settings: list[str]               # the settings run (folder names)
@@ -266,7 +259,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     if seeds is not None:
         settings["seeds"] = parse_seeds(seeds, "seeds", "notebook/batch parameter")
     source = read_source(output_dir)
-    gait = load_gait(source, study)
+    gait = load_study_gait(output_dir, study)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
     unknown = [s for s in wanted if s not in gait.subjects]
     if unknown:

@@ -27,14 +27,13 @@ from gaitlib.common.runs import (
     Staging,
     combine_folds,
     fold_dir,
-    read_source,
     resolve_path,
     study_for,
     write_csv,
     write_yaml,
     writes_output_folder,
 )
-from gaitlib.data import load_gait
+from gaitlib.data import load_study_gait
 from gaitlib.data.preprocess import kept_strides_of, pooled_stride_sd, subject_curves
 from gaitlib.deploy.personal import CHOICES, recommended_method
 from gaitlib.deploy.personal import personalize as personalize_curves
@@ -172,8 +171,7 @@ def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model:
     study = study_for(output_dir)
     setup = protocol(study)
     names = check_models(model, study)
-    source = read_source(output_dir)
-    gait = load_gait(source["source"], side=study.side, joints=study.joints)
+    gait = load_study_gait(output_dir, study)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
     unknown = [s for s in wanted if s not in gait.subjects]
     if unknown:
