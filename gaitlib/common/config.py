@@ -7,8 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from .params_files import load_yaml
 from .profile import Profile, read_profile
 from .profile import list_profiles as profile_names
 from .validation import ParamsError
@@ -16,19 +15,6 @@ from .validation import ParamsError
 PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
 
 Task = tuple[float, float]  # (speed m/s, incline deg)
-
-
-def load_yaml(path: Path | str) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise ParamsError(f"{path}: params file not found")
-    try:
-        content = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ParamsError(f"{path}: not valid YAML ({err})") from err
-    if not isinstance(content, dict):
-        raise ParamsError(f"{path}: expected a mapping at the top level")
-    return content
 
 
 def task_key(speed: float, incline: float) -> Task:

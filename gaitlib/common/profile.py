@@ -9,8 +9,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-import yaml
-
+from .params_files import load_yaml
 from .validation import OVERRIDE_ORIGIN, PARALLELISM_SETTINGS, ParamsError, check_seeds, validate_training
 
 PARTS = ("main", "periodic", "loso")  # the paper's runs; the periodic ablation (docs/study.md 14); LOSO (13)
@@ -89,12 +88,7 @@ def read_profile(name: str, params_dir: Path, overrides: Mapping[str, Any] | Non
     path = params_dir / "profiles" / f"{name}.yaml"
     if not path.is_file():
         raise ParamsError(f"profile {name!r}: no file {path} (known profiles: {', '.join(list_profiles(params_dir))})")
-    try:
-        settings = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ParamsError(f"{path}: not valid YAML ({err})") from err
-    if not isinstance(settings, dict):
-        raise ParamsError(f"{path}: expected a mapping at the top level")
+    settings = load_yaml(path)
     origin = dict.fromkeys(settings, str(path))
     for key, value in (overrides or {}).items():
         if value is not None:
