@@ -166,6 +166,36 @@ def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], tasks: lis
     return pred, model.get_params()
 
 
+@dataclass
+class FoldModel:
+    """What one model of a fold gives every later step, learned or baseline alike: its curves at the fold's tasks
+    per seed (a baseline is one deterministic run, seed None), and what its params.yaml records of how it was made."""
+
+    seeds: list[int | None]
+    curves: np.ndarray  # (seeds, tasks, joints, phase)
+    record: dict[str, Any]
+
+
+def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
+                settings: dict[str, Any], study: Study, label: str) -> dict[str, FoldModel]:
+    """Every model asked for, fitted once on the fold's training tasks, as a ``FoldModel``."""
+    learned = [m for m in models if m not in BASELINES]
+    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, tasks, settings,
+                                                         settings["seeds"], study, label) if learned else ({}, {}, {})
+    found = {}
+    for name in models:
+        if name in BASELINES:
+            pred, params = _predict_baseline(name, fold, train_tasks, tasks, study)
+            found[name] = FoldModel([None], np.asarray(pred)[None], {"baseline_params": params})
+        else:
+            found[name] = FoldModel(list(settings["seeds"]),
+                                    np.stack([predictions[name, seed] for seed in settings["seeds"]]),
+                                    {"profile": settings["profile"], "seeds": settings["seeds"],
+                                     "training": settings["training"], "seconds": seconds.get(name),
+                                     "convergence": convergence.get(name)})
+    return found
+
+
 def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[str], settings: dict[str, Any],
              study: Study, curves=None, record: dict[str, Any] | None = None,
              asked: list[str] | tuple[str, ...] = tuple(SETTINGS)) -> dict[tuple[str, str], pd.DataFrame]:
@@ -179,40 +209,28 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
     print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks (Case "
           f"{TRAINING_CASE}); one training per model and seed for {', '.join(SETTINGS[s] for s in asked)}",
           flush=True)
-    learned = [m for m in models if m not in BASELINES]
-    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, tasks, settings,
-                                                         settings["seeds"], study, label) if learned else ({}, {}, {})
-    curves_of, extra = {}, {}
-    for name in models:
-        if name in BASELINES:
-            pred, extra[name] = _predict_baseline(name, fold, train_tasks, tasks, study)
-            curves_of[name] = np.asarray(pred)[None]
-        else:
-            curves_of[name] = np.stack([predictions[name, seed] for seed in settings["seeds"]])
+    fitted = fold_models(models, fold, train_tasks, tasks, settings, study, label)
     results = {}
     for setting in asked:
         test_tasks = setting_tasks(setting, study)[1]
         rows = [tasks.index(t) for t in test_tasks]
-        for name in models:
-            seeds = [None] if name in BASELINES else settings["seeds"]
-            results[setting, name] = pd.concat([score_fold(fold, curves_of[name][k][rows], test_tasks, seed)
-                                                for k, seed in enumerate(seeds)], ignore_index=True)
+        for name, model in fitted.items():
+            results[setting, name] = pd.concat([score_fold(fold, model.curves[k][rows], test_tasks, seed)
+                                                for k, seed in enumerate(model.seeds)], ignore_index=True)
     for (setting, name), frame in results.items():  # written only once every model of the fold is done
         test_tasks = setting_tasks(setting, study)[1]
+        model = fitted[name]
         with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
             write_csv(frame, tmp / "errors.csv")
             if setting == PERSONAL_SETTING:  # what personalization needs, so that it never retrains a fold
-                np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=curves_of[name],
-                         seeds=np.array([0] if name in BASELINES else settings["seeds"]),
+                np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=model.curves,
+                         seeds=np.array([0 if seed is None else seed for seed in model.seeds]),
                          train_tasks=np.array(train_tasks, dtype=float))
             write_yaml({"setting": SETTINGS[setting], "model": name, "held_out": subject,
                         "train_subjects": [s for s in gait.subjects if s != subject],
                         "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],
                         "trained_for": [SETTINGS[s] for s in asked],  # one training serves these settings
-                        **({"baseline_params": extra[name]} if name in extra else
-                           {"profile": settings["profile"], "seeds": settings["seeds"],
-                            "training": settings["training"], "seconds": seconds.get(name),
-                            "convergence": convergence.get(name)}),
+                        **model.record,
                         **(record or {})}, tmp / "params.yaml")
     return results
 
