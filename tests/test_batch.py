@@ -39,7 +39,7 @@ def check_seed_run(folder, targets):
 def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     out, first = smoke_batch
     assert first.returncode == 1, first.stdout + first.stderr
-    assert "seeds [1, 2]" in first.stdout
+    assert "seeds: main [1, 2], periodic [1, 2], loso [1];" in first.stdout  # every part's, named
     assert "FAILED train case1 nosuchmodel-proposed" in first.stdout
     log = out / "logs" / "train_case1_nosuchmodel-proposed"
     assert "unknown model 'nosuchmodel'" in log.with_suffix(".log").read_text() + log.with_suffix(".ipynb").read_text()

@@ -82,6 +82,9 @@ def test_report_in_a_real_browser(smoke_batch, browser):
         check_page(browser, reports / name)
 
 
+VOILA_CDN_STYLES = ("cdn.jsdelivr.net/npm/@fortawesome/", "cdn.jsdelivr.net/npm/font-awesome@")
+
+
 def _free_port() -> int:
     import socket
 
@@ -168,7 +171,10 @@ def test_explorer_in_a_real_browser(explorer_server, browser):
     WebDriverWait(browser, 60).until(lambda _: title().startswith(other))
     WebDriverWait(browser, 30).until(lambda _: image() != before_image)
     assert title() != before_model and "1.03 m/s" in title()
-    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]]
+    # Voila's own page template links Font Awesome from a CDN, which a machine off the internet cannot reach: the
+    # explorer uses no icon, so that is the one error allowed; any other (a widget's, ours) fails the test.
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]
+              and not any(cdn in e["message"] for cdn in VOILA_CDN_STYLES)]
     assert errors == [], errors
     shot = out / "explore" / "explorer.png"
     browser.save_screenshot(str(shot))

@@ -43,8 +43,8 @@ class ExplorerWidgets:
         self.status = w.HTML()
         self.walk_image = w.Image(format="png")
         self._build_personal(style)
-        self.export_curve = w.Button(description="Export curve (CSV)", icon="download", layout=w.Layout(width="200px"))
-        self.export_npz = w.Button(description="Export personalized controller.npz", icon="download",
+        self.export_curve = w.Button(description="Export curve (CSV)", layout=w.Layout(width="200px"))
+        self.export_npz = w.Button(description="Export personalized controller.npz",
                                    layout=w.Layout(width="300px"))
         self.exported = w.HTML()
         for control, name in ((self.model, "model"), (self.seed, "seed"), (self.speed, "speed"),
