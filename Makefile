@@ -38,9 +38,12 @@ study: setup
 
 # The explorer (notebooks/07_explore) as an app: Voila on localhost, on the study in $(OUTPUT); Ctrl-C stops it.
 EXPLORE_PORT ?= 8866
+# JupyterLab's editor extensions in the venv (jupytext, notebook) fail to load in Voila's page: this config turns them off
+EXPLORE_CONFIG := notebooks/explore-config
 explore: setup
 	@echo "explorer of $(abspath $(OUTPUT)): http://127.0.0.1:$(EXPLORE_PORT)/ (Ctrl-C stops it)"
-	GAITLIB_EXPLORE_OUTPUT="$(abspath $(OUTPUT))" $(VENV)/bin/voila notebooks/07_explore.ipynb --no-browser \
+	GAITLIB_EXPLORE_OUTPUT="$(abspath $(OUTPUT))" JUPYTER_CONFIG_PATH="$(abspath $(EXPLORE_CONFIG))" \
+		$(VENV)/bin/voila notebooks/07_explore.ipynb --no-browser \
 		--port=$(EXPLORE_PORT) --Voila.ip=127.0.0.1 --show_tracebacks=True
 
 # One worker per logical CPU (pytest-xdist; TEST_JOBS=1: one process); tests sharing a batch share a worker.

@@ -108,7 +108,8 @@ def explorer_server(smoke_batch, tmp_path, child_processes):
     out = copy_outputs(smoke_batch[0], tmp_path / "outputs")
     port = _free_port()
     log = open(tmp_path / "voila.log", "w")
-    env = {**os.environ, "GAITLIB_EXPLORE_OUTPUT": str(out)}
+    env = {**os.environ, "GAITLIB_EXPLORE_OUTPUT": str(out),
+           "JUPYTER_CONFIG_PATH": str(REPO / "notebooks" / "explore-config")}  # as make explore sets it
     voila = Path(sys.executable).with_name("voila")
     server = subprocess.Popen([str(voila), "notebooks/07_explore.ipynb", "--no-browser", f"--port={port}",
                                "--Voila.ip=127.0.0.1", "--show_tracebacks=True"], cwd=REPO, env=env, stdout=log,
