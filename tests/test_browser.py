@@ -137,6 +137,7 @@ def explorer_server(smoke_batch, tmp_path, child_processes):
 def test_explorer_in_a_real_browser(explorer_server, browser):
     """The explorer as a person meets it: served by Voila, opened in Chromium; moving the speed slider and choosing
     another model redraw the figure, and the title names what is drawn."""
+    from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support.ui import Select, WebDriverWait
@@ -145,33 +146,43 @@ def test_explorer_in_a_real_browser(explorer_server, browser):
     browser.get(url)
 
     def title() -> str:
-        found = browser.find_elements(By.CSS_SELECTOR, ".explore-title")
-        return found[0].text if found else ""
+        """The drawn title; '' while the widget is being replaced (a redraw renders a new element)."""
+        try:
+            found = browser.find_elements(By.CSS_SELECTOR, ".explore-title")
+            return found[0].text if found else ""
+        except StaleElementReferenceException:
+            return ""
 
     def image() -> str:
-        return browser.find_element(By.CSS_SELECTOR, ".explore-image").get_attribute("src")
+        try:
+            return browser.find_element(By.CSS_SELECTOR, ".explore-image").get_attribute("src")
+        except StaleElementReferenceException:
+            return ""
 
     try:
         WebDriverWait(browser, 300).until(lambda _: "m/s" in title())
     except Exception:
         raise AssertionError(f"the explorer never drew; Voila's log:\n{log.read_text()[-3000:]}") from None
-    first_title, first_image = title(), image()
+    first_title, first_image = title(), WebDriverWait(browser, 30).until(lambda _: image())
     assert "1.00 m/s" in first_title and first_image.startswith("blob:"), first_title
     handle = browser.find_element(By.CSS_SELECTOR, ".explore-speed .noUi-handle")
     handle.click()
     for _ in range(3):
         handle.send_keys(Keys.ARROW_RIGHT)
     WebDriverWait(browser, 60).until(lambda _: "1.03 m/s" in title())
-    WebDriverWait(browser, 30).until(lambda _: image() != first_image)
+    WebDriverWait(browser, 30).until(lambda _: image() not in ("", first_image))
     readout = browser.find_element(By.CSS_SELECTOR, ".explore-speed .widget-readout").text
-    assert readout == "1.03" and "(+0.03 m/s" not in title() and "-0.03 m/s" in title(), (readout, title())
+    shown = WebDriverWait(browser, 30).until(lambda _: title())
+    assert readout == "1.03" and "(+0.03 m/s" not in shown and "-0.03 m/s" in shown, (readout, shown)
     model = Select(browser.find_element(By.CSS_SELECTOR, ".explore-model select"))
-    before_model, before_image = title(), image()
+    before_model = WebDriverWait(browser, 30).until(lambda _: title())
+    before_image = WebDriverWait(browser, 30).until(lambda _: image())
     other = next(o.text for o in model.options if o.text != model.first_selected_option.text)
     model.select_by_visible_text(other)
     WebDriverWait(browser, 60).until(lambda _: title().startswith(other))
-    WebDriverWait(browser, 30).until(lambda _: image() != before_image)
-    assert title() != before_model and "1.03 m/s" in title()
+    WebDriverWait(browser, 30).until(lambda _: image() not in ("", before_image))
+    shown = WebDriverWait(browser, 30).until(lambda _: title())
+    assert shown != before_model and "1.03 m/s" in shown
     # Voila's own page template links Font Awesome from a CDN, which a machine off the internet cannot reach: the
     # explorer uses no icon, so that is the one error allowed; any other (a widget's, ours) fails the test.
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]
