@@ -412,6 +412,7 @@ def test_report_notebook_runs_with_papermill(reduced, study, child_processes):
     import papermill
 
     out = reduced / "tables" / "04_report.ipynb"
+    out.parent.mkdir(exist_ok=True)  # as the batch does; under xdist no other test of this module may have run here
     papermill.execute_notebook(str(REPO / "notebooks" / "04_report.ipynb"), str(out),
                                parameters={"output_dir": str(reduced)}, cwd=str(REPO),
                                kernel_name=os.environ.get("GAITLIB_KERNEL", "gaitlib"), progress_bar=False)
