@@ -209,7 +209,7 @@ def _personal_section(frame: pd.DataFrame) -> list[str]:
             "", ("One query (median, us) of the population controller and of the one `Controller.personalized` "
                  "returns (the same model plus the person's correction, bilinear over the task grid); and the "
                  "time to personalize from 5 strides at 1.0 m/s, 0 deg with `method='recommended'` (its choice, "
-                 "leave-one-training-subject-out, included). Budget (issue 19): at most 2x, and under 10 ms."), ""]
+                 "leave-one-training-subject-out, included). Budget: at most 2x, and under 10 ms."), ""]
 
 
 def _markdown_table(frame: pd.DataFrame, columns: list[str], formats: dict[str, str]) -> str:
@@ -220,7 +220,7 @@ def _markdown_table(frame: pd.DataFrame, columns: list[str], formats: dict[str, 
 
 
 def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
-    """The explorer's redraw after a slider move against a bare controller query (issue 29: at most 150 ms)."""
+    """The explorer's redraw after a slider move against a bare controller query (at most 150 ms, to feel live)."""
     if explorer.empty:
         return ["## The explorer's redraw", "", f"No trained run in {output_dir}/runs: run the study first "
                 "(`make study`), then `make bench` measures the explorer on it.", ""]
@@ -231,7 +231,7 @@ def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
             "", (f"On the study in {output_dir}: a redraw of notebooks/07_explore's live view after a speed slider "
                  "move (the run's curve, the data at the nearest grid task, the baselines, the figure blitted and "
                  "encoded as PNG; the browser's own display not included) against a bare controller query of the "
-                 "same 150-point stride, medians over the sweep, side by side. Budget (issue 29): 150 ms."), ""]
+                 "same 150-point stride, medians over the sweep, side by side. Budget: 150 ms, to feel live."), ""]
 
 
 def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float,

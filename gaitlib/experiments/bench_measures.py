@@ -249,9 +249,9 @@ def explorer_redraw(output_dir: Path | str, repeats: int = 20) -> list[dict]:
     order = ["bilstm_bigru", "lstm_gru", "bilstm", "bigru", "lstm", "gru", "dnn"]
     run = min(runs, key=lambda r: (order.index(r.model) if r.model in order else len(order), r.case, r.loss))
     rows = []
+    explorer = Explorer(output_dir, model=f"{run.model}-{run.loss}", case=run.case, encoding=run.encoding)
     for seed in (run.seeds[0], SEED_MEAN):
-        explorer = Explorer(output_dir, model=f"{run.model}-{run.loss}", case=run.case, encoding=run.encoding,
-                            seed=seed)
+        explorer.choose(run, seed)  # one explorer: the study's data and figure are read and built once
         low, high = explorer.controller.trained_ranges["speed_mps"]
         speeds = np.linspace(low, high, repeats + 1)
         explorer.draw(titled=False)  # the first draw renders the static background once
