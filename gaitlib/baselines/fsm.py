@@ -16,7 +16,7 @@ class FSMModel(_TaskCurveModel):
     name = "fsm"
 
     def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
-        return self.curves[self._nearest(speed, incline)]
+        return self.curves[self.nearest_index(speed, incline)]
 
     def get_params(self) -> dict[str, Any]:
         return {"distance": "euclidean in normalised (speed, incline)",

@@ -36,7 +36,7 @@ class InterpModel(_TaskCurveModel):
 
     def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         speed, incline = np.atleast_1d(speed), np.atleast_1d(incline)
-        nearest = self.curves[self._nearest(speed, incline)]
+        nearest = self.curves[self.nearest_index(speed, incline)]
         if self.interpolator is None:
             return nearest
         inside = self.interpolator(self._normalised(speed, incline)).reshape(nearest.shape)

@@ -70,7 +70,7 @@ class _TaskCurveModel:
                                         phase.ravel()[rows])
         return values.reshape(*shape, len(self.joints))
 
-    def _nearest(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
+    def nearest_index(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         """Index of the nearest trained task in normalised (speed, incline), ties to the lowest (speed, incline).
 
         Distances are rounded to 1e-9 so that ties (e.g. 1.0 m/s, 0 deg sits midway between

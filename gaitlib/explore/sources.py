@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gaitlib.baselines.fsm import FSMModel
 from gaitlib.baselines.interpolation import InterpModel
 from gaitlib.common.config import Study, Task, task_key
 from gaitlib.common.runs import baseline_dir, data_dir, parse_run_folder, study_for
 from gaitlib.data import load_study_gait
-from gaitlib.data.preprocess import kept_strides_of, load_targets, normalise
+from gaitlib.data.preprocess import kept_strides_of, load_targets
 from gaitlib.deploy import controller as controller_module
 from gaitlib.deploy.controller import Controller
 from gaitlib.evaluation.labels import label
@@ -116,12 +117,9 @@ class StudyData:
         self.study = study_for(self.output_dir, study)
         self.targets = load_targets(self.output_dir, self.study)
         self.joints = tuple(self.targets.joints)
-        self._points = self._normalised(np.array(self.targets.tasks, dtype=float))
+        # Every grid task as the FSM baseline holds them: its nearest-task rule is the one "nearest" means here.
+        self._grid = FSMModel().fit(self.targets, list(self.targets.tasks), self.study)
         self._gait = None
-
-    def _normalised(self, tasks: np.ndarray) -> np.ndarray:
-        return np.stack([normalise(tasks[:, 0], "speed", self.study), normalise(tasks[:, 1], "incline", self.study)],
-                        axis=1)
 
     @property
     def speeds_mps(self) -> tuple[float, ...]:
@@ -133,10 +131,8 @@ class StudyData:
 
     def nearest(self, speed_mps: float, incline_deg: float) -> NearestTask:
         """The grid task nearest the query in normalised (speed, incline), ties to the lower speed, then incline."""
-        query = self._normalised(np.array([[speed_mps, incline_deg]], dtype=float))
-        distance = np.round(np.linalg.norm(self._points - query, axis=1), 9)
-        best = min(range(len(distance)), key=lambda k: (distance[k], self.targets.tasks[k]))
-        task = self.targets.tasks[best]
+        task = self._grid.train_tasks[int(self._grid.nearest_index(np.array([speed_mps]), np.array([incline_deg]))[0])]
+        best = self.targets.tasks.index(task)
         return NearestTask(task, self.targets.mean[best], self.targets.se[best],
                            round(task[0] - speed_mps, 6), round(task[1] - incline_deg, 6))
 
