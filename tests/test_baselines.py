@@ -235,7 +235,7 @@ def test_failed_baseline_leaves_no_folder(study, tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(baseline_runs, "surface_frame", broken)
+    monkeypatch.setattr(baseline_runs, "write_controller", broken)  # inside the scratch folder
     with pytest.raises(RuntimeError, match="disk full"):
         baseline_runs.run_baselines(tmp_path, 1, study, names=["fsm"], targets=smooth_targets(study))
     assert list((tmp_path / "baselines" / "case1").iterdir()) == []

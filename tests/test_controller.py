@@ -164,36 +164,55 @@ def test_clamp(exported):
         clamping(0.5, 30.0, 1.0, clamp=False)
 
 
-def test_basis_export_matches_basis_model(tmp_path, study):
-    from gaitlib import baselines
-    from gaitlib.common.config import load_case
+def _structured_targets(study):
+    """Targets with structure in every direction, so that no fit is trivial."""
     from gaitlib.data.preprocess import Targets
-    from gaitlib.deploy import controller
-    from gaitlib.models import export
 
-    # targets with structure in every direction, so the fit is far from trivial
     phase = np.arange(study.n_phase) / (study.n_phase - 1)
     speed, incline = np.array(study.tasks, dtype=float).T
     mean = np.stack([30 * np.sin(2 * np.pi * (phase[None, :] + j / 5)) * (1 + 0.3 * speed[:, None])
                      + (j + 1) * incline[:, None] + 0.05 * incline[:, None] ** 2 for j in range(3)], axis=-1)
-    targets = Targets(list(study.tasks), tuple(study.joints), mean, np.full_like(mean, 1.5),
-                      np.full((len(study.tasks), 3), 10), synthetic=True)
-    model = baselines.BasisModel(fourier_order=6, speed_degree=1, incline_degree=3).fit(
-        targets, load_case(1, study), study)
-    path = export.export_basis(model, tmp_path / "basis.npz", study, train_tasks=load_case(1, study))
+    return Targets(list(study.tasks), tuple(study.joints), mean, np.full_like(mean, 1.5),
+                   np.full((len(study.tasks), 3), 10), synthetic=True)
+
+
+@pytest.mark.parametrize("case", [1, 2])
+@pytest.mark.parametrize("name", ["basis", "fsm", "interp"])
+def test_baseline_export_matches_the_baseline(tmp_path, study, name, case):
+    """Every baseline's controller.npz answers as the fitted baseline does: on the grid, at random points, at the
+    FSM's ties (midway between grid tasks), on the edges of the trained range, and off the phase samples."""
+    from gaitlib import baselines
+    from gaitlib.baselines.export import export_baseline
+    from gaitlib.common.config import load_case
+    from gaitlib.deploy import controller
+
+    train_tasks = load_case(case, study)
+    if name == "basis":
+        model = baselines.BasisModel(fourier_order=6, speed_degree=1, incline_degree=3)
+    else:
+        model = {"fsm": baselines.FSMModel, "interp": baselines.InterpModel}[name]()
+    model.fit(_structured_targets(study), train_tasks, study)
+    path = export_baseline(model, tmp_path / f"{name}.npz", study, train_tasks=train_tasks)
     evaluator = controller.load(path)
+    assert evaluator.kind == ("basis" if name == "basis" else "task_curves")
     assert evaluator.trained_ranges["speed_mps"] == (0.8, 1.2)
     assert evaluator.normalisation_ranges["speed_mps"] == (0.6, 1.4)
     grid = _grid(study)
     np.testing.assert_allclose(evaluator(*grid), model.predict(*grid), rtol=0, atol=1e-8)
     rng = np.random.default_rng(1)
-    p, i, s = rng.uniform(0, 1, 200), rng.uniform(-10, 10, 200), rng.uniform(0.6, 1.4, 200)
+    p, i, s = rng.uniform(0, 1, 400), rng.uniform(-10, 10, 400), rng.uniform(0.6, 1.4, 400)
     np.testing.assert_allclose(evaluator(p, i, s, extrapolate=True), model.predict(p, i, s), rtol=0, atol=1e-8)
+    speeds, inclines = np.meshgrid(np.linspace(0.8, 1.2, 9), np.linspace(-10, 10, 17))  # midpoints and edges
+    phases = rng.uniform(0, 1, speeds.shape)
+    np.testing.assert_allclose(evaluator(phases, inclines, speeds), model.predict(phases, inclines, speeds),
+                               rtol=0, atol=1e-8)
     with pytest.raises(ValueError, match="speed_mps.*trained range"):
         evaluator(p, i, s)
     np.testing.assert_allclose(evaluator(0.3, 4.0, 0.9), model.predict(0.3, 4.0, 0.9), rtol=0, atol=1e-8)
     with pytest.raises(ValueError, match="speed_mps"):
         evaluator(0.3, 4.0, 2.0)
+    velocity = evaluator.velocity(np.array([0.0, 0.37, 1.0]), 2.0, 1.0)  # a finite difference across phase 0
+    assert velocity.shape == (3, 3) and np.isfinite(velocity).all()
 
 
 # ---------------------------------------------------------------- trained range vs normalisation range

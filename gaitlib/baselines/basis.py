@@ -117,6 +117,17 @@ class BasisModel:
                           RuntimeWarning, stacklevel=2)
         return self
 
+    def controller_block(self) -> tuple[str, dict, dict[str, np.ndarray]]:
+        """What its controller.npz holds of it (``baselines.export``): kind, spec block, arrays."""
+        coef = getattr(self, "coef", None)
+        if coef is None:
+            raise ValueError("basis model is not fitted (no coef)")
+        block = {"fourier_order": self.fourier_order, "speed_degree": self.speed_degree,
+                 "incline_degree": self.incline_degree, "coef": "coef",
+                 "design": "row-wise Kronecker product fourier(phase) x bernstein(speed) x bernstein(incline), "
+                           "incline index fastest; fourier columns 1, cos(2 pi k phase), sin(2 pi k phase)"}
+        return "basis", block, {"coef": np.asarray(coef, dtype=np.float64)}
+
     def _solve(self, design: np.ndarray, mean: np.ndarray, weight: np.ndarray) -> None:
         for j in range(len(self.joints)):
             # Scaling rows by sqrt(1/SE^2) and solving by SVD avoids the squared condition

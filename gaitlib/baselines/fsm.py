@@ -14,6 +14,7 @@ class FSMModel(_TaskCurveModel):
     """Finite-state machine: discrete modes, each task gets the trained trajectory of the nearest trained task."""
 
     name = "fsm"
+    rule = "nearest"
 
     def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         return self.curves[self.nearest_index(speed, incline)]

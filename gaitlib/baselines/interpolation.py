@@ -23,6 +23,7 @@ class InterpModel(_TaskCurveModel):
     """
 
     name = "interp"
+    rule = "linear"
 
     def fit(self, targets: Targets, train_tasks: list[Task], study: Study) -> "InterpModel":
         super().fit(targets, train_tasks, study)
@@ -43,6 +44,15 @@ class InterpModel(_TaskCurveModel):
         outside = np.isnan(inside).any(axis=(1, 2))
         inside[outside] = nearest[outside]
         return inside
+
+    def _rule_arrays(self) -> dict[str, np.ndarray]:
+        """The triangulation the controller interpolates on: its triangles and their barycentric transforms
+        (none when Qhull had too few points: every task is then the nearest one)."""
+        if self.interpolator is None:
+            return {"simplices": np.zeros((0, 3), np.int64), "transform": np.zeros((0, 3, 2))}
+        triangulation = self.interpolator.tri
+        return {"simplices": np.asarray(triangulation.simplices, dtype=np.int64),
+                "transform": np.asarray(triangulation.transform, dtype=np.float64)}
 
     def get_params(self) -> dict[str, Any]:
         return {"interpolation": "linear on the Delaunay triangulation of normalised (speed, incline)",

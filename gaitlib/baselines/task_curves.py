@@ -34,6 +34,7 @@ class _TaskCurveModel:
     """Shared machinery: a trajectory per (speed, incline) task, then periodic interpolation in phase."""
 
     name = ""
+    rule = ""  # the controller's name for how a task between training tasks gets its stride
 
     def fit(self, targets: Targets, train_tasks: list[Task], study: Study) -> "_TaskCurveModel":
         subset = targets.select(train_tasks)
@@ -51,6 +52,25 @@ class _TaskCurveModel:
     def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         """(N, n_phase, joints) trajectories at N (speed, incline) tasks."""
         raise NotImplementedError
+
+    def controller_block(self) -> tuple[str, dict, dict[str, np.ndarray]]:
+        """What its controller.npz holds of it (``baselines.export``): kind ``task_curves``, the training tasks'
+        strides and points, and the rule between them (``rule``, with ``_rule_arrays`` for its own arrays)."""
+        if not hasattr(self, "curves"):
+            raise ValueError(f"{self.name} baseline is not fitted")
+        block = {"rule": self.rule, "curves": "task_curves", "points": "task_points", "tasks": "task_tasks",
+                 "note": "task_curves (T, P, J): the training tasks' mean strides in degrees, sample i at phase "
+                         "i/(P-1); task_points (T, 2): their normalised (speed, incline); task_tasks (T, 2): "
+                         "(speed m/s, incline deg)"}
+        arrays = {"task_curves": np.asarray(self.curves, dtype=np.float64),
+                  "task_points": np.asarray(self.points, dtype=np.float64),
+                  "task_tasks": np.array(self.train_tasks, dtype=np.float64)}
+        for key, value in self._rule_arrays().items():
+            block[key], arrays[f"task_{key}"] = f"task_{key}", value
+        return "task_curves", block, arrays
+
+    def _rule_arrays(self) -> dict[str, np.ndarray]:
+        return {}
 
     def predict(self, phase: np.ndarray, incline: np.ndarray, speed: np.ndarray) -> np.ndarray:
         """Predictions (..., joints) at broadcast (phase, incline deg, speed m/s) points."""

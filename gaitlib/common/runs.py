@@ -82,6 +82,8 @@ def seed_dir(output_dir: Path | str, case: int | str, model: str, loss: str, see
 
 
 BASELINE_NAMES = ("basis", "fsm", "interp")  # the paper's baselines (gaitlib.baselines fits them): baselines/<name>/
+# What every run folder holds, a learned model's seed and a baseline alike (a seed adds its model and history)
+RUN_FILES = ("controller.npz", "params.yaml", "predictions.csv", "errors.csv", "continuity.csv", "surface.csv")
 
 
 def baseline_dir(output_dir: Path | str, case: int | str, name: str) -> Path:

@@ -45,7 +45,12 @@ Speed (one query is what a controller asks for): each layer is one matrix produc
 ``[x, 1]`` (bias as the kernel's last row) into a preallocated buffer plus a few in-place
 operations; sigmoid(z) = (1 + tanh(z / 2)) / 2 with the exact power-of-two rescalings folded
 into the weights at load time. Evaluation is in float32 by default (as trained; float64 on
-request), the basis model always in float64.
+request), the baselines always in float64.
+
+The paper's three baselines export to the same format (``gaitlib.baselines.export``), so every run
+folder of the study, learned or baseline, holds a ``controller.npz`` called the same way: ``kind``
+``basis`` (Embry et al.'s basis model) or ``task_curves`` (the FSM and the interpolation baseline: the
+training tasks' mean strides and the rule between them).
 """
 
 from __future__ import annotations
@@ -382,6 +387,66 @@ class _Basis:
         return rows.reshape(len(x), -1) @ self.coef
 
 
+class _TaskCurves:
+    """The FSM and interpolation baselines: one stride per training task, a rule between tasks, then linear
+    interpolation in phase (periodic: phase wraps into [0, 1) outside the cycle).
+
+    ``rule``: ``nearest`` (the FSM: the nearest training task in normalised (speed, incline), ties to the lower
+    speed, then the lower incline) or ``linear`` (interpolation: barycentric on the stored Delaunay triangles of
+    the training tasks, the nearest task outside them).
+    """
+
+    INSIDE_TOL = 100 * np.finfo(float).eps  # how far outside a triangle a point may be and still be inside it
+
+    def __init__(self, spec, arrays):
+        self.rule = spec["rule"]
+        if self.rule not in ("nearest", "linear"):
+            raise ValueError(f"task_curves rule {self.rule!r}: expected 'nearest' or 'linear'")
+        self.curves = np.asarray(arrays[spec["curves"]], dtype=np.float64)    # (T, P, J) degrees
+        self.points = np.asarray(arrays[spec["points"]], dtype=np.float64)    # (T, 2) normalised speed, incline
+        tasks = np.asarray(arrays[spec["tasks"]], dtype=np.float64)           # (T, 2) speed m/s, incline deg
+        self.tie_order = np.lexsort((tasks[:, 1], tasks[:, 0]))              # lower speed, then incline, first
+        self.simplices = np.asarray(arrays[spec["simplices"]], dtype=np.int64) if self.rule == "linear" else None
+        self.transform = np.asarray(arrays[spec["transform"]], dtype=np.float64) if self.rule == "linear" else None
+
+    def nearest(self, points):
+        """(U,) index of the nearest training task to each of (U, 2) normalised (speed, incline) points."""
+        distance = np.round(np.linalg.norm(points[:, None, :] - self.points[None, :, :], axis=-1), 9)
+        return self.tie_order[np.argmin(distance[:, self.tie_order], axis=1)]  # argmin: the first of ties
+
+    def task_curves(self, points):
+        """(U, P, J) strides at (U, 2) normalised (speed, incline) points."""
+        nearest = self.curves[self.nearest(points)]
+        if self.rule == "nearest" or not len(self.simplices):
+            return nearest
+        offset = points[:, None, :] - self.transform[None, :, 2, :]                   # (U, K, 2)
+        first_two = np.einsum("kij,ukj->uki", self.transform[:, :2, :], offset)       # (U, K, 2)
+        weights = np.concatenate([first_two, 1.0 - first_two.sum(axis=-1, keepdims=True)], axis=-1)
+        inside = (weights >= -self.INSIDE_TOL).all(axis=-1) & (weights <= 1 + self.INSIDE_TOL).all(axis=-1)
+        found = inside.any(axis=1)
+        simplex = np.argmax(inside, axis=1)
+        rows = np.flatnonzero(found)
+        vertices = self.simplices[simplex[rows]]                                       # (R, 3)
+        w = weights[rows, simplex[rows]]                                               # (R, 3)
+        out = nearest.copy()
+        out[rows] = np.einsum("rv,rvpj->rpj", w, self.curves[vertices])
+        return out
+
+    def __call__(self, x):
+        phase = np.asarray(x[:, 0], dtype=np.float64)
+        tasks, inverse = np.unique(np.asarray(x[:, [2, 1]], dtype=np.float64), axis=0, return_inverse=True)
+        curves = self.task_curves(tasks)
+        phase = np.where((phase >= 0) & (phase <= 1), phase, np.mod(phase, 1.0))
+        n_phase = curves.shape[1]
+        position = phase * (n_phase - 1)
+        snapped = np.rint(position)  # on-grid phases give the samples themselves, bit for bit
+        position = np.where(np.abs(position - snapped) < 1e-9, snapped, position)
+        left = np.clip(np.floor(position).astype(int), 0, n_phase - 2)
+        frac = (position - left)[:, None]
+        task = inverse.ravel()
+        return (1 - frac) * curves[task, left] + frac * curves[task, left + 1]
+
+
 _UNITS = {"phase": "", "incline_deg": " deg", "speed_mps": " m/s"}
 _SPEC_KEYS = ("phase", "incline", "speed")  # the spec's names of the inputs, in INPUT_NAMES order
 
@@ -409,7 +474,8 @@ class Controller:
             raise ValueError(f"{source}: not a {FORMAT} file of version <= {VERSION} "
                              f"(format {spec.get('format')!r}, version {spec.get('version')!r})")
         self.spec, self.clamp, self.extrapolate, self.source = spec, bool(clamp), bool(extrapolate), source
-        self.dtype = np.dtype(np.float64 if spec.get("kind") == "basis" else dtype)  # basis: float64 always
+        # the baselines are evaluated in float64 always, as they were fitted
+        self.dtype = np.dtype(np.float64 if spec.get("kind") in ("basis", "task_curves") else dtype)
         self.name, self.kind = spec["model"], spec["kind"]
         self.joints = tuple(spec["joints"])
         self.phase_encoding = spec.get("phase_encoding", "linear")
@@ -435,6 +501,8 @@ class Controller:
         }
         if self.kind == "basis":
             self.members = [[_Basis(spec["basis"], arrays)]]
+        elif self.kind == "task_curves":
+            self.members = [[_TaskCurves(spec["task_curves"], arrays)]]
         elif self.kind == "keras":
             self.members = [[_build_layer(layer, arrays, self.dtype) for layer in member["layers"]]
                             for member in spec["members"]]

@@ -1,5 +1,5 @@
 """What notebooks/03_baselines runs: every baseline fitted on a case's training tasks, written to
-baselines/case<k>/<name>/."""
+baselines/case<k>/<name>/ with the same files as a learned run's seed (its controller.npz included)."""
 
 from __future__ import annotations
 
@@ -15,14 +15,15 @@ from gaitlib.baselines import (
     check_baseline_name,
     check_study_baseline_params,
     fit_baseline,
-    predict_targets,
 )
+from gaitlib.baselines.export import baseline_controller_content
 from gaitlib.common.config import (
     Study,
     load_baseline_params,
     load_case,
     load_yaml,
 )
+from gaitlib.common.controller_files import controller_of, write_controller
 from gaitlib.common.provenance import file_sha256
 from gaitlib.common.runs import (
     Staging,
@@ -35,9 +36,9 @@ from gaitlib.common.runs import (
 from gaitlib.data.preprocess import (
     Targets,
     load_targets,
-    surface_frame,
+    personal_reference_of,
 )
-from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_frame
+from gaitlib.evaluation.run_outputs import RunOutputs
 
 
 class BaselineResults(dict):
@@ -82,27 +83,20 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
     targets_file = data_dir(output_dir) / "targets.csv"
     targets_sha256 = file_sha256(targets_file) if targets_file.is_file() else None  # what the tables pair on
     errors, selection = {}, None
+    personal = personal_reference_of(output_dir, study, targets.tasks)  # what makes the controllers personalizable
     for name in names:
         model = fit_baseline(name, targets, train_tasks, study, params)
-        predictions = predict_targets(model, targets)
-        errors[name] = errors_frame(targets, predictions, train_tasks)
+        spec, arrays = baseline_controller_content(model, study, train_tasks=train_tasks, personal=personal)
+        outputs = RunOutputs.of_controller(controller_of(spec, arrays), targets, train_tasks, study)
+        errors[name] = outputs.errors
         final = baseline_dir(output_dir, case, name)
         final.parent.mkdir(parents=True, exist_ok=True)
         with Staging(final) as tmp:
-            write_csv(predictions_frame(targets, predictions), tmp / "predictions.csv")
-            write_csv(errors[name], tmp / "errors.csv")
-            write_csv(continuity_frame(targets, predictions, train_tasks), tmp / "continuity.csv")
-            write_csv(surface_frame(model.predict, study), tmp / "surface.csv")
+            write_controller(tmp / "controller.npz", spec, arrays)
+            outputs.write(tmp)
             run_params = model.get_params()
             if isinstance(model, BasisModel):
-                # Imported here: gaitlib.models.export needs Keras, this module otherwise does not.
-                from gaitlib.models.export import export_basis
-
                 selection = model.selection
-                from gaitlib.data.preprocess import personal_reference_of
-
-                export_basis(model, tmp / "controller.npz", study, train_tasks=train_tasks,
-                             personal=personal_reference_of(output_dir, study, targets.tasks))
                 write_csv(selection.table, tmp / "cv.csv")
                 write_yaml(selection.summary(), tmp / "orders.yaml")
                 run_params = {**run_params, "orders": "chosen by cross-validation: cv.csv, orders.yaml"}

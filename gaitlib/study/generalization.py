@@ -127,10 +127,12 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
     """{(model, seed): (tasks, phase, joints)} for the learned models asked for: each single model trained
     once per seed, its curves from its controller (not Keras' predict), each ensemble the mean of its members'
     curves; the seconds per model; each single model's convergence record per seed (docs/study.md 16)."""
-    from gaitlib.models.export import controller_content, controller_of
+    from gaitlib.common.controller_files import controller_of
+    from gaitlib.evaluation.run_outputs import predict_tasks
+    from gaitlib.models.export import controller_content
     from gaitlib.models.training import configure_threads, set_seed
 
-    from .training import fit_model, predict_tasks
+    from .training import fit_model
 
     configure_threads(study.training_threads)
     singles = sorted({m for name in names for m in study.ensembles.get(name, (name,))},
@@ -158,12 +160,13 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
 
 def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], tasks: list[Task],
                       study: Study) -> tuple[np.ndarray, dict[str, Any]]:
+    """A baseline's curves at the fold's tasks from the controller it exports, as a learned model's are."""
     from gaitlib.baselines import fit_baseline
+    from gaitlib.baselines.export import baseline_controller
+    from gaitlib.evaluation.run_outputs import predict_tasks
 
     model = fit_baseline(name, fold.targets, train_tasks, study)  # basis: orders by CV on these tasks
-    speed, incline = np.array(tasks, dtype=float).T
-    pred = model.predict(fold.targets.phase[None, :], incline[:, None], speed[:, None])
-    return pred, model.get_params()
+    return predict_tasks(baseline_controller(model, study, train_tasks=train_tasks), tasks, study), model.get_params()
 
 
 @dataclass
@@ -172,7 +175,7 @@ class FoldModel:
     per seed (a baseline is one deterministic run, seed None), and what its params.yaml records of how it was made."""
 
     seeds: list[int | None]
-    curves: np.ndarray  # (seeds, tasks, joints, phase)
+    curves: np.ndarray  # (seeds, tasks, 150, joints) degrees
     record: dict[str, Any]
 
 

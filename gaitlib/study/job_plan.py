@@ -16,14 +16,14 @@ from gaitlib.common.runs import (
     ERRORS_SEEDS,
     GRID_FILE,
     PROPOSED,
+    RUN_FILES,
     run_dir,
     seed_dir,
     study_runs,
 )
 
-BASELINE_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "surface.csv", "params.yaml")
-SEED_OUTPUTS = ("errors.csv", "continuity.csv", "predictions.csv", "surface.csv", "history.csv", "controller.npz",
-                "params.yaml", "model.keras")  # every file of a seed the report or an ensemble reads
+BASELINE_OUTPUTS = RUN_FILES
+SEED_OUTPUTS = (*RUN_FILES, "history.csv", "model.keras")  # every file of a seed the report or an ensemble reads
 
 
 @dataclass

@@ -32,12 +32,10 @@ from gaitlib.common.runs import (
 from gaitlib.data.preprocess import (
     Targets,
     load_targets,
-    model_inputs,
-    surface_frame,
-    task_inputs,
     training_arrays,
 )
-from gaitlib.evaluation.metrics import continuity_frame, errors_frame, predictions_array, predictions_frame
+from gaitlib.evaluation.metrics import predictions_array
+from gaitlib.evaluation.run_outputs import RunOutputs
 
 from .seed_reuse import _differences, _finished_params, _versions, _write_checksums, fingerprint
 
@@ -323,13 +321,6 @@ def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
             "errors_sha256": file_sha256(folder / "errors.csv")}
 
 
-def predict_tasks(controller, tasks: list[Task], study: Study) -> np.ndarray:
-    """(tasks, 150, joints) predictions in degrees from a controller (``models.export.controller_of``), which
-    applies the model's phase encoding itself."""
-    pred = controller.predict_normalised(task_inputs(tasks, study))
-    return np.asarray(pred, dtype=np.float64).reshape(len(tasks), study.n_phase, len(study.joints))
-
-
 TIMING = "timing.yaml"  # a seed's training wall time: not a result, so no job or table depends on its bytes
 
 
@@ -348,8 +339,9 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
                 timing=None, members: list[Path] | None = None) -> TrainedSeed:
     """A seed's folder from its trained Keras model (an ensemble's: ``members``, its members' seed folders).
     The predictions come from the controller it exports (or the members' saved ones), not Keras' predict."""
+    from gaitlib.common.controller_files import controller_of, write_controller
     from gaitlib.models import save_model
-    from gaitlib.models.export import check_against_model, controller_content, controller_of, write_controller
+    from gaitlib.models.export import check_against_model, controller_content
 
     encoding = params.get("phase_encoding", "linear")
     spec, arrays = controller_content(keras_model, study, train_tasks=train_tasks, phase_encoding=encoding,
@@ -358,33 +350,25 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
     check_against_model(controller, keras_model, encoding, str(folder / "controller.npz"))
     if members:
         predictions = _mean_of_members(members, "predictions.csv")
-        surface = _mean_of_members(members, "surface.csv")
-        pred = predictions_array(predictions, targets)
+        outputs = RunOutputs.of_predictions(targets, train_tasks, predictions_array(predictions, targets),
+                                            _mean_of_members(members, "surface.csv"), predictions)
     else:
-        pred = predict_tasks(controller, targets.tasks, study)
-        predictions = predictions_frame(targets, pred)
-        surface = surface_frame(lambda phase, incline, speed: controller.predict_normalised(
-            model_inputs(phase, incline, speed, study)), study)
-    if not np.all(np.isfinite(pred)):
+        outputs = RunOutputs.of_controller(controller, targets, train_tasks, study)
+    if not np.all(np.isfinite(outputs.pred)):
         raise FloatingPointError(f"{params['model']}-{params['loss']} seed {params['seed']}: the trained model "
                                  f"predicts NaN or inf; nothing was written to {folder}")
-    errors = errors_frame(targets, pred, train_tasks)
-    continuity = continuity_frame(targets, pred, train_tasks)
     with Staging(folder) as tmp:
         save_model(keras_model, tmp / "model.keras")
         write_controller(tmp / "controller.npz", spec, arrays)
         if history is not None:
             write_csv(history, tmp / "history.csv")
-        write_csv(predictions, tmp / "predictions.csv")
-        write_csv(errors, tmp / "errors.csv")
-        write_csv(continuity, tmp / "continuity.csv")
-        write_csv(surface, tmp / "surface.csv")
+        outputs.write(tmp)
         write_yaml(params, tmp / "params.yaml")
         if timing is not None:
             write_yaml(timing, tmp / TIMING)
         if params.get("tuned"):
             write_yaml(params["tuned"], tmp / "best_hyperparameters.yaml")
         _write_checksums(tmp)
-    return TrainedSeed(folder, int(params["seed"]), params, history, predictions, errors)
+    return TrainedSeed(folder, int(params["seed"]), params, history, outputs.predictions, outputs.errors)
 
 
