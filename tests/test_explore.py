@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from gaitlib.deploy import controller as controller_module
-from gaitlib.explore import SEED_MEAN, Explorer, find_runs, query_choice, read_strides_csv, write_strides_csv
+from gaitlib.evaluation.run_models import find_run_models
+from gaitlib.explore import SEED_MEAN, Explorer, query_choice, read_strides_csv, write_strides_csv
 from gaitlib.explore.view import PHASE
 
 from conftest import KERNEL, REPO
@@ -47,9 +48,10 @@ def test_a_page_address_chooses_the_view():
         query_choice("case=1&case=2")
 
 
-def test_no_study_is_a_clear_error(tmp_path):
+def test_no_study_is_a_clear_error(outputs_copy):
+    assert find_run_models(outputs_copy) == []
     with pytest.raises(FileNotFoundError, match="no trained run with a controller.npz"):
-        find_runs(tmp_path)
+        Explorer(outputs_copy)
 
 
 def test_drawn_curves_are_the_controllers(smoke_batch):
@@ -95,6 +97,23 @@ def test_personalized_curve_is_the_controllers(smoke_batch, tmp_path):
     explorer.choose(explorer.run, SEED_MEAN)
     with pytest.raises(ValueError, match="personalize first"):
         explorer.export_controller(tmp_path / "none.npz")
+
+
+def test_a_baseline_is_drawn_and_personalized_like_a_trained_run(smoke_batch, tmp_path):
+    """Every run answers one interface: the FSM baseline is chosen, drawn from its controller.npz, personalized
+    and exported as a learned run's seed is."""
+    out, _ = smoke_batch
+    explorer = Explorer(out, model="fsm", case=2, speed_mps=1.07, incline_deg=3.3, export_dir=tmp_path / "explore")
+    assert explorer.run.kind == "baseline" and explorer.run.seeds == (None,) and explorer.seed_label() == "one fit"
+    fsm = controller_module.load(out / "baselines" / "case2" / "fsm" / "controller.npz")
+    np.testing.assert_array_equal(explorer.curves().model, fsm(PHASE, 3.3, 1.07))
+    assert set(explorer.curves().baselines) == {"basis", "interp"}
+    subject = explorer.data.subjects()[0]
+    explorer.personalize("held-out subject", subject, n_strides=3, method="offset")
+    saved = explorer.export_controller(tmp_path / "fsm.npz")
+    expected = fsm.personalized(explorer.data.subject_strides(subject, 3), 1.0, 0.0, "offset")
+    np.testing.assert_array_equal(controller_module.load(saved)(PHASE, 3.3, 1.07), expected(PHASE, 3.3, 1.07))
+    assert explorer.export_csv().name.startswith("curve-case2-fsm-1.07mps")
 
 
 def test_notebook_runs_headless(smoke_batch, tmp_path, child_processes):

@@ -284,10 +284,10 @@ def test_part_blocks_are_checked(study):
         load_profile("quick", study, {"loso": {"seeds": [1], "epochs": 0}})
     with pytest.raises(ParamsError, match="unknown: 'shuffle'"):
         load_profile("quick", study, {"periodic": {"seeds": [1], "shuffle": "none"}})
-    settings = generalization.loso_settings("quick", study)
+    loso = load_profile("quick", study).loso
     main = load_profile("quick", study).main.training
     # quick: LOSO on the main runs' recipe and budget (docs/study.md 13, 16); a profile may still give it its own
-    assert settings["seeds"] == [1] and settings["training"]["tune"] is False
-    assert all(settings["training"][k] == main[k] for k in ("epochs", "learning_rate", "batch_size", "recipe"))
-    smaller = generalization.loso_settings("quick", study, {"loso": {"seeds": [1], "epochs": 30}})
-    assert smaller["training"]["epochs"] == 30 and smaller["training"]["batch_size"] == main["batch_size"]
+    assert loso.seeds == (1,) and loso.training["tune"] is False
+    assert all(loso.training[k] == main[k] for k in ("epochs", "learning_rate", "batch_size", "recipe"))
+    smaller = load_profile("quick", study, {"loso": {"seeds": [1], "epochs": 30}}).loso
+    assert smaller.training["epochs"] == 30 and smaller.training["batch_size"] == main["batch_size"]

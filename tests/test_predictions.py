@@ -1,7 +1,7 @@
 """The study's predictions come from each model's controller, not Keras' ``predict``: the same numbers.
 
 A seed's task predictions, surface and ``controller.npz`` are computed by the NumPy controller the seed
-exports (``common.controller_files.controller_of``), and an ensemble's predictions are its members' saved ones,
+exports (``deploy.controller_files.controller_of``), and an ensemble's predictions are its members' saved ones,
 averaged. Both must equal Keras' own ``predict`` within float32 rounding, for every model kind and both
 phase encodings. The models are built, not trained (the maths are the same for any weights), and small,
 so that the check costs seconds; the biases are drawn so that no unit sits at zero.
@@ -14,8 +14,8 @@ import pytest
 
 from gaitlib import models
 from gaitlib.common.config import load_case
-from gaitlib.common.controller_files import controller_of
 from gaitlib.data.preprocess import model_inputs, task_inputs
+from gaitlib.deploy.controller_files import controller_of
 from gaitlib.evaluation.run_outputs import predict_tasks
 from gaitlib.models.export import controller_content
 

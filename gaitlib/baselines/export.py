@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from gaitlib.common.config import Study
-from gaitlib.common.controller_files import (
+from gaitlib.deploy.controller import Controller
+from gaitlib.deploy.controller_files import (
     add_personal,
     add_personal_population,
     add_trained,
@@ -18,7 +19,6 @@ from gaitlib.common.controller_files import (
     header,
     write_controller,
 )
-from gaitlib.deploy.controller import Controller
 
 from .fit import Baseline
 
@@ -29,8 +29,7 @@ def baseline_controller_content(model: Baseline, study: Study, *, train_tasks,
     incline deg) tasks it was fitted on (its trained range); ``personal``: the training subjects' curves
     (``data.preprocess.personal_reference``) that ``Controller.personalized`` needs, or None."""
     kind, block, arrays = model.controller_block()
-    spec = add_trained(header(study, model.name, kind), train_tasks)
-    spec["joints"] = list(model.joints)
+    spec = add_trained(header(model.name, kind, model.joints, study.normalisation), train_tasks)
     spec[kind] = block
     arrays = {key: np.asarray(value) for key, value in arrays.items()}
     add_personal(spec, arrays, personal)

@@ -239,12 +239,12 @@ def explorer_redraw(output_dir: Path | str, repeats: int = 20) -> list[dict]:
     there), at its first seed and at the seeds' mean: median milliseconds of a redraw after a slider move (a new
     speed; the curves, the data and baselines at the nearest task, the figure rendered to PNG) against a bare
     controller query of the same 150-point stride, side by side. Empty without a study in ``output_dir``."""
-    from gaitlib.explore import SEED_MEAN, Explorer, find_runs
+    from gaitlib.evaluation.run_models import find_run_models
+    from gaitlib.explore import SEED_MEAN, Explorer
     from gaitlib.explore.view import PHASE
 
-    try:
-        runs = find_runs(output_dir)
-    except FileNotFoundError:
+    runs = [run for run in find_run_models(output_dir) if run.kind == "model"]
+    if not runs:
         return []
     order = ["bilstm_bigru", "lstm_gru", "bilstm", "bigru", "lstm", "gru", "dnn"]
     run = min(runs, key=lambda r: (order.index(r.model) if r.model in order else len(order), r.case, r.loss))

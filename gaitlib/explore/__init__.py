@@ -1,13 +1,14 @@
 """Exploring a study's trained models live (notebooks/07_explore, ``make explore``).
 
-Takes in: a study's output folder (its runs' ``controller.npz`` files, ``data/targets.csv``, the baselines, the
-data's strides). Gives out: any trained run's hip, knee and ankle angles at any (speed, incline) in its trained
-range beside the data and the baselines, a personalized controller from a few strides, a continuous walk, and the
-curves and controllers on screen as files; ``explorer_widget`` wires it to ipywidgets.
+Takes in: a study's output folder (every run's ``controller.npz``, learned or baseline, through
+``evaluation.run_models``; ``data/targets.csv``; the data's strides). Gives out: any run's hip, knee and ankle
+angles at any (speed, incline) in its trained range beside the data and the basis and interpolation baselines,
+a personalized controller from a few strides, a continuous walk, and the curves and controllers on screen as
+files; ``explorer_widget`` wires it to ipywidgets.
 """
 
 from .app import Explorer, query_choice
-from .sources import SEED_MEAN, RunChoice, StudyData, find_runs, read_strides_csv, write_strides_csv
+from .sources import SEED_MEAN, StudyData, chosen_controller, read_strides_csv, write_strides_csv
 
 
 def explorer_widget(output_dir, **choice):
@@ -18,5 +19,5 @@ def explorer_widget(output_dir, **choice):
     return ExplorerWidgets(Explorer(output_dir, **choice))
 
 
-__all__ = ["Explorer", "query_choice", "SEED_MEAN", "RunChoice", "StudyData", "explorer_widget", "find_runs",
+__all__ = ["Explorer", "query_choice", "SEED_MEAN", "StudyData", "chosen_controller", "explorer_widget",
            "read_strides_csv", "write_strides_csv"]

@@ -16,11 +16,13 @@ import numpy as np
 from gaitlib.common.config import task_key
 from gaitlib.common.runs import GRID_FILE, data_dir
 from gaitlib.deploy.walking import continuous_walk, walk_inputs
+from gaitlib.evaluation.run_models import RunModel, find_run_models
 
-from .sources import SEED_MEAN, RunChoice, StudyData, find_runs, read_strides_csv
+from .sources import SEED_MEAN, StudyData, chosen_controller, read_strides_csv
 from .view import PHASE, Curves, PhaseFigure, png, walk_figure, y_limits
 
 PERSONAL_SOURCES = ("none", "held-out subject", "CSV file")
+OVERLAID_BASELINES = ("basis", "interp")  # drawn beside every run, from their controllers
 WALK_STRIDES = 12
 
 
@@ -36,7 +38,10 @@ class Explorer:
                  export_dir: Path | str | None = None):
         self.output_dir = Path(output_dir)
         self.data = StudyData(self.output_dir)
-        self.runs = find_runs(self.output_dir)
+        self.runs = find_run_models(self.output_dir)
+        if not any(run.kind == "model" for run in self.runs):
+            raise FileNotFoundError(f"{self.output_dir / 'runs'}: no trained run with a controller.npz; run the "
+                                    "study first (make study)")
         self.export_dir = Path(export_dir) if export_dir else self.output_dir / "explore"  # exports, saved figures
         self.personal_note = ""
         self.personal_controller = None
@@ -51,21 +56,24 @@ class Explorer:
         self.incline_deg = float(np.clip(calibration[1] if incline_deg is None else incline_deg, low_i, high_i))
 
     # ---- choosing -------------------------------------------------------------------------------------------
-    def _find(self, model: str, case: int | None, encoding: str) -> RunChoice:
-        """The run named by model ('lstm_gru' or 'lstm_gru-proposed'), case and encoding; the first that fits."""
+    def _find(self, model: str, case: int | None, encoding: str) -> RunModel:
+        """The run named by model ('lstm_gru', 'lstm_gru-proposed' or a baseline's name), case and encoding; the
+        first that fits (a learned run first)."""
         for run in self.runs:
             names = {run.model, f"{run.model}-{run.loss}"}
             if (not model or model in names) and (case is None or run.case == case) and run.encoding == encoding:
                 return run
-        known = sorted({f"{r.model}-{r.loss} (case {r.case}, {r.encoding})" for r in self.runs})
+        known = sorted({f"{r.name} (case {r.case}, {r.encoding})" for r in self.runs})
         raise ValueError(f"{self.output_dir}: no trained run model={model!r} case={case!r} encoding={encoding!r} "
                          f"(trained: {', '.join(known)})")
 
-    def choose(self, run: RunChoice, seed: int | str = SEED_MEAN) -> None:
-        """Draw ``run`` at ``seed`` (or the seeds' mean) from now on; the personalization is dropped."""
-        self.run, self.seed = run, seed
-        self.controller = run.controller(seed)
-        self.baselines = self.data.baselines(run.case, self.controller.train_tasks)
+    def choose(self, run: RunModel, seed: int | str | None = SEED_MEAN) -> None:
+        """Draw ``run`` at ``seed`` (or the seeds' mean) from now on; the personalization is dropped. A run of one
+        seed (a baseline) is that seed, whichever is asked."""
+        self.run, self.seed = run, (run.seeds[0] if len(run.seeds) == 1 else seed)
+        self.controller = chosen_controller(run, self.seed)
+        self.baselines = {r.model: r.controller(clamp=True) for r in self.runs
+                          if r.kind == "baseline" and r.case == run.case and r.model in OVERLAID_BASELINES}
         self.personal_controller, self.personal_note = None, ""
         if run.case not in self._figures:
             trained = [task_key(*t) for t in self.controller.train_tasks]
@@ -115,6 +123,8 @@ class Explorer:
         return Curves(speed, incline, model, self.data.nearest(speed, incline), baselines, personal)
 
     def seed_label(self) -> str:
+        if self.run.kind == "baseline":
+            return "one fit"
         return f"mean of {len(self.run.seeds)} seeds" if self.seed == SEED_MEAN else f"seed {self.seed}"
 
     def title(self, curves: Curves) -> str:
@@ -150,9 +160,8 @@ class Explorer:
 
     # ---- export ---------------------------------------------------------------------------------------------
     def _stem(self) -> str:
-        seed = "mean" if self.seed == SEED_MEAN else f"seed{self.seed}"
-        encoding = "-periodic" if self.run.encoding == "periodic" else ""
-        return f"case{self.run.case}-{self.run.model}-{self.run.loss}{encoding}-{seed}"
+        seed = "-mean" if self.seed == SEED_MEAN else ("" if self.seed is None else f"-seed{self.seed}")
+        return f"case{self.run.case}-{self.run.name}{seed}"
 
     def export_csv(self, path: Path | str | None = None) -> Path:
         """The curves on screen as CSV (phase, then per joint the model, personalized, data mean and SE, baselines)."""

@@ -1,6 +1,6 @@
-"""What the explorer draws, read from a study's output folder: the trained runs' controllers (each seed, or the
-seeds' mean), the data's mean and SE at the nearest grid task, the baselines, and a person's calibration strides
-(a held-out subject's, or a CSV's)."""
+"""What the explorer draws, read from a study's output folder: a run's controller (each seed, or the seeds' mean;
+the runs themselves come from ``evaluation.run_models``, the baselines among them), the data's mean and SE at the
+nearest grid task, and a person's calibration strides (a held-out subject's, or a CSV's)."""
 
 from __future__ import annotations
 
@@ -11,64 +11,24 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.baselines.fsm import FSMModel
-from gaitlib.baselines.interpolation import InterpModel
 from gaitlib.common.config import Study, Task, task_key
-from gaitlib.common.runs import baseline_dir, data_dir, parse_run_folder, study_for
+from gaitlib.common.runs import data_dir, study_for
 from gaitlib.data import load_study_gait
 from gaitlib.data.preprocess import kept_strides_of, load_targets
-from gaitlib.deploy import controller as controller_module
 from gaitlib.deploy.controller import Controller
-from gaitlib.evaluation.labels import label
+from gaitlib.evaluation.run_models import RunModel
 
 SEED_MEAN = "mean"          # the seed choice that averages every seed's controller
 N_PHASE = 150               # the data's phase samples: i / 149, i = 0..149
 STRIDES_COLUMNS = ("stride", "sample")  # a strides CSV: these, then one column per joint
 
 
-@dataclass(frozen=True)
-class RunChoice:
-    """One trained run of a study: a model, its loss and phase encoding on one case, with a controller per seed."""
-
-    case: int
-    model: str
-    loss: str
-    encoding: str
-    seeds: tuple[int, ...]
-    controller_files: tuple[Path, ...]
-
-    @property
-    def label(self) -> str:
-        periodic = ", periodic phase" if self.encoding == "periodic" else ""
-        return f"{label(self.model)} ({self.loss}{periodic}), case {self.case}"
-
-    def controller(self, seed: int | str = SEED_MEAN) -> "Controller | SeedMean":
-        """The run's controller at one seed, or (``seed="mean"``) the mean of every seed's."""
-        if seed == SEED_MEAN:
-            return SeedMean([controller_module.load(path) for path in self.controller_files])
-        if seed not in self.seeds:
-            raise ValueError(f"{self.label}: seed {seed!r} not trained (seeds {list(self.seeds)}, or 'mean')")
-        return controller_module.load(self.controller_files[self.seeds.index(seed)])
-
-
-def find_runs(output_dir: Path | str) -> list[RunChoice]:
-    """Every trained run under ``output_dir/runs`` with at least one seed's controller.npz, by case and model."""
-    root = Path(output_dir) / "runs"
-    choices = []
-    for case_folder in sorted(root.glob("case*")):
-        case = case_folder.name.removeprefix("case")
-        if not case.isdigit():
-            continue
-        for folder in sorted(p for p in case_folder.iterdir() if p.is_dir()):
-            parsed = parse_run_folder(folder.name)
-            seeds = sorted((int(p.name.removeprefix("seed")), p / "controller.npz") for p in folder.glob("seed*")
-                           if p.name.removeprefix("seed").isdigit() and (p / "controller.npz").is_file())
-            if parsed and seeds:
-                model, loss, encoding = parsed
-                choices.append(RunChoice(int(case), model, loss, encoding, tuple(s for s, _ in seeds),
-                                         tuple(f for _, f in seeds)))
-    if not choices:
-        raise FileNotFoundError(f"{root}: no trained run with a controller.npz; run the study first (make study)")
-    return choices
+def chosen_controller(run: RunModel, seed: int | str | None = SEED_MEAN) -> "Controller | SeedMean":
+    """The run's controller at one seed, or (``seed="mean"``) the mean of every seed's: a run of one seed (a
+    baseline) is that seed's controller either way."""
+    if seed == SEED_MEAN:
+        return run.controller(run.seeds[0]) if len(run.seeds) == 1 else SeedMean(run.controllers())
+    return run.controller(seed)
 
 
 class SeedMean:
@@ -109,8 +69,8 @@ class NearestTask:
 
 
 class StudyData:
-    """The data a study's output folder was made from: its grid, targets (mean and SE per task), each case's
-    baselines, and its subjects' strides."""
+    """The data a study's output folder was made from: its grid, targets (mean and SE per task) and its subjects'
+    strides."""
 
     def __init__(self, output_dir: Path | str, study: Study | None = None):
         self.output_dir = Path(output_dir)
@@ -135,18 +95,6 @@ class StudyData:
         best = self.targets.tasks.index(task)
         return NearestTask(task, self.targets.mean[best], self.targets.se[best],
                            round(task[0] - speed_mps, 6), round(task[1] - incline_deg, 6))
-
-    def baselines(self, case: int, train_tasks) -> dict[str, object]:
-        """The case's basis controller (when its baseline run saved one) and the interpolation between its training
-        tasks: each called as ``curve(phase, incline_deg, speed_mps)`` -> (..., J) degrees."""
-        found: dict[str, object] = {}
-        basis = baseline_dir(self.output_dir, case, "basis") / "controller.npz"
-        if basis.is_file():
-            found["basis"] = controller_module.load(basis, clamp=True)
-        tasks = [task_key(*t) for t in train_tasks]
-        if tasks:
-            found["interp"] = InterpModel().fit(self.targets, tasks, self.study).predict
-        return found
 
     def gait(self):
         """The strides the targets came from (data/source.json's record), read once."""

@@ -119,10 +119,14 @@ class ExplorerWidgets:
 
     def _refresh_seeds(self) -> None:
         run = None if self.model.value is None else self.explorer.runs[self.model.value]
-        options = [("mean of seeds", SEED_MEAN)] + [(f"seed {s}", s) for s in (run.seeds if run else ())]
+        if run is not None and len(run.seeds) == 1:  # one seed, or a baseline's one fit
+            options = [("one fit" if run.kind == "baseline" else f"seed {run.seeds[0]}", run.seeds[0])]
+        else:
+            options = [("mean of seeds", SEED_MEAN)] + [(f"seed {s}", s) for s in (run.seeds if run else ())]
         self._quiet = True
         self.seed.options = options
-        self.seed.value = self.explorer.seed if any(v == self.explorer.seed for _, v in options) else SEED_MEAN
+        self.seed.value = (self.explorer.seed if any(v == self.explorer.seed for _, v in options)
+                           else options[0][1])
         self._quiet = False
 
     def _sync_sliders(self) -> None:
@@ -149,7 +153,9 @@ class ExplorerWidgets:
         if self.model.value is None:
             self.status.value = "<b>no trained run for this case and phase input</b>"
             return
-        self.explorer.choose(self.explorer.runs[self.model.value], self.seed.value)
+        run = self.explorer.runs[self.model.value]
+        seed = self.seed.value if self.seed.value in (*run.seeds, SEED_MEAN) else SEED_MEAN  # another run's seed
+        self.explorer.choose(run, seed)
         self._refresh_seeds()
         self._sync_sliders()
         self.personal_status.value = ""

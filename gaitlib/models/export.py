@@ -1,6 +1,6 @@
 """Export trained gait models to the NumPy-only controller format read by ``gaitlib.deploy.controller``.
 
-One ``.npz`` per model (``gaitlib.common.controller_files`` writes it, atomically): the arrays
+One ``.npz`` per model (``gaitlib.deploy.controller_files`` writes it, atomically): the arrays
 ``w0``, ``w1``, ... (float32, as trained), ``joints``, ``trained_ranges`` and
 ``normalisation_ranges`` ((3, 2) each: phase, incline deg, speed m/s) and ``spec``, a JSON text
 with the architecture (model kind, members, per layer its type, units, activations,
@@ -21,16 +21,16 @@ import keras
 import numpy as np
 
 from gaitlib.common.config import Study
-from gaitlib.common.controller_files import (
+from gaitlib.data.preprocess import encode_phase, n_model_inputs
+from gaitlib.deploy.controller import Controller
+from gaitlib.deploy.controller import load as load_controller
+from gaitlib.deploy.controller_files import (
     add_personal,
     add_personal_population,
     add_trained,
     header,
     write_controller,
 )
-from gaitlib.data.preprocess import encode_phase, n_model_inputs
-from gaitlib.deploy.controller import Controller
-from gaitlib.deploy.controller import load as load_controller
 
 from .architectures import one_step_layers
 
@@ -113,7 +113,7 @@ def controller_content(model: keras.Model, study: Study, include_recurrent: bool
     """(spec, arrays): what ``export_controller`` writes for ``model``, in memory (its arguments)."""
     arrays = _Arrays()
     members = [_member_spec(m, arrays, include_recurrent, phase_encoding) for m in _members(model)]
-    spec = add_trained(header(study, model.name, "keras"), train_tasks)
+    spec = add_trained(header(model.name, "keras", study.joints, study.normalisation), train_tasks)
     spec.update(phase_encoding=phase_encoding, model_inputs=list(MODEL_INPUTS[phase_encoding]),
                 architecture=members[0]["kind"] if len(members) == 1 else "ensemble",
                 members=members, combine="mean", evaluation=ONE_STEP_NOTE,

@@ -23,7 +23,6 @@ from gaitlib.common.config import (
     load_case,
     load_yaml,
 )
-from gaitlib.common.controller_files import controller_of, write_controller
 from gaitlib.common.provenance import file_sha256
 from gaitlib.common.runs import (
     Staging,
@@ -38,6 +37,7 @@ from gaitlib.data.preprocess import (
     load_targets,
     personal_reference_of,
 )
+from gaitlib.deploy.controller_files import controller_of, write_controller
 from gaitlib.evaluation.run_outputs import RunOutputs
 
 

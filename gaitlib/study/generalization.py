@@ -17,6 +17,7 @@ folds present (rewritten under a lock after each fold, so folds can run as paral
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, Task, load_case, load_profile, task_key
+from gaitlib.common.profile import Profile, StudyPart
 from gaitlib.common.runs import LOSO_BASELINES as BASELINES
 from gaitlib.common.runs import (
     LOSO_COLUMNS,
@@ -114,20 +116,13 @@ def score_fold(fold: Fold, predictions: np.ndarray, tasks: list[Task], seed: int
     return frame[np.isfinite(frame["floor_rmse"])][LOSO_COLUMNS].reset_index(drop=True)
 
 
-def loso_settings(profile: str, study: Study, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The profile's training settings with its ``loso`` block applied (its seeds, and any epochs,
-    learning rate or batch size of its own). The search is not run per fold: the fixed values are."""
-    part = load_profile(profile, study, overrides).loso
-    return {"profile": profile, "seeds": list(part.seeds), "training": dict(part.training)}
-
-
 def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
-                     settings: dict[str, Any], seeds: list[int], study: Study, label: str,
+                     part: StudyPart, study: Study, label: str,
                      ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]]]:
     """{(model, seed): (tasks, phase, joints)} for the learned models asked for: each single model trained
     once per seed, its curves from its controller (not Keras' predict), each ensemble the mean of its members'
     curves; the seconds per model; each single model's convergence record per seed (docs/study.md 16)."""
-    from gaitlib.common.controller_files import controller_of
+    from gaitlib.deploy.controller_files import controller_of
     from gaitlib.evaluation.run_outputs import predict_tasks
     from gaitlib.models.export import controller_content
     from gaitlib.models.training import configure_threads, set_seed
@@ -141,9 +136,9 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
     predictions, seconds, convergence = {}, {}, {}
     for name in singles:
         start = time.perf_counter()
-        for seed in seeds:
+        for seed in part.seeds:
             set_seed(seed)
-            model, history = fit_model(name, "proposed", arrays, settings["training"], seed, study,
+            model, history = fit_model(name, "proposed", arrays, dict(part.training), seed, study,
                                        label=f"{label}{name} seed {seed} ", verbose=False)
             convergence.setdefault(name, {})[int(seed)] = history.attrs["convergence"]
             controller = controller_of(*controller_content(model, study, train_tasks=train_tasks))
@@ -151,10 +146,10 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
         seconds[name] = round(time.perf_counter() - start, 1)
     for name in names:
         if name in study.ensembles:
-            for seed in seeds:
+            for seed in part.seeds:
                 predictions[name, seed] = np.mean([predictions[m, seed] for m in study.ensembles[name]], axis=0)
             convergence[name] = {int(seed): {m: convergence[m][int(seed)] for m in study.ensembles[name]}
-                                 for seed in seeds}
+                                 for seed in part.seeds}
     return {key: value for key, value in predictions.items() if key[0] in names}, seconds, convergence
 
 
@@ -179,27 +174,28 @@ class FoldModel:
     record: dict[str, Any]
 
 
-def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
-                settings: dict[str, Any], study: Study, label: str) -> dict[str, FoldModel]:
-    """Every model asked for, fitted once on the fold's training tasks, as a ``FoldModel``."""
+def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task], profile: Profile,
+                study: Study, label: str) -> dict[str, FoldModel]:
+    """Every model asked for, fitted once on the fold's training tasks (the learned ones with the profile's LOSO
+    part), as a ``FoldModel``."""
+    part = profile.loso
     learned = [m for m in models if m not in BASELINES]
-    predictions, seconds, convergence = _predict_learned(learned, fold, train_tasks, tasks, settings,
-                                                         settings["seeds"], study, label) if learned else ({}, {}, {})
+    predictions, seconds, convergence = (_predict_learned(learned, fold, train_tasks, tasks, part, study, label)
+                                         if learned else ({}, {}, {}))
     found = {}
     for name in models:
         if name in BASELINES:
             pred, params = _predict_baseline(name, fold, train_tasks, tasks, study)
             found[name] = FoldModel([None], np.asarray(pred)[None], {"baseline_params": params})
         else:
-            found[name] = FoldModel(list(settings["seeds"]),
-                                    np.stack([predictions[name, seed] for seed in settings["seeds"]]),
-                                    {"profile": settings["profile"], "seeds": settings["seeds"],
-                                     "training": settings["training"], "seconds": seconds.get(name),
+            found[name] = FoldModel(list(part.seeds), np.stack([predictions[name, seed] for seed in part.seeds]),
+                                    {"profile": profile.name, "seeds": list(part.seeds),
+                                     "training": dict(part.training), "seconds": seconds.get(name),
                                      "convergence": convergence.get(name)})
     return found
 
 
-def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[str], settings: dict[str, Any],
+def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[str], profile: Profile,
              study: Study, curves=None, record: dict[str, Any] | None = None,
              asked: list[str] | tuple[str, ...] = tuple(SETTINGS)) -> dict[tuple[str, str], pd.DataFrame]:
     """Train every model of one fold once, on Case 1's training tasks of the N-1 subjects; score it in each
@@ -212,7 +208,7 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
     print(f"{label}targets from {len(gait.subjects) - 1} subjects, {len(train_tasks)} training tasks (Case "
           f"{TRAINING_CASE}); one training per model and seed for {', '.join(SETTINGS[s] for s in asked)}",
           flush=True)
-    fitted = fold_models(models, fold, train_tasks, tasks, settings, study, label)
+    fitted = fold_models(models, fold, train_tasks, tasks, profile, study, label)
     results = {}
     for setting in asked:
         test_tasks = setting_tasks(setting, study)[1]
@@ -276,9 +272,11 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
         from gaitlib.common.config import load_baseline_params
 
         check_study_baseline_params(load_baseline_params(study))  # as in the main study: no fixed basis orders
-    settings = loso_settings(profile, study, overrides)
+    # The LOSO part: the profile's training with its loso block on top, no search (a fold trains fixed values)
+    checked = load_profile(profile, study, overrides)
     if seeds is not None:
-        settings["seeds"] = parse_seeds(seeds, "seeds", "notebook/batch parameter")
+        checked = dataclasses.replace(checked, loso=dataclasses.replace(
+            checked.loso, seeds=tuple(parse_seeds(seeds, "seeds", "notebook/batch parameter"))))
     source = read_source(output_dir)
     gait = load_study_gait(output_dir, study)
     wanted = gait.subjects if subject in ("", None, []) else ([subject] if isinstance(subject, str) else list(subject))
@@ -292,7 +290,7 @@ def run_loso(data_path: str = "", output_dir: Path | str = "outputs", setting: s
     curves = subject_curves(gait, study)
     for number, held_out in enumerate(wanted, 1):
         print(f"fold {number} of {len(wanted)}: {held_out} held out", flush=True)
-        run_fold(output_dir, gait, held_out, names, settings, study, curves, record, asked)
+        run_fold(output_dir, gait, held_out, names, checked, study, curves, record, asked)
     combined = {(setting, name): combine_loso(output_dir, setting, name, gait.subjects)
                 for setting in asked for name in names}
     errors = {key: pd.read_csv(path) for key, path in combined.items() if path is not None}

@@ -339,7 +339,7 @@ def _write_seed(folder, params, study, targets, train_tasks, keras_model, histor
                 timing=None, members: list[Path] | None = None) -> TrainedSeed:
     """A seed's folder from its trained Keras model (an ensemble's: ``members``, its members' seed folders).
     The predictions come from the controller it exports (or the members' saved ones), not Keras' predict."""
-    from gaitlib.common.controller_files import controller_of, write_controller
+    from gaitlib.deploy.controller_files import controller_of, write_controller
     from gaitlib.models import save_model
     from gaitlib.models.export import check_against_model, controller_content
 

@@ -1,7 +1,8 @@
-"""The ``controller.npz`` file on the writing side, for every model kind: its header (format, joints, the
-normalisation and trained ranges, the training tasks), the training subjects' curves that personalization
-needs, and the atomic write. ``gaitlib.models.export`` (the Keras models) and ``gaitlib.baselines.export`` (the
-baselines) fill in what their kind evaluates; ``gaitlib.deploy.controller`` reads every file back."""
+"""The ``controller.npz`` file on the writing side, for every model kind, NumPy only like its reader: the header
+(format, joints, the normalisation and trained ranges, the training tasks), the training subjects' curves that
+personalization needs, and the atomic write. ``gaitlib.models.export`` (the Keras models) and
+``gaitlib.baselines.export`` (the baselines) fill in what their kind evaluates; ``controller`` reads every file
+back."""
 
 from __future__ import annotations
 
@@ -13,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from gaitlib.common.config import Study
-from gaitlib.deploy.controller import FORMAT, VERSION, Controller
+from .controller import FORMAT, VERSION, Controller
 
 
-def normalisation_ranges(study: Study) -> dict[str, list[float]]:
-    """params/study.yaml's normalisation as the file's ranges (phase: the whole cycle)."""
-    norm = study.normalisation
+def normalisation_ranges(normalisation: dict) -> dict[str, list[float]]:
+    """A study's ``normalisation`` (params/study.yaml: ``{incline: {low, high}, speed: {low, high}}``) as the file's
+    ranges (phase: the whole cycle)."""
+    norm = normalisation
     return {"phase": [0.0, 1.0], "incline": [norm["incline"]["low"], norm["incline"]["high"]],
             "speed": [norm["speed"]["low"], norm["speed"]["high"]]}
 
@@ -80,10 +81,10 @@ def write_controller(path: Path | str, spec: dict, arrays: dict[str, np.ndarray]
     return path
 
 
-def header(study: Study, name: str, kind: str) -> dict:
+def header(name: str, kind: str, joints, normalisation: dict) -> dict:
     """What every controller file states of itself: format, kind, joints, units, the normalisation range."""
     return {"format": FORMAT, "version": VERSION, "kind": kind, "model": name,
-            "joints": list(study.joints), "normalisation_ranges": normalisation_ranges(study),
+            "joints": list(joints), "normalisation_ranges": normalisation_ranges(normalisation),
             "units": {"phase": "cycle fraction", "incline": "deg", "speed": "m/s", "angles": "deg"},
             "inputs": ["phase", "incline", "speed"],
             "normalisation": "(value - low) / (high - low) for incline and speed, with normalisation_ranges; "
