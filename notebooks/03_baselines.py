@@ -18,7 +18,7 @@
 # %% [markdown]
 # # 03 Baselines: basis model, FSM and linear interpolation
 #
-# Fits the paper's three baselines (docs/study.md section 8) on the case's training tasks only and writes `baselines/case<k>/<basis|fsm|interp>/` (`predictions.csv`, `errors.csv`, `surface.csv`). Needs `data/targets.csv` from `01_preprocess.ipynb`. The basis model's orders are chosen here, every run, by leave-one-task-out cross-validation over this case's training tasks within the grid in `params/baselines.yaml` (docs/study.md section 8); the table goes to `baselines/case<k>/basis/cv.csv` and the choice to `orders.yaml`.
+# Fits the paper's three baselines (docs/study.md section 8) on the case's training tasks only and writes `baselines/case<k>/<basis|fsm|interp>/` with the files of a learned run's seed: `controller.npz` (the baseline as a NumPy controller, called like a learned model's), and `predictions.csv`, `errors.csv`, `continuity.csv`, `surface.csv`, computed through that controller. Needs `data/targets.csv` from `01_preprocess.ipynb`. The basis model's orders are chosen here, every run, by leave-one-task-out cross-validation over this case's training tasks within the grid in `params/baselines.yaml` (docs/study.md section 8); the table goes to `baselines/case<k>/basis/cv.csv` and the choice to `orders.yaml`.
 
 # %% tags=["parameters"]
 data_path = ""          # accepted for a uniform interface; the targets come from 01_preprocess

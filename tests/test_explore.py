@@ -54,6 +54,10 @@ def test_no_study_is_a_clear_error(outputs_copy):
         Explorer(outputs_copy)
 
 
+def _legend(explorer) -> list[str]:
+    return [text.get_text() for text in explorer.figure.joint_axes[0].get_legend().get_texts()]
+
+
 def test_drawn_curves_are_the_controllers(smoke_batch):
     out, _ = smoke_batch
     explorer = Explorer(out, model="gru", case=1, seed=SEED_MEAN, speed_mps=1.07, incline_deg=3.3)
@@ -68,6 +72,7 @@ def test_drawn_curves_are_the_controllers(smoke_batch):
     np.testing.assert_array_equal(explorer.curves().model, members[1](PHASE, 3.3, 1.07))
     image, title = explorer.draw()
     assert image[:8] == b"\x89PNG\r\n\x1a\n" and "1.07 m/s" in title and "seed" in title
+    assert "personalized" not in _legend(explorer) and "model" in _legend(explorer)  # nothing personalized yet
     # outside the trained range: the controller's own error, and the query stays where it was
     with pytest.raises(ValueError, match="speed_mps = 1.3 is outside the trained range"):
         explorer.set_query(1.3, 0.0)
@@ -85,6 +90,8 @@ def test_personalized_curve_is_the_controllers(smoke_batch, tmp_path):
     np.testing.assert_array_equal(drawn.personal, expected(PHASE, -4.0, 0.9))
     assert not np.allclose(drawn.personal, drawn.model), "personalizing changed nothing"
     assert "offset" in explorer.personal_note and subject in explorer.personal_note
+    explorer.draw()
+    assert "personalized" in _legend(explorer)
     # the same strides from a CSV give the same controller; the export reloads to the same curve
     csv = write_strides_csv(strides, explorer.data.joints, tmp_path / "mine.csv")
     explorer.personalize("CSV file", csv_path=str(csv), method="offset", calibration=(1.0, 0.0))
@@ -114,6 +121,25 @@ def test_a_baseline_is_drawn_and_personalized_like_a_trained_run(smoke_batch, tm
     expected = fsm.personalized(explorer.data.subject_strides(subject, 3), 1.0, 0.0, "offset")
     np.testing.assert_array_equal(controller_module.load(saved)(PHASE, 3.3, 1.07), expected(PHASE, 3.3, 1.07))
     assert explorer.export_csv().name.startswith("curve-case2-fsm-1.07mps")
+
+
+def test_the_widgets_switch_between_a_baseline_and_a_trained_run(smoke_batch, tmp_path):
+    """The seed list follows the run: a baseline's one fit, then a trained run's seeds and their mean; each switch
+    redraws the view's title from the run chosen."""
+    from gaitlib.explore import explorer_widget
+
+    out, _ = smoke_batch
+    widgets = explorer_widget(out, model="fsm", case=1, export_dir=tmp_path)
+    assert [label for label, _ in widgets.seed.options] == ["one fit"] and widgets.seed.value == SEED_MEAN
+    assert "FSM (baseline), case 1, one fit" in widgets.title.value
+    gru = next(k for k, run in enumerate(widgets.explorer.runs) if run.model == "gru" and run.case == 1)
+    widgets.model.value = gru
+    assert [label for label, _ in widgets.seed.options] == ["mean of seeds", "seed 1", "seed 2"]
+    assert "GRU (proposed), case 1, mean of 2 seeds" in widgets.title.value
+    widgets.seed.value = 2
+    widgets.model.value = next(k for k, run in enumerate(widgets.explorer.runs) if run.name == "interp"
+                               and run.case == 1)
+    assert widgets.explorer.seed is None and "Interpolation (baseline), case 1" in widgets.title.value
 
 
 def test_notebook_runs_headless(smoke_batch, tmp_path, child_processes):

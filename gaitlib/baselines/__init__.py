@@ -1,8 +1,9 @@
 """The paper's baselines (docs/study.md section 8): the basis model with its order CV, the FSM and interpolation.
 
 NumPy/SciPy only. Takes in: ``Targets`` and a case's training tasks. Gives out: fitted baselines that predict any
-(phase, incline, speed), and their (tasks, 150, joints) predictions (``gaitlib.study.baseline_runs.run_baselines``
-writes their run folders).
+(phase, incline, speed), their (tasks, 150, joints) predictions, and their ``controller.npz`` (``export``), which
+the study predicts through, as it does a learned model's (``gaitlib.study.baseline_runs.run_baselines`` writes
+their run folders).
 """
 
 from .basis import (

@@ -73,7 +73,6 @@ class PhaseFigure:
                                                   label="personalized")[0])
             ax.set(xlim=(0, 1), ylim=y_limits[joint], xlabel="gait phase", ylabel=f"{joint} angle (deg)")
             ax.grid(alpha=0.3)
-        self.joint_axes[0].legend(loc="upper left", fontsize=7, framealpha=0.8)
         train, test = np.asarray(train_tasks, float).reshape(-1, 2), np.asarray(test_tasks, float).reshape(-1, 2)
         self.task_axes.plot(train[:, 0], train[:, 1], "o", color="C0", label="trained task")
         if len(test):
@@ -87,7 +86,7 @@ class PhaseFigure:
         self.figure.subplots_adjust(left=0.05, right=0.9, bottom=0.15, top=0.87, wspace=0.38)
         for artist in self._moving():
             artist.set_animated(True)
-        self._background = None
+        self._backgrounds: dict[bool, object] = {}  # the static render, with and without "personalized" listed
 
     def _moving(self) -> list:
         return [line for lines in self.lines.values() for line in lines] + [self.nearest_mark, self.query_mark,
@@ -114,10 +113,14 @@ class PhaseFigure:
         self.query_mark.set_data([curves.speed_mps], [curves.incline_deg])
         self.nearest_mark.set_data([curves.data.task[0]], [curves.data.task[1]])
         self.title.set_text(title)
-        if self._background is None:
-            self.canvas.draw()  # everything but the moving artists
-            self._background = self.canvas.copy_from_bbox(self.figure.bbox)
-        self.canvas.restore_region(self._background)
+        personal = curves.personal is not None
+        if personal not in self._backgrounds:  # rendered once per legend: everything but the moving artists
+            names = ["data", *BASELINE_STYLE, "model", *(["personal"] if personal else [])]
+            shown = [self.lines[name][0] for name in names]
+            self.joint_axes[0].legend(handles=shown, loc="upper left", fontsize=7, framealpha=0.8)
+            self.canvas.draw()
+            self._backgrounds[personal] = self.canvas.copy_from_bbox(self.figure.bbox)
+        self.canvas.restore_region(self._backgrounds[personal])
         for artist in [*self.bands, *self._moving()]:
             if artist.get_visible():
                 self.figure.draw_artist(artist)

@@ -119,8 +119,10 @@ class ExplorerWidgets:
 
     def _refresh_seeds(self) -> None:
         run = None if self.model.value is None else self.explorer.runs[self.model.value]
-        if run is not None and len(run.seeds) == 1:  # one seed, or a baseline's one fit
-            options = [("one fit" if run.kind == "baseline" else f"seed {run.seeds[0]}", run.seeds[0])]
+        if run is not None and run.kind == "baseline":  # its one fit (a Dropdown cannot show the value None)
+            options = [("one fit", SEED_MEAN)]
+        elif run is not None and len(run.seeds) == 1:
+            options = [(f"seed {run.seeds[0]}", run.seeds[0])]
         else:
             options = [("mean of seeds", SEED_MEAN)] + [(f"seed {s}", s) for s in (run.seeds if run else ())]
         self._quiet = True
