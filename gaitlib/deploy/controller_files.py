@@ -20,9 +20,8 @@ from .controller import FORMAT, VERSION, Controller
 def normalisation_ranges(normalisation: dict) -> dict[str, list[float]]:
     """A study's ``normalisation`` (params/study.yaml: ``{incline: {low, high}, speed: {low, high}}``) as the file's
     ranges (phase: the whole cycle)."""
-    norm = normalisation
-    return {"phase": [0.0, 1.0], "incline": [norm["incline"]["low"], norm["incline"]["high"]],
-            "speed": [norm["speed"]["low"], norm["speed"]["high"]]}
+    incline, speed = normalisation["incline"], normalisation["speed"]
+    return {"phase": [0.0, 1.0], "incline": [incline["low"], incline["high"]], "speed": [speed["low"], speed["high"]]}
 
 
 def checked_train_tasks(train_tasks) -> list[list[float]]:

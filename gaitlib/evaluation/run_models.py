@@ -12,16 +12,15 @@ from pathlib import Path
 import numpy as np
 
 from gaitlib.common.config import Study, Task
-from gaitlib.common.runs import PERIODIC_SUFFIX
+from gaitlib.common.runs import run_folder_name
 from gaitlib.deploy import controller as controller_module
 from gaitlib.deploy.controller import Controller
 
 from .labels import label
 from .run_outputs import predict_tasks
-from .runs_found import find_runs
+from .runs_found import ENCODINGS, find_runs
 
 CONTROLLER = "controller.npz"
-ENCODINGS = ("linear", "periodic")
 
 
 @dataclass(frozen=True)
@@ -43,9 +42,7 @@ class RunModel:
     @property
     def name(self) -> str:
         """The run's folder name: ``dnn-proposed``, ``gru-proposed-periodic``, or the baseline's name."""
-        if self.kind == "baseline":
-            return self.model
-        return f"{self.model}-{self.loss}" + (PERIODIC_SUFFIX if self.encoding == "periodic" else "")
+        return self.model if self.kind == "baseline" else run_folder_name(self.model, self.loss, self.encoding)
 
     @property
     def label(self) -> str:
@@ -57,7 +54,7 @@ class RunModel:
     def controller(self, seed: int | None = None, **options) -> Controller:
         """One seed's controller (a baseline's only one: seed None); ``options`` go to ``controller.load``."""
         if seed is None and len(self.seeds) == 1:
-            return controller_module.load(self.controller_files[0], **options)
+            seed = self.seeds[0]
         if seed not in self.seeds:
             raise ValueError(f"{self.label}: seed {seed!r} not trained (seeds {list(self.seeds)})")
         return controller_module.load(self.controller_files[self.seeds.index(seed)], **options)

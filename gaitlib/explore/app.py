@@ -47,6 +47,7 @@ class Explorer:
         self.personal_controller = None
         self.redraw_seconds: list[float] = []
         self._figures: dict[int, PhaseFigure] = {}
+        self._overlays: dict[int, dict] = {}  # per case: the overlaid baselines' controllers
         self._limits = y_limits(self.data.targets.mean, self.data.targets.se, self.data.joints)
         self.choose(self._find(model, case, encoding), seed)
         calibration = self.data.calibration_task()
@@ -72,8 +73,10 @@ class Explorer:
         seed (a baseline) is that seed, whichever is asked."""
         self.run, self.seed = run, (run.seeds[0] if len(run.seeds) == 1 else seed)
         self.controller = chosen_controller(run, self.seed)
-        self.baselines = {r.model: r.controller(clamp=True) for r in self.runs
-                          if r.kind == "baseline" and r.case == run.case and r.model in OVERLAID_BASELINES}
+        if run.case not in self._overlays:  # read once per case: switching runs only looks them up
+            self._overlays[run.case] = {r.model: r.controller(clamp=True) for r in self.runs if r.kind == "baseline"
+                                        and r.case == run.case and r.model in OVERLAID_BASELINES}
+        self.baselines = self._overlays[run.case]
         self.personal_controller, self.personal_note = None, ""
         if run.case not in self._figures:
             trained = [task_key(*t) for t in self.controller.train_tasks]
