@@ -30,9 +30,8 @@ from .fit import (
 )
 from .fsm import FSMModel
 from .interpolation import InterpModel
-from .task_curves import interp_phase
 
 __all__ = ["ORDER_KEYS", "SELECTION_RULE", "BasisModel", "BasisSelection", "basis_design", "bernstein_features",
            "choose_basis_orders", "cross_validate_basis", "cv_tolerance", "default_cv_grid", "fourier_features",
            "select_basis_orders", "FSMModel", "InterpModel", "BASELINE_NAMES", "Baseline",
-           "check_baseline_name", "check_study_baseline_params", "fit_baseline", "predict_targets", "interp_phase"]
+           "check_baseline_name", "check_study_baseline_params", "fit_baseline", "predict_targets"]

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from .task_curves import _TaskCurveModel
 
 
@@ -15,9 +13,6 @@ class FSMModel(_TaskCurveModel):
 
     name = "fsm"
     rule = "nearest"
-
-    def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
-        return self.curves[self.nearest_index(speed, incline)]
 
     def get_params(self) -> dict[str, Any]:
         return {"distance": "euclidean in normalised (speed, incline)",

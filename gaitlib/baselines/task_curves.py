@@ -1,5 +1,7 @@
-"""What the FSM and the interpolation baselines share: a trajectory per trained (speed, incline) task,
-then periodic interpolation in phase."""
+"""What the FSM and the interpolation baselines share: a trajectory per trained (speed, incline) task, a rule
+between tasks, then periodic interpolation in phase. Both are evaluated by the NumPy controller's own
+``TaskCurves``, from the arrays their controller.npz holds, so a fitted baseline and its exported controller are
+one implementation."""
 
 from __future__ import annotations
 
@@ -7,27 +9,7 @@ import numpy as np
 
 from gaitlib.common.config import Study, Task
 from gaitlib.data.preprocess import Targets, normalise
-
-
-def interp_phase(curves: np.ndarray, phase: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (M, n_phase, J) curves sampled at i/(n_phase-1), one phase per curve -> (M, J).
-
-    Phases in [0, 1] use the samples as they are (both 0 and 1 are samples, so the
-    grid is reproduced exactly); any other phase is wrapped into [0, 1) first, so
-    f(phase + 1) = f(phase): the periodic extension of the stride.
-    """
-    phase = np.asarray(phase, dtype=float)
-    phase = np.where((phase >= 0) & (phase <= 1), phase, np.mod(phase, 1.0))
-    n_phase = curves.shape[1]
-    position = phase * (n_phase - 1)
-    # i / (n_phase - 1) * (n_phase - 1) is not always exactly i in floating point; snap it,
-    # so that on-grid phases return the samples themselves, bit for bit.
-    nearest = np.rint(position)
-    position = np.where(np.abs(position - nearest) < 1e-9, nearest, position)
-    left = np.clip(np.floor(position).astype(int), 0, n_phase - 2)
-    frac = (position - left)[:, None]
-    rows = np.arange(len(curves))
-    return (1 - frac) * curves[rows, left] + frac * curves[rows, left + 1]
+from gaitlib.deploy.controller import TaskCurves
 
 
 class _TaskCurveModel:
@@ -43,7 +25,16 @@ class _TaskCurveModel:
         self.curves = subset.mean.copy()  # (train tasks, n_phase, joints)
         self.study = study
         self.points = self._normalised(*np.array(self.train_tasks, dtype=float).T)
+        self._fit_rule()
+        _, block, arrays = self.controller_block()
+        self.evaluator = TaskCurves(block, arrays)
         return self
+
+    def _fit_rule(self) -> None:
+        """What the rule needs beyond the training tasks' strides (the interpolation: its triangulation)."""
+
+    def _rule_arrays(self) -> dict[str, np.ndarray]:
+        return {}
 
     def _normalised(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         """(N, 2) normalised (speed, incline): the space in which task distances are measured."""
@@ -51,7 +42,16 @@ class _TaskCurveModel:
 
     def task_curves(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
         """(N, n_phase, joints) trajectories at N (speed, incline) tasks."""
-        raise NotImplementedError
+        return self.evaluator.task_curves(self._normalised(speed, incline).reshape(-1, 2))
+
+    def nearest_index(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
+        """Index of the nearest trained task in normalised (speed, incline), ties to the lowest (speed, incline).
+
+        Distances are rounded to 1e-9 so that ties (e.g. 1.0 m/s, 0 deg sits midway between
+        -2.5 and +2.5 deg) are exact ties; among tied tasks the one with the lower speed, then
+        the lower incline, wins, whatever order the training tasks were listed in.
+        """
+        return self.evaluator.nearest(self._normalised(speed, incline).reshape(-1, 2))
 
     def controller_block(self) -> tuple[str, dict, dict[str, np.ndarray]]:
         """What its controller.npz holds of it (``baselines.export``): kind ``task_curves``, the training tasks'
@@ -69,40 +69,11 @@ class _TaskCurveModel:
             block[key], arrays[f"task_{key}"] = f"task_{key}", value
         return "task_curves", block, arrays
 
-    def _rule_arrays(self) -> dict[str, np.ndarray]:
-        return {}
-
     def predict(self, phase: np.ndarray, incline: np.ndarray, speed: np.ndarray) -> np.ndarray:
-        """Predictions (..., joints) at broadcast (phase, incline deg, speed m/s) points."""
+        """Predictions (..., joints) at broadcast (phase, incline deg, speed m/s) points; a phase outside [0, 1]
+        wraps into it (the stride's periodic extension)."""
         phase, incline, speed = np.broadcast_arrays(np.asarray(phase, float), np.asarray(incline, float),
                                                     np.asarray(speed, float))
-        shape = phase.shape
-        # Few distinct tasks are asked for at once (27 tasks, 150 surface inclines), so build
-        # each task's curve once rather than once per phase point.
-        tasks, inverse = np.unique(np.stack([speed.ravel(), incline.ravel()], axis=1), axis=0,
-                                   return_inverse=True)
-        curves = self.task_curves(tasks[:, 0], tasks[:, 1])
-        values = np.empty((phase.size, len(self.joints)))
-        inverse = inverse.ravel()
-        for t in range(len(tasks)):
-            rows = np.flatnonzero(inverse == t)
-            values[rows] = interp_phase(np.broadcast_to(curves[t], (len(rows),) + curves.shape[1:]),
-                                        phase.ravel()[rows])
-        return values.reshape(*shape, len(self.joints))
-
-    def nearest_index(self, speed: np.ndarray, incline: np.ndarray) -> np.ndarray:
-        """Index of the nearest trained task in normalised (speed, incline), ties to the lowest (speed, incline).
-
-        Distances are rounded to 1e-9 so that ties (e.g. 1.0 m/s, 0 deg sits midway between
-        -2.5 and +2.5 deg) are exact ties; among tied tasks the one with the lower speed, then
-        the lower incline, wins, whatever order the training tasks were listed in.
-        """
-        query = self._normalised(np.asarray(speed, float), np.asarray(incline, float)).reshape(-1, 2)
-        distance = np.round(np.linalg.norm(query[:, None, :] - self.points[None, :, :], axis=-1), 9)
-        speeds, inclines = np.array(self.train_tasks, dtype=float).T
-        # lexsort sorts by the last key first: distance, then speed, then incline.
-        order = np.lexsort((np.broadcast_to(inclines, distance.shape), np.broadcast_to(speeds, distance.shape),
-                            distance), axis=1)
-        return order[:, 0]
-
-
+        x = np.stack([phase.ravel(), normalise(incline.ravel(), "incline", self.study),
+                      normalise(speed.ravel(), "speed", self.study)], axis=1)
+        return self.evaluator(x).reshape(*phase.shape, len(self.joints))

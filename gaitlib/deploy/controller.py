@@ -387,13 +387,14 @@ class _Basis:
         return rows.reshape(len(x), -1) @ self.coef
 
 
-class _TaskCurves:
+class TaskCurves:
     """The FSM and interpolation baselines: one stride per training task, a rule between tasks, then linear
     interpolation in phase (periodic: phase wraps into [0, 1) outside the cycle).
 
     ``rule``: ``nearest`` (the FSM: the nearest training task in normalised (speed, incline), ties to the lower
     speed, then the lower incline) or ``linear`` (interpolation: barycentric on the stored Delaunay triangles of
-    the training tasks, the nearest task outside them).
+    the training tasks, the nearest task outside them). The one implementation of both rules:
+    ``gaitlib.baselines`` evaluates its fitted FSM and interpolation through it too.
     """
 
     INSIDE_TOL = 100 * np.finfo(float).eps  # how far outside a triangle a point may be and still be inside it
@@ -502,7 +503,7 @@ class Controller:
         if self.kind == "basis":
             self.members = [[_Basis(spec["basis"], arrays)]]
         elif self.kind == "task_curves":
-            self.members = [[_TaskCurves(spec["task_curves"], arrays)]]
+            self.members = [[TaskCurves(spec["task_curves"], arrays)]]
         elif self.kind == "keras":
             self.members = [[_build_layer(layer, arrays, self.dtype) for layer in member["layers"]]
                             for member in spec["members"]]
