@@ -123,9 +123,7 @@ def add_personal_population(spec: dict, arrays: dict) -> None:
     come from the controller the file would hold (its spec through JSON, as a loaded file has it)."""
     if "personal_subjects" not in arrays:
         return
-    content = file_content(spec, arrays)
-    written = Controller(json.loads(str(content.pop("spec"))), content)
-    arrays["personal_population"] = written.population_at_personal_tasks()
+    arrays["personal_population"] = controller_of(spec, arrays).population_at_personal_tasks()
     spec["personal"]["note"] += "; personal_population (T, J, 150): this model's own curves there (float64)"
 
 
