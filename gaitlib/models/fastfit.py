@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 
 import keras
 import numpy as np
@@ -245,7 +246,8 @@ def _log_line(label, done, epochs, logs, start):
 def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning_rate: float,
              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
              label: str = "", shuffle: str = "epoch", seed: int | None = None, jit_compile: bool = True,
-             use_plan: bool = True, recipe: Recipe = PAPER) -> pd.DataFrame:
+             use_plan: bool = True, recipe: Recipe = PAPER,
+             progress: Callable[[int], None] | None = None) -> pd.DataFrame:
     """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
 
     ``recipe`` (``gaitlib.models.recipe``): clipping, schedule, stop rule and best weights, by the
@@ -312,6 +314,8 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
                 history.setdefault("learning_rate", []).append(logs["learning_rate"])
             if verbose and (done % every == 0 or done == epochs or done == 1 or shim.stop_training):
                 _log_line(label, done, epochs, {**logs, "lr": float(trainer.lr.numpy())}, start)
+            if progress is not None:  # watches only: told the epochs done
+                progress(done)
             if shim.stop_training:
                 break
         for callback in callbacks:

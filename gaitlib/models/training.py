@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 
 import keras
 import numpy as np
@@ -123,7 +124,7 @@ class _OneTraining(keras.callbacks.Callback):
 def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, learning_rate: float,
               batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
               label: str = "", shuffle: str = "epoch", seed: int | None = None,
-              recipe: Recipe = PAPER) -> pd.DataFrame:
+              recipe: Recipe = PAPER, progress: Callable[[int], None] | None = None) -> pd.DataFrame:
     """Keras' own ``model.fit``: the reference path. Returns the history, one row per epoch.
 
     ``shuffle``/``seed``: the batch order (module docstring). "epoch" runs one ``model.fit``
@@ -140,8 +141,10 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
     logging = [EpochLog(epochs, label=label)] if verbose else []
     options = {"batch_size": batch_size, "validation_data": validation_data, "verbose": 0}
     if shuffle != "epoch":
-        history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras", callbacks=logging + recipe_callbacks,
-                            **options)
+        reporting = [keras.callbacks.LambdaCallback(on_epoch_end=lambda epoch, _: progress(epoch + 1))] if progress \
+            else []
+        history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras",
+                            callbacks=logging + recipe_callbacks + reporting, **options)
         return _finished(history.history, recipe, recipe_callbacks, epochs, start)
     x, y = np.asarray(x), np.asarray(y)
     if len(x) != len(y):
@@ -158,6 +161,8 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
                             callbacks=[*logging, training], **options)
         for key, values in history.history.items():
             merged.setdefault(key, []).extend(values)
+        if progress is not None:
+            progress(epoch + 1)
         if training.stop:
             break
     for callback in recipe_callbacks:
@@ -180,17 +185,19 @@ def history_frame(history: dict[str, list[float]]) -> pd.DataFrame:
 
 def fit(model: keras.Model, x: np.ndarray, y: np.ndarray, *, fast: bool = True, loss: str, learning_rate: float,
         batch_size: int, epochs: int, validation_data=None, verbose: bool = True, label: str = "",
-        shuffle: str = "epoch", seed: int | None = None, recipe: Recipe = PAPER, **fast_options) -> pd.DataFrame:
+        shuffle: str = "epoch", seed: int | None = None, recipe: Recipe = PAPER,
+        progress: Callable[[int], None] | None = None, **fast_options) -> pd.DataFrame:
     """Train with the fast path (same updates, fewer wasted cycles) or Keras' plain fit.
 
     ``shuffle`` and ``seed`` mean the same on both paths (module docstring): with the same
     values both make their updates over the same batches in the same order; ``recipe``
     (``gaitlib.models.recipe``) the same clipping, schedule, stop and best weights. ``fast_options``
-    (``jit_compile``, ``use_plan``) go to ``fastfit.fit_fast`` only.
+    (``jit_compile``, ``use_plan``) go to ``fastfit.fit_fast`` only. ``progress``: told the epochs done after each
+    epoch (the batch's progress line); it only watches.
     """
     options = {"loss": loss, "learning_rate": learning_rate, "batch_size": batch_size, "epochs": epochs,
                "validation_data": validation_data, "verbose": verbose, "label": label,
-               "shuffle": check_shuffle(shuffle), "seed": seed, "recipe": recipe}
+               "shuffle": check_shuffle(shuffle), "seed": seed, "recipe": recipe, "progress": progress}
     if fast:
         from .fastfit import fit_fast
 

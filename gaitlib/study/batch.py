@@ -12,7 +12,10 @@ when a job failed. One batch at a time may use an output folder (a lock in ``<ou
 from __future__ import annotations
 
 import argparse
+import errno
 import os
+import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -20,10 +23,10 @@ from pathlib import Path
 from gaitlib.common.config import ParamsError, load_profile, load_study
 from gaitlib.common.profile import PARTS as PROFILE_PARTS
 from gaitlib.common.profile import Profile
-from gaitlib.common.runs import BatchLock, BatchLocked, resolve_data_path, resolve_path
+from gaitlib.common.runs import BatchLock, BatchLocked, resolve_data_path, resolve_path, sweep_scratch
 
 from .job_plan import PARTS, Job, plan
-from .runner import Runner, summary
+from .runner import Runner, Stopped, stop_on_signals, summary
 
 
 def check_kernel(name: str) -> None:
@@ -92,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     except ParamsError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    fault = _data_file_fault(data_path)
+    if fault:  # before any job runs or anything is written
+        print(f"error: {fault}", file=sys.stderr)
+        return 2
     jobs = plan(output_dir, profile, data_path, args.cases, models, args.data_seed, tuple(args.only),
                 args.loso_subjects)
     client, scheduler = None, None
@@ -101,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     lock = BatchLock(output_dir)
+    seconds, stopped, disk_full = None, "", False
     try:
         lock.acquire()
     except BatchLocked as err:
@@ -123,24 +131,75 @@ def main(argv: list[str] | None = None) -> int:
                     return 3
                 print(f"note: cancelled {len(cancelled)} job(s) of that batch still running on the cluster: "
                       + ", ".join(cancelled))
+            _end_orphans(previous["token"])
+        swept = sweep_scratch(output_dir)  # only the lock's holder writes here: any scratch left is a dead writer's
+        if swept:
+            print(f"note: removed {len(swept)} scratch file(s) or folder(s) a killed run left: "
+                  + ", ".join(str(p.relative_to(output_dir)) for p in swept[:5]) + (" ..." if len(swept) > 5 else ""))
         at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
         seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
         print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
               f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
         start = time.perf_counter()
-        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler)
+        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler,
+                        profile.settings["job_time_limit"])
         runner.lock_fds = (lock.handle.fileno(),)
         runner.lock_token = lock.token
-        runner.run(jobs)
+        try:
+            with stop_on_signals(runner):
+                runner.run(jobs)
+        except Stopped as err:
+            stopped = str(err)
         seconds = time.perf_counter() - start
-        _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs)
-        runner.render_reports(jobs)
+        if not stopped:
+            _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs, runner.forecast)
+            runner.render_reports(jobs)
+    except OSError as err:
+        if err.errno != errno.ENOSPC:
+            raise
+        # The batch's own files (its records, the report's pages): what failed, and where, not a traceback.
+        print(f"error: the disk is full: could not write {err.filename or output_dir} "
+              f"({shutil.disk_usage(output_dir).free} bytes free); free some space and run the batch again: "
+              "what finished is kept", file=sys.stderr)
+        disk_full = True
     finally:
         lock.release()
         if client is not None:
             client.close()
-    print(summary(jobs, seconds))
-    return 1 if any(job.status in ("failed", "not run") for job in jobs) else 0
+    print(summary(jobs, seconds, stopped))
+    if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
+        return 128 + signal.Signals[stopped].value
+    return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0
+
+
+def _end_orphans(token: str) -> None:
+    """End the processes a killed batch left (its kernels outlive it by up to a second), before ours write."""
+    from gaitlib.common.processes import end_process_tree, processes_with
+    from gaitlib.common.runs import TOKEN_VARIABLE
+
+    orphans = processes_with(TOKEN_VARIABLE, token)
+    for process in orphans:
+        end_process_tree(process.pid)
+    if orphans:
+        print(f"note: ended {len(orphans)} process(es) the killed batch left: PID "
+              + ", ".join(str(p.pid) for p in orphans))
+
+
+def _data_file_fault(data_path: str) -> str:
+    """What is wrong with the data file, read as far as listing its subjects (a truncated or damaged file, a
+    missing one, a wrong layout); '' for the synthetic stand-in or a readable file. Faults inside the strides
+    (NaN, a short cycle) are found by the preprocessing job, which reads every stride, and named there."""
+    if not data_path:
+        return ""
+    from gaitlib.data import DataFileError, data_subjects
+
+    try:
+        data_subjects(data_path)
+    except (DataFileError, OSError) as err:
+        return str(err)
+    except Exception as err:  # noqa: BLE001 - a reader's own error (e.g. pyarrow's): still name the file
+        return f"{data_path}: cannot be read as a data file ({type(err).__name__}: {err})"
+    return ""
 
 
 def _connect_cluster(option: str | None, output_dir: Path):
@@ -166,12 +225,17 @@ def _connect_cluster(option: str | None, output_dir: Path):
 
 
 def _write_batch_record(output_dir: Path, profile: Profile, data_path: str, parallel: int,
-                        seconds: float, jobs: list[Job]) -> None:
-    """The settings and timing of the last batch that ran anything, for the report's summary."""
+                        seconds: float, jobs: list[Job], forecast=None) -> None:
+    """The settings and timing of the last batch that ran anything, for the report's summary; with the ETA it
+    printed first (``expected_seconds``) and the pace that came from, to compare with ``seconds``."""
     from gaitlib.common.runs import write_json
 
     if not any(job.status in ("ok", "failed") for job in jobs):
         return
+    expected = {} if forecast is None else {
+        "expected_seconds": round(forecast.first, 1), "expected_pace": {
+            "from": forecast.pace.where, "cpu_per_estimate": round(forecast.pace.cpu_per_estimate, 3),
+            "wall_per_cpu": round(forecast.pace.wall_per_cpu, 3)}}
 
     write_json({"profile": profile.name, "seeds": list(profile.main.seeds),
                 "part_seeds": {part: list(profile.part(part).seeds) for part in PROFILE_PARTS},
@@ -181,7 +245,8 @@ def _write_batch_record(output_dir: Path, profile: Profile, data_path: str, para
                 "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"},
                 "job_cpu_seconds": {job.name: round(job.cpu_seconds, 1) for job in jobs
                                     if job.status == "ok" and job.cpu_seconds is not None},
-                "expected_cost_s": {job.name: round(job.cost, 1) for job in jobs}},
+                "expected_cost_s": {job.name: round(job.cost, 1) for job in jobs},
+                "estimated_cost_s": {job.name: round(job.estimate, 1) for job in jobs}, **expected},
                output_dir / "batch.json")
 
 

@@ -127,6 +127,7 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
     from gaitlib.models.export import controller_content
     from gaitlib.models.training import configure_threads, set_seed
 
+    from .progress import job_progress
     from .training import fit_model
 
     configure_threads(study.training_threads)
@@ -134,9 +135,11 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
                      key=list(study.model_names).index)
     arrays = training_arrays(fold.targets, train_tasks, study)
     predictions, seconds, convergence = {}, {}, {}
-    for name in singles:
+    progress, total = job_progress(), len(singles) * len(part.seeds)
+    for number, name in enumerate(singles):
         start = time.perf_counter()
-        for seed in part.seeds:
+        for k, seed in enumerate(part.seeds):
+            progress.training(number * len(part.seeds) + k, total, f"{name} seed {seed}")
             set_seed(seed)
             model, history = fit_model(name, "proposed", arrays, dict(part.training), seed, study,
                                        label=f"{label}{name} seed {seed} ", verbose=False)
@@ -144,6 +147,7 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
             controller = controller_of(*controller_content(model, study, train_tasks=train_tasks))
             predictions[name, seed] = predict_tasks(controller, tasks, study)
         seconds[name] = round(time.perf_counter() - start, 1)
+    progress.finished(total)
     for name in names:
         if name in study.ensembles:
             for seed in part.seeds:
@@ -219,7 +223,7 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
     for (setting, name), frame in results.items():  # written only once every model of the fold is done
         test_tasks = setting_tasks(setting, study)[1]
         model = fitted[name]
-        with Staging(fold_dir(output_dir, setting, name, subject)) as tmp:
+        with Staging(fold_dir(output_dir, setting, name, subject), checksums=True) as tmp:
             write_csv(frame, tmp / "errors.csv")
             if setting == PERSONAL_SETTING:  # what personalization needs, so that it never retrains a fold
                 np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=model.curves,

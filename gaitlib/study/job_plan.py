@@ -44,6 +44,11 @@ class Job:
     attempts: int = 0         # papermill runs: more than 1 when a kernel never started (``ran_no_cell``)
     cost: float = 0.0         # expected CPU seconds (gaitlib.study.schedule): the start order and the ETA
     cpu_seconds: float | None = None  # the papermill process's CPU time, its kernel's included (local runs)
+    reason: str = ""          # why it failed or stopped, in words (``runner.failure_reason``)
+    estimate: float = 0.0     # the cost model's own estimate (``cost`` may be replaced by a measured one)
+
+    def __post_init__(self):
+        self.estimate = self.estimate or self.cost
 
     @property
     def slug(self) -> str:

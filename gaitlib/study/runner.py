@@ -3,7 +3,8 @@
 A job starts once the jobs that write its inputs are done (``gaitlib.study.schedule``: preprocessing
 first; an ensemble after its members; a personalization fold after its LOSO fold; the report last), the
 longest ready job first, up to ``jobs`` papermill processes at a time (or on a Dask cluster); the
-progress bar's ETA comes from the jobs' expected costs. Every training job uses the
+progress line (``progress_line``) shows the plan's ETA from the jobs' expected costs at this machine's pace, from
+the start, and what each running job trains (``progress``). Every training job uses the
 same fixed thread count (``training_threads`` in params/study.yaml), so results never depend
 on how many run at once. A job is skipped only when its stamp matches: its notebook, parameters, the
 params files, the ``gaitlib`` source, its inputs' content (the data file's for preprocessing)
@@ -18,21 +19,23 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from pathlib import Path
 
-from tqdm import tqdm
-
 from gaitlib.common.config import load_profile, load_study
-from gaitlib.common.processes import with_xla_cache
+from gaitlib.common.processes import die_with_parent, end_process_tree, with_xla_cache
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for
+from gaitlib.common.validation import JOB_TIME_LIMIT
 
 from .cluster import CANCELLED
 from .job_plan import Job
+from .progress import PROGRESS_VARIABLE
 
 NOTEBOOKS = REPO / "notebooks"
 LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
@@ -55,38 +58,116 @@ def ran_no_cell(notebook: Path) -> bool:
     return not any(cell.get("cell_type") == "code" and cell.get("execution_count") for cell in cells)
 
 
-def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...]) -> tuple[int, float]:
-    """Run ``command`` to its end with its output in ``log``: its return code and its CPU seconds (user + system,
-    with those of the children it waited for, such as papermill's kernel)."""
-    child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, pass_fds=pass_fds)
+POLL_S = 0.2            # how often a running job's process is looked at (its time limit, a stop)
+LOW_DISK_BYTES = 1 << 20  # less free space than this beside a failed job: the disk is full
+
+
+class Stopped(Exception):
+    """The batch was asked to stop (SIGINT, SIGTERM): its running jobs were ended; the signal's name."""
+
+
+def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...], limit_s: float | None = None,
+              started=None) -> tuple[int, float, bool]:
+    """Run ``command`` to its end with its output in ``log``: its return code, its CPU seconds (user + system,
+    with those of the children it waited for, such as papermill's kernel) and whether ``limit_s`` ended it.
+
+    The child gets SIGKILL if the batch dies (``die_with_parent``), so a killed batch leaves no job holding its
+    lock; past ``limit_s`` seconds it is ended with every process it started (``end_process_tree``: its kernel
+    too, even a stopped one). ``started(child)`` is told the process, so that a stop can end it."""
+    child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, pass_fds=pass_fds,
+                             preexec_fn=die_with_parent)
+    if started is not None:
+        started(child)
+    deadline = None if limit_s is None else time.monotonic() + limit_s
+    timed_out = False
     try:
-        _, status, usage = os.wait4(child.pid, 0)
+        while True:
+            pid, status, usage = os.wait4(child.pid, os.WNOHANG)
+            if pid:
+                break
+            if deadline is not None and not timed_out and time.monotonic() > deadline:
+                timed_out = True
+                end_process_tree(child.pid)
+            time.sleep(POLL_S)
     except BaseException:
-        child.kill()
+        end_process_tree(child.pid)
         child.wait()
         raise
     child.returncode = os.waitstatus_to_exitcode(status)
-    return child.returncode, usage.ru_utime + usage.ru_stime
+    return child.returncode, usage.ru_utime + usage.ru_stime, timed_out
 
 
-def progress_bar(jobs: list[Job]) -> tqdm:
-    """A bar over the jobs' expected cost, so that its ETA weighs a long training more than a report."""
-    bar = tqdm(total=round(sum(job.cost for job in jobs), 1), desc=f"study: 0/{len(jobs)} jobs", file=sys.stdout,
-               unit="cost-s", bar_format="{desc}, {percentage:3.0f}% of the expected cost |{bar:20}| "
-                                         "[{elapsed} elapsed, ETA {remaining}]")
-    bar.jobs_done, bar.jobs_total = 0, len(jobs)
-    return bar
+@contextmanager
+def stop_on_signals(runner: "Runner", signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
+    """While the batch runs, SIGINT (Ctrl-C) and SIGTERM end its running jobs (``Runner.stop``) and raise Stopped
+    with the signal's name; another signal while it stops is said and ignored (a second Ctrl-C loses nothing)."""
+    def handle(signum, frame):
+        name = signal.Signals(signum).name
+        if runner.stopping:
+            print(f"{name}: already stopping the running jobs", flush=True)
+            return
+        print(f"\n{name}: stopping the running jobs", flush=True)
+        runner.stop(name)
+        raise Stopped(name)
+
+    previous = {number: signal.signal(number, handle) for number in signals}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+
+
+def time_limit(job: Job, factor: float) -> float:
+    """A job's time limit: ``factor`` (the profile's ``job_time_limit``) times its expected cost, plus papermill's
+    wait for a kernel, which a loaded machine may spend before the job's own work begins."""
+    return factor * max(job.cost, 1.0) + START_TIMEOUT_S
+
+
+def failure_reason(job: Job, returncode: int, output_dir: Path) -> str:
+    """Why a job failed, in words, from what the batch saw and the job's log: its time limit, a signal (the job's
+    own or its kernel's), a full disk (naming the path), else the last error line."""
+    import re
+
+    from .kernel_watch import KERNEL_SIGNAL
+
+    if job.reason:
+        return job.reason
+    text = ""
+    for path in (job.log, job.executed):
+        try:
+            text += Path(path).read_text(errors="replace")[-200_000:] if path else ""
+        except OSError:
+            pass
+    full = re.findall(r"No space left on device: '([^']+)'", text)
+    if full or "No space left on device" in text or shutil.disk_usage(output_dir).free < LOW_DISK_BYTES:
+        where = full[-1] if full else str(output_dir)
+        return f"the disk is full ({shutil.disk_usage(output_dir).free} bytes free): could not write {where}"
+    if returncode < 0:
+        return f"its papermill process was killed by {signal.Signals(-returncode).name}"
+    if KERNEL_SIGNAL in text:
+        name = text.rsplit(KERNEL_SIGNAL, 1)[1].split()[0]
+        return f"its kernel was killed by {name} (as the out-of-memory killer does)"
+    if "DeadKernelError" in text or "Kernel died" in text:
+        return "its kernel died"
+    errors = re.findall(r"^(\w*(?:Error|Exception|Exit)\b.*)$", text, flags=re.MULTILINE)
+    return errors[-1][:300] if errors else f"papermill exit code {returncode}"
 
 
 class Runner:
     def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
-                 scheduler: str | None = None):
+                 scheduler: str | None = None, time_limit: float = JOB_TIME_LIMIT):
         self.output_dir, self.kernel, self.parallel, self.force = Path(output_dir), kernel, max(1, jobs), force
+        self.time_limit = time_limit  # the profile's job_time_limit: a multiple of each job's expected cost
+        self.children: dict[str, subprocess.Popen] = {}  # the running jobs' processes, for ``stop``
+        self.stopping = ""  # the signal that stops the batch, once one came
         # With a Dask client every job is a task on the cluster (gaitlib.study.cluster); without, a local process.
         self.client, self.scheduler = client, scheduler
         self.workers: dict[str, str] = {}  # job name -> the Dask worker it ran on
         self.state = self.output_dir / ".batch"
         self.logs = self.output_dir / "logs"
+        self.progress_dir = self.state / "progress"  # the running jobs' reports: never in a run folder
+        self.forecast = None  # the ETA (schedule.Forecast), once ``run`` has planned
         self.scratch = self.state / f"running-{os.getpid()}"
         self.study = load_study()
         self.data_cache = self.state / "data_hashes.json"
@@ -142,19 +223,24 @@ class Runner:
         if changed:
             return ", ".join(changed) + " changed"
         if state.get("outputs") != files_digest(job.outputs, root=self.output_dir):
-            return "outputs changed since the job finished"
+            changed = [name for name, sha in state.get("files", {}).items()
+                       if files_digest([self.output_dir / name], root=self.output_dir) != sha]
+            return "outputs changed since the job finished" + (f": {', '.join(changed)}" if changed else "")
         return ""
 
     def record(self, job: Job) -> None:
         """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
         state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs, root=self.output_dir),
+                 # each output's own digest, so that a rerun names the files that changed
+                 "files": {p.relative_to(self.output_dir).as_posix(): files_digest([p], root=self.output_dir)
+                           for p in job.outputs if p.is_relative_to(self.output_dir)},
                  "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
         if job.cpu_seconds is not None:
             state["cpu_seconds"] = round(job.cpu_seconds, 1)
         self.state.mkdir(parents=True, exist_ok=True)
         self._state_file(job).write_text(json.dumps(state, indent=1))
 
-    def _environment(self) -> dict:
+    def _environment(self, job: Job | None = None) -> dict:
         env = dict(os.environ)
         # Every job, on any --jobs, gets the same thread counts: floating-point sums, and so the
         # trained weights, depend on them. Parallelism comes from running jobs side by side.
@@ -166,6 +252,8 @@ class Runner:
             env = with_xla_cache(env)  # cluster worker names its own cache, for its own CPU (cluster.run_job)
         if self.lock_token:
             env[TOKEN_VARIABLE] = self.lock_token
+        if job is not None:  # where the job reports its seed and epoch (gaitlib.study.progress)
+            env[PROGRESS_VARIABLE] = str(self.progress_dir / f"{job.slug}.json")
         return env
 
     def run_job(self, job: Job) -> Job:
@@ -177,13 +265,14 @@ class Runner:
         self.scratch.mkdir(parents=True, exist_ok=True)
         scratch = self.scratch / f"{job.slug}.ipynb"
         job.log = self.logs / f"{job.slug}.log"
-        command = [sys.executable, "-m", "papermill", str(NOTEBOOKS / job.notebook), str(scratch),
+        command = [sys.executable, "-m", "gaitlib.study.kernel_watch", str(NOTEBOOKS / job.notebook), str(scratch),
                    "-k", self.kernel, "--cwd", str(REPO), "--no-progress-bar", "--start-timeout",
                    str(START_TIMEOUT_S), "-y", json.dumps(job.parameters)]
         start = time.perf_counter()
         for job.attempts in range(1, KERNEL_ATTEMPTS + 1):
             returncode, scratch, ran = self._execute(job, command, scratch, append=job.attempts > 1)
-            settled = returncode in (0, CLUSTER_FAILED, CANCELLED) or not ran_no_cell(scratch)
+            ours = job.reason or self.stopping  # its time limit or a stop ended it: never a start that failed
+            settled = returncode in (0, CLUSTER_FAILED, CANCELLED) or ours or not ran_no_cell(scratch)
             if settled or job.attempts == KERNEL_ATTEMPTS:
                 break
             with open(job.log, "a") as log:
@@ -191,7 +280,7 @@ class Runner:
                           f"{returncode}): attempt {job.attempts + 1} of {KERNEL_ATTEMPTS}\n")
             scratch.unlink(missing_ok=True)
         job.seconds = time.perf_counter() - start if ran is None else ran
-        if returncode == 0 and all(p.is_file() for p in job.outputs):
+        if returncode == 0 and all(p.is_file() for p in job.outputs) and not self.stopping:
             job.executed.parent.mkdir(parents=True, exist_ok=True)
             os.replace(scratch, job.executed)
             self.record(job)
@@ -201,16 +290,36 @@ class Runner:
             if scratch.exists():
                 os.replace(scratch, failed)
             job.executed = failed
-            job.status = "failed"
+            job.status = "interrupted" if self.stopping else "failed"
+            job.reason = (f"stopped by {self.stopping}" if self.stopping
+                          else failure_reason(job, returncode, self.output_dir))
         return job
+
+    def stop(self, why: str) -> None:
+        """End every running job's processes (their kernels too) and start no other: ``why`` (e.g. 'SIGINT')
+        names the cause in their lines and the summary."""
+        self.stopping = self.stopping or why
+        for child in list(self.children.values()):
+            end_process_tree(child.pid)
 
     def _execute(self, job: Job, command: list[str], scratch: Path, append: bool) -> tuple[int, Path, float | None]:
         """One papermill run of ``job``: its return code, scratch notebook and, on a cluster, its seconds there."""
         if self.client is not None:
             return self._run_on_cluster(job, command, append)
+        if self.stopping:  # a stop came between the plan and this start
+            return -15, scratch, None
+        limit = time_limit(job, self.time_limit)
         with open(job.log, "a" if append else "w") as log:
             # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
-            returncode, cpu = run_child(command, log, self._environment(), self.lock_fds)
+            returncode, cpu, timed_out = run_child(command, log, self._environment(job), self.lock_fds, limit,
+                                                   lambda child: self.children.__setitem__(job.name, child))
+        self.children.pop(job.name, None)
+        if timed_out:
+            job.reason = (f"ended after its time limit of {limit:.0f} s ({self.time_limit:g} x its expected cost of "
+                          f"{job.cost:.0f} s, plus {START_TIMEOUT_S} s for its kernel to start; the profile's "
+                          "job_time_limit)")
+            with open(job.log, "a") as log:
+                log.write(f"\n# gaitlib.batch: {job.reason}\n")
         job.cpu_seconds = (job.cpu_seconds or 0.0) + cpu
         return returncode, scratch, None
 
@@ -222,7 +331,7 @@ class Runner:
         """
         from .cluster import ADDRESS_VARIABLE, ClusterError, submit_job
 
-        env = {k: v for k, v in self._environment().items() if os.environ.get(k) != v}
+        env = {k: v for k, v in self._environment(job).items() if os.environ.get(k) != v}
         env[ADDRESS_VARIABLE] = self.scheduler or ""
         here = str(self.scratch / f"{job.slug}.ipynb")  # the worker makes its own, unique per attempt
         argv = ["{scratch}" if part == here else part for part in command[1:]]
@@ -238,7 +347,8 @@ class Runner:
     def run(self, jobs: list[Job]) -> list[Job]:
         """Every job, each once the jobs writing its inputs are done, the longest ready one first; when the
         preprocessing fails, nothing else runs."""
-        from .schedule import dependencies, previous_cost, start_order
+        from .progress_line import ProgressLine
+        from .schedule import clock, dependencies, machine_pace, previous_cost, start_order
 
         for job in jobs:  # the last batch's measured time beats the estimate
             job.cost = previous_cost(self._state_file(job)) or job.cost
@@ -247,7 +357,14 @@ class Runner:
         pending = list(jobs)
         # On a cluster the scheduler decides how many run at once (one per worker slot).
         slots = self.parallel if self.client is None else max(1, len(jobs))
-        bar = progress_bar(jobs)
+        profile = next((job.parameters["profile"] for job in jobs if "profile" in job.parameters), "")
+        pace = machine_pace(self.output_dir, profile)
+        runs = self._expected_to_run(jobs, needs)
+        line = ProgressLine(jobs, needs, slots, pace, self.progress_dir, runs)
+        self.forecast = line.forecast
+        line.note(f"expected: {clock(line.forecast.first)} for {len(runs)} of {len(jobs)} jobs to run, "
+                       f"{slots} at a time, at this machine's pace from {pace.where}")
+        poll_s = 5.0  # how often the line reads the running jobs' reports
         try:
             with ThreadPoolExecutor(slots) as pool:
                 running: dict = {}
@@ -255,38 +372,43 @@ class Runner:
                     ready = start_order([job for job in pending if needs[job.name] <= finished])
                     for job in ready[:slots - len(running)]:
                         pending.remove(job)
+                        line.start(job)
                         running[pool.submit(self.run_job, job)] = job
                     if not running:
                         raise RuntimeError(f"jobs wait for each other: {', '.join(j.name for j in pending)}")
-                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    done, _ = wait(running, timeout=poll_s, return_when=FIRST_COMPLETED)
+                    if not done:
+                        line.tick()
                     for future in done:
                         job = running.pop(future)
-                        self._finish(future.result(), bar)
+                        line.finish(future.result(), self._status_line(job))
                         finished.add(job.name)
                         if job.wave == 0 and job.status == "failed":  # nothing can run without targets
                             for other in pending:
                                 other.status = "not run"
-                                self._advance(other, bar)
+                                line.finish(other, f"{other.status:>7}  {other.name}")
                             pending = []
         finally:
-            bar.close()
+            line.close()
             shutil.rmtree(self.scratch, ignore_errors=True)
         return jobs
 
-    @staticmethod
-    def _advance(job: Job, bar) -> None:
-        """The bar moves by the job's expected cost; its postfix counts jobs."""
-        bar.jobs_done += 1
-        bar.set_description_str(f"study: {bar.jobs_done}/{bar.jobs_total} jobs", refresh=False)
-        bar.update(job.cost)
+    def _expected_to_run(self, jobs: list[Job], needs: dict[str, set[str]]) -> set[str]:
+        """The jobs this batch will run, for its first ETA: those whose stamp changed, and every job after one."""
+        runs: set[str] = set()
+        for job in sorted(jobs, key=lambda j: j.wave):
+            if needs[job.name] & runs or self.why(job):
+                runs.add(job.name)
+        return runs
 
-    def _finish(self, job: Job, bar) -> None:
+    def _status_line(self, job: Job) -> str:
         retried = f"; its kernel started at attempt {job.attempts}" if job.attempts > 1 else ""
         detail = "" if job.status == "skipped" else f" in {job.seconds:.0f} s ({job.why}{retried})"
+        if job.reason:
+            detail += f": {job.reason}"
         if job.name in self.workers:
             detail += f" on {self.workers[job.name]}"
-        bar.write(f"{job.status:>7}  {job.name}{detail}")
-        self._advance(job, bar)
+        return f"{job.status:>7}  {job.name}{detail}"
 
     def render_reports(self, jobs: list[Job]) -> None:
         """HTML for every executed notebook, and the index page (after the report notebook)."""
@@ -305,13 +427,23 @@ class Runner:
         print(f"report: {index}")
 
 
-def summary(jobs: list[Job], seconds: float | None = None) -> str:
-    counts = {s: sum(j.status == s for j in jobs) for s in ("ok", "skipped", "failed", "not run")}
+def summary(jobs: list[Job], seconds: float | None = None, stopped: str = "") -> str:
+    """The batch's last lines: the jobs counted by status, then each job that failed or did not finish, and why."""
+    counts = {s: sum(j.status == s for j in jobs) for s in ("ok", "skipped", "failed", "interrupted", "not run")}
+    counts["not run"] += sum(j.status == "pending" for j in jobs)
     took = f" in {seconds / 60:.1f} min" if seconds is not None else ""
     lines = [", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(jobs)} jobs{took}"]
+    if stopped:
+        done = [j.name for j in jobs if j.status in ("ok", "skipped")]
+        lines.insert(0, f"STOPPED by {stopped}: {len(done)} job(s) finished ({', '.join(done) or 'none'}); the "
+                        "others did not, and the next batch runs them (finished seeds are reused)")
     for job in jobs:
         if job.status == "failed":
-            lines.append(f"FAILED {job.name}: executed notebook {job.executed}, log {job.log}")
-        elif job.status == "not run":
-            lines.append(f"NOT RUN {job.name} (the preprocessing failed)")
+            reason = f"{job.reason}; " if job.reason else ""
+            lines.append(f"FAILED {job.name}: {reason}executed notebook {job.executed}, log {job.log}")
+        elif job.status == "interrupted":
+            lines.append(f"INTERRUPTED {job.name} ({job.reason or 'stopped'}), log {job.log}")
+        elif job.status in ("not run", "pending"):
+            why = "the batch was stopped" if stopped else "the preprocessing failed"
+            lines.append(f"NOT RUN {job.name} ({why})")
     return "\n".join(lines)

@@ -7,12 +7,20 @@ the last batch that ran it (``.batch/<job>.json``), else an estimate from its tr
 multiply-accumulates per sample x 6 (forward and backward) x training rows x expected epochs x seeds, at the
 fast path's measured throughput, plus a job's start-up and one compile per trained model. The estimate only
 orders jobs and drives the progress bar's ETA; no result depends on it.
+
+The ETA (``Pace``, ``plan_seconds``, ``Forecast``): each job's expected wall seconds are its cost at this machine's
+pace, measured in the last ``batch.json`` of the output folder (else of a batch of the same profile beside it, else
+the bench's training throughput, else the constants above); the plan's wall time for ``--jobs N`` is the start order
+replayed on N slots. As jobs finish, their real seconds against their expected ones correct the pace, weighted by
+cost.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -29,6 +37,7 @@ class CostedJob(Protocol):
     inputs: list[Path]
     outputs: list[Path]
     cost: float
+    estimate: float
 
 
 def forward_macs(model: str, hidden: Iterable[int], ensembles: dict[str, tuple[str, ...]], n_inputs: int = 3,
@@ -82,3 +91,163 @@ def dependencies(jobs: list[CostedJob]) -> dict[str, set[str]]:
 def start_order(ready: list[CostedJob]) -> list[CostedJob]:
     """Ready jobs, longest expected first (ties: in plan order)."""
     return sorted(ready, key=lambda job: -job.cost)
+
+
+# ---- the ETA -----------------------------------------------------------------------------------------------------
+PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "defaults": 0.05}  # the pace's weight, as a share of the plan's
+# expected cost, against the jobs finished in this batch: a measured pace is trusted longer than the constants
+
+
+@dataclass(frozen=True)
+class Pace:
+    """How this machine runs the cost model's seconds: a job's expected wall seconds are its measured CPU seconds
+    x ``wall_per_cpu``, or its estimate x ``cpu_per_estimate`` x ``wall_per_cpu``; ``source`` says where from."""
+
+    cpu_per_estimate: float = 1.0  # the FLOPs model's error here (measured CPU seconds / estimated)
+    wall_per_cpu: float = 1.0      # wall seconds per CPU second of a job, with its neighbours (a loaded machine: > 1)
+    source: str = "defaults"       # "batch.json", "bench" or "defaults"
+    where: str = "the cost model's constants"
+
+    def seconds(self, job: CostedJob) -> float:
+        """The job's expected wall seconds."""
+        measured = job.cost != job.estimate
+        return job.cost * self.wall_per_cpu * (1.0 if measured else self.cpu_per_estimate)
+
+
+def _ratio(numerators: Iterable[float], denominators: Iterable[float]) -> float | None:
+    top, bottom = sum(numerators), sum(denominators)
+    return top / bottom if top > 0 and bottom > 0 and math.isfinite(top / bottom) else None
+
+
+def pace_of_record(record: dict[str, Any], where: str) -> Pace | None:
+    """The pace a ``batch.json`` measured: over its jobs that ran, CPU against estimated seconds and wall against
+    CPU seconds; None when it ran no job with a time."""
+    wall, cpu = record.get("job_seconds") or {}, record.get("job_cpu_seconds") or {}
+    estimated = record.get("estimated_cost_s") or record.get("expected_cost_s") or {}  # older records: one cost
+    timed = [name for name in wall if isinstance(wall[name], (int, float)) and wall[name] > 0]
+    both = [name for name in timed if name in cpu and name in estimated]
+    wall_per_cpu = _ratio((wall[n] for n in both), (cpu[n] for n in both))
+    cpu_per_estimate = _ratio((cpu[n] for n in both), (estimated[n] for n in both))
+    if wall_per_cpu is None or cpu_per_estimate is None:  # a cluster's batch: wall seconds only
+        cpu_per_estimate = _ratio((wall[n] for n in timed if n in estimated), (estimated[n] for n in timed
+                                                                              if n in estimated))
+        wall_per_cpu = 1.0
+    if cpu_per_estimate is None:
+        return None
+    return Pace(cpu_per_estimate, wall_per_cpu, "batch.json", where)
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None) -> Pace:
+    """This machine's pace: the output folder's last ``batch.json``, else the newest of a folder beside it run with
+    the same profile, else the bench's training throughput (``bench/bench.csv``, ``study_gflops``), else the
+    constants."""
+    output_dir = Path(output_dir)
+    own = _read_json(output_dir / "batch.json")
+    pace = pace_of_record(own, str(output_dir / "batch.json")) if own else None
+    if pace is not None:
+        return pace
+    beside = sorted(output_dir.parent.glob("*/batch.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for path in beside:
+        record = _read_json(path)
+        if path.parent != output_dir and record and record.get("profile") == profile:
+            pace = pace_of_record(record, str(path))
+            if pace is not None:
+                return pace
+    gflops = _bench_gflops(bench_csv or output_dir / "bench" / "bench.csv")
+    if gflops:
+        return Pace(TRAINING_GFLOPS / gflops, 1.0, "bench", f"the bench's training throughput, {gflops:.1f} GFLOP/s")
+    return Pace()
+
+
+def _bench_gflops(path: Path) -> float | None:
+    """The median training throughput of the bench's rows (GFLOP/s at the study's batch size), if it ran here."""
+    import csv
+
+    try:
+        with open(path, newline="") as handle:
+            values = sorted(float(row["study_gflops"]) for row in csv.DictReader(handle)
+                            if row.get("study_gflops") not in (None, "", "nan"))
+    except (OSError, ValueError, KeyError):
+        return None
+    return values[len(values) // 2] if values and values[len(values) // 2] > 0 else None
+
+
+def plan_seconds(seconds: dict[str, float], needs: dict[str, set[str]], slots: int,
+                 running: dict[str, float] | None = None, done: Iterable[str] = ()) -> float:
+    """Wall seconds until every job of ``seconds`` has run on ``slots`` slots, replaying the runner's rule: a job
+    starts when the jobs it needs are done, the longest ready one first. ``running``: jobs already started, with
+    the seconds they have left; ``done``: jobs finished (or skipped)."""
+    running = dict(running or {})
+    finished = set(done)
+    pending = [name for name in seconds if name not in finished and name not in running]
+    clock, ends = 0.0, {name: left for name, left in running.items()}
+    slots = max(1, slots)
+    while pending or ends:
+        ready = sorted((n for n in pending if needs.get(n, set()) <= finished), key=lambda n: -seconds[n])
+        for name in ready[:max(0, slots - len(ends))]:
+            pending.remove(name)
+            ends[name] = clock + seconds[name]
+        if not ends:  # what is left waits on a job outside the plan: count it as if it could start
+            ends = {name: clock + seconds[name] for name in pending[:slots]}
+            pending = pending[slots:]
+        name = min(ends, key=ends.get)
+        clock = ends.pop(name)
+        finished.add(name)
+    return clock
+
+
+class Forecast:
+    """The batch's ETA: the plan replayed at this machine's pace, the pace corrected by each job that finishes."""
+
+    def __init__(self, jobs: list[CostedJob], needs: dict[str, set[str]], slots: int, pace: Pace,
+                 runs: Iterable[str] | None = None):
+        self.pace, self.needs, self.slots = pace, needs, slots
+        will_run = set(runs) if runs is not None else {job.name for job in jobs}
+        # A job whose stamp matches takes no time (it is skipped); one that runs takes its cost at the pace.
+        self.expected = {job.name: pace.seconds(job) if job.name in will_run else 0.0 for job in jobs}
+        self.prior = PRIOR_WEIGHT.get(pace.source, 0.05) * max(1.0, sum(self.expected.values()))
+        self.actual_s, self.expected_s = 0.0, 0.0  # over the finished jobs that ran
+        self.done: set[str] = set()
+        self.first = self.remaining()
+
+    @property
+    def correction(self) -> float:
+        """Real over expected seconds so far, shrunk towards 1 by the pace's own weight."""
+        return (self.prior + self.actual_s) / (self.prior + self.expected_s)
+
+    def finished(self, name: str, seconds: float, ran: bool) -> None:
+        self.done.add(name)
+        if ran and self.expected.get(name, 0.0) > 0:
+            self.actual_s += seconds
+            self.expected_s += self.expected[name]
+
+    def left(self, name: str, elapsed: float, fraction: float = 0.0) -> float:
+        """Seconds a running job has left: its expected seconds less those spent, or, once it reports progress,
+        the rest in proportion; never below a twentieth of its expectation."""
+        expected = self.expected.get(name, 0.0) * self.correction
+        rest = expected * (1.0 - fraction) if fraction > 0 else expected - elapsed
+        return max(rest, expected / 20)
+
+    def remaining(self, running: dict[str, tuple[float, float]] | None = None) -> float:
+        """Wall seconds left; ``running``: {job: (seconds elapsed, fraction done)}."""
+        factor = self.correction
+        seconds = {name: value * factor for name, value in self.expected.items()}
+        now = {name: self.left(name, *state) for name, state in (running or {}).items()}
+        return plan_seconds(seconds, self.needs, self.slots, now, self.done)
+
+
+def clock(seconds: float) -> str:
+    """'1 h 04 min', '12 min', '40 s'."""
+    seconds = max(0.0, float(seconds))
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"

@@ -37,6 +37,7 @@ from gaitlib.data.preprocess import (
 from gaitlib.evaluation.metrics import predictions_array
 from gaitlib.evaluation.run_outputs import RunOutputs
 
+from .progress import job_progress
 from .seed_reuse import _differences, _finished_params, _versions, _write_checksums, fingerprint
 
 
@@ -148,9 +149,12 @@ def train_run(data_path: str = "", output_dir: Path | str = "outputs", case: int
     folder = run_dir(output_dir, base["case"], model, base["loss"], phase_encoding)
     done = []
     personal = _Personal(output_dir, study, targets.tasks)
+    progress = job_progress()  # the batch's progress line: which seed, which epoch (nothing when run by hand)
     for number, run_seed in enumerate(base["seeds"], 1):
         print(f"[case{base['case']} {folder.name}] seed {run_seed} ({number} of {len(base['seeds'])})", flush=True)
+        progress.training(number - 1, len(base["seeds"]), f"seed {run_seed}")
         done.append(train_seed(output_dir, base, run_seed, study, targets, train_tasks, resume, personal))
+    progress.finished(len(done))
     errors_seeds = pd.concat([s.errors.assign(seed=s.seed) for s in done], ignore_index=True)
     write_csv(errors_seeds, folder / ERRORS_SEEDS)
     return TrainedRun(folder, base, done, errors_seeds, targets)
@@ -278,7 +282,8 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
     history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=loss,
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
                   epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
-                  seed=int(seed), verbose=verbose, recipe=study_recipe(settings, study))
+                  seed=int(seed), verbose=verbose, recipe=study_recipe(settings, study),
+                  progress=job_progress().epoch)
     # Recorded with the seed (main runs and LOSO folds alike), so the report judges it without the targets.
     history.attrs["convergence"] = {**history.attrs["convergence"],
                                     "no_skill_loss": no_skill_loss(y, se, loss, study.n_phase),

@@ -1,0 +1,201 @@
+"""The batch's ETA and progress line: the plan replayed at this machine's pace from the first second, corrected as jobs
+finish; a training job's seed and epoch reported in a file outside every run folder, and read back into the line."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gaitlib.study import progress as progress_module
+from gaitlib.study.progress import JobProgress, fraction_done, progress_text, read_progress
+from gaitlib.study.schedule import Forecast, Pace, clock, dependencies, machine_pace, plan_seconds
+
+
+@dataclass
+class FakeJob:
+    name: str
+    cost: float
+    inputs: list = field(default_factory=list)
+    outputs: list = field(default_factory=list)
+    estimate: float = 0.0
+    status: str = "pending"
+    seconds: float = 0.0
+    log: Path | None = None
+
+    def __post_init__(self):
+        self.estimate = self.estimate or self.cost
+
+    @property
+    def slug(self) -> str:
+        return self.name.replace(" ", "_")
+
+
+def test_the_plan_is_replayed_on_its_slots():
+    seconds = {"a": 10.0, "b": 6.0, "c": 4.0, "d": 2.0}
+    needs = {"d": {"a", "b"}}
+    # 2 slots: a and b start; c when b ends (6 s), d when a ends (10 s)
+    assert plan_seconds(seconds, needs, 2) == pytest.approx(12.0)
+    assert plan_seconds(seconds, needs, 1) == pytest.approx(22.0)
+    assert plan_seconds(seconds, needs, 8) == pytest.approx(12.0)  # d waits for a whatever the slots
+    # a running for 4 s more, b done: c starts at once beside it, d after a
+    assert plan_seconds(seconds, needs, 2, running={"a": 4.0}, done={"b"}) == pytest.approx(6.0)
+    assert plan_seconds(seconds, needs, 2, done=seconds) == 0.0
+
+
+def _record(folder: Path, profile: str, wall: dict, cpu: dict, estimated: dict) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "batch.json"
+    path.write_text(json.dumps({"profile": profile, "job_seconds": wall, "job_cpu_seconds": cpu,
+                                "expected_cost_s": estimated, "estimated_cost_s": estimated}))
+    return path
+
+
+def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tmp_path):
+    out = tmp_path / "outputs"
+    assert machine_pace(out, "quick") == Pace()  # nothing measured: the cost model's constants
+    (out / "bench").mkdir(parents=True)
+    (out / "bench" / "bench.csv").write_text("model,study_gflops\ndnn,5\ngru,10\nlstm,20\n")
+    bench = machine_pace(out, "quick")
+    assert bench.source == "bench" and bench.cpu_per_estimate == pytest.approx(20.0 / 10)
+    _record(tmp_path / "smoke-out", "smoke", {"a": 999.0}, {"a": 1.0}, {"a": 1.0})  # another profile: not read
+    _record(tmp_path / "other", "quick", {"a": 30.0}, {"a": 30.0}, {"a": 10.0})
+    beside = machine_pace(out, "quick")
+    assert beside.source == "batch.json" and beside.cpu_per_estimate == pytest.approx(3.0)
+    assert beside.where.endswith("other/batch.json")
+    _record(out, "quick", {"a": 200.0, "b": 100.0}, {"a": 160.0, "b": 80.0}, {"a": 80.0, "b": 40.0})
+    own = machine_pace(out, "quick")
+    assert own.where == str(out / "batch.json")
+    assert own.wall_per_cpu == pytest.approx(300 / 240) and own.cpu_per_estimate == pytest.approx(240 / 120)
+    estimated, measured = FakeJob("x", 50.0), FakeJob("y", 100.0, estimate=40.0)
+    assert own.seconds(estimated) == pytest.approx(50 * 2 * 1.25)  # the estimate, corrected, at the load
+    assert own.seconds(measured) == pytest.approx(100 * 1.25)      # measured CPU seconds: only the load
+
+
+def test_the_first_eta_of_a_rerun_of_the_quick_plan_is_the_last_batch_replayed(tmp_path, study):
+    """The quick study's real plan, with a fake batch.json in which every job took 1.3 x its estimate: the first
+    ETA is the plan's wall time at that pace, on 2 slots; a batch whose stamps all match expects almost nothing."""
+    from gaitlib.common.config import load_profile
+    from gaitlib.study.job_plan import plan
+
+    out = tmp_path / "outputs"
+    jobs = plan(out, load_profile("quick", study), "", [1, 2], list(study.model_names))
+    assert len(jobs) > 40
+    rng = np.random.default_rng(0)
+    wall = {job.name: job.estimate * 1.3 * rng.uniform(0.9, 1.1) for job in jobs}
+    _record(out, "quick", wall, wall, {job.name: job.estimate for job in jobs})
+    needs = dependencies(jobs)
+    forecast = Forecast(jobs, needs, 2, machine_pace(out, "quick"))
+    replayed = plan_seconds(wall, needs, 2)
+    assert forecast.first == pytest.approx(replayed, rel=0.1)
+    assert 0.45 * sum(wall.values()) < forecast.first < 0.6 * sum(wall.values())  # two slots kept busy
+    assert Forecast(jobs, needs, 1, machine_pace(out, "quick")).first == pytest.approx(sum(wall.values()),
+                                                                                       rel=0.1)
+    assert Forecast(jobs, needs, 2, machine_pace(out, "quick"), runs=["report"]).first < 200
+
+
+def test_the_eta_corrects_itself_by_the_jobs_that_finish():
+    jobs = [FakeJob("a", 100.0), FakeJob("b", 100.0), FakeJob("c", 100.0), FakeJob("d", 100.0)]
+    forecast = Forecast(jobs, {}, 1, Pace())
+    assert forecast.first == pytest.approx(400.0)
+    forecast.finished("a", 200.0, ran=True)  # twice as slow as expected
+    slower = forecast.remaining()
+    assert 300.0 < slower < 600.0 and forecast.correction > 1.5
+    assert forecast.correction == pytest.approx((forecast.prior + 200) / (forecast.prior + 100))
+    forecast.finished("b", 0.0, ran=False)  # skipped: says nothing of the pace
+    assert forecast.correction == pytest.approx((forecast.prior + 200) / (forecast.prior + 100))
+    # a running job that reports half its trainings done has half its (corrected) time left
+    half = forecast.remaining({"c": (10.0, 0.5)})
+    assert half == pytest.approx(forecast.correction * 150.0)
+
+
+def test_a_job_reports_its_seed_and_epoch_atomically(tmp_path, monkeypatch):
+    path = tmp_path / ".batch" / "progress" / "train_case2_bigru-proposed.json"
+    monkeypatch.setattr(progress_module, "EVERY_S", 3600.0)  # only a new training writes at once
+    reporter = JobProgress(path)
+    reporter.training(2, 5, "seed 3")
+    reporter.epoch(140)  # within EVERY_S of the last write: kept in memory
+    found = read_progress(path)
+    assert found["what"] == "seed 3" and found["epoch"] == 0 and found["updated"] <= time.time()
+    monkeypatch.setattr(progress_module, "EVERY_S", 0.0)
+    reporter.epoch(140)
+    found = read_progress(path)
+    assert progress_text(found) == "seed 3/5, epoch 140" and fraction_done(found) == pytest.approx(0.4)
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]  # no scratch file left
+    reporter.training(3, 7, "gru seed 1")
+    assert progress_text(read_progress(path)) == "gru seed 1 (4/7)"
+    JobProgress(None).training(0, 1, "seed 1")  # run by hand: reports nothing, fails nothing
+    monkeypatch.delenv(progress_module.PROGRESS_VARIABLE, raising=False)
+    assert progress_module.job_progress().path is None
+    monkeypatch.setenv(progress_module.PROGRESS_VARIABLE, str(path))
+    assert progress_module.job_progress().path == path
+    assert read_progress(tmp_path / "none.json") is None and fraction_done(None) == 0.0
+
+
+def test_the_line_shows_running_jobs_counts_their_seeds_and_marks_a_silent_one(tmp_path, monkeypatch):
+    from gaitlib.study.progress_line import ProgressLine
+
+    monkeypatch.setattr(progress_module, "EVERY_S", 0.0)
+
+    jobs = [FakeJob("train case2 bigru-proposed", 500.0), FakeJob("baselines case1", 100.0),
+            FakeJob("report", 50.0)]
+    needs = {"report": {"train case2 bigru-proposed", "baselines case1"}}
+    screen = io.StringIO()
+    line = ProgressLine(jobs, needs, 2, Pace(), tmp_path / "progress", file=screen)
+    assert line.forecast.first == pytest.approx(550.0) and "ETA 9 min" in screen.getvalue()
+    for job in jobs[:2]:
+        line.start(job)
+    reporter = JobProgress(line.progress_file(jobs[0]))  # what the job's kernel writes
+    reporter.training(2, 5, "seed 3")
+    reporter.epoch(140)
+    line.started["baselines case1"] -= 3600  # an hour without a report, 100 s expected
+    line.tick()
+    shown = screen.getvalue().split("\r")[-1]
+    assert "ETA " in shown and "train case2 bigru-proposed: seed 3/5, epoch 140 | " in shown
+    assert "baselines case1 (no progress for 60 min)" in shown
+    assert "warning  baselines case1: no progress for 60 min" in screen.getvalue()
+    assert line.bar.n == pytest.approx(500.0 * 2 / 5)  # two finished seeds of five count
+    jobs[0].status, jobs[0].seconds = "ok", 400.0
+    line.finish(jobs[0], "     ok  train case2 bigru-proposed in 400 s")
+    assert line.bar.n == pytest.approx(500.0) and not line.progress_file(jobs[0]).exists()
+    line.close()
+
+
+def test_progress_files_stay_outside_every_run_folder(tmp_path):
+    from gaitlib.study.runner import Runner
+
+    runner = Runner(tmp_path / "outputs", "gaitlib", 1, force=False)
+    job = FakeJob("train case1 dnn-proposed", 1.0)
+    path = Path(runner._environment(job)[progress_module.PROGRESS_VARIABLE])
+    assert path.parent == tmp_path / "outputs" / ".batch" / "progress"
+    assert progress_module.PROGRESS_VARIABLE not in runner._environment()
+    assert "runs" not in path.parts and "seed" not in "".join(path.parent.parts)
+
+
+def test_both_training_paths_tell_the_epochs_and_train_the_same(study, keras_training):
+    from gaitlib import models
+    from gaitlib.models import training
+
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(64, 3)).astype("float32"), rng.normal(size=(64, 6)).astype("float32")
+    options = {"loss": "mse", "learning_rate": 1e-2, "batch_size": 16, "epochs": 3, "verbose": False, "seed": 1}
+    for fast in (True, False):
+        told, losses = [], []
+        for progress in (told.append, None):
+            training.set_seed(study.seed)
+            history = training.fit(models.build_model("dnn", (8,)), x, y, fast=fast, progress=progress,
+                                   **options)
+            losses.append(history["loss"].to_numpy())
+        assert told == [1, 2, 3], (fast, told)
+        np.testing.assert_array_equal(losses[0], losses[1])  # watching changes no number
+
+
+def test_clock_reads_like_a_person_would_say_it():
+    assert [clock(s) for s in (40, 600, 3840, -5)] == ["40 s", "10 min", "1 h 04 min", "0 s"]
+    assert os.sep not in clock(1)
