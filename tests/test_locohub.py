@@ -60,7 +60,7 @@ def _broken(path, tmp_path, change):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda t: t.drop(columns=[ANGLE_COLUMNS["knee"]]), "missing column.*knee_flexion_angle_ipsi_rad"),
+    (lambda t: t.drop(columns=[ANGLE_COLUMNS["knee"]]), "missing angle column.*knee_flexion_angle_ipsi_rad"),
     (lambda t: t.drop(index=t.index[3]), r"subject AB01, task .*step 0: 149 samples"),
     (lambda t: t.assign(task_info="speed_m_s:1.0"), "no walking task with both speed_m_s and incline_deg"),
     (lambda t: t.assign(task_info=t["task_info"].str.replace("treadmill:true", "treadmill:false")),

@@ -22,7 +22,7 @@ def load_gait(path, side: str = "right", joints: tuple[str, ...] = ("hip", "knee
     """Any supported data file: LocoHub phase-indexed parquet (a file or a folder of them) or the ``.mat``."""
     from .locohub import is_locohub, read_locohub
 
-    return read_locohub(path, joints) if is_locohub(path) else load_incline_experiment(path, side, joints)
+    return read_locohub(path, joints, side) if is_locohub(path) else load_incline_experiment(path, side, joints)
 
 
 def load_study_gait(output_dir, study) -> GaitData:

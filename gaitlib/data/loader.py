@@ -48,6 +48,7 @@ class GaitData:
     side: str
     synthetic: bool
     strides: dict[tuple[str, float, float], dict[str, np.ndarray]] = field(default_factory=dict)
+    reading: dict = field(default_factory=dict)  # how a LocoHub file was read, for data/source.json
 
     @property
     def subjects(self) -> list[str]:
@@ -62,7 +63,7 @@ class GaitData:
         if subject not in self.subjects:
             raise KeyError(f"{self.source}: no subject {subject!r} (subjects: {', '.join(self.subjects)})")
         kept = {key: angles for key, angles in self.strides.items() if key[0] != subject}
-        return GaitData(self.source, self.side, self.synthetic, kept)
+        return GaitData(self.source, self.side, self.synthetic, kept, self.reading)
 
 
 def _is_matlab_empty(dataset: h5py.Dataset) -> bool:

@@ -1,12 +1,15 @@
-"""The LocoHub phase-indexed standard (docs/study.md section 17): read it into ``GaitData``, and write it.
+"""The LocoHub phase-indexed standard (docs/study.md section 17): read every published variant into ``GaitData``,
+and write today's.
 
-A parquet table (or a folder of them) with one row per phase sample, exactly 150 samples per gait cycle, and
-the columns ``subject``, ``task``, ``task_id``, ``task_info`` (``key:value`` pairs separated by commas, e.g.
-``incline_deg:10,speed_m_s:1.2,treadmill:true``), ``step`` (the cycle within a subject and task),
-``phase_ipsi`` (0-100 %) and the joint angles in radians. The walking tasks with both ``speed_m_s`` and
-``incline_deg`` (and ``treadmill:true`` where that key is present) are read; each ``step`` of a subject and
-task is one stride; the ipsilateral hip flexion, knee flexion and ankle dorsiflexion are converted to degrees.
-There is no stepsout list: nothing is dropped before the outlier step of section 2.
+A parquet table (or a folder of them) with one row per phase sample, exactly 150 samples per gait cycle. Which
+release a file is comes from its columns (``gaitlib.data.locohub_variants``): 2.0 (JSON ``task_info``, identity
+columns, ``observation_type``), the ``key:value`` release (``phase_ipsi`` in percent, ``_ipsi_`` angles in radians,
+what ``write_locohub`` writes) and the earlier ones (``phase`` as a fraction on the exclusive grid k/150, resampled
+periodically to the study's phi_i = i/149; ``_left_``/``_right_`` or ``_l``/``_r`` angles, degrees in the oldest;
+free-text ``task_info`` beside ``walking_speed`` and ``incline`` columns). The walking tasks with a speed and an
+incline are read; each cycle is one stride; one leg per subject (``SIDE_RULE``); hip flexion, knee flexion and ankle
+dorsiflexion in degrees. There is no stepsout list: nothing is dropped before the outlier step of section 2. What was
+read and what was left out is ``GaitData.reading``, which preprocessing writes to ``data/source.json``.
 
     python -m gaitlib.data.locohub --output outputs/standin.parquet     # the synthetic stand-in, in this format
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +28,21 @@ import pandas as pd
 from gaitlib.common.config import task_key
 
 from .loader import N_PHASE, DataFileError, GaitData
+from .locohub_read import Cycles, FileScan, read_cycles, scan
+from .locohub_tasks import parse_task_info, walking_task
 
 FORMAT = "locohub-phase-indexed"
 ANGLE_COLUMNS = {"hip": "hip_flexion_angle_ipsi_rad", "knee": "knee_flexion_angle_ipsi_rad",
                  "ankle": "ankle_dorsiflexion_angle_ipsi_rad"}
 ID_COLUMNS = ("subject", "task", "task_id", "task_info", "step", "phase_ipsi")
+SIDE_RULE = ("one leg per subject: the ipsilateral one where the file has _ipsi_ columns (of 2.0's reference_side, "
+             "the study's side if the subject has cycles on it, else the other); else the study's side (right) if "
+             "the subject has it, else the other")
+RESAMPLING = ("cycles on the exclusive grid k/150 resampled to phi_i = i/149 by periodic linear interpolation "
+              "(numpy.interp, period 1)")
+
+__all__ = ["FORMAT", "ANGLE_COLUMNS", "SIDE_RULE", "is_locohub", "is_synthetic", "dataset_name", "parse_task_info",
+           "read_locohub", "write_locohub"]
 
 
 def is_locohub(path: Path | str) -> bool:
@@ -59,16 +73,6 @@ def dataset_name(path: Path | str) -> str:
     return "synthetic stand-in" if is_synthetic(path) else Path(path).stem
 
 
-def parse_task_info(text: str) -> dict[str, str]:
-    """'incline_deg:10,speed_m_s:1.2,treadmill:true' -> {'incline_deg': '10', ...}."""
-    pairs = {}
-    for part in str(text).split(","):
-        if ":" in part:
-            key, value = part.split(":", 1)
-            pairs[key.strip()] = value.strip()
-    return pairs
-
-
 def _files(path: Path) -> list[Path]:
     if path.is_dir():
         files = sorted(path.glob("*.parquet"))
@@ -80,63 +84,159 @@ def _files(path: Path) -> list[Path]:
     return [path]
 
 
-def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "ankle")) -> GaitData:
-    """The walking strides of a LocoHub phase-indexed parquet file (or folder), as the ``.mat`` loader gives them."""
+def _chosen_tasks(scans: list[FileScan], where: Path) -> tuple[list[str], str, Counter]:
+    """The walking tasks to read: those without a cohort suffix; a file of one cohort only is read as that cohort,
+    several without able-bodied tasks are refused. Also the rows left out per task."""
+    rows = Counter()
+    for found in scans:
+        for (task, kind), n in found.rows.items():
+            rows[(task, kind)] += n
+    walking = {task: walking_task(task) for task, _ in rows if walking_task(task)}
+    cohorts = sorted({cohort for _, cohort in walking.values() if cohort})
+    cohort = ""
+    if not any(c == "" for _, c in walking.values()) and cohorts:
+        if len(cohorts) > 1:
+            raise DataFileError(f"{where}: walking tasks of several cohorts ({', '.join(cohorts)}) and none without a "
+                                "cohort suffix: the study reads one population; split the file by cohort")
+        cohort = cohorts[0]
+    tasks = sorted(task for task, (_, c) in walking.items() if c == cohort)
+    left = Counter()
+    for (task, kind), n in rows.items():
+        if task not in tasks:
+            left[f"task {task}"] += n
+        elif kind and kind != "individual_cycle":
+            left[f"observation_type {kind}"] += n
+    return tasks, cohort, left
+
+
+def _refuse_empty(scans: list[FileScan], tasks: list[str], where: Path) -> None:
+    """A file without individual walking cycles: named by what it holds instead."""
+    kinds = Counter()
+    for found in scans:
+        for (task, kind), n in found.rows.items():
+            if task in tasks:
+                kinds[kind or "individual_cycle"] += n
+    if not tasks:
+        listed = sorted({task for found in scans for task, _ in found.rows})
+        raise DataFileError(f"{where} (looks like {scans[0].variant.name}): no walking task (level_walking, "
+                            f"incline_walking, decline_walking); tasks found: {', '.join(listed[:10])}")
+    if not kinds.get("individual_cycle"):
+        held = ", ".join(f"{k} ({n} rows)" for k, n in sorted(kinds.items()))
+        raise DataFileError(f"{where} (looks like {scans[0].variant.name}): no individual_cycle rows, only {held}: "
+                            "the study needs individual gait cycles, not ensemble curves or continuous recordings")
+
+
+def _choose_sides(cycles: Cycles, preferred: str, joints: tuple[str, ...]
+                  ) -> tuple[dict[str, tuple[str, str]], Counter]:
+    """SIDE_RULE: the leg read for each subject (with 2.0's reference_side where there is one), and the cycles of
+    the other leg left out."""
+    other = {"right": "left", "left": "right"}[preferred]
+    chosen, left = {}, Counter()
+    for subject in sorted(set(cycles.subject)):
+        mine = cycles.subject == subject
+        if "ipsi" in cycles.angles:
+            sides = set(cycles.side[mine])
+            pick = next(s for s in (preferred, other, "none", "ipsi") if s in sides)
+            chosen[subject] = ("ipsi", pick)
+            left["cycles of the other reference_side"] += int(np.sum(mine & (cycles.side != pick)))
+            continue
+        has = {leg: np.stack([np.isfinite(cycles.angles[leg][j]).any(axis=1) for j in joints]).any(axis=0)
+               for leg in cycles.angles}
+        leg = preferred if has[preferred][mine].any() else other
+        chosen[subject] = (leg, "")
+        unread = {"right": "left", "left": "right"}[leg]
+        left[f"cycles of the {unread} leg, not read"] += int(np.sum(mine & has[unread]))
+    return chosen, left
+
+
+def _side_record(leg: str, reference_side: str) -> str:
+    return f"ipsi (reference_side {reference_side})" if reference_side not in ("", "ipsi") else leg
+
+
+def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "ankle"), side: str = "right"
+                 ) -> GaitData:
+    """The walking strides of a LocoHub phase-indexed parquet file (or folder) of any published variant, as the
+    ``.mat`` loader gives them; ``side`` is the leg preferred where a subject has both (SIDE_RULE)."""
     path = Path(path)
     unknown = [j for j in joints if j not in ANGLE_COLUMNS]
     if unknown:
         raise DataFileError(f"{path}: joints {unknown}: the LocoHub reader knows {', '.join(ANGLE_COLUMNS)}")
-    wanted = [*ID_COLUMNS, *(ANGLE_COLUMNS[j] for j in joints)]
-    frames = []
-    for file in _files(path):
-        try:
-            import pyarrow.parquet as pq
-
-            names = pq.read_schema(file).names
-        except Exception as err:  # pyarrow's own errors for a file that is not parquet
-            raise DataFileError(f"{file}: not a readable parquet file ({type(err).__name__}: {err})") from err
-        missing = [c for c in wanted if c not in names]
-        if missing:
-            raise DataFileError(f"{file}: missing column(s) {', '.join(missing)} (the LocoHub phase-indexed "
-                                f"standard; found {', '.join(names)})")
-        frames.append(pd.read_parquet(file, columns=wanted).assign(_file=str(file)))
-    table = pd.concat(frames, ignore_index=True)
-    gait = GaitData(source=str(path), side="ipsi", synthetic=is_synthetic(path))
-    infos = {text: parse_task_info(text) for text in table["task_info"].astype(str).unique()}
-    walking = [text for text, info in infos.items() if "speed_m_s" in info and "incline_deg" in info
-               and info.get("treadmill", "true").lower() == "true"]
-    if not walking:
-        raise DataFileError(f"{path}: no walking task with both speed_m_s and incline_deg in task_info "
-                            f"(task_info values found: {sorted(infos)[:5]})")
-    table = table[table["task_info"].astype(str).isin(walking)]
-    for (subject, info_text), rows in table.groupby(["subject", "task_info"], sort=True):
-        info = infos[str(info_text)]
-        try:
-            task = task_key(float(info["speed_m_s"]), float(info["incline_deg"]))
-        except ValueError as err:
-            raise DataFileError(f"{rows['_file'].iloc[0]}: subject {subject}, task_info {info_text!r}: speed_m_s "
-                                f"or incline_deg is not a number ({err})") from err
-        strides = {j: [] for j in joints}
-        for step, cycle in rows.groupby("step", sort=True):
-            if len(cycle) != N_PHASE:
-                raise DataFileError(f"{cycle['_file'].iloc[0]}: subject {subject}, task {cycle['task'].iloc[0]} "
-                                    f"({info_text}), step {step}: {len(cycle)} samples, the standard has "
-                                    f"exactly {N_PHASE} per cycle")
-            cycle = cycle.sort_values("phase_ipsi")
-            for joint in joints:
-                values = np.degrees(cycle[ANGLE_COLUMNS[joint]].to_numpy(dtype=float))
-                if not np.all(np.isfinite(values)):
-                    raise DataFileError(f"{cycle['_file'].iloc[0]}: subject {subject}, task "
-                                        f"{cycle['task'].iloc[0]} ({info_text}), step {step}: NaN or inf in "
-                                        f"{ANGLE_COLUMNS[joint]}")
-                strides[joint].append(values)
-        key = (str(subject), *task)
-        if key in gait.strides:  # the same task under two task_info spellings: one trial
-            for joint in joints:
-                gait.strides[key][joint] = np.vstack([gait.strides[key][joint], np.array(strides[joint])])
-        else:
-            gait.strides[key] = {j: np.array(v) for j, v in strides.items()}
+    side = side if side in ("left", "right") else "right"
+    scans = [scan(file, joints) for file in _files(path)]
+    tasks, cohort, left = _chosen_tasks(scans, path)
+    _refuse_empty(scans, tasks, path)
+    parts = [read_cycles(found, tasks) for found in scans]
+    cycles = _concatenate(parts)
+    if not len(cycles.subject):
+        raise DataFileError(f"{path} (looks like {scans[0].variant.name}): no walking task with both speed_m_s and "
+                            f"incline_deg in task_info (or off the treadmill); walking rows left out: "
+                            f"{dict(sum((p.left_out for p in parts), Counter()))}")
+    chosen, side_left = _choose_sides(cycles, side, joints)
+    gait = GaitData(source=str(path), side="ipsi" if "ipsi" in cycles.angles else side, synthetic=is_synthetic(path))
+    kept = _fill(gait, cycles, chosen, joints, left)
+    variants = sorted({found.variant.name for found in scans})
+    left.update(side_left)
+    for part in parts:
+        left.update(part.left_out)
+    gait.reading = {
+        "variant": variants[0] if len(variants) == 1 else variants,
+        "release": sorted({found.variant.release for found in scans}),
+        "files": len(scans),
+        "cohort": cohort or None,
+        "phase": {"grid": dict(sum((p.grid for p in parts), Counter())),
+                  **({"resampled": RESAMPLING} if any(p.grid.get("exclusive, resampled") for p in parts) else {})},
+        "angles": {j: sorted({f"{c.name} ({c.unit})" for found in scans for c in found.variant.angles[j].values()})
+                   for j in joints},
+        "sides": {"rule": SIDE_RULE, "subjects": {name: _side_record(*pick) for name, pick in chosen.items()}},
+        "cycles_read": kept,
+        "left_out": {k: int(v) for k, v in sorted(left.items()) if v},
+    }
     return gait
+
+
+def _concatenate(parts: list[Cycles]) -> Cycles:
+    legs = set.intersection(*(set(p.angles) for p in parts))
+    if len({frozenset(p.angles) for p in parts}) > 1:
+        raise DataFileError(f"{parts[0].file[0] if len(parts[0].file) else ''}: the folder's files use different "
+                            "side schemes (_ipsi_ and _left_/_right_); convert them to one release")
+
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    angles = {leg: {j: np.concatenate([p.angles[leg][j] for p in parts]) for j in parts[0].angles[leg]}
+              for leg in legs}
+    return Cycles(joined("subject"), joined("task"), joined("speed"), joined("incline"), joined("label"),
+                  joined("side"), joined("file"), angles)
+
+
+def _fill(gait: GaitData, cycles: Cycles, chosen: dict[str, tuple[str, str]], joints: tuple[str, ...],
+          left: Counter) -> int:
+    """gait.strides from the chosen leg's cycles; a cycle with that leg missing altogether (a converter's NaN fill)
+    is left out and counted, one with some NaN is an error naming it."""
+    kept = 0
+    for subject, (leg, reference_side) in chosen.items():
+        mine = cycles.subject == subject
+        if leg == "ipsi":
+            mine &= cycles.side == reference_side
+        angles = {j: cycles.angles[leg][j] for j in joints}
+        finite = np.stack([np.isfinite(angles[j]).all(axis=1) for j in joints])
+        if leg != "ipsi":
+            empty = np.stack([~np.isfinite(angles[j]).any(axis=1) for j in joints]).all(axis=0)
+            left[f"cycles without the {leg} leg (NaN)"] += int(np.sum(mine & empty))
+            mine &= ~empty
+        broken = np.flatnonzero(mine & ~finite.all(axis=0))
+        if broken.size:
+            i = broken[0]
+            joint = joints[int(np.argmin(finite[:, i]))]
+            raise DataFileError(f"{cycles.file[i]}: subject {subject}, task {cycles.task[i]} ({cycles.speed[i]:g} m/s, "
+                                f"{cycles.incline[i]:+g} deg), {cycles.label[i]}: NaN or inf in the {leg} {joint} "
+                                "angle")
+        for speed, incline in sorted(set(zip(cycles.speed[mine], cycles.incline[mine]))):
+            rows = mine & (cycles.speed == speed) & (cycles.incline == incline)
+            key = (subject, *task_key(float(speed), float(incline)))
+            gait.strides[key] = {j: angles[j][rows] for j in joints}
+            kept += int(rows.sum())
+    return kept
 
 
 def _task_name(incline: float) -> str:

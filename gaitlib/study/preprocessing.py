@@ -98,6 +98,8 @@ def preprocess(data_path: str = "", output_dir: Path | str = "outputs", data_see
              write_csv(continuity_frame(targets, targets.mean), out / "continuity.csv"),
              write_json({"synthetic": gait.synthetic, "data_path": str(data_path), "source": gait.source,
                          **formats, "side": study.side, "subjects": gait.subjects,
+                         # a LocoHub file: its variant, phase grid, legs read and what was left out (docs/study.md 17)
+                         **({"reading": gait.reading} if gait.reading else {}),
                          "seed": None if data_path else data_seed,
                          "data_file": (data_identity(data_path, Path(output_dir) / ".batch" / "data_hashes.json")
                                        if data_path else None),
