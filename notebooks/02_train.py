@@ -56,7 +56,7 @@ print(f"wrote {run.folder}: seeds {[s.seed for s in run.seeds]} "
 # %% [markdown]
 # ## E per seed
 #
-# E = the mean over test tasks of g, averaged over hip, knee and ankle; the mean over seeds comes with its 95 % bootstrap CI (training randomness on fixed data).
+# E = the mean over test tasks of g, averaged over hip, knee and ankle; the mean over seeds comes with its Student's t 95 % CI (training randomness on fixed data).
 
 # %%
 frame = run.errors_seeds.assign(case=run.params["case"], model=model, loss=loss, kind="model")

@@ -44,7 +44,7 @@ print(f"{', '.join(run.settings)}: {len(run.subjects)} subjects; wrote {len(run.
 # %% [markdown]
 # ## RMSE against the held-out subject, and its ratio to the floor
 #
-# Mean over the held-out subjects present (each subject: its mean over tasks and seeds), 95 % bootstrap CI over subjects; `ratio` = model RMSE / floor RMSE, with a paired CI over subjects. `all` is the mean over joints.
+# Mean over the held-out subjects present (each subject: its mean over tasks and seeds), Student's t 95 % CI over subjects; `ratio` = model RMSE / floor RMSE, with Fieller's paired CI over subjects. `all` is the mean over joints.
 
 # %%
 table = loso_table(output_dir)

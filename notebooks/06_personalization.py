@@ -39,7 +39,7 @@ run.chosen
 # %% [markdown]
 # ## T10: RMSE per method and k, and its ratio to the population model
 #
-# Per scope of tasks (`all`; `trained`: the tasks the population model trained on; `not trained`: the others), mean over subjects (each subject: its mean over tasks, joints and draws), 95 % bootstrap CI over subjects; the ratio to `population` with a paired CI over subjects; the share of (subject, task, joint) cells where the method is worse than `population`.
+# Per scope of tasks (`all`; `trained`: the tasks the population model trained on; `not trained`: the others), mean over subjects (each subject: its mean over tasks, joints and draws), Student's t 95 % CI over subjects; the ratio to `population` with Fieller's paired CI over subjects; the share of (subject, task, joint) cells where the method is worse than `population`.
 
 # %%
 personal_tables.t10_table(output_dir).round(3)

@@ -167,8 +167,11 @@ def test_a_loso_fold_fails_by_the_same_rule_over_the_other_folds(tmp_path):
 # ---------------------------------------------------------------- every verdict made twice
 
 
-def _errors(seeds, scales: dict[tuple[int, str], float]) -> pd.DataFrame:
-    rows = [(case, "dnn", loss, "model", s, 1.0, incline, "test", joint, scale * (1 + 0.1 * s))
+def _errors(seeds, scales: dict[tuple[int, str], float], slow: dict[tuple, float] | None = None) -> pd.DataFrame:
+    """g = scale x (1 + 0.1 seed) for the DNN with each (case, loss); ``slow``: {(case, loss, seed): factor}."""
+    slow = slow or {}
+    rows = [(case, "dnn", loss, "model", s, 1.0, incline, "test", joint,
+             scale * (1 + 0.1 * s) * slow.get((case, loss, s), 1.0))
             for (case, loss), scale in scales.items() for s in seeds
             for incline in (2.5, 7.5) for joint in ("hip", "knee", "ankle")]
     return pd.DataFrame(rows, columns=["case", "model", "loss", "kind", "seed", "speed", "incline", "split", "joint",
@@ -180,25 +183,27 @@ DNN_LOSSES = {(case, loss): scale for case in (1, 2) for loss, scale in (("propo
 
 
 def test_a_comparison_is_made_again_without_the_failed_seed_on_both_sides(study):
-    from gaitlib.evaluation.claims import FAILED
     from gaitlib.evaluation.comparisons import compare_pairs, comparisons_table
 
-    errors = _errors((1, 2, 3, 4, 5), DNN_LOSSES)
-    compared = compare_pairs(errors, study, failed={(2, "dnn", "mae"): [3]})
+    # The failed seed is slow: with it, proposed vs MAE spreads over 0; the 4 seeds that trained decide.
+    errors = _errors((1, 2, 3, 4, 5), DNN_LOSSES, slow={(2, "proposed", 3): 6.0})
+    compared = compare_pairs(errors, study, failed={(2, "dnn", "proposed"): [3]})
     both = compared[(2, "dnn-proposed", "dnn-mae")]
-    assert both.failed == ("case2 dnn-mae seed 3",) and both.interval.n_seeds == 5
-    assert both.without_failed[0].n_seeds == 4  # the proposed loss's seed 3 left too: paired
-    assert both.verdicts() == (FAILED, "holds", "inconclusive")  # 4 seeds never decide a verdict
+    assert both.failed == ("case2 dnn-proposed seed 3",) and both.interval.n_seeds == 5
+    assert both.without_failed[0].n_seeds == 4  # the MAE run's seed 3 left too: paired
+    assert both.verdicts() == ("holds; on all seeds: inconclusive", "inconclusive", "holds")
     assert compared[(1, "dnn-proposed", "dnn-mae")].n_failed == 0  # case 1's seed 3 did not fail
     table = comparisons_table(compared).set_index(["case", "a", "b"])
     row = table.loc[(2, "dnn-proposed", "dnn-mae")]
-    assert (row.n_failed, row.failed_seeds, row.n_seeds_without_failed) == (1, "case2 dnn-mae seed 3", 4)
-    assert (row.direction_all, row.direction_without_failed, row.direction) == ("holds", "inconclusive", FAILED)
+    assert (row.n_failed, row.failed_seeds, row.n_seeds_without_failed) == (1, "case2 dnn-proposed seed 3", 4)
+    assert (row.direction_all, row.direction_without_failed, row.direction) == (
+        "inconclusive", "holds", "holds; on all seeds: inconclusive")
     kept = [1, 2, 4, 5]
     expected = 1 - np.mean([1 + 0.1 * s for s in kept]) / np.mean([2 * (1 + 0.1 * s) for s in kept])
     assert row.reduction_without_failed == pytest.approx(expected)
     clean = table.loc[(1, "dnn-proposed", "dnn-mae")]
     assert clean.direction == clean.direction_all == "holds" and clean.failed_seeds == ""
+    errors = _errors((1, 2, 3, 4, 5), DNN_LOSSES)
     # Against a baseline (one deterministic run, no seed), and the learned models' mean: the model's seed leaves.
     basis = _errors((1,), {(2, "basis"): 3.0}).assign(model="basis", loss="", kind="baseline", seed=NAN)
     compared = compare_pairs(pd.concat([errors, basis]), study, failed={(2, "dnn", "proposed"): [3]})
@@ -208,19 +213,26 @@ def test_a_comparison_is_made_again_without_the_failed_seed_on_both_sides(study)
         assert comparison.without_failed[0].n_seeds == 4
 
 
-def test_a_claim_whose_verdict_changes_without_the_failed_seed_is_inconclusive_and_one_that_does_not_keeps_it(study):
-    from gaitlib.evaluation.claims import FAILED, check_claims, shown_claim_verdict
+def test_a_claim_is_judged_on_the_seeds_that_trained_and_carries_the_all_seed_verdict_where_it_differs(study):
+    from gaitlib.evaluation.claims import check_claims, shown_claim_verdict
 
-    five = check_claims(_errors((1, 2, 3, 4, 5), DNN_LOSSES), study, failed={(2, "dnn", "mae"): [3]})
+    # A failed seed that changes the verdict: slow enough to make the all-seed interval reach past 0.
+    five = check_claims(_errors((1, 2, 3, 4, 5), DNN_LOSSES, slow={(2, "proposed", 3): 6.0}), study,
+                        failed={(2, "dnn", "proposed"): [3]})
     changed = next(five[five["id"] == 4].itertuples())
-    assert (changed.verdict_all, changed.verdict_without_failed, changed.verdict) == ("holds", "inconclusive", FAILED)
-    assert changed.direction == FAILED and changed.n_failed == 1 and changed.failed_seeds == "case2 dnn-mae seed 3"
-    assert shown_claim_verdict(changed) == f"{FAILED}: holds on all seeds, inconclusive without the failed seeds"
-    assert "without the failed seeds (case2 dnn-mae seed 3): r = " in changed.numbers
+    assert (changed.verdict_all, changed.verdict_without_failed) == ("inconclusive", "holds")
+    assert changed.verdict == "holds; on all seeds: inconclusive"
+    assert changed.n_failed == 1 and changed.failed_seeds == "case2 dnn-proposed seed 3"
+    assert shown_claim_verdict(changed) == "holds; on all seeds: inconclusive"
+    assert "without the failed seeds (case2 dnn-proposed seed 3); on all seeds r = " in changed.numbers
+    assert changed.failures == "case2 dnn-proposed: 1 of 5 seeds failed (seed 3)"
 
-    six = check_claims(_errors((1, 2, 3, 4, 5, 6), DNN_LOSSES), study, failed={(2, "dnn", "mae"): [3]})
-    kept = next(six[six["id"] == 4].itertuples())  # five seeds are left: enough to decide, and it still holds
+    # A failed seed that does not change it: 4 of 5 seeds are enough to decide (MIN_SEEDS), as are all 5.
+    kept = next(check_claims(_errors((1, 2, 3, 4, 5), DNN_LOSSES), study, failed={(2, "dnn", "mae"): [3]})
+                .query("id == 4").itertuples())
     assert (kept.verdict_all, kept.verdict_without_failed, kept.verdict) == ("holds", "holds", "holds")
-    assert kept.n_failed == 1 and shown_claim_verdict(kept) == "holds (includes 1 failed seed)"
+    assert kept.n_failed == 1 and shown_claim_verdict(kept) == "holds (1 failed seed left out; the same on all seeds)"
+    assert kept.failures == "case2 dnn-mae: 1 of 5 seeds failed (seed 3)"
     clean = next(check_claims(_errors((1, 2, 3, 4, 5, 6), DNN_LOSSES), study).query("id == 4").itertuples())
     assert clean.verdict == "holds" and clean.n_failed == 0 and shown_claim_verdict(clean) == "holds"
+    assert clean.failures == "none"

@@ -2,18 +2,54 @@
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from gaitlib.evaluation import statistics as st
 
 
-def test_mean_and_ci_cover_the_seed_mean():
+def test_the_mean_gets_students_t_interval():
     errors = [1.31, 1.58, 1.48, 1.54, 1.40]
     interval = st.seed_mean(errors)
     assert interval.value == pytest.approx(np.mean(errors))
     assert interval.n_seeds == 5 and interval.has_ci
-    assert min(errors) <= interval.ci_low < interval.value < interval.ci_high <= max(errors)
+    low, high = stats.t.interval(0.95, 4, loc=np.mean(errors), scale=stats.sem(errors))
+    assert (interval.ci_low, interval.ci_high) == pytest.approx((low, high))
     assert st.seed_sd(errors) == pytest.approx(np.std(errors, ddof=1))
-    assert st.seed_mean(errors) == interval  # seeded: the same arrays give the same interval
+    assert st.seed_mean(errors) == interval  # no resampling: the same arrays give the same interval
+
+
+def test_fiellers_interval_is_where_the_paired_t_test_does_not_reject():
+    """At each bound theta, the t test of mean(a - theta b) = 0 sits exactly at p = 0.05; inside it is above."""
+    a = np.array([1.00, 1.12, 0.93, 1.05, 0.97])
+    b = np.array([1.40, 1.61, 1.38, 1.55, 1.47])
+    low, high = st.fieller_interval(a, b)
+    for theta in (low, high):
+        assert stats.ttest_1samp(a - theta * b, 0.0).pvalue == pytest.approx(0.05, abs=1e-9)
+    assert stats.ttest_1samp(a - a.mean() / b.mean() * b, 0.0).pvalue > 0.05
+    r = st.reduction(a, b)
+    assert (r.ci_low, r.ci_high) == pytest.approx((1 - high, 1 - low))
+
+
+def test_against_a_constant_fieller_is_the_scaled_t_interval():
+    a = np.array([1.0, 1.1, 0.9, 1.05])
+    low, high = st.fieller_interval(a, np.full(4, 2.0))
+    t_low, t_high = st.t_interval(a)
+    assert (low, high) == pytest.approx((t_low / 2.0, t_high / 2.0))
+
+
+def test_intervals_are_vectorised_over_a_batch():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(1.0, 0.1, (7, 5)), rng.normal(1.3, 0.1, (7, 5))
+    low, high = st.fieller_interval(a, b)
+    one_by_one = [tuple(map(float, st.fieller_interval(x, y))) for x, y in zip(a, b)]
+    assert low.shape == (7,) and all((lo, hi) == pytest.approx(one) for lo, hi, one in zip(low, high, one_by_one))
+    t_low, _ = st.t_interval(a)
+    assert t_low == pytest.approx([float(st.t_interval(x)[0]) for x in a])
+
+
+def test_a_denominator_not_clear_of_zero_gives_no_interval():
+    low, high = st.fieller_interval(np.array([1.0, 1.2, 0.8]), np.array([-1.0, 1.0, 0.1]))
+    assert np.isnan(low) and np.isnan(high)
 
 
 def test_a_clear_difference_is_called():
@@ -36,7 +72,7 @@ def test_noise_is_not_called():
     assert 0 < st.probability_of_improvement(a, b) < 1
 
 
-def test_the_bootstrap_is_paired_over_seeds():
+def test_the_interval_is_paired_over_seeds():
     """Seed effects shared by A and B cancel in a paired comparison, so A's constant 10 % gain is certain."""
     shared = np.array([1.0, 2.0, 0.5, 1.5, 3.0])
     r = st.reduction(0.9 * shared, shared)
@@ -88,10 +124,19 @@ def test_ranges():
 
 
 def test_too_few_seeds_never_decide():
-    better, worse = [1.00, 1.05, 0.95], [1.50, 1.58, 1.44]
+    better, worse = [1.00, 1.05], [1.50, 1.58]
     r = st.reduction(better, worse)
-    assert r.has_ci and r.ci_low > 0 and r.n_seeds == 3 < st.MIN_SEEDS
+    assert r.has_ci and r.ci_low > 0 and r.n_seeds == 2 < st.MIN_SEEDS
     assert st.verdict_in_range(r, 0) == "inconclusive"
+    three = st.reduction([*better, 0.95], [*worse, 1.44])
+    assert three.n_seeds == st.MIN_SEEDS == 3 and st.verdict_in_range(three, 0) == "holds"
+
+
+def test_the_verdict_is_the_one_on_the_seeds_that_trained():
+    assert st.paired_verdict("inconclusive", "does not hold") == "does not hold; on all seeds: inconclusive"
+    assert st.paired_verdict("holds", "holds") == "holds"
+    assert st.base_verdict("does not hold; on all seeds: inconclusive") == "does not hold"
+    assert st.combine_verdicts(["holds", "does not hold; on all seeds: holds"]) == "does not hold"
 
 
 def test_nothing_to_pair_gives_no_statistic():

@@ -2,20 +2,23 @@
 
 The statistic. For a run and seed s, E_s = the mean over the case's test tasks of g (eq. 13),
 averaged over hip, knee and ankle. A comparison A vs B is the reduction
-r = 1 - mean(E_A) / mean(E_B) with a 95 % CI by a paired bootstrap over seed indices
-(``gaitlib.evaluation.statistics``); a baseline is one deterministic run and pairs with every seed.
+r = 1 - mean(E_A) / mean(E_B) with Fieller's 95 % CI over the paired seed indices
+(``gaitlib.evaluation.statistics``, coverage measured); a baseline is one deterministic run and pairs with
+every seed.
 
 The rule (section 12). A check *holds* when the whole 95 % CI of r lies inside its range, *does
 not hold* when the CI lies wholly outside, and is *inconclusive* otherwise (one seed: no CI,
 so inconclusive). A claim with a direction and a size gets both verdicts: the direction
 (CI of r above 0) and the size (CI inside the claimed range). A claim is the conjunction of its
 checks over cases and models: ``not run`` if a run it needs is missing, ``does not hold`` if any
-check does not hold, ``holds`` if all hold, else ``inconclusive``.
+check does not hold, ``holds`` if all hold, else ``inconclusive``. Fewer than ``MIN_SEEDS`` seeds
+decide nothing.
 
-Failed seeds (section 16). Every check and claim is judged twice: on all seeds, and on the seed
-indices that failed in none of the runs it compares. Where the two verdicts agree, that verdict
-stands, marked with the number of failed seeds it includes (``n_failed``); where they differ, it
-is ``inconclusive (failed seed)``, and both are shown.
+Failed seeds (section 16, amended). Every check and claim is judged twice: on the seed indices
+that failed in none of the runs it compares, and on all seeds. The verdict is the one on the seeds
+that trained; where the all-seed verdict differs it is carried beside it
+(``does not hold; on all seeds: inconclusive``). Each run's failed seeds are a result of their own
+(``failures``: 'case1 lstm-proposed: 1 of 5 seeds failed').
 
 The ranges, where the paper says "about":
 
@@ -54,21 +57,21 @@ from .comparisons import (
 )
 from .e_statistic import E_by_run
 from .runs_found import run_label
-from .statistics import FAILED_SEED, Interval, combine_verdicts, paired_verdict
+from .statistics import METHOD_TEXT, MIN_SEEDS, ON_ALL_SEEDS, Interval, combine_verdicts, paired_verdict
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run"
-FAILED = FAILED_SEED  # a verdict that changes without the failed seeds (docs/study.md 16)
 POSITIVE = (0.0, np.inf)  # r > 0: the CI must lie above 0, not touch it
 ABOUT_40 = (0.25, 0.55)
 BASELINE_RANGE = (0.20, 0.50)
 MAE_MIN = 0.15
 STATISTIC = ("E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle, per seed; "
-             "r = 1 - mean(E_A) / mean(E_B) with a paired-bootstrap 95 % CI over seeds (2,000 resamples)")
+             f"r = 1 - mean(E_A) / mean(E_B); 95 % CIs over seeds: {METHOD_TEXT} (coverage measured: "
+             "docs/reproducibility.md)")
 RULE = ("holds: the whole 95 % CI inside the range; does not hold: wholly outside; inconclusive: "
-        "neither, or fewer than 5 seeds; not run: a run is missing; each judged on all seeds and again without "
-        "the failed seeds (docs/study.md 16): inconclusive (failed seed) where the two differ")
+        f"neither, or fewer than {MIN_SEEDS} seeds; not run: a run is missing; judged on the seeds that did not fail, "
+        f"and again on all seeds (docs/study.md 16): '; {ON_ALL_SEEDS}: ...' where the two differ")
 VERDICTS = ("direction", "size", "verdict")
-CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", *VERDICTS, "n_failed", "failed_seeds",
+CLAIM_COLUMNS = ["id", "claim", "rule", "numbers", *VERDICTS, "n_failed", "failed_seeds", "failures",
                  *(f"{v}_all" for v in VERDICTS), *(f"{v}{WITHOUT_FAILED}" for v in VERDICTS), "missing", "statistic"]
 DETAIL_COLUMNS = ["id", "case", "a", "b", "check", "range", "reduction", "ci_low", "ci_high", "p_improvement",
                   "n_seeds", "verdict", "n_failed", "failed_seeds", f"reduction{WITHOUT_FAILED}",
@@ -77,12 +80,11 @@ DETAIL_COLUMNS = ["id", "case", "a", "b", "check", "range", "reduction", "ci_low
 
 
 def shown_verdict(verdict: str, on_all_seeds: str, without_failed: str, n_failed: int) -> str:
-    """A verdict as the report shows it: alone; marked with the failed seeds it includes where they do not
-    change it; and with both verdicts where they do (then it is ``inconclusive (failed seed)``)."""
-    if on_all_seeds != without_failed:
-        return f"{verdict}: {on_all_seeds} on all seeds, {without_failed} without the failed seeds"
-    if n_failed and verdict in (HOLDS, FAILS, INCONCLUSIVE):  # 'not run', 'not comparable', '-' decide nothing
-        return f"{verdict} (includes {n_failed} failed seed{'s' if n_failed > 1 else ''})"
+    """A verdict as the report shows it: the verdict on the seeds that trained, which carries the all-seed verdict
+    where that differs (``paired_verdict``), and says where failed seeds were left out without changing it."""
+    if on_all_seeds == without_failed and n_failed and verdict in (HOLDS, FAILS, INCONCLUSIVE):
+        seeds = f"{n_failed} failed seed{'s' if n_failed > 1 else ''}"
+        return f"{verdict} ({seeds} left out; the same on all seeds)"
     return verdict
 
 
@@ -118,15 +120,19 @@ class Check:
 class _Claim:
     """Collects one claim's checks, read from the study's comparisons, and the runs it needed but did not find."""
 
-    def __init__(self, E: dict, compared: Compared, cases: list[int], learned: list[str], sized: bool = False):
-        self.E, self.compared = E, compared
+    def __init__(self, E: dict, compared: Compared, cases: list[int], learned: list[str], sized: bool = False,
+                 failed: dict[tuple, list[int]] | None = None):
+        self.E, self.compared, self.failed = E, compared, failed or {}
         self.cases, self.learned = cases, learned
         self.sized = sized  # the claim has a size as well as a direction
         self.checks: list[Check] = []
         self.missing: list[str] = []
+        self.runs: list[tuple[int, str, str]] = []  # the learned runs it reads, for their failure counts
 
     def need(self, case: int, model: str, loss: str) -> bool:
         if (case, model, loss) in self.E:
+            if loss and (case, model, loss) not in self.runs:
+                self.runs.append((case, model, loss))
             return True
         self.missing.append(run_label(case, model, loss, "baseline" if not loss else "model"))
         return False
@@ -141,6 +147,16 @@ class _Claim:
             self.missing.append(f"case {case}: {a_name} and {b_name} share no seed")
         for kind, bounds in ranges:
             self.checks.append(Check(case, a_name, b_name, kind, bounds, comparison))
+
+    def failures(self) -> str:
+        """Each run it reads with failed seeds, as a result of its own: 'case1 lstm-proposed: 1 of 5 seeds failed'."""
+        counted = []
+        for run in self.runs:
+            seeds = {int(s) for s in self.E[run].index}
+            bad = [s for s in self.failed.get(run, []) if s in seeds]
+            if bad:
+                counted.append(failure_count(run, len(seeds), bad))
+        return "; ".join(counted)
 
     def failed_seeds(self) -> list[str]:
         """The failed seeds its comparisons use, each once."""
@@ -164,6 +180,13 @@ class _Claim:
         for name in VERDICTS:
             found[name] = paired_verdict(found[f"{name}_all"], found[f"{name}{WITHOUT_FAILED}"])
         return found
+
+
+def failure_count(run: tuple[int, str, str], n_seeds: int, failed: list[int]) -> str:
+    """'case1 lstm-proposed: 1 of 5 seeds failed (seed 3)': a run's failed seeds of the ``n_seeds`` it has."""
+    case, model, loss = run
+    listed = f" (seed{'s' if len(failed) > 1 else ''} {', '.join(map(str, failed))})" if failed else ""
+    return f"case{case} {run_name(model, loss)}: {len(failed)} of {n_seeds} seeds failed{listed}"
 
 
 def _pair(claim: _Claim, case: int, a: tuple[str, str], b: tuple[str, str], *ranges) -> None:
@@ -238,11 +261,13 @@ JUDGES = {1: _claim1, 2: _claim2, 3: _claim3, 4: _claim4, 5: _claim5}
 SIZED = {1, 3, 4}  # the claims with a size ("about 40 %", "20-50 %", "more than about 20 %")
 
 
-def judge(E: dict, compared: Compared, study: Study) -> list[tuple[int, str, str, _Claim]]:
-    """Every claim judged on ``E`` (``E_by_run``: which runs exist) and the study's comparisons (``compare_pairs``)."""
+def judge(E: dict, compared: Compared, study: Study, failed: dict[tuple, list[int]] | None = None
+          ) -> list[tuple[int, str, str, _Claim]]:
+    """Every claim judged on ``E`` (``E_by_run``: which runs exist) and the study's comparisons (``compare_pairs``);
+    ``failed``: each run's failed seeds (``failed_by_run``), for the claims' failure counts."""
     cases = sorted({key[0] for key in E} | {1, 2})
     learned = list(study.model_names)
-    return [(number, text, rule, JUDGES[number](_Claim(E, compared, cases, learned, number in SIZED)))
+    return [(number, text, rule, JUDGES[number](_Claim(E, compared, cases, learned, number in SIZED, failed)))
             for number, text, rule in CLAIMS]
 
 
@@ -256,10 +281,10 @@ def _numbers(checks: list[Check]) -> str:
         comparison = mine[0].comparison
         verdicts = ", ".join(f"{c.kind} {c.range_text()}: {shown_verdict(*c.verdicts, comparison.n_failed)}"
                              for c in mine)
-        text = f"case {case}: {a} vs {b}: r = {comparison.interval.text(percent=True)}"
+        text = f"case {case}: {a} vs {b}: r = {comparison.without_failed[0].text(percent=True)}"
         if comparison.n_failed:
-            text += (f"; without the failed seeds ({', '.join(comparison.failed)}): "
-                     f"r = {comparison.without_failed[0].text(percent=True)}")
+            text += (f" without the failed seeds ({', '.join(comparison.failed)}); on all seeds "
+                     f"r = {comparison.interval.text(percent=True)}")
         parts.append(f"{text} ({verdicts})")
     return "; ".join(parts) or "-"
 
@@ -273,6 +298,7 @@ def claim_table(judged: list[tuple[int, str, str, _Claim]]) -> pd.DataFrame:
         failed = claim.failed_seeds()
         rows.append({"id": number, "claim": text, "rule": rule, "numbers": _numbers(claim.checks),
                      **claim.verdicts(), "n_failed": len(failed), "failed_seeds": ", ".join(failed),
+                     "failures": claim.failures() or "none",
                      "missing": ", ".join(dict.fromkeys(claim.missing)), "statistic": STATISTIC})
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
 
@@ -302,4 +328,4 @@ def check_claims(errors: pd.DataFrame, study: Study | None = None, settings: dic
     """The claims table for a frame of errors (``collect_errors``'), e.g. one changed by hand; ``settings``:
     how each run was made (``runs_found.run_settings``); ``failed``: each run's failed seeds (``failed_by_run``)."""
     study = study or load_study()
-    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, failed=failed), study))
+    return claim_table(judge(E_by_run(errors), compare_pairs(errors, study, settings, failed=failed), study, failed))

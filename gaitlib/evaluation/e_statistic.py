@@ -1,5 +1,5 @@
 """E, the study's number per run and seed (docs/study.md 12): the mean over test tasks of g, averaged over the
-joints; per seed, per run, and as the E table with its 95 % bootstrap CI over seeds."""
+joints; per seed, per run, and as the E table with its Student's t 95 % CI over seeds."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def E_by_run(errors: pd.DataFrame, tasks: list | None = None) -> dict[tuple, pd.
 
 def error_table(errors: pd.DataFrame, study: Study | None = None, failed: dict[tuple, list[int]] | None = None,
                 suffix: str = "") -> pd.DataFrame:
-    """Per run: E (the mean over seeds), the seed SD and the 95 % bootstrap CI of the mean, n_seeds, and how
+    """Per run: E (the mean over seeds), the seed SD and the Student's t 95 % CI of the mean, n_seeds, and how
     many of those seeds failed (``failed``: ``failed_by_run``'s; ``suffix``: its loss suffix, '-periodic')."""
     study = study or load_study()
     failed = failed or {}

@@ -109,8 +109,8 @@ def collect_loso(output_dir: Path | str, study: Study | None = None) -> pd.DataF
 
 def loso_table(output_dir: Path | str, study: Study | None = None) -> pd.DataFrame:
     """Per setting, model and joint (and 'all': the mean over joints): the mean over held-out subjects of
-    their RMSE (over tasks and seeds) with a 95 % bootstrap CI over subjects, the floor's RMSE, and the
-    ratio of the two means with a paired-bootstrap CI over subjects (docs/study.md 13)."""
+    their RMSE (over tasks and seeds) with a Student's t 95 % CI over subjects, the floor's RMSE, and the
+    ratio of the two means with Fieller's paired CI over subjects (docs/study.md 13)."""
     study = study or study_for(output_dir)
     rows_in = collect_loso(output_dir, study)
     rows = []

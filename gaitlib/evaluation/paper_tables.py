@@ -3,7 +3,7 @@
 Every table is a tidy DataFrame (one row per observation); T3/T4 also come wide
 (rows: tasks with their split; columns: model x joint), as the paper prints them.
 A learned model's numbers are means over its seeds (``errors_seeds.csv``) with the seed
-SD, and the summaries carry a 95 % bootstrap CI over seeds and ``n_seeds``; a baseline is
+SD, and the summaries carry a 95 % Student's t CI over seeds and ``n_seeds``; a baseline is
 deterministic, one run, so its CI is empty and ``n_seeds`` is 1. Models appear with the
 proposed loss; the baselines (basis, fsm, interp) appear as rows of T3-T7 with loss ''.
 Whatever runs are missing are simply absent, and ``runs_found.missing_runs`` names them.
@@ -24,7 +24,7 @@ from .statistics import seed_mean
 
 LEVEL_TASK = (1.0, 0.0)  # the paper's T7 and F3/F4 task: 1.0 m/s, 0 deg
 STAT_COLUMNS = ["mean_train", "max_train", "mean_test", "max_test"]
-SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by bootstrap over seeds (training randomness on "
+SEEDS_NOTE = ("Learned models: means over seeds; 95 % CIs by Student's t over seeds (training randomness on "
               "fixed data); baselines are deterministic (one run, no CI)")
 # Paper numbering: (per-task g table, summary table) per case.
 TABLE_IDS = {1: ("T3", "T5"), 2: ("T4", "T6")}

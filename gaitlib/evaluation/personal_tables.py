@@ -4,8 +4,8 @@ Reads ``personal/<model>/errors.csv`` (written by ``gaitlib.study.personalizatio
 both LOSO settings' ``loso/<setting>/<model>/errors.csv`` (together they cover every grid task). Per model,
 tasks (``all``; ``trained``: the tasks the population model trained on, Case 1's training tasks;
 ``not trained``: the others), method and k: the RMSE (mean over each subject's tasks,
-joints and draws, then over subjects) with a 95 % bootstrap CI over subjects; its ratio to ``population``
-with a paired bootstrap CI over subjects; the share of (subject, task, joint) cells where it is worse than
+joints and draws, then over subjects) with a Student's t 95 % CI over subjects; its ratio to ``population``
+with Fieller's paired CI over subjects; the share of (subject, task, joint) cells where it is worse than
 ``population``; and the method ``recommended`` chose most often.
 """
 

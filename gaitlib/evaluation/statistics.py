@@ -1,9 +1,14 @@
-"""Uncertainty over training seeds (docs/study.md section 12), on ``scipy.stats``.
+"""Uncertainty over training seeds (docs/study.md section 12): intervals whose coverage was measured.
 
-A learned result is a set of per-seed errors E_s. Seeds are paired: seed k means the same k
-for every model, loss and case, so a comparison A vs B resamples *seed indices* and recomputes
-both means on the same draw. With one seed there is no interval: ``ci_low``/``ci_high`` are NaN
-and ``n_seeds`` says 1, never a zero-width interval.
+A learned result is a set of per-seed errors E_s. Its mean gets Student's t interval; a comparison
+A vs B, r = 1 - mean(E_A) / mean(E_B), gets Fieller's interval for the ratio of paired means: the
+ratios theta for which a t test on the paired differences E_A,s - theta E_B,s does not reject zero.
+Both are exact for normal seeds at any seed count, and their coverage at the study's seed counts
+(normal, skewed, and good seeds mixed with a rare slow one) is measured by
+``gaitlib.experiments.interval_coverage`` (docs/reproducibility.md). The percentile bootstrap used
+before covered about 82 % at 5 seeds. Seeds are paired: seed k means the same k for every model,
+loss and case, so a comparison uses the seed indices both runs have. With one seed there is no
+interval: ``ci_low``/``ci_high`` are NaN and ``n_seeds`` says 1, never a zero-width interval.
 """
 
 from __future__ import annotations
@@ -14,10 +19,12 @@ import numpy as np
 from scipy import stats
 
 CONFIDENCE = 0.95
-N_RESAMPLES = 2000
-BOOTSTRAP_SEED = 12345   # the bootstrap's own seed: the same E arrays give the same interval
-METHOD = "percentile"    # robust for 2-10 seeds, where BCa's acceleration estimate is unstable
-MIN_SEEDS = 5            # fewer seeds than this never decide a verdict: their bootstrap CI is too narrow
+MEAN_METHOD = "Student's t"
+RATIO_METHOD = "Fieller's interval on the paired seeds"
+METHOD_TEXT = f"{MEAN_METHOD} for a mean, {RATIO_METHOD} for r"
+# The fewest seeds that decide a verdict: the smallest n of the coverage grid (3, 4, 5, 10, 20) at which both
+# intervals' measured coverage on normal seeds is at least 93 % (tests/test_interval_coverage.py checks it).
+MIN_SEEDS = 3
 
 
 @dataclass(frozen=True)
@@ -33,6 +40,10 @@ class Interval:
     def has_ci(self) -> bool:
         return bool(np.isfinite(self.ci_low) and np.isfinite(self.ci_high))
 
+    @property
+    def width(self) -> float:
+        return self.ci_high - self.ci_low if self.has_ci else np.nan
+
     def text(self, percent: bool = False) -> str:
         scale, unit = (100.0, " %") if percent else (1.0, "")
         if not np.isfinite(self.value):
@@ -45,24 +56,55 @@ class Interval:
         return f"{head}, 95 % CI {bounds}, {self.n_seeds} seeds"
 
 
-def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool) -> tuple[float, float]:
-    if len(data[0]) < 2:
-        return np.nan, np.nan
-    if all(np.ptp(d) == 0 for d in data):  # no spread at all: the resampled statistic is constant
-        value = float(statistic(*data))
-        return value, value
-    result = stats.bootstrap(data, statistic, paired=paired, vectorized=True, n_resamples=N_RESAMPLES,
-                             confidence_level=CONFIDENCE, method=METHOD, random_state=BOOTSTRAP_SEED)
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+def _t_quantile(n: np.ndarray | int) -> np.ndarray:
+    return stats.t.ppf(0.5 + CONFIDENCE / 2, np.asarray(n) - 1)
+
+
+def t_interval(values: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Student's t 95 % interval of the mean along ``axis`` (vectorised: one interval per row of a batch)."""
+    values = np.asarray(values, dtype=float)
+    n = values.shape[axis]
+    if n < 2:
+        shape = np.delete(values.shape, axis % values.ndim) if values.ndim > 1 else ()
+        return np.full(shape, np.nan), np.full(shape, np.nan)
+    mean = values.mean(axis=axis)
+    half = _t_quantile(n) * values.std(axis=axis, ddof=1) / np.sqrt(n)
+    return mean - half, mean + half
+
+
+def fieller_interval(a: np.ndarray, b: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Fieller's 95 % interval of theta = mean(a) / mean(b) for paired samples along ``axis`` (vectorised).
+
+    The interval is {theta: (mean(a) - theta mean(b))^2 <= q^2 var(a - theta b) / n}, q the t quantile with n - 1
+    degrees of freedom: exact for bivariate normal pairs. A constant ``b`` (a baseline) gives the t interval of
+    mean(a) scaled by 1 / b. Where mean(b) is not clearly away from 0 the set is unbounded: NaN bounds."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    n = a.shape[axis]
+    mean_a, mean_b = a.mean(axis=axis), b.mean(axis=axis)
+    if n < 2:
+        return np.full(np.shape(mean_a), np.nan), np.full(np.shape(mean_a), np.nan)
+    da, db = a - np.expand_dims(mean_a, axis), b - np.expand_dims(mean_b, axis)
+    s_aa, s_bb = (da * da).sum(axis=axis) / (n - 1), (db * db).sum(axis=axis) / (n - 1)
+    s_ab = (da * db).sum(axis=axis) / (n - 1)
+    q2n = _t_quantile(n) ** 2 / n
+    quad = mean_b ** 2 - q2n * s_bb      # theta^2 coefficient
+    lin = mean_a * mean_b - q2n * s_ab   # half the theta coefficient, sign flipped
+    const = mean_a ** 2 - q2n * s_aa
+    disc = np.maximum(lin ** 2 - quad * const, 0.0)  # >= 0 whenever quad > 0: the point estimate is inside
+    bounded = quad > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        low = np.where(bounded, (lin - np.sqrt(disc)) / quad, np.nan)
+        high = np.where(bounded, (lin + np.sqrt(disc)) / quad, np.nan)
+    return low, high
 
 
 def seed_mean(errors: np.ndarray | list[float]) -> Interval:
-    """Mean of per-seed E with its bootstrap 95 % CI over seeds."""
+    """Mean of per-seed E with its Student's t 95 % CI over seeds."""
     values = np.asarray(errors, dtype=float)
     if values.size == 0:
         return Interval(np.nan, np.nan, np.nan, 0)
-    low, high = _bootstrap((values,), np.mean, paired=False)
-    return Interval(float(values.mean()), low, high, int(values.size))
+    low, high = t_interval(values)
+    return Interval(float(values.mean()), float(low), float(high), int(values.size))
 
 
 def seed_sd(errors: np.ndarray | list[float]) -> float:
@@ -72,7 +114,7 @@ def seed_sd(errors: np.ndarray | list[float]) -> float:
 
 
 def reduction(errors_a: np.ndarray | list[float], errors_b: np.ndarray | list[float]) -> Interval:
-    """r = 1 - mean(E_A) / mean(E_B), with a paired bootstrap 95 % CI over seed indices.
+    """r = 1 - mean(E_A) / mean(E_B), with Fieller's paired 95 % CI over seed indices.
 
     ``errors_a[k]`` and ``errors_b[k]`` must come from the same seed k. A baseline (one
     deterministic run) can be passed as a single value: it is repeated for every seed.
@@ -87,12 +129,8 @@ def reduction(errors_a: np.ndarray | list[float], errors_b: np.ndarray | list[fl
         a = np.full_like(b, a.item())
     if a.shape != b.shape:
         raise ValueError(f"paired comparison needs one E per seed on both sides, got {a.size} and {b.size}")
-
-    def statistic(x, y, axis=-1):
-        return 1.0 - np.mean(x, axis=axis) / np.mean(y, axis=axis)
-
-    low, high = _bootstrap((a, b), statistic, paired=True)
-    return Interval(float(statistic(a, b)), low, high, int(a.size))
+    ratio_low, ratio_high = fieller_interval(a, b)
+    return Interval(float(1.0 - a.mean() / b.mean()), float(1.0 - ratio_high), float(1.0 - ratio_low), int(a.size))
 
 
 def mean_reduction(errors_a: np.ndarray, errors_b: np.ndarray | float) -> Interval:
@@ -128,26 +166,33 @@ def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.
 
 
 NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
-FAILED_SEED = "inconclusive (failed seed)"  # a verdict that changes without the failed seeds (docs/study.md 16)
+ON_ALL_SEEDS = "on all seeds"      # the mark of a verdict that the failed seeds would change (docs/study.md 16)
 
 
 def paired_verdict(on_all_seeds: str, without_failed: str) -> str:
-    """The one verdict of a check made on all seeds and again without the failed ones (docs/study.md 16): the
-    verdict where the two agree, else FAILED_SEED."""
-    return on_all_seeds if on_all_seeds == without_failed else FAILED_SEED
+    """The one verdict of a check made on the seeds that did not fail and again on all seeds (docs/study.md 16):
+    the verdict on the seeds that trained, carrying the all-seed verdict where that differs
+    (``does not hold; on all seeds: inconclusive``)."""
+    if on_all_seeds == without_failed:
+        return without_failed
+    return f"{without_failed}; {ON_ALL_SEEDS}: {on_all_seeds}"
+
+
+def base_verdict(verdict: str) -> str:
+    """A verdict without the all-seed verdict it may carry: ``does not hold; on all seeds: ...`` -> does not hold."""
+    return verdict.split(f"; {ON_ALL_SEEDS}:", 1)[0]
 
 
 def combine_verdicts(verdicts: list[str]) -> str:
-    """A conjunction of checks: any ``not run`` -> not run; then any ``not comparable (...)`` (runs made
-    differently) -> the first of those; then any ``inconclusive (failed seed)`` -> that; any ``does not
-    hold`` -> does not hold; all ``holds`` -> holds; otherwise inconclusive."""
+    """A conjunction of checks (each one plain verdict): any ``not run`` -> not run; then any ``not comparable
+    (...)`` (runs made differently) -> the first of those; any ``does not hold`` -> does not hold; all ``holds``
+    -> holds; otherwise inconclusive."""
+    verdicts = [base_verdict(v) for v in verdicts]
     if not verdicts or "not run" in verdicts:
         return "not run"
     mixed = [v for v in verdicts if v.startswith(NOT_COMPARABLE)]
     if mixed:
         return mixed[0]
-    if FAILED_SEED in verdicts:  # a verdict that a failed seed decides decides nothing
-        return FAILED_SEED
     if "does not hold" in verdicts:
         return "does not hold"
     return "holds" if all(v == "holds" for v in verdicts) else "inconclusive"

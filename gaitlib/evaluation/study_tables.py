@@ -112,6 +112,21 @@ def failed_text(built: StudyTables) -> str:
     return "; ".join(named) if named else "none"
 
 
+def run_failures_text(built: StudyTables) -> str:
+    """Each run's failed seeds as a result of its own (docs/study.md 16): 'case1 lstm-proposed: 1 of 5 seeds failed
+    (seed 3)', for every run with a failed seed; 'no run had a failed seed' otherwise."""
+    from .claims import failure_count
+
+    counted = []
+    for encoding, table in built.E_by_encoding.items():
+        suffix = "" if encoding == "linear" else f"-{encoding}"
+        for row in table[table["kind"] == "model"].itertuples():
+            run = (row.case, row.model, f"{row.loss}{suffix}")
+            if built.failed.get(run):
+                counted.append(failure_count(run, int(row.n_seeds), built.failed[run]))
+    return "; ".join(counted) if counted else "no run had a failed seed"
+
+
 def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTables:
     """Read the runs under ``output_dir`` once and compute every table of the report."""
     study = study or study_for(output_dir)
@@ -196,7 +211,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
     text = caption("E per model, loss and case: mean over seeds of the mean test-task g (averaged over joints)",
                    synthetic, SEEDS_NOTE)
     written += _write_table(built.E, folder, "E_summary", text)
-    text = caption("Comparisons: reduction r = 1 - E_A / E_B with its paired-bootstrap 95 % CI over seeds, "
+    text = caption("Comparisons: reduction r = 1 - E_A / E_B with Fieller's paired 95 % CI over seeds, "
                    "and P(E_A < E_B) over all seed pairs", synthetic, SEEDS_NOTE)
     written += _write_table(built.comparisons, folder, "comparisons", text)
     text = caption("T9: the stride boundary per model, phase encoding and case: E (mean over seeds, 95 % CI) and "
@@ -204,7 +219,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "cycle) over all tasks and seeds, per joint; the data's own mean curves as a reference", synthetic)
     written += _write_table(built.continuity, folder, "T9_continuity", text)
     text = caption("Leave one subject out: RMSE against the held-out subject's own mean curve (deg, mean over "
-                   "subjects with a 95 % bootstrap CI over subjects), the floor (the other subjects' mean), and "
+                   "subjects with a Student's t 95 % CI over subjects), the floor (the other subjects' mean), and "
                    "their ratio with a paired CI over subjects", synthetic, built.loso_budget)
     written += _write_table(built.loso, folder, "loso", text)
     text = caption("Training (docs/study.md 16): every trained seed's kept (best) and final training loss, whether it "
@@ -213,7 +228,7 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    convergence_summary(built.final_losses))
     written += _write_table(built.final_losses, folder, "convergence", text)
     text = caption("T10: personalization from k strides at the calibration task (docs/study.md 15): RMSE against the "
-                   "held-out subject's own mean curve at the other tasks (deg; mean over subjects, 95 % bootstrap CI "
+                   "held-out subject's own mean curve at the other tasks (deg; mean over subjects, 95 % Student's t CI "
                    "over subjects), its ratio to the population model (paired CI over subjects), the share of "
                    "(subject, task, joint) cells worse than the population model, the LOSO floor at the same tasks, "
                    "and what `recommended` chose", synthetic,

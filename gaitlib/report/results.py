@@ -15,7 +15,7 @@ from gaitlib.evaluation.continuity_tables import DATA_MEAN
 from gaitlib.evaluation.convergence import convergence_summary
 from gaitlib.evaluation.failures import RULE_TEXT
 from gaitlib.evaluation.labels import label
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, run_failures_text
 
 
 def results_markdown(output_dir: Path | str, study: Study | None = None, built: StudyTables | None = None) -> str:
@@ -40,7 +40,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     lines += ["Written by `gaitlib.report.results.write_results_summary` from the runs under the output folder: "
               + "; ".join(s for s in settings if s) + ".", ""]
     lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
-              "over seeds with its 95 % bootstrap CI over seeds (training randomness on fixed data, not the "
+              "over seeds with its 95 % Student's t CI over seeds (training randomness on fixed data, not the "
               "sampling of subjects); baselines: one deterministic run.", ""]
     cases = sorted(set(E_table["case"]))
     header = "| run | " + " | ".join(f"Case {c}" for c in cases) + " |"
@@ -59,15 +59,16 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
                 cells.append(f"{r.E:.2f}" + (f" ({r.n_seeds} seed)" if r.kind == "model" else ""))
         lines.append(f"| {label(model)}{'' if loss in ('', PROPOSED) else f' ({loss})'} | "
                      + " | ".join(cells) + " |")
-    lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on all seeds and again without "
-              f"them, inconclusive (failed seed) where the two differ): {failed_text(built)}."]
+    lines += ["", f"Failed seeds ({RULE_TEXT}; every comparison and claim is judged on the seeds that did not fail, "
+              f"and again on all seeds, which the verdict carries where it differs): {failed_text(built)}."]
+    lines += ["", f"Failures per run (a result of its own): {run_failures_text(built)}."]
     lines += ["", f"Training (docs/study.md 16; per seed: `tables/convergence.csv`): "
               f"{convergence_summary(built.final_losses)}."]
     lines += ["", "Claims (docs/study.md sections 10 and 12; rule: " + claims.RULE + "):", ""]
-    lines += ["| # | claim | direction | size | verdict |", "|---|---|---|---|---|"]
-    for row in built.claims.itertuples():  # one verdict; both where the failed seeds change it
+    lines += ["| # | claim | direction | size | verdict | failed seeds in its runs |", "|---|---|---|---|---|---|"]
+    for row in built.claims.itertuples():  # the verdict on the seeds that trained; the all-seed one where it differs
         direction, size, verdict = (claims.shown_claim_verdict(row, name) for name in claims.VERDICTS)
-        lines.append(f"| {row.id} | {row.claim} | {direction} | {size} | **{verdict}** |")
+        lines.append(f"| {row.id} | {row.claim} | {direction} | {size} | **{verdict}** | {row.failures} |")
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
     lines += timing_section(record) + [SUMMARY_END, ""]
     lines += (_loso_markdown(built.loso, built.loso_budget)
