@@ -9,7 +9,7 @@ DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
 
-.PHONY: setup study test test-fast lint browser bench clean-outputs notebooks explore
+.PHONY: setup study test test-fast lint browser bench clean-outputs notebooks explore faults
 
 # GPU=1: environment-gpu.txt (tensorflow[and-cuda] instead of tensorflow_cpu) for GPU nodes; see docs/cluster.md.
 GPU ?=
@@ -49,11 +49,16 @@ explore: setup
 # One worker per logical CPU (pytest-xdist; TEST_JOBS=1: one process); tests sharing a batch share a worker.
 TEST_JOBS ?= logical
 test: setup
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup --ignore=tests/faults
 
 # The inner loop: the unit tests without papermill, batches, servers or training (tests/conftest.py: SLOW_*).
 test-fast: setup
-	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "not slow" --ignore=tests/faults
+
+# The fault-injection suite (docs/reliability.md): real batches on the smoke profile, one fault each, in one
+# process (the faults load both cores); it prints the table of what the batch survived and writes it there.
+faults: setup
+	$(PY) -m pytest -q -p no:cacheprovider tests/faults --reliability-doc docs/reliability.md
 
 lint: setup
 	$(VENV)/bin/ruff check gaitlib tests

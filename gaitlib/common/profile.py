@@ -10,7 +10,14 @@ from types import MappingProxyType
 from typing import Any, Mapping
 
 from .params_files import load_yaml
-from .validation import OVERRIDE_ORIGIN, PARALLELISM_SETTINGS, ParamsError, check_seeds, validate_training
+from .validation import (
+    BATCH_SETTINGS,
+    OVERRIDE_ORIGIN,
+    PARALLELISM_SETTINGS,
+    ParamsError,
+    check_seeds,
+    validate_training,
+)
 
 PARTS = ("main", "periodic", "loso")  # the paper's runs; the periodic ablation (docs/study.md 14); LOSO (13)
 PART_BLOCKS = ("periodic", "loso")  # the profile keys that hold a part's own settings, not training settings
@@ -94,7 +101,7 @@ def read_profile(name: str, params_dir: Path, overrides: Mapping[str, Any] | Non
         if value is not None:
             settings[key], origin[key] = value, OVERRIDE_ORIGIN
     checked = validate_training(settings, origin)
-    training = {k: v for k, v in checked.items() if k not in ("seeds", *PART_BLOCKS)}
+    training = {k: v for k, v in checked.items() if k not in ("seeds", *PART_BLOCKS, *BATCH_SETTINGS)}
     periodic = checked["periodic"] or {"seeds": checked["seeds"]}  # none given: the main runs' seeds
     loso = checked["loso"] or {"seeds": checked["seeds"][:1]}  # none given: the first seed, the main values
     loso_training = {**training, **{k: v for k, v in loso.items() if k != "seeds"}, "tune": False}

@@ -8,6 +8,7 @@ import functools
 import inspect
 import json
 import os
+import re
 import shutil
 import sys
 import time
@@ -144,16 +145,93 @@ def combine_folds(folder: Path, columns: list[str], subjects: list[str] | None =
 
 
 
+CHECKSUMS = "checksums.json"   # in a run folder: the sha256 of every file it was written with
+SET_ASIDE = "set-aside"         # under <output_dir>/.batch/: run folders changed since they were written, kept
+SCRATCH_NAME = re.compile(r"^\..+\.(tmp|old)-[0-9a-f]{8}(\.[^/]*)?$")  # Staging's and write_atomic's scratch
+
+
+def write_checksums(folder: Path | str) -> Path:
+    """sha256 of every file a run folder holds, as written: a later change (by hand, a half copy) is then seen."""
+    from .provenance import file_sha256
+
+    folder = Path(folder)
+    sums = {p.name: file_sha256(p) for p in sorted(folder.iterdir()) if p.is_file() and p.name != CHECKSUMS}
+    (folder / CHECKSUMS).write_text(json.dumps(sums, indent=1))
+    return folder / CHECKSUMS
+
+
+def changed_files(folder: Path | str) -> list[str] | None:
+    """The files of a run folder that differ from its ``checksums.json`` (changed, missing or added), [] when none
+    does; None when it has no readable record (a folder from before the records, or none at all)."""
+    from .provenance import file_sha256
+
+    folder = Path(folder)
+    try:
+        sums = json.loads((folder / CHECKSUMS).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(sums, dict):
+        return None
+    present = {p.name for p in folder.iterdir() if p.is_file() and p.name != CHECKSUMS}
+    changed = [name for name, sha in sums.items() if name not in present or file_sha256(folder / name) != sha]
+    return sorted(changed + [name for name in present if name not in sums])
+
+
+def set_aside(folder: Path, changed: list[str]) -> Path:
+    """Move a run folder whose files changed since it was written to ``<output_dir>/.batch/set-aside/``: an edit by
+    hand is kept, never silently overwritten (docs/reliability.md); the place it went."""
+    root = next((p for p in folder.parents if (p / ".batch").is_dir()), folder.parent)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    target = root / ".batch" / SET_ASIDE / f"{stamp}-{uuid.uuid4().hex[:4]}" / folder.relative_to(root)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(folder, target)
+    print(f"note: {folder} differs from the files it was written with ({', '.join(changed)}): "
+          f"it is rebuilt, and the changed folder kept at {target}", flush=True)
+    return target
+
+
+def sweep_scratch(output_dir: Path | str) -> list[Path]:
+    """Remove the scratch files and folders a killed writer left (``Staging``'s and ``write_atomic``'s, a dead
+    batch's ``.batch/running-<pid>``); only the holder of the folder's lock may call it. The paths removed."""
+    output_dir = Path(output_dir)
+    found = [p for p in output_dir.rglob(".*") if SCRATCH_NAME.match(p.name)
+             and SET_ASIDE not in p.relative_to(output_dir).parts]
+    found = [p for p in found if not any(q in p.parents for q in found)]  # inside a removed folder: gone with it
+    for pid_folder in (output_dir / ".batch").glob("running-*"):
+        pid = pid_folder.name.removeprefix("running-")
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            found.append(pid_folder)
+    for path in found:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class Staging:
     """A scratch folder beside ``final`` that replaces it only on ``commit()``.
 
     Use as ``with Staging(final) as tmp: ...`` and write into ``tmp``; an
-    exception inside the block deletes the scratch folder and leaves ``final`` as it was.
+    exception inside the block deletes the scratch folder and leaves ``final`` as it was. With
+    ``checksums``, the folder records its files' digests (``checksums.json``) as it is committed. An old
+    ``final`` whose files differ from its own record is set aside (``set_aside``), not deleted.
     """
 
-    def __init__(self, final: Path | str):
+    def __init__(self, final: Path | str, checksums: bool = False):
         self.final = Path(final)
         self.path = self.final.with_name(f".{self.final.name}.tmp-{uuid.uuid4().hex[:8]}")
+        self.checksums = checksums
 
     def __enter__(self) -> Path:
         self.path.mkdir(parents=True)
@@ -163,14 +241,24 @@ class Staging:
         if exc_type is not None:
             shutil.rmtree(self.path, ignore_errors=True)
             return
-        self.commit()
+        try:
+            self.commit()
+        except BaseException:  # e.g. the disk filled while the record was written: the old folder stays
+            shutil.rmtree(self.path, ignore_errors=True)
+            raise
 
     def commit(self) -> None:
         if not self.path.exists():
             return
+        if self.checksums:
+            write_checksums(self.path)
         old = self.final.with_name(f".{self.final.name}.old-{uuid.uuid4().hex[:8]}")
         if self.final.exists():
-            os.replace(self.final, old)
+            changed = changed_files(self.final)
+            if changed:  # edited by hand or damaged since it was written: kept, and said so
+                set_aside(self.final, changed)
+            else:
+                os.replace(self.final, old)
         os.replace(self.path, self.final)
         shutil.rmtree(old, ignore_errors=True)
 
@@ -330,7 +418,7 @@ class BatchLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         handle = open(self.path, "a+")
         try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self._lock(handle)
         except BlockingIOError:
             holder = {}
             for _ in range(20):  # the holder may be between truncating the file and writing its PID
@@ -350,6 +438,20 @@ class BatchLock:
         handle.flush()
         self.handle = handle
         return self
+
+    def _lock(self, handle, dead_holder_s: float = 30.0) -> None:
+        """Take the lock, or BlockingIOError. A killed batch's jobs hold it until they die with it (their
+        ``die_with_parent``), a moment later: while the PID in the file is gone, wait up to ``dead_holder_s``."""
+        end = time.monotonic() + dead_holder_s
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return
+            except BlockingIOError:
+                pid = (self._read() or {}).get("pid")
+                if not isinstance(pid, int) or _alive(pid) or time.monotonic() > end:
+                    raise
+                time.sleep(0.2)
 
     def release(self) -> None:
         if self.handle is not None:

@@ -224,12 +224,17 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
     # docs/study.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml) or paper
     "recipe": one_of("converge", "paper"),
+    # the batch's per-job time limit, as a multiple of each job's expected cost (gaitlib.study.schedule)
+    "job_time_limit": positive_real,
 }
 # Settings a profile may leave out, with the value they then take.
-# How a run is spread over processes, never what it computes: no fingerprint or stamp includes these.
-PARALLELISM_SETTINGS = ("search_workers",)
+# How a run is spread over processes and watched, never what it computes: no fingerprint or stamp includes these.
+PARALLELISM_SETTINGS = ("search_workers", "job_time_limit")
+BATCH_SETTINGS = ("job_time_limit",)  # read by the batch only, so not among a run's training settings
+JOB_TIME_LIMIT = 10.0  # a job running 10 x its expected cost (plus the kernel's start timeout) is taken as hung
 
-OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None, "recipe": "converge"}
+OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None, "recipe": "converge",
+                            "job_time_limit": JOB_TIME_LIMIT}
 
 
 # ---------------------------------------------------------------- whole profiles

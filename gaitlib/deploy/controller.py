@@ -59,6 +59,8 @@ import copy
 import itertools
 import json
 import math
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -471,6 +473,9 @@ class Controller:
 
     def __init__(self, spec: dict, arrays, clamp: bool = False, source: str = "", dtype=np.float32,
                  fast: bool = True, extrapolate: bool = False):
+        if spec.get("format") == FORMAT and isinstance(spec.get("version"), int) and spec["version"] > VERSION:
+            raise ValueError(f"{source}: a {FORMAT} file of format version {spec['version']}, newer than this "
+                             f"gaitlib reads (version <= {VERSION}); update gaitlib to read it")
         if spec.get("format") != FORMAT or int(spec.get("version", 0)) > VERSION:
             raise ValueError(f"{source}: not a {FORMAT} file of version <= {VERSION} "
                              f"(format {spec.get('format')!r}, version {spec.get('version')!r})")
@@ -781,8 +786,13 @@ def read(path: Path | str) -> tuple[dict, dict]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: controller file not found")
-    with np.load(path, allow_pickle=False) as npz:
-        arrays = {key: npz[key] for key in npz.files}
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # e.g. a half-copied file
+        raise ValueError(f"{path}: not a readable {FORMAT} file, truncated or damaged ({type(err).__name__}: "
+                         f"{err}); copy it again, or rerun the batch, which rebuilds a run whose files "
+                         "changed") from None
     if "spec" not in arrays:
         raise ValueError(f"{path}: not a {FORMAT} file (no 'spec' entry)")
     return json.loads(str(arrays.pop("spec"))), arrays

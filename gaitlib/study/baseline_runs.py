@@ -91,7 +91,7 @@ def run_baselines(output_dir: Path | str, case: int | str, study: Study,
         errors[name] = outputs.errors
         final = baseline_dir(output_dir, case, name)
         final.parent.mkdir(parents=True, exist_ok=True)
-        with Staging(final) as tmp:
+        with Staging(final, checksums=True) as tmp:  # its files' digests: a later change is seen
             write_controller(tmp / "controller.npz", spec, arrays)
             outputs.write(tmp)
             run_params = model.get_params()

@@ -188,7 +188,7 @@ def run_personal(data_path: str = "", output_dir: Path | str = "outputs", model:
               f"{setup.calibration_task[0]} m/s, {setup.calibration_task[1]} deg", flush=True)
         results, chosen[held_out] = personalize_fold(output_dir, gait, held_out, names, study, setup, curves)
         for name, frame in results.items():  # written only once every model of the fold is done
-            with Staging(personal_dir(output_dir, name) / held_out) as tmp:
+            with Staging(personal_dir(output_dir, name) / held_out, checksums=True) as tmp:
                 write_csv(frame, tmp / "errors.csv")
                 write_yaml({"model": name, "held_out": held_out, "population": f"loso/{PERSONAL_SETTING}/{name}/"
                             f"{held_out}/{CURVES} (first seed)", "recommended": chosen[held_out][name],

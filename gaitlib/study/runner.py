@@ -143,8 +143,14 @@ def failure_reason(job: Job, returncode: int, output_dir: Path) -> str:
     if full or "No space left on device" in text or shutil.disk_usage(output_dir).free < LOW_DISK_BYTES:
         where = full[-1] if full else str(output_dir)
         return f"the disk is full ({shutil.disk_usage(output_dir).free} bytes free): could not write {where}"
+    if returncode == CLUSTER_FAILED:
+        said = [line[2:] for line in text.splitlines() if "the cluster could not run it" in line]
+        return said[-1] if said else "the cluster could not run it"
     if returncode < 0:
-        return f"its papermill process was killed by {signal.Signals(-returncode).name}"
+        try:
+            return f"its papermill process was killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"its papermill process ended with code {returncode}"
     if KERNEL_SIGNAL in text:
         name = text.rsplit(KERNEL_SIGNAL, 1)[1].split()[0]
         return f"its kernel was killed by {name} (as the out-of-memory killer does)"

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from gaitlib.common.runs import read_params
+from gaitlib.common.runs import changed_files, read_params, write_checksums
 from gaitlib.common.validation import PARALLELISM_SETTINGS
 
 # What must agree for a seed folder to be reused, or for an ensemble to average a member.
@@ -46,31 +46,14 @@ def _finished_params(folder: Path) -> dict[str, Any] | None:
     return None
 
 
-CHECKSUMS = "checksums.json"
-
-
 def _write_checksums(folder: Path) -> None:
     """sha256 of every file a seed folder holds, as written: a later change by hand is then seen."""
-    import json
-
-    from gaitlib.common.provenance import file_sha256
-
-    sums = {p.name: file_sha256(p) for p in sorted(folder.iterdir()) if p.is_file() and p.name != CHECKSUMS}
-    (folder / CHECKSUMS).write_text(json.dumps(sums, indent=1))
+    write_checksums(folder)
 
 
 def _intact(folder: Path) -> bool:
     """Whether a seed folder's files are exactly those it was written with."""
-    import json
-
-    from gaitlib.common.provenance import file_sha256
-
-    try:
-        sums = json.loads((folder / CHECKSUMS).read_text())
-    except (OSError, ValueError):
-        return False
-    present = {p.name for p in folder.iterdir() if p.is_file() and p.name != CHECKSUMS}
-    return present == set(sums) and all(file_sha256(folder / name) == sha for name, sha in sums.items())
+    return changed_files(folder) == []
 
 
 SEED_FILES = ("model.keras", "controller.npz", "params.yaml", "predictions.csv", "errors.csv", "continuity.csv")

@@ -1,0 +1,189 @@
+"""The fault-injection suite's shared pieces: one uninterrupted reference batch per session, and the table of what
+each fault did (printed at the end; ``--reliability-doc docs/reliability.md`` writes it into that page).
+
+Every fault test works on a copy of the reference (``copy_outputs``) or on a folder of its own, so the reference
+stays as the uninterrupted batch left it, and each test's final files are compared with it byte for byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import KERNEL, REPO
+
+# The reference: the smoke profile, Case 1, the GRU (one training job of two seeds), the baselines, one LOSO fold
+# (so that the combined LOSO file exists) and the report: 5 jobs, 2 at a time.
+BATCH_ARGS = ("--profile", "smoke", "--cases", "1", "--models", "gru", "--only", "main", "loso",
+              "--loso-subjects", "AB01", "--jobs", "2")
+# What the byte-for-byte comparison leaves out: files that say when or how long, not what (an executed notebook's
+# timings, a seed's wall time, the .keras archive's save date and the checksums that digest those two, the HTML
+# report and its figures' pages, the batch's own records and logs).
+NOT_RESULTS = (".batch", "logs", "reports", "batch.json")
+NOT_RESULT_NAMES = ("timing.yaml", "model.keras", "checksums.json")
+ROWS: list[dict[str, str]] = []
+TABLE_START, TABLE_END = "<!-- faults table: written by make faults -->", "<!-- end of the faults table -->"
+
+
+def batch_command(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "gaitlib.batch", *BATCH_ARGS, "--output-dir", str(out), "--kernel", KERNEL,
+            *extra]
+
+
+def run_batch(out: Path, *extra: str, timeout: int = 1200, env: dict | None = None) -> subprocess.CompletedProcess:
+    """The reference's batch on ``out``, to its end."""
+    return subprocess.run(batch_command(out, *extra), cwd=REPO, capture_output=True, text=True, timeout=timeout,
+                          env=env)
+
+
+def start_batch(out: Path, log: Path, *extra: str, env: dict | None = None) -> subprocess.Popen:
+    """The reference's batch on ``out`` in the background, its output in ``log`` (read it with ``text_of``)."""
+    handle = open(log, "w")
+    process = subprocess.Popen(batch_command(out, *extra), cwd=REPO, stdout=handle, stderr=subprocess.STDOUT,
+                               text=True, env=env)
+    handle.close()
+    return process
+
+
+def text_of(log: Path) -> str:
+    """A batch's output as lines (its progress line redraws with carriage returns)."""
+    return log.read_text(errors="replace").replace("\r", "\n") if log.is_file() else ""
+
+
+def wait_for(condition, timeout: float, what: str, step: float = 0.05, process: subprocess.Popen | None = None):
+    """``condition()``'s first truthy value; AssertionError naming ``what`` after ``timeout`` s or if ``process``
+    ended first."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        if process is not None and process.poll() is not None:
+            raise AssertionError(f"the batch ended (code {process.returncode}) before {what}")
+        time.sleep(step)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def result_files(folder: Path, places: tuple[Path, ...] = ()) -> dict[str, str]:
+    """{relative path: sha256} of every result file under ``folder`` (``NOT_RESULTS`` left out), the output folders'
+    own paths (``folder`` and ``places``) written as ``<out>``: data/source.json records where the data file is."""
+    found = {}
+    for path in sorted(folder.rglob("*")):
+        relative = path.relative_to(folder)
+        if (path.is_file() and relative.parts[0] not in NOT_RESULTS and path.name not in NOT_RESULT_NAMES
+                and path.suffix != ".ipynb"):
+            content = path.read_bytes()
+            for place in sorted({str(folder), *map(str, places)}, key=len, reverse=True):
+                content = content.replace(place.encode(), b"<out>")
+            found[relative.as_posix()] = hashlib.sha256(content).hexdigest()
+    return found
+
+
+def differences(reference: Path, folder: Path) -> list[str]:
+    """The result files that differ between two output folders, or exist in one only."""
+    a, b = result_files(reference, (folder,)), result_files(folder, (reference,))
+    return sorted(name for name in set(a) | set(b) if a.get(name) != b.get(name))
+
+
+def tree_state(folder: Path) -> dict[str, tuple[int, int]]:
+    """{path: (size, mtime)} of every file: what any write would change."""
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def token_processes(out: Path) -> list:
+    """Processes still running with a batch's lock token of ``out`` (its jobs, their kernels)."""
+    import json
+
+    from gaitlib.common.processes import processes_with
+    from gaitlib.common.runs import TOKEN_VARIABLE
+
+    try:
+        token = json.loads((out / ".batch" / "lock").read_text() or "{}").get("token")
+    except (OSError, ValueError):
+        return []
+    return processes_with(TOKEN_VARIABLE, token) if token else []
+
+
+def record(fault: str, did: str, sees: str, same: bool | str) -> None:
+    """One row of the table: the fault, what the batch did, what the user sees, and whether the final run files
+    equal the uninterrupted batch's byte for byte (yes, no, or why the question does not apply)."""
+    ROWS.append({"fault": fault, "did": did, "sees": sees,
+                 "same": same if isinstance(same, str) else ("yes" if same else "no")})
+
+
+def table() -> str:
+    lines = ["| fault | what the batch did | what the user sees | final run files = uninterrupted batch's |",
+             "|---|---|---|---|"]
+    for row in ROWS:
+        cells = [row[k].replace("|", "\\|").replace("\n", " ") for k in ("fault", "did", "sees", "same")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--reliability-doc", default="", metavar="PATH",
+                     help="write the faults table into PATH between its markers (make faults: docs/reliability.md)")
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if not ROWS:
+        return
+    terminalreporter.section("faults: what the batch survived")
+    terminalreporter.write_line(table())
+    path = config.getoption("--reliability-doc")
+    if path:
+        doc = Path(path) if Path(path).is_absolute() else REPO / path
+        text = doc.read_text()
+        if TABLE_START in text and TABLE_END in text:
+            head, rest = text.split(TABLE_START, 1)
+            _, tail = rest.split(TABLE_END, 1)
+            seconds = time.monotonic() - START
+            stamp = (f"\n\n_{len(ROWS)} faults, {seconds / 60:.1f} min on {os.cpu_count()} cores, "
+                     f"{time.strftime('%Y-%m-%d')}; exit status {exitstatus}._\n\n")
+            doc.write_text(head + TABLE_START + "\n\n" + table() + stamp + TABLE_END + tail)
+            terminalreporter.write_line(f"table written to {doc}")
+
+
+START = time.monotonic()
+
+
+@pytest.fixture(scope="session")
+def reference(tmp_path_factory, child_processes) -> Path:
+    """The uninterrupted batch every fault's final files are compared with, made once per session."""
+    out = tmp_path_factory.mktemp("reference") / "outputs"
+    done = run_batch(out)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-3000:]
+    assert "5 ok of 5 jobs" in done.stdout, done.stdout[-2000:]
+    return out
+
+
+@pytest.fixture
+def copy_of(reference, tmp_path):
+    """A private copy of the reference for a test that breaks it (``copy_of()``; ``copy_of(target)``)."""
+    from conftest import copy_outputs
+
+    def make(target: Path | None = None) -> Path:
+        return copy_outputs(reference, target or tmp_path / "outputs")
+
+    return make
+
+
+def kernel_of(out: Path, slug: str):
+    """The running kernel (a psutil.Process) of the batch job ``slug`` (e.g. 'train_case1_gru-proposed') on
+    ``out``, or None: the child of the job's papermill process, whose command names the job's scratch notebook."""
+    for process in token_processes(out):
+        try:
+            if any(f"{slug}.ipynb" in part for part in process.cmdline()):
+                children = process.children()
+                if children:
+                    return children[0]
+        except Exception:  # noqa: BLE001 - it ended meanwhile
+            continue
+    return None
