@@ -47,7 +47,7 @@ import pandas as pd
 import tensorflow as tf
 
 from .fast_plan import Plan, build_plan
-from .fitting import check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .fitting import Watch, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
 from .losses import get_loss
 from .recipe import PAPER, Recipe, convergence_record
 
@@ -247,7 +247,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
              batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
              label: str = "", shuffle: str = "epoch", seed: int | None = None, jit_compile: bool = True,
              use_plan: bool = True, recipe: Recipe = PAPER,
-             progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+             progress: Callable[[int], None] | None = None, watch: Watch | None = None) -> pd.DataFrame:
     """Train ``model`` in place like ``training.fit_plain``; history with epoch, loss[, val_loss].
 
     ``recipe`` (``gaitlib.models.recipe``): clipping, schedule, stop rule and best weights, by the
@@ -316,6 +316,8 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
                 _log_line(label, done, epochs, {**logs, "lr": float(trainer.lr.numpy())}, start)
             if progress is not None:  # watches only: told the epochs done
                 progress(done)
+            if watch is not None:  # analysis only (the seed pool): the weights as they are now, never the stop
+                watch(done, lambda inputs: trainer._forward(tf.constant(np.asarray(inputs, "float32")), False).numpy())
             if shim.stop_training:
                 break
         for callback in callbacks:

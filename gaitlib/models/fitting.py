@@ -3,7 +3,7 @@ and the batch order (``shuffle``; see ``gaitlib.models.training``'s docstring fo
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import keras
 import numpy as np
@@ -11,6 +11,9 @@ import numpy as np
 from .losses import get_loss
 
 SHUFFLES = ("epoch", "keras", "none")
+# An analysis hook of both paths: told (epochs done, predict) after every epoch; predict(inputs) gives the outputs of
+# the weights as they are then. It only watches: it never sees the stop rule and changes no number.
+Watch = Callable[[int, Callable[[np.ndarray], np.ndarray]], None]
 
 
 def check_shuffle(shuffle: str) -> str:

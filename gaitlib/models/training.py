@@ -22,12 +22,14 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import keras
 import numpy as np
 import pandas as pd
 
-from .fitting import SHUFFLES, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .fitting import SHUFFLES, Watch, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
 from .recipe import PAPER, Recipe, convergence_record
 
 __all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_order", "order_seed",
@@ -124,7 +126,8 @@ class _OneTraining(keras.callbacks.Callback):
 def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, learning_rate: float,
               batch_size: int, epochs: int, validation_data=None, verbose: bool = True,
               label: str = "", shuffle: str = "epoch", seed: int | None = None,
-              recipe: Recipe = PAPER, progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+              recipe: Recipe = PAPER, progress: Callable[[int], None] | None = None,
+              watch: Watch | None = None) -> pd.DataFrame:
     """Keras' own ``model.fit``: the reference path. Returns the history, one row per epoch.
 
     ``shuffle``/``seed``: the batch order (module docstring). "epoch" runs one ``model.fit``
@@ -143,6 +146,8 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
     if shuffle != "epoch":
         reporting = [keras.callbacks.LambdaCallback(on_epoch_end=lambda epoch, _: progress(epoch + 1))] if progress \
             else []
+        reporting += [keras.callbacks.LambdaCallback(on_epoch_end=lambda epoch, _: watch(epoch + 1, _predictor(model)))
+                      ] if watch else []
         history = model.fit(x, y, epochs=epochs, shuffle=shuffle == "keras",
                             callbacks=logging + recipe_callbacks + reporting, **options)
         return _finished(history.history, recipe, recipe_callbacks, epochs, start)
@@ -163,11 +168,31 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
             merged.setdefault(key, []).extend(values)
         if progress is not None:
             progress(epoch + 1)
+        if watch is not None:
+            watch(epoch + 1, _predictor(model))
         if training.stop:
             break
     for callback in recipe_callbacks:
         callback.on_train_end()  # restores the best weights
     return _finished(merged, recipe, recipe_callbacks, epochs, start)
+
+
+def _predictor(model: keras.Model) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda inputs: np.asarray(model(np.asarray(inputs, "float32"), training=False))
+
+
+_WATCH: ContextVar[Watch | None] = ContextVar("gaitlib_training_watch", default=None)
+
+
+@contextmanager
+def watching(watch: Watch):
+    """Every ``fit`` inside the block tells ``watch`` (epochs done, predict) after each epoch: for analysis only
+    (the seed pool's E against epochs); it sees the weights, never the stop rule, and changes no number."""
+    token = _WATCH.set(watch)
+    try:
+        yield
+    finally:
+        _WATCH.reset(token)
 
 
 def _finished(history: dict[str, list[float]], recipe: Recipe, callbacks, cap: int, start: float) -> pd.DataFrame:
@@ -197,7 +222,8 @@ def fit(model: keras.Model, x: np.ndarray, y: np.ndarray, *, fast: bool = True, 
     """
     options = {"loss": loss, "learning_rate": learning_rate, "batch_size": batch_size, "epochs": epochs,
                "validation_data": validation_data, "verbose": verbose, "label": label,
-               "shuffle": check_shuffle(shuffle), "seed": seed, "recipe": recipe, "progress": progress}
+               "shuffle": check_shuffle(shuffle), "seed": seed, "recipe": recipe, "progress": progress,
+               "watch": _WATCH.get()}
     if fast:
         from .fastfit import fit_fast
 
