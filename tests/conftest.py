@@ -224,7 +224,10 @@ class LocoHubStudy:
         marked = write_locohub(gait, folder / "standin.parquet", study.joints)
         self.marked_synthetic = read_locohub(marked).synthetic
         self.data = folder / f"{LOCOHUB_NAME}.parquet"
-        pd.read_parquet(marked).to_parquet(self.data, index=False)  # without gaitlib's mark: as downloaded
+        # without gaitlib's mark, as downloaded, and in the standard's current release, 2.0 (docs/study.md 17)
+        from locohub_fixtures import release_2
+
+        release_2(pd.read_parquet(marked)).to_parquet(self.data, index=False)
         self.out = folder / "out"
         self.first = self.batch(timeout=1800)
 

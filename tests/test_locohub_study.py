@@ -1,4 +1,4 @@
-"""The whole smoke study on a 3 x 5 grid read from the LocoHub format (docs/study.md 17): through the batch, with
+"""The whole smoke study on a 3 x 5 grid read from a LocoHub 2.0 file (docs/study.md 17): through the batch, with
 LOSO, the periodic ablation and personalization, every table and figure on the data's 15 tasks, labelled with the data
 set's name. The batch is conftest's ``locohub_study``, which tests/test_generalization.py also reads."""
 
@@ -20,6 +20,8 @@ def test_smoke_study_on_a_3x5_grid_in_locohub_format(locohub_study):
 
 def check_outputs(out):
 
+    reading = json.loads((out / "data" / "source.json").read_text())["reading"]
+    assert reading["release"] == ["2.0"] and reading["left_out"] == {}  # conftest writes the file in 2.0's spelling
     record = json.loads((out / "data" / "grid.json").read_text())
     assert record["n_tasks"] == 15 and record["inclines_deg"] == LOCOHUB_INCLINES and record["dataset"] == LOCOHUB_NAME
     assert [len(record["cases"][c]["train"]) for c in ("case1", "case2")] == [8, 10]

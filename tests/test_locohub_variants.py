@@ -211,3 +211,12 @@ def test_preprocessing_records_the_variant_in_source_json(tmp_path, study, heavy
     assert source["dataset"] == "gtech_like" and source["reading"]["release"] == ["earliest release"]
     assert "periodic linear interpolation" in source["reading"]["phase"]["resampled"]
     assert source["reading"]["left_out"]["task run"] == 4 * fx.N
+
+
+def test_the_bench_row_reads_a_stand_in_with_unused_columns(tmp_path, child_processes):
+    from gaitlib.experiments.bench_locohub import measure, write
+
+    frame = measure(rows=60_000, unused=5, log=lambda _: None)
+    row = frame.iloc[0]
+    assert row["walking_cycles"] > 0 and row["rows_per_s"] > 0 and 0 < row["peak_mib"] < row["peak_budget_mib"]
+    assert "Reading a big LocoHub file" in (write(frame, tmp_path) / "locohub.md").read_text()

@@ -166,11 +166,11 @@ def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "an
     tasks, cohort, left = _chosen_tasks(scans, path)
     _refuse_empty(scans, tasks, path)
     parts = [read_cycles(found, tasks) for found in scans]
-    cycles = _concatenate(parts)
-    if not len(cycles.subject):
+    if not any(len(part.subject) for part in parts):
         raise DataFileError(f"{path} (looks like {scans[0].variant.name}): no walking task with both speed_m_s and "
                             f"incline_deg in task_info (or off the treadmill); walking rows left out: "
                             f"{dict(sum((p.left_out for p in parts), Counter()))}")
+    cycles = _concatenate([part for part in parts if len(part.subject)])
     chosen, side_left = _choose_sides(cycles, side, joints)
     gait = GaitData(source=str(path), side="ipsi" if "ipsi" in cycles.angles else side, synthetic=is_synthetic(path))
     kept = _fill(gait, cycles, chosen, joints, left)
@@ -214,20 +214,22 @@ def _fill(gait: GaitData, cycles: Cycles, chosen: dict[str, tuple[str, str]], jo
     """gait.strides from the chosen leg's cycles; a cycle with that leg missing altogether (a converter's NaN fill)
     is left out and counted, one with some NaN is an error naming it."""
     kept = 0
+    finite = {leg: np.stack([np.isfinite(cycles.angles[leg][j]).all(axis=1) for j in joints]) for leg in cycles.angles}
+    empty = {leg: np.stack([~np.isfinite(cycles.angles[leg][j]).any(axis=1) for j in joints]).all(axis=0)
+             for leg in cycles.angles}
     for subject, (leg, reference_side) in chosen.items():
         mine = cycles.subject == subject
         if leg == "ipsi":
             mine &= cycles.side == reference_side
         angles = {j: cycles.angles[leg][j] for j in joints}
-        finite = np.stack([np.isfinite(angles[j]).all(axis=1) for j in joints])
+        finite_here = finite[leg]
         if leg != "ipsi":
-            empty = np.stack([~np.isfinite(angles[j]).any(axis=1) for j in joints]).all(axis=0)
-            left[f"cycles without the {leg} leg (NaN)"] += int(np.sum(mine & empty))
-            mine &= ~empty
-        broken = np.flatnonzero(mine & ~finite.all(axis=0))
+            left[f"cycles without the {leg} leg (NaN)"] += int(np.sum(mine & empty[leg]))
+            mine &= ~empty[leg]
+        broken = np.flatnonzero(mine & ~finite_here.all(axis=0))
         if broken.size:
             i = broken[0]
-            joint = joints[int(np.argmin(finite[:, i]))]
+            joint = joints[int(np.argmin(finite_here[:, i]))]
             raise DataFileError(f"{cycles.file[i]}: subject {subject}, task {cycles.task[i]} ({cycles.speed[i]:g} m/s, "
                                 f"{cycles.incline[i]:+g} deg), {cycles.label[i]}: NaN or inf in the {leg} {joint} "
                                 "angle")

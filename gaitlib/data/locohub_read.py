@@ -17,7 +17,8 @@ from .loader import N_PHASE, DataFileError
 from .locohub_tasks import check_direction, conditions, parse_json_info, parse_task_info
 from .locohub_variants import INDIVIDUAL_CYCLE, Variant, check_unit, detect_variant, periodic_resampler, phase_grids
 
-BATCH_ROWS = 1 << 20
+BATCH_ROWS = 1 << 18
+READAHEAD = 2  # record batches read ahead: pyarrow's default (16) holds a few hundred MB for nothing here
 STRING_KEYS = ("subject", "task", "task_id", "task_info", "observation_id", "reference_side")
 PHASE_TOLERANCE = 1e-3  # of one whole cycle's 100 % (or 1): float32 storage of a grid point is far finer
 
@@ -82,7 +83,7 @@ class _Codes:
         if not pa.types.is_dictionary(array.type):
             array = pc.dictionary_encode(array.cast(pa.string()) if not pa.types.is_string(array.type) else array)
         names = [str(v) for v in array.dictionary.to_pylist()]
-        lookup = np.array([self.index.setdefault(n, len(self.index)) for n in names] + [-1], dtype=np.int64)
+        lookup = np.array([self.index.setdefault(n, len(self.index)) for n in names] + [-1], dtype=np.int32)
         indices = array.indices.fill_null(len(names)).to_numpy(zero_copy_only=False)
         return lookup[indices]
 
@@ -109,10 +110,11 @@ def _read_columns(file: Path, variant: Variant, tasks: list[str]) -> dict[str, n
     columns = [c for c in variant.columns() if c != "observation_type"]
     dataset = ds.dataset(str(file), format=ds.ParquetFileFormat(
         read_options=ds.ParquetReadOptions(dictionary_columns=[c for c in columns if c in STRING_KEYS])))
-    codes = {c: _Codes() for c in columns if c in STRING_KEYS or not _numeric(dataset.schema.field(c).type)}
+    codes = {c: _Codes() for c in columns if not _numeric(dataset.schema.field(c).type)}  # strings: one code space
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
     try:
-        for batch in dataset.to_batches(columns=columns, filter=wanted, batch_size=BATCH_ROWS):
+        for batch in dataset.to_batches(columns=columns, filter=wanted, batch_size=BATCH_ROWS,
+                                        batch_readahead=READAHEAD, fragment_readahead=1):
             for name in columns:
                 array = batch.column(name)
                 if name in codes:
@@ -183,10 +185,15 @@ def read_cycles(scan_: FileScan, tasks: list[str]) -> Cycles:
     columns = _read_columns(file, variant, tasks)
     speed, incline, left_out = _row_conditions(columns, scan_)
     keep = np.isfinite(speed) & np.isfinite(incline)
-    for name in list(columns):
-        if not name.endswith((".names", ".ranks")):
-            columns[name] = columns[name][keep]
-    speed, incline = speed[keep], incline[keep]
+    if not keep.all():  # rows of walking tasks without conditions (counted in left_out): no copy when there are none
+        for name in list(columns):
+            if not name.endswith((".names", ".ranks")):
+                columns[name] = columns[name][keep]
+        speed, incline = speed[keep], incline[keep]
+    walking_left_out = Counter({f"walking rows without speed and incline ({t})": k for t, k in left_out.items()})
+    if not len(speed):
+        none = np.empty(0, dtype=object)
+        return Cycles(none, none, np.empty(0), np.empty(0), none, none, none, {}, left_out=walking_left_out)
     phase = columns[variant.phase_column]
     keys = [_key(columns, "subject"), _key(columns, "task"), speed, incline]
     keys += [_key(columns, c) for c in variant.identity]
@@ -231,7 +238,7 @@ def read_cycles(scan_: FileScan, tasks: list[str]) -> Cycles:
                   np.full(len(first), str(file), dtype=object), angles,
                   Counter({("inclusive" if g == "inclusive" else "exclusive, resampled"): int(k)
                            for g, k in zip(*np.unique(grid, return_counts=True))}),
-                  Counter({f"walking rows without speed and incline ({t})": k for t, k in left_out.items()}))
+                  walking_left_out)
 
 
 def _key(columns: dict[str, np.ndarray], name: str) -> np.ndarray:

@@ -191,8 +191,12 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     frame = frame[COLUMNS + [c for c in frame.columns if c not in COLUMNS]]
     log(f"[{time.perf_counter() - started:5.0f} s] the explorer's redraw on the study in {output_dir} ...")
     explorer = pd.DataFrame(explorer_redraw(output_dir, 5 if quick else 20))
+    log(f"[{time.perf_counter() - started:5.0f} s] the LocoHub reader on a big file ...")
+    from .bench_locohub import measure as locohub_read
+
+    locohub = locohub_read(rows=1_000_000 if quick else 5_000_000, log=log)  # quick: a fifth, for the same rate
     write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
-          seconds=time.perf_counter() - started, explorer=explorer)
+          seconds=time.perf_counter() - started, explorer=explorer, locohub=locohub)
     return frame
 
 
@@ -235,11 +239,15 @@ def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
 
 
 def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float,
-          explorer: pd.DataFrame | None = None) -> Path:
+          explorer: pd.DataFrame | None = None, locohub: pd.DataFrame | None = None) -> Path:
     from gaitlib.common.runs import write_atomic, write_csv
+
+    from .bench_locohub import section as locohub_section
 
     folder = Path(output_dir) / "bench"
     write_csv(frame, folder / "bench.csv")
+    if locohub is not None:
+        write_csv(locohub, folder / "locohub.csv")
     explorer = pd.DataFrame() if explorer is None else explorer
     if not explorer.empty:
         write_csv(explorer, folder / "explorer.csv")
@@ -302,6 +310,7 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
         "",
         *_personal_section(frame),
         *_explorer_section(explorer, Path(output_dir)),
+        *locohub_section(locohub),
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
     return folder
