@@ -195,8 +195,14 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     from .bench_locohub import measure as locohub_read
 
     locohub = locohub_read(rows=1_000_000 if quick else 5_000_000, log=log)  # quick: a fifth, for the same rate
+    from .bench_soak import MOVES
+    from .bench_soak import measure as explorer_soak
+
+    moves = MOVES // 5 if quick else MOVES
+    log(f"[{time.perf_counter() - started:5.0f} s] the explorer's soak: {moves} slider moves ...")
+    soak = explorer_soak(output_dir, moves)
     write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
-          seconds=time.perf_counter() - started, explorer=explorer, locohub=locohub)
+          seconds=time.perf_counter() - started, explorer=explorer, locohub=locohub, soak=soak)
     return frame
 
 
@@ -239,10 +245,12 @@ def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
 
 
 def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float,
-          explorer: pd.DataFrame | None = None, locohub: pd.DataFrame | None = None) -> Path:
+          explorer: pd.DataFrame | None = None, locohub: pd.DataFrame | None = None,
+          soak: pd.DataFrame | None = None) -> Path:
     from gaitlib.common.runs import write_atomic, write_csv
 
     from .bench_locohub import section as locohub_section
+    from .bench_soak import section as soak_section
 
     folder = Path(output_dir) / "bench"
     write_csv(frame, folder / "bench.csv")
@@ -251,6 +259,8 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
     explorer = pd.DataFrame() if explorer is None else explorer
     if not explorer.empty:
         write_csv(explorer, folder / "explorer.csv")
+    if soak is not None and not soak.empty:
+        write_csv(soak, folder / "explorer_soak.csv")
     singles = frame[frame["model"].isin(PAPER_TRAININGS)]
     complete = set(PAPER_TRAININGS) <= set(frame["model"])
     total = (f"{singles['paper_profile_hours_plain'].sum():.1f} h plain vs "
@@ -310,6 +320,7 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
         "",
         *_personal_section(frame),
         *_explorer_section(explorer, Path(output_dir)),
+        *(soak_section(soak) if soak is not None else []),
         *locohub_section(locohub),
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
