@@ -60,6 +60,7 @@ def test_each_variant_reads_to_the_targets_of_todays(kind, tmp_path, study):
     today = read_locohub(fx.write_key_value(truth.strides, tmp_path / "today.parquet"), study.joints)
     gait = read_locohub(path, study.joints)
     assert gait.subjects == truth.subjects and sorted(gait.strides) == sorted(truth.strides)
+    assert {type(part) for key in gait.strides for part in key} <= {str, float}  # not NumPy's: they go into YAML
     for key, angles in truth.strides.items():
         for joint in study.joints:
             np.testing.assert_allclose(gait.strides[key][joint], angles[joint], rtol=0, atol=tolerance)

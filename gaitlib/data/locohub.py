@@ -132,7 +132,7 @@ def _choose_sides(cycles: Cycles, preferred: str, joints: tuple[str, ...]
     the other leg left out."""
     other = {"right": "left", "left": "right"}[preferred]
     chosen, left = {}, Counter()
-    for subject in sorted(set(cycles.subject)):
+    for subject in sorted({str(name) for name in cycles.subject}):  # plain str: names go into YAML and JSON
         mine = cycles.subject == subject
         if "ipsi" in cycles.angles:
             sides = set(cycles.side[mine])
