@@ -34,7 +34,7 @@ def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
         log = tmp_path / f"batch{number}.log"
         batch = start_batch(out, log)
         try:  # once the batch has taken the lock over and swept what the last one left
-            wait_for(lambda: "batch: profile" in text_of(log), 600, "the batch's first line", process=batch)
+            wait_for(lambda log=log: "batch: profile" in text_of(log), 600, "the batch's first line", process=batch)
             wait_for(condition, 1200, moment, step=0.01, process=batch)
         finally:
             os.kill(batch.pid, signal.SIGKILL)  # the batch's process alone: its jobs must die with it

@@ -58,7 +58,7 @@ def test_a_truncated_mat(standin, copy_of, tmp_path):
     out = copy_of()
     before = tree_state(out)
     done = _batch(out, "--data-path", str(bad))
-    _refused_before_any_job(done, out, before, str(bad), "h5py cannot read it")
+    _refused_before_any_job(done, out, before, str(bad), "truncated file")
     record("a truncated .mat (half of it)", "refuses before any job runs (exit 2); the output folder is untouched",
            f"`error: {done.stderr.strip().splitlines()[-1][len('error: '):][:160]}...`", "yes (untouched)")
 
@@ -72,8 +72,10 @@ def test_a_mat_whose_strides_hold_nan(standin, reference, copy_of, tmp_path):
             trial = next(iter(trial.values()))
         angles = trial["kinematics/jointangles/right/knee/x"]
         values = angles[()]
-        values[..., 3] = np.nan  # one stride's samples, whichever way the file is oriented
-        values[3, ...] = np.nan
+        if values.shape[0] == 150:  # MATLAB's layout on disk: samples x strides
+            values[:, 3] = np.nan  # stride 4, which stepsout keeps
+        else:
+            values[3, :] = np.nan
         angles[...] = values
     out = copy_of()
     targets = (out / "data" / "targets.csv").stat().st_mtime_ns
