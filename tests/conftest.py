@@ -19,9 +19,9 @@ KERNEL = os.environ["GAITLIB_KERNEL"]
 
 def _share_compiled_epochs() -> None:
     """The tests' own trainings reuse compiled epochs as the batch's jobs do (before TensorFlow starts)."""
-    from gaitlib.common.processes import with_xla_cache
+    from gaitlib.common.processes import with_cpu_pins, with_xla_cache
 
-    os.environ.update(with_xla_cache(dict(os.environ)))
+    os.environ.update(with_xla_cache(with_cpu_pins(dict(os.environ))))  # and the batch's CPU pins, for child processes
 
 
 _share_compiled_epochs()

@@ -48,6 +48,27 @@ def xla_cache_dir() -> Path | None:
     return (Path(chosen) if chosen else cache_home / "gaitlib" / "xla") / _machine()
 
 
+# The kernels every process of the study is held to, so that any x86-64 CPU with AVX2 and FMA computes the same bits
+# (docs/reproducibility.md, "Across CPUs"): oneDNN (TensorFlow's kernels) and XLA (the compiled epochs) would use
+# AVX-512 where the CPU has it, and OpenBLAS (NumPy's matrix products: the baselines, the controller) its SkylakeX
+# kernels. They are read when each library loads or first runs: a process must start with them.
+CPU_PINS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "XLA_FLAGS": "--xla_cpu_max_isa=AVX2", "OPENBLAS_CORETYPE": "Haswell"}
+PINS_VARIABLE = "GAITLIB_CPU_PINS"  # 'off': the libraries choose their kernels by CPU (experiments.cpu_dependence)
+
+
+def with_cpu_pins(env: dict[str, str], pins: dict[str, str] | None = None) -> dict[str, str]:
+    """``env`` with ``pins`` (the study's CPU_PINS by default, unless ``env`` turns them off); XLA_FLAGS are merged
+    with any already there."""
+    if pins is None and env.get(PINS_VARIABLE, "").strip().lower() == "off":
+        return dict(env)
+    pins = CPU_PINS if pins is None else pins
+    merged = {**env, **{k: v for k, v in pins.items() if k != "XLA_FLAGS"}}
+    if "XLA_FLAGS" in pins:
+        kept = [flag for flag in env.get("XLA_FLAGS", "").split() if not flag.startswith("--xla_cpu_max_isa")]
+        merged["XLA_FLAGS"] = " ".join([*kept, pins["XLA_FLAGS"]])
+    return merged
+
+
 def with_xla_cache(env: dict[str, str]) -> dict[str, str]:
     """``env`` with ``TF_XLA_FLAGS`` naming the persistent compilation cache (other flags there are kept; a cache
     flag already there wins). For a process that has not started TensorFlow yet."""

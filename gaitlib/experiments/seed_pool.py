@@ -89,16 +89,16 @@ def seed_output(output_dir: Path, model: str, seed: int) -> Path:
 
 
 def _environment() -> None:
-    """The batch's job environment (``study.runner``): one thread everywhere, the XLA cache; set before the
-    workers start, so that their TensorFlow starts with it."""
+    """The batch's job environment (``study.runner``): one thread everywhere, the CPU pins, the XLA cache; set
+    before the workers start, so that their TensorFlow starts with it."""
     from gaitlib.common.config import load_study
-    from gaitlib.common.processes import with_xla_cache
+    from gaitlib.common.processes import with_cpu_pins, with_xla_cache
 
     threads = str(load_study().training_threads)
     os.environ.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
                       OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    os.environ.update(with_xla_cache(dict(os.environ)))
+    os.environ.update(with_xla_cache(with_cpu_pins(dict(os.environ))))
 
 
 def _bigru_seeds(first: dict[str, float], seeds: int, jobs: int, budget_min: float) -> int:

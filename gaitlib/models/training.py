@@ -49,6 +49,7 @@ def configure_threads(threads: int) -> None:
     threads = int(threads)
     if threads < 1:
         raise ValueError(f"threads={threads}: need at least 1 thread")
+    _pin_kernels()
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=threads, user_api="blas")  # for the rest of the process: the BLAS sgemm's sums
@@ -68,6 +69,19 @@ def configure_threads(threads: int) -> None:
             f"and its thread pools cannot change now ({err}). Restart the kernel / process and call "
             f"gaitlib.models.training.configure_threads({threads}) before running any TensorFlow op (e.g. first thing "
             "after importing gaitlib.models.training), so that every training uses the same threads.") from err
+
+
+def _pin_kernels() -> None:
+    """oneDNN's and XLA's CPU pins (``common.processes.CPU_PINS``) for a process started without them, such as a
+    notebook opened by hand: both libraries read them when they first run, which is after import. (OpenBLAS reads
+    its pin when NumPy loads: only a process started with it has it, as the batch's jobs are.)"""
+    from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
+
+    if os.environ.get(PINS_VARIABLE, "").strip().lower() == "off":
+        return
+    chosen = {"ONEDNN_MAX_CPU_ISA": "ONEDNN_MAX_CPU_ISA" in os.environ,
+              "XLA_FLAGS": "--xla_cpu_max_isa" in os.environ.get("XLA_FLAGS", "")}  # a process's own choice stays
+    os.environ.update(with_cpu_pins(dict(os.environ), {k: CPU_PINS[k] for k, given in chosen.items() if not given}))
 
 
 def set_seed(seed: int) -> None:

@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from gaitlib.common.config import load_profile, load_study
-from gaitlib.common.processes import die_with_parent, end_process_tree, with_xla_cache
+from gaitlib.common.processes import die_with_parent, end_process_tree, with_cpu_pins, with_xla_cache
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for
 from gaitlib.common.validation import JOB_TIME_LIMIT
@@ -254,6 +254,7 @@ class Runner:
         env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
                    OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+        env = with_cpu_pins(env)  # the kernels of an AVX2 CPU on any CPU: the same bits on any x86-64 with AVX2 and FMA
         if self.client is None:  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds); a
             env = with_xla_cache(env)  # cluster worker names its own cache, for its own CPU (cluster.run_job)
         if self.lock_token:
