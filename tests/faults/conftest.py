@@ -23,10 +23,15 @@ from conftest import KERNEL, REPO
 BATCH_ARGS = ("--profile", "smoke", "--cases", "1", "--models", "gru", "--only", "main", "loso",
               "--loso-subjects", "AB01", "--jobs", "2")
 # What the byte-for-byte comparison leaves out: files that say when or how long, not what (an executed notebook's
-# timings, a seed's wall time, the .keras archive's save date and the checksums that digest those two, the HTML
-# report and its figures' pages, the batch's own records and logs).
-NOT_RESULTS = (".batch", "logs", "reports", "batch.json")
+# timings, a seed's wall time, the .keras archive's save date and the checksums that digest those two, the batch's
+# own records and logs), and the report's products, rebuilt from the run files whenever they change (its HTML pages,
+# its tables, which carry each seed's wall seconds and pandas' random style ids, and its figures).
+RESULTS = ("data", "runs", "baselines", "loso", "personal")
 NOT_RESULT_NAMES = ("timing.yaml", "model.keras", "checksums.json")
+# In a run's records (params.yaml, source.json), what says which checkout and when, not what: the git commit, the
+# digest of the gaitlib source (both change when someone commits or edits beside the suite) and a LOSO fold's wall
+# seconds. The rest of each record, and every other file, is compared byte for byte.
+PROVENANCE = ("git", "gaitlib_source", "seconds", "wall_s")
 ROWS: list[dict[str, str]] = []
 TABLE_START, TABLE_END = "<!-- faults table: written by make faults -->", "<!-- end of the faults table -->"
 
@@ -76,13 +81,31 @@ def result_files(folder: Path, places: tuple[Path, ...] = ()) -> dict[str, str]:
     found = {}
     for path in sorted(folder.rglob("*")):
         relative = path.relative_to(folder)
-        if (path.is_file() and relative.parts[0] not in NOT_RESULTS and path.name not in NOT_RESULT_NAMES
-                and path.suffix != ".ipynb"):
+        if (path.is_file() and relative.parts[0] in RESULTS and path.name not in NOT_RESULT_NAMES
+                and path.suffix != ".ipynb" and not path.name.startswith(".")):
             content = path.read_bytes()
             for place in sorted({str(folder), *map(str, places)}, key=len, reverse=True):
                 content = content.replace(place.encode(), b"<out>")
+            if path.name in ("params.yaml", "source.json"):
+                content = _without_provenance(content)
             found[relative.as_posix()] = hashlib.sha256(content).hexdigest()
     return found
+
+
+def _without_provenance(content: bytes) -> bytes:
+    """A record (YAML or JSON) without its ``PROVENANCE`` keys, at any depth, as canonical JSON."""
+    import json
+
+    import yaml
+
+    def strip(value):
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items() if k not in PROVENANCE}
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        return value
+
+    return json.dumps(strip(yaml.safe_load(content)), sort_keys=True, default=str).encode()
 
 
 def differences(reference: Path, folder: Path) -> list[str]:
