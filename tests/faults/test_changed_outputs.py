@@ -44,7 +44,7 @@ def test_changed_and_truncated_outputs_are_found_and_rebuilt(reference, copy_of)
         assert str(path.relative_to(out)) in text, (path, text[-4000:])
     assert "ok  train case1 gru-proposed" in text and "ok  baselines case1" in text and "ok  report" in text
     executed = (run / "02_train.ipynb").read_text()
-    assert "seeds [1, 2]" in executed and "reused" not in executed.split("seeds [1, 2]", 1)[1][:20]  # none reused
+    assert "seeds [1, 2] (0 reused)" in executed  # a changed seed is never read as good
     # The changed folders were set aside, with the changed bytes, not overwritten; the report rebuilt the combined
     # file from the folds (a report output, no run folder of its own).
     aside = out / ".batch" / "set-aside"  # <time>/<the folder's path in the output folder>
