@@ -95,8 +95,8 @@ def _free_port() -> int:
 
 @pytest.fixture
 def explorer_server(smoke_batch, tmp_path, child_processes):
-    """``make explore``'s Voila on a private copy of the smoke batch (the notebook saves its view there), on loopback;
-    stopped, with its kernels, when the test ends."""
+    """``make explore``'s Voila (its config: a kernel preheated before the page is asked for) on a private copy of the
+    smoke batch, on loopback; stopped, with its kernels, when the test ends."""
     import signal
     import subprocess
     import sys
@@ -134,15 +134,22 @@ def explorer_server(smoke_batch, tmp_path, child_processes):
         log.close()
 
 
-def test_explorer_in_a_real_browser(explorer_server, browser):
-    """The explorer as a person meets it: served by Voila, opened in Chromium; moving the speed slider and choosing
-    another model redraw the figure, and the title names what is drawn."""
+FIRST_VIEW_S = 20.0  # generous: the page opens in 5-11 s on a loaded 2-core machine (docs/explore.md), was 25-32 s
+
+
+def test_explorer_in_a_real_browser(explorer_server, browser, tmp_path):
+    """The explorer as a person meets it: served by Voila, opened in Chromium, its first view within FIRST_VIEW_S of
+    the request, and nothing written by opening it; moving the speed slider and choosing another model redraw the
+    figure, and the title names what is drawn."""
+    import time
+
     from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support.ui import Select, WebDriverWait
 
     url, out, log = explorer_server
+    requested = time.perf_counter()
     browser.get(url)
 
     def title() -> str:
@@ -164,7 +171,13 @@ def test_explorer_in_a_real_browser(explorer_server, browser):
     except Exception:
         raise AssertionError(f"the explorer never drew; Voila's log:\n{log.read_text()[-3000:]}") from None
     first_title, first_image = title(), WebDriverWait(browser, 30).until(lambda _: image())
+    first_view = time.perf_counter() - requested
+    print(f"explorer: first view {first_view:.1f} s after the request")
+    assert first_view < FIRST_VIEW_S, f"the first view took {first_view:.1f} s (bound {FIRST_VIEW_S:.0f} s)"
     assert "1.00 m/s" in first_title and first_image.startswith("blob:"), first_title
+    page = browser.execute_script("return document.body.innerText")
+    assert "saved" not in page and "headless" not in page, "the headless run's cell shows on the served page"
+    assert not (out / "explore").exists(), "opening the page wrote files"
     handle = browser.find_element(By.CSS_SELECTOR, ".explore-speed .noUi-handle")
     handle.click()
     for _ in range(3):
@@ -188,6 +201,7 @@ def test_explorer_in_a_real_browser(explorer_server, browser):
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]
               and not any(cdn in e["message"] for cdn in VOILA_CDN_STYLES)]
     assert errors == [], errors
-    shot = out / "explore" / "explorer.png"
+    assert not (out / "explore").exists(), "moving a slider or choosing a model wrote files"
+    shot = tmp_path / "explorer.png"
     browser.save_screenshot(str(shot))
     assert shot.stat().st_size > 20_000

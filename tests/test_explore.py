@@ -142,14 +142,47 @@ def test_the_widgets_switch_between_a_baseline_and_a_trained_run(smoke_batch, tm
     assert widgets.explorer.seed is None and "Interpolation (baseline), case 1" in widgets.title.value
 
 
+def test_opening_draws_the_first_view_only_and_writes_nothing(smoke_batch, tmp_path, monkeypatch):
+    """The first view needs the live figure: the walk is drawn when its tab is shown, the subjects come from
+    data/source.json (the strides are read to personalize), and nothing is written before Export."""
+    import json
+
+    from gaitlib.baselines.fsm import FSMModel
+    from gaitlib.explore import explorer_widget
+
+    out, _ = smoke_batch
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    widgets = explorer_widget(out, export_dir=tmp_path / "explore")
+    assert widgets.image.value[:4] == b"\x89PNG" and widgets.walk_image.value == b""
+    assert widgets.explorer.data._gait is None
+    assert list(widgets.subject.options) == json.loads((out / "data" / "source.json").read_text())["subjects"]
+    widgets.tabs.selected_index = 1  # the walk tab
+    assert widgets.walk_image.value[:4] == b"\x89PNG"
+    drawn = widgets.walk_image.value
+    widgets.model.value = next(k for k, run in enumerate(widgets.explorer.runs) if run.model == "gru")
+    assert widgets.walk_image.value not in (b"", drawn), "the walk on screen follows the run"
+    assert not (tmp_path / "explore").exists() and {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before
+    # the nearest grid task is the FSM baseline's rule, on every grid task
+    data, targets = widgets.explorer.data, widgets.explorer.data.targets
+    fsm = FSMModel().fit(targets, list(targets.tasks), data.study)
+    speeds, inclines = np.meshgrid(np.linspace(0.75, 1.25, 11), np.linspace(-10, 10, 17))
+    for speed, incline in zip(speeds.ravel(), inclines.ravel()):
+        expected = fsm.train_tasks[int(fsm.nearest_index(np.array([speed]), np.array([incline]))[0])]
+        assert data.nearest(speed, incline).task == expected, (speed, incline)
+    # a page whose address asks for another view gets it; one that asks for the default keeps the first build
+    monkeypatch.setenv("QUERY_STRING", "case=2&seed=1")
+    asked = explorer_widget(out, page=True, model="gru", case=1, export_dir=tmp_path / "explore")
+    assert asked.explorer.run.case == 2 and asked.explorer.seed == 1
+
+
 def test_notebook_runs_headless(smoke_batch, tmp_path, child_processes):
     import papermill
 
     out, _ = smoke_batch
     executed = tmp_path / "07_explore.ipynb"
     papermill.execute_notebook(str(REPO / "notebooks" / "07_explore.ipynb"), str(executed), kernel_name=KERNEL,
-                               parameters={"output_dir": str(out), "export_dir": str(tmp_path / "explore")},
-                               progress_bar=False)
+                               parameters={"output_dir": str(out), "export_dir": str(tmp_path / "explore"),
+                                           "save_view": True}, progress_bar=False)
     figures = sorted(p.name for p in (tmp_path / "explore").glob("*.png"))
     assert figures == ["explore-walk.png", "explore.png"]
     assert (tmp_path / "explore" / "explore.png").stat().st_size > 20_000

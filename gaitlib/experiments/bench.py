@@ -57,6 +57,7 @@ from .bench_measures import (
     bench_keras_latency,
     bench_throughput,
     bench_training,
+    explorer_open,
     explorer_redraw,
     peak_gflops,
     synthetic_personal_reference,
@@ -191,6 +192,9 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     frame = frame[COLUMNS + [c for c in frame.columns if c not in COLUMNS]]
     log(f"[{time.perf_counter() - started:5.0f} s] the explorer's redraw on the study in {output_dir} ...")
     explorer = pd.DataFrame(explorer_redraw(output_dir, 5 if quick else 20))
+    opened = explorer_open(output_dir)
+    if opened is not None:
+        explorer.attrs["open"] = opened
     log(f"[{time.perf_counter() - started:5.0f} s] the LocoHub reader on a big file ...")
     from .bench_locohub import measure as locohub_read
 
@@ -201,8 +205,12 @@ def run(models_wanted: list[str], output_dir: Path, quick: bool, seed: int, epoc
     moves = MOVES // 5 if quick else MOVES
     log(f"[{time.perf_counter() - started:5.0f} s] the explorer's soak: {moves} slider moves ...")
     soak = explorer_soak(output_dir, moves)
+    from .bench_pins import measure as pins_cost
+
+    log(f"[{time.perf_counter() - started:5.0f} s] the CPU pins' cost ...")
+    pins = pins_cost(1 if quick else 2)
     write(frame, output_dir, quick=quick, peak_note=peak_note, source=source,
-          seconds=time.perf_counter() - started, explorer=explorer, locohub=locohub, soak=soak)
+          seconds=time.perf_counter() - started, explorer=explorer, locohub=locohub, soak=soak, pins=pins)
     return frame
 
 
@@ -241,15 +249,28 @@ def _explorer_section(explorer: pd.DataFrame, output_dir: Path) -> list[str]:
             "", (f"On the study in {output_dir}: a redraw of notebooks/07_explore's live view after a speed slider "
                  "move (the run's curve, the data at the nearest grid task, the baselines, the figure blitted and "
                  "encoded as PNG; the browser's own display not included) against a bare controller query of the "
-                 "same 150-point stride, medians over the sweep, side by side. Budget: 150 ms, to feel live."), ""]
+                 "same 150-point stride, medians over the sweep, side by side. Budget: 150 ms, to feel live."), "",
+            *_open_lines(explorer.attrs.get("open"))]
+
+
+def _open_lines(opened: dict | None) -> list[str]:
+    """The explorer's open in a fresh kernel: its imports, then its widgets and first view."""
+    if not opened:
+        return []
+    return [f"Opening the explorer, in a fresh interpreter as a page's kernel: imports {opened['import_s']:.1f} s, "
+            f"widgets and first view {opened['widgets_s']:.1f} s, {opened['first_view_s']:.1f} s in all "
+            f"({opened['cpu_s']:.1f} s CPU); the kernel's start and the browser's rendering come on top "
+            "(tests/test_browser.py times the whole page, against 10 s). Served by `make explore`, the imports "
+            "and the default view are done before the page is asked for (Voilà's preheated kernel).", ""]
 
 
 def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, source: str, seconds: float,
           explorer: pd.DataFrame | None = None, locohub: pd.DataFrame | None = None,
-          soak: pd.DataFrame | None = None) -> Path:
+          soak: pd.DataFrame | None = None, pins: pd.DataFrame | None = None) -> Path:
     from gaitlib.common.runs import write_atomic, write_csv
 
     from .bench_locohub import section as locohub_section
+    from .bench_pins import section as pins_section
     from .bench_soak import section as soak_section
 
     folder = Path(output_dir) / "bench"
@@ -261,6 +282,8 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
         write_csv(explorer, folder / "explorer.csv")
     if soak is not None and not soak.empty:
         write_csv(soak, folder / "explorer_soak.csv")
+    if pins is not None:
+        write_csv(pins, folder / "pins.csv")
     singles = frame[frame["model"].isin(PAPER_TRAININGS)]
     complete = set(PAPER_TRAININGS) <= set(frame["model"])
     total = (f"{singles['paper_profile_hours_plain'].sum():.1f} h plain vs "
@@ -322,6 +345,7 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
         *_explorer_section(explorer, Path(output_dir)),
         *(soak_section(soak) if soak is not None else []),
         *locohub_section(locohub),
+        *pins_section(pins),
     ])
     write_atomic(folder / "bench.md", lambda tmp: Path(tmp).write_text(text))
     return folder

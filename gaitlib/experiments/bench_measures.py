@@ -264,3 +264,33 @@ def explorer_redraw(output_dir: Path | str, repeats: int = 20) -> list[dict]:
                      "redraw_ms": float(np.median(redraw_ms)), "redraw_p90_ms": float(np.percentile(redraw_ms, 90)),
                      "redraw_to_query": float(np.median(redraw_ms) / np.median(query_ms))})
     return rows
+
+
+OPEN_SCRIPT = """
+import json, sys, time
+start = time.perf_counter()
+import ipywidgets
+from gaitlib.explore import explorer_widget
+imported = time.perf_counter()
+app = explorer_widget(sys.argv[1])
+built = time.perf_counter()
+print(json.dumps({"import_s": imported - start, "widgets_s": built - imported, "first_view_s": built - start,
+                  "cpu_s": time.process_time()}))
+"""
+
+
+def explorer_open(output_dir: Path | str) -> dict | None:
+    """What opening the explorer costs its kernel before the first view, in a fresh interpreter as a page's kernel
+    is: importing ``gaitlib.explore`` (and ipywidgets), then its widgets built and the first view drawn (seconds;
+    ``cpu_s`` of both). The kernel's start and the browser's own rendering come on top (tests/test_browser.py times
+    the whole page). None without a trained run in ``output_dir``."""
+    import json
+    import subprocess
+
+    from gaitlib.evaluation.run_models import find_run_models
+
+    if not any(run.kind == "model" for run in find_run_models(output_dir)):
+        return None
+    found = subprocess.run([sys.executable, "-c", OPEN_SCRIPT, str(output_dir)], capture_output=True, text=True,
+                           check=True, timeout=300)
+    return json.loads(found.stdout.strip().splitlines()[-1])

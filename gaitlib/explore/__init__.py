@@ -7,17 +7,24 @@ a personalized controller from a few strides, a continuous walk, and the curves 
 files; ``explorer_widget`` wires it to ipywidgets.
 """
 
-from .app import Explorer, query_choice
+from .app import Explorer, page_query, query_choice
 from .sources import SEED_MEAN, StudyData, chosen_controller, read_strides_csv, write_strides_csv
 
 
-def explorer_widget(output_dir, **choice):
+def explorer_widget(output_dir, page: bool = False, **choice):
     """The explorer's widgets on ``output_dir`` (``choice``: ``Explorer``'s model, case, encoding, seed, speed,
-    incline and export folder)."""
+    incline and export folder). ``page``: for a served page, built before its request arrives (in the kernel Voilà
+    starts ahead, notebooks/explore-config/voila.json), then built again only when the page address asks for
+    another view (``?model=...``, ``query_choice``)."""
     from .widgets import ExplorerWidgets
 
-    return ExplorerWidgets(Explorer(output_dir, **choice))
+    widgets = ExplorerWidgets(Explorer(output_dir, **choice))
+    asked = query_choice(page_query()) if page else {}
+    if asked and any(choice.get(key) != value for key, value in asked.items()):
+        widgets.close()
+        widgets = ExplorerWidgets(Explorer(output_dir, **{**choice, **asked}))
+    return widgets
 
 
-__all__ = ["Explorer", "query_choice", "SEED_MEAN", "StudyData", "chosen_controller", "explorer_widget",
+__all__ = ["Explorer", "page_query", "query_choice", "SEED_MEAN", "StudyData", "chosen_controller", "explorer_widget",
            "read_strides_csv", "write_strides_csv"]

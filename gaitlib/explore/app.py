@@ -224,6 +224,19 @@ def query_choice(query: str) -> dict[str, object]:
     return choice
 
 
+def page_query() -> str:
+    """The page address's query string when Voilà serves the notebook, else ''. A kernel Voilà started ahead of any
+    request (``preheat_kernel``, notebooks/explore-config/voila.json: it has imported and read what every page needs)
+    waits here for its page's request."""
+    import os
+
+    if os.environ.get("VOILA_PREHEAT") == "True":
+        from voila.utils import wait_for_request
+
+        wait_for_request()
+    return os.environ.get("QUERY_STRING", "")
+
+
 def download_link(path: Path, text: str) -> str:
     """An HTML link that downloads ``path``'s bytes from the page itself (Voilà serves no files of ours)."""
     kind = "text/csv" if path.suffix == ".csv" else "application/octet-stream"

@@ -10,12 +10,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gaitlib.baselines.fsm import FSMModel
 from gaitlib.common.config import Study, Task, task_key
-from gaitlib.common.runs import data_dir, study_for
-from gaitlib.data import load_study_gait
-from gaitlib.data.preprocess import kept_strides_of, load_targets
-from gaitlib.deploy.controller import Controller
+from gaitlib.common.runs import data_dir, read_source, study_for
+from gaitlib.data.preprocess import kept_strides_of, load_targets, normalise
+from gaitlib.deploy.controller import Controller, TaskCurves
 from gaitlib.evaluation.run_models import RunModel
 
 SEED_MEAN = "mean"          # the seed choice that averages every seed's controller
@@ -77,9 +75,18 @@ class StudyData:
         self.study = study_for(self.output_dir, study)
         self.targets = load_targets(self.output_dir, self.study)
         self.joints = tuple(self.targets.joints)
-        # Every grid task as the FSM baseline holds them: its nearest-task rule is the one "nearest" means here.
-        self._grid = FSMModel().fit(self.targets, list(self.targets.tasks), self.study)
+        # Every grid task under the FSM baseline's nearest-task rule (the controller's TaskCurves, its one
+        # implementation): "nearest" means here what it means there, without importing the baselines' fitting.
+        tasks = np.array(self.targets.tasks, dtype=float).reshape(-1, 2)
+        self._grid = TaskCurves({"rule": "nearest", "curves": "curves", "points": "points", "tasks": "tasks"},
+                                {"curves": self.targets.mean, "points": self._normalised(tasks), "tasks": tasks})
         self._gait = None
+        self._subjects: list[str] | None = None
+
+    def _normalised(self, tasks: np.ndarray) -> np.ndarray:
+        """(N, 2) normalised (speed, incline): where task distances are measured."""
+        return np.stack([normalise(tasks[:, 0], "speed", self.study), normalise(tasks[:, 1], "incline", self.study)],
+                        axis=-1)
 
     @property
     def speeds_mps(self) -> tuple[float, ...]:
@@ -91,19 +98,28 @@ class StudyData:
 
     def nearest(self, speed_mps: float, incline_deg: float) -> NearestTask:
         """The grid task nearest the query in normalised (speed, incline), ties to the lower speed, then incline."""
-        task = self._grid.train_tasks[int(self._grid.nearest_index(np.array([speed_mps]), np.array([incline_deg]))[0])]
-        best = self.targets.tasks.index(task)
+        best = int(self._grid.nearest(self._normalised(np.array([[speed_mps, incline_deg]], dtype=float)))[0])
+        task = self.targets.tasks[best]
         return NearestTask(task, self.targets.mean[best], self.targets.se[best],
                            round(task[0] - speed_mps, 6), round(task[1] - incline_deg, 6))
 
     def gait(self):
-        """The strides the targets came from (data/source.json's record), read once."""
+        """The strides the targets came from (data/source.json's record), read once, when first asked for."""
         if self._gait is None:
+            from gaitlib.data import load_study_gait
+
             self._gait = load_study_gait(self.output_dir, self.study)
         return self._gait
 
     def subjects(self) -> list[str]:
-        return list(self.gait().subjects)
+        """The data's subjects, as data/source.json lists them (the strides are read only to personalize)."""
+        if self._subjects is None:
+            try:
+                listed = read_source(self.output_dir).get("subjects")
+            except (OSError, ValueError):
+                listed = None
+            self._subjects = [str(s) for s in listed] if isinstance(listed, list) else list(self.gait().subjects)
+        return list(self._subjects)
 
     def calibration_task(self) -> Task:
         """Where the study's personalization records a person's calibration strides (params ``personalization``)."""

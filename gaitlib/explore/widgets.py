@@ -1,5 +1,6 @@
 """The explorer's controls (ipywidgets): run, seed, speed and incline, personalization and export, wired to an
-``Explorer``; every change redraws the view."""
+``Explorer``; every change redraws the view. The walk is drawn when its tab is shown (the first view needs only
+the live one), and nothing is written before a person presses Export."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from .sources import SEED_MEAN, STRIDES_COLUMNS
 from .view import png
 
 LAYOUT = w.Layout(width="420px")
+WALK_TAB = 1
 
 
 class ExplorerWidgets:
@@ -67,12 +69,13 @@ class ExplorerWidgets:
                                w.VBox([self.speed, self.incline, self.grid_note, self.query])]),
                        self.title, self.image, self.status,
                        w.HBox([self.export_curve, self.export_npz]), self.exported])
-        tabs = w.Tab([live, w.VBox([self.walk_image]), self.personal_box])
+        self.tabs = tabs = w.Tab([live, w.VBox([self.walk_image]), self.personal_box])
         for k, name in enumerate(("live view", "walk", "personalize")):
             tabs.set_title(k, name)
+        self._walk_drawn = False  # for the chosen run and personalization
+        tabs.observe(lambda _: self._walk_if_shown(), "selected_index")
         self.box = w.VBox([tabs])
         self.redraw()
-        self.redraw_walk()
 
     def _build_personal(self, style: dict) -> None:
         e = self.explorer
@@ -162,7 +165,7 @@ class ExplorerWidgets:
         self._sync_sliders()
         self.personal_status.value = ""
         self.redraw()
-        self.redraw_walk()
+        self._walk_stale()
 
     def _on_slider(self) -> None:
         if self._quiet:
@@ -186,12 +189,12 @@ class ExplorerWidgets:
             e.personalize(self.personal_source.value, self.subject.value or "", self.n_strides.value,
                           self.csv_path.value, self.method.value,
                           (self.calibration_speed.value, self.calibration_incline.value))
-        except (OSError, ValueError) as err:
+        except (OSError, ValueError, KeyError) as err:  # KeyError: a data file moved since the study (its strides)
             self.personal_status.value = f"<span style='color:#b00'>{html.escape(str(err))}</span>"
             return
         self.personal_status.value = html.escape(e.personal_note or "population controller")
         self.redraw()
-        self.redraw_walk()
+        self._walk_stale()
 
     def _on_export(self, export, what: str) -> None:
         try:
@@ -200,6 +203,15 @@ class ExplorerWidgets:
             self.exported.value = f"<span style='color:#b00'>{html.escape(str(err))}</span>"
             return
         self.exported.value = download_link(path, f"download {what}")
+
+    def close(self) -> None:
+        """Close every widget of this explorer (a page that asked for another view replaces it)."""
+        def close_all(widget) -> None:
+            for child in getattr(widget, "children", ()):
+                close_all(child)
+            widget.close()
+
+        close_all(self.box)
 
     def redraw(self) -> None:
         image, title = self.explorer.draw(titled=False)  # the title is the HTML line above the image
@@ -210,3 +222,13 @@ class ExplorerWidgets:
 
     def redraw_walk(self) -> None:
         self.walk_image.value = png(self.explorer.walk())
+        self._walk_drawn = True
+
+    def _walk_stale(self) -> None:
+        """The run or personalization changed: redraw the walk now if it is on screen, else when it is shown."""
+        self._walk_drawn = False
+        self._walk_if_shown()
+
+    def _walk_if_shown(self) -> None:
+        if self.tabs.selected_index == WALK_TAB and not self._walk_drawn:
+            self.redraw_walk()
