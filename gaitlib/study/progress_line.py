@@ -30,14 +30,17 @@ class ProgressLine:
                  runs: Iterable[str] | None = None, file=None):
         self.jobs = {job.name: job for job in jobs}
         self.forecast = Forecast(jobs, needs, slots, pace, runs)
+        running = len(self.jobs) if runs is None else len(set(runs))
+        print(f"expected: {clock(self.forecast.first)} for {running} of {len(jobs)} jobs to run, {slots} at a time, "
+              f"at this machine's pace from {pace.where}", file=file or sys.stdout, flush=True)
         self.progress_dir = Path(progress_dir)
         self.started: dict[str, float] = {}    # running job -> time.time() at its start
         self.credited: dict[str, float] = {}   # running job -> the cost counted done so far (finished trainings)
         self.warned: set[str] = set()
         self.jobs_done = 0
-        self.bar = tqdm(total=round(sum(job.cost for job in jobs), 1), desc=f"study: 0/{len(jobs)} jobs",
-                        file=file or sys.stdout, unit="cost-s", bar_format=BAR_FORMAT)
-        self.bar.set_postfix_str(f"ETA {clock(self.forecast.first)}", refresh=True)
+        self.bar = tqdm(total=sum(job.cost for job in jobs), desc=f"study: 0/{len(jobs)} jobs",
+                        file=file or sys.stdout, unit="cost-s", bar_format=BAR_FORMAT,
+                        postfix=f"ETA {clock(self.forecast.first)}")
 
     def note(self, text: str) -> None:
         """A line above the bar."""

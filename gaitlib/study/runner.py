@@ -355,7 +355,7 @@ class Runner:
         """Every job, each once the jobs writing its inputs are done, the longest ready one first; when the
         preprocessing fails, nothing else runs."""
         from .progress_line import ProgressLine
-        from .schedule import clock, dependencies, machine_pace, previous_cost, start_order
+        from .schedule import dependencies, machine_pace, previous_cost, start_order
 
         for job in jobs:  # the last batch's measured time beats the estimate
             job.cost = previous_cost(self._state_file(job)) or job.cost
@@ -369,8 +369,6 @@ class Runner:
         runs = self._expected_to_run(jobs, needs)
         line = ProgressLine(jobs, needs, slots, pace, self.progress_dir, runs)
         self.forecast = line.forecast
-        line.note(f"expected: {clock(line.forecast.first)} for {len(runs)} of {len(jobs)} jobs to run, "
-                       f"{slots} at a time, at this machine's pace from {pace.where}")
         poll_s = 5.0  # how often the line reads the running jobs' reports
         try:
             with ThreadPoolExecutor(slots) as pool:
