@@ -1,5 +1,5 @@
 # The study's fixed facts (docs/study.md sections 1-4). One place for each.
-seed: 42                      # default seed for synthetic data and training
+seed: 42                      # seed of the synthetic data and of personalization's stride draws (training: a profile's seeds)
 side: right                   # leg whose angles are modelled
 joints: [hip, knee, ankle]    # model outputs, in this order
 n_phase: 150                  # samples per gait cycle
@@ -37,8 +37,8 @@ synthetic:
 
 # The training recipe `converge` (docs/study.md 16) of every training: main runs, the periodic ablation, LOSO
 # folds, the search's trials and final fit. A profile's `recipe: paper` trains as the paper did instead
-# (fixed epochs, no clipping, no schedule, the last epoch's weights). Chosen on training tasks only: README
-# "Training to convergence".
+# (fixed epochs, no clipping, no schedule, the last epoch's weights). Chosen on training tasks only:
+# docs/convergence.md.
 recipe:
   clipnorm: 1.0        # gradients clipped by global norm (Keras' global_clipnorm)
   warmup_epochs: 10    # the rate ramps up linearly to the profile's learning_rate over the first epochs

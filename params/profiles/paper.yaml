@@ -9,7 +9,7 @@ recipe: converge        # docs/study.md 16: clipping, schedule, stop at converge
 fast: true
 tune: false
 validation_tasks: 2
-search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (README "On a cluster")
+search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (docs/cluster.md)
 search:
   max_trials: 10
   epochs: [100, 500]

@@ -9,14 +9,16 @@ recipe: converge        # docs/study.md 16: clipping, schedule, stop at converge
 fast: true
 tune: false
 validation_tasks: 2
-search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (README "On a cluster")
+search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (docs/cluster.md)
 search:
   max_trials: 5
   epochs: [50, 200]
   learning_rate: [0.0003, 0.01]
   batch_size: [10, 32, 64]
-# Beyond the paper (docs/study.md 14, 13), cut to keep `make study` near 45 minutes on 2 cores (measured: 47.7):
+# Beyond the paper (docs/study.md 14, 13), cut for 2 cores: the last whole quick study took 64.1 min in the batch,
+# 67.3 min from `make study` (README: Results, Time; outputs/batch.json)
 periodic:               # the periodic phase-encoding ablation of every learned model, both cases
   seeds: [1, 2, 3, 4, 5]  # the linear runs' seeds: periodic vs linear is a paired comparison
-loso:                   # leave one subject out: 10 folds x 2 settings, the main runs' recipe and budget
+loso:                   # leave one subject out: a fold per subject (10 on the stand-in), each model trained once per
+                        # fold and scored in both settings; the main runs' recipe and budget
   seeds: [1]            # one seed per fold: the CI is over subjects

@@ -8,7 +8,7 @@ recipe: converge        # docs/study.md 16: clipping, schedule, stop at converge
 fast: true              # the fast training path (gaitlib.fastfit); false: Keras' plain model.fit
 tune: false             # true: KerasTuner's Bayesian search picks epochs, learning rate, batch size first
 validation_tasks: 2     # training tasks held back from fitting to score the search (never test tasks)
-search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (README "On a cluster")
+search_workers: 0       # > 0: the search in KerasTuner's distributed mode with that many tuner processes (docs/cluster.md)
 search:
   max_trials: 2
   epochs: [1, 2]                  # [low, high], integers
