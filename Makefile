@@ -8,6 +8,8 @@ JOBS ?=
 DATA ?=
 OUTPUT ?= outputs
 PY := $(VENV)/bin/python
+# When this make began: `make study` ends by saying how long it took, the venv's setup included.
+MAKE_STARTED := $(shell date +%s)
 
 .PHONY: setup study test test-fast lint browser bench clean-outputs notebooks explore faults
 
@@ -35,6 +37,9 @@ study: setup
 		mkdir -p docs && cp outputs/tables/results.md docs/results_$(PROFILE).md && \
 		$(PY) -m gaitlib.report --results docs/results_$(PROFILE).md --batch-record outputs/batch.json \
 			$(if $(filter quick,$(PROFILE)),--readme README.md); fi
+	@echo "make study: $$(awk "BEGIN {printf \"%.1f\", ($$(date +%s) - $(MAKE_STARTED)) / 60}") min, the venv included;" \
+		"the report: $(abspath $(OUTPUT))/reports/index.html; the explorer: make explore$(if $(filter outputs,$(OUTPUT)),, OUTPUT=$(OUTPUT))" \
+		"(http://127.0.0.1:$(EXPLORE_PORT)/)"
 
 # The explorer (notebooks/07_explore) as an app: Voila on localhost, on the study in $(OUTPUT); Ctrl-C stops it.
 EXPLORE_PORT ?= 8866
