@@ -139,7 +139,7 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     final = run_final_losses(output_dir, study)
     failed = failed_by_run(final, study)
     compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], failed)
-    judged = claims_check.judge(E_by_run(errors), compared, study)
+    judged = claims_check.judge(E_by_run(errors), compared, study, failed)
     loso = loso_table(output_dir, study)
     return StudyTables(
         study=study, synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,

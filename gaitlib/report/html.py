@@ -32,7 +32,7 @@ from gaitlib.evaluation.failures import RULE_TEXT
 from gaitlib.evaluation.labels import synthetic_label
 from gaitlib.evaluation.loso_tables import rebuild_loso
 from gaitlib.evaluation.paper_tables import TABLE_IDS, styled_g_table
-from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, write_tables
+from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_text, run_failures_text, write_tables
 
 from . import figure_files
 from .results import write_results_summary
@@ -296,7 +296,10 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
     if headline.is_file():
         parts.append(_image(headline, _alt(headline)))
     parts.append(f"<p><strong>Failed seeds</strong> ({html.escape(RULE_TEXT)}; every comparison and claim is "
-                 f"judged again without them): {html.escape(failed_text(built))}.</p>")
+                 "judged on the seeds that did not fail, and again on all seeds): "
+                 f"{html.escape(failed_text(built))}.</p>")
+    parts.append(f"<p><strong>Failures per run</strong> (a result of its own): "
+                 f"{html.escape(run_failures_text(built))}.</p>")
     parts.append(f"<p><strong>Training</strong> (docs/study.md 16; per seed: tables/convergence.csv): "
                  f"{html.escape(convergence_summary(built.final_losses))}.</p>")
     training = figures / "training_final_loss.png"
@@ -306,8 +309,8 @@ def _index_html(output_dir: Path, study: Study, built: StudyTables, rendered: di
                  f"Rule: {html.escape(claims.RULE)}. Ranges: gaitlib/evaluation/claims.py.</p>")
     verdicts = built.claims
     shown = verdicts.assign(**{name: [claims.shown_claim_verdict(row, name) for row in verdicts.itertuples()]
-                               for name in claims.VERDICTS})  # one verdict; both where the failed seeds change it
-    parts.append(_frame_html(shown[["id", "claim", "direction", "size", "verdict", "rule"]], "Verdicts"))
+                               for name in claims.VERDICTS})  # on the seeds that trained; all seeds where it differs
+    parts.append(_frame_html(shown[["id", "claim", "direction", "size", "verdict", "failures", "rule"]], "Verdicts"))
     parts.append(_frame_html(built.E, "E per model, loss and case (mean over seeds, seed SD, 95 % CI, n_seeds)"))
     if missing:
         parts.append(f"<h2>Missing runs</h2><p>{len(missing)} expected run(s) have no results; "
