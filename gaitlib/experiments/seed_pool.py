@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .seed_pool_analysis import EPOCHS_CSV, RECORD_JSON, SEEDS_CSV, write_docs
+
 MODELS = ("dnn", "lstm", "gru", "bigru")
 CASE, LOSS, PROFILE = 1, "proposed", "quick"
 SEEDS = 20
 WATCH_EVERY = 10          # epochs between two recordings of E on the test tasks
 BUDGET_MIN = 40.0         # the pool's wall-time budget on 2 cores; over it, BiGRU trains fewer seeds
 DOCS = Path(__file__).resolve().parents[2] / "docs"
-SEEDS_CSV, EPOCHS_CSV, RECORD_JSON = "seed_pool.csv", "seed_pool_epochs.csv", "seed_pool.json"
 SEED_COLUMNS = ["model", "seed", "E", "failed", "failed_rule", "epochs", "best_epoch", "stop_reason", "best_loss",
                 "wall_s"]
 
@@ -187,8 +188,6 @@ def main(argv: list[str] | None = None) -> None:
         train_pool(Path(args.output_dir), args.seeds, args.jobs, args.budget_min, args.bigru_seeds, docs,
                    tuple(args.models.split(",")), args.profile)
     if not args.train_only:
-        from gaitlib.experiments.seed_pool_analysis import write_docs
-
         write_docs(docs)
 
 

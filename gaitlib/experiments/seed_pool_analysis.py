@@ -19,8 +19,7 @@ from scipy import stats
 
 from gaitlib.evaluation.statistics import CONFIDENCE, MIN_SEEDS, fieller_interval, t_interval
 
-from .seed_pool import EPOCHS_CSV, RECORD_JSON, SEEDS_CSV
-
+SEEDS_CSV, EPOCHS_CSV, RECORD_JSON = "seed_pool.csv", "seed_pool_epochs.csv", "seed_pool.json"  # what the pool writes
 SUBSET = 5
 MAX_SUBSETS = 20000        # every k-subset up to this many, else this many drawn
 OLD_SUBSETS = 5000         # the old bootstrap's coverage over this many of them
