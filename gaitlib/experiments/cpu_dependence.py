@@ -19,6 +19,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
 
@@ -107,11 +108,43 @@ def dependence_table() -> list[dict[str, str]]:
     return rows
 
 
-def main() -> None:
+BEGIN, END = "<!-- cpu:begin -->", "<!-- cpu:end -->"
+
+
+def write_docs(markdown: str, page: Path) -> None:
+    """The table between the cpu markers of docs/reproducibility.md."""
+    text = page.read_text()
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"{page}: no {BEGIN} ... {END} block to write the table into")
+    head, rest = text.split(BEGIN, 1)
+    note = (f"\n_Written by `python -m gaitlib.experiments.cpu_dependence --write-docs` on {_cpu()}; each cell: "
+            "the digest's first 16 hex digits, or `same` where it equals the default's._\n\n")
+    page.write_text(head + BEGIN + note + markdown + "\n" + END + rest.split(END, 1)[1])
+
+
+def _cpu() -> str:
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return "this machine"
+    name = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "this machine")
+    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
+    sets = [s for s in ("avx2", "fma", "avx512f") if s in flags]
+    return f"{name} ({', '.join(sets) or 'no AVX2'})"
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
     import pandas as pd
 
-    rows = dependence_table()
-    print(pd.DataFrame(rows).to_markdown(index=False))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write-docs", action="store_true", help="also the table in docs/reproducibility.md")
+    args = parser.parse_args(argv)
+    markdown = pd.DataFrame(dependence_table()).to_markdown(index=False)
+    print(markdown)
+    if args.write_docs:
+        write_docs(markdown, Path(__file__).resolve().parents[2] / "docs" / "reproducibility.md")
 
 
 if __name__ == "__main__":
