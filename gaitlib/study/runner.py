@@ -30,7 +30,7 @@ from pathlib import Path
 from gaitlib.common.config import load_profile, load_study
 from gaitlib.common.processes import die_with_parent, end_process_tree, with_cpu_pins, with_xla_cache
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
-from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for
+from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for, write_json
 from gaitlib.common.validation import JOB_TIME_LIMIT
 
 from .cluster import CANCELLED
@@ -243,8 +243,8 @@ class Runner:
                  "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
         if job.cpu_seconds is not None:
             state["cpu_seconds"] = round(job.cpu_seconds, 1)
-        self.state.mkdir(parents=True, exist_ok=True)
-        self._state_file(job).write_text(json.dumps(state, indent=1))
+        # Atomic: a batch killed while it writes the record leaves the old one or none, never half of one.
+        write_json(state, self._state_file(job))
 
     def _environment(self, job: Job | None = None) -> dict:
         env = dict(os.environ)

@@ -29,9 +29,10 @@ BATCH_ARGS = ("--profile", "smoke", "--cases", "1", "--models", "gru", "--only",
 RESULTS = ("data", "runs", "baselines", "loso", "personal")
 NOT_RESULT_NAMES = ("timing.yaml", "model.keras", "checksums.json")
 # In a run's records (params.yaml, source.json), what says which checkout and when, not what: the git commit, the
-# digest of the gaitlib source (both change when someone commits or edits beside the suite) and a LOSO fold's wall
-# seconds. The rest of each record, and every other file, is compared byte for byte.
-PROVENANCE = ("git", "gaitlib_source", "seconds", "wall_s")
+# digests of the gaitlib source and of the study's params files (they change when someone commits or edits beside
+# the suite; the results made from them are compared) and a LOSO fold's wall seconds. The rest of each record, and
+# every other file, is compared byte for byte.
+PROVENANCE = ("git", "gaitlib_source", "study_params", "seconds", "wall_s")
 ROWS: list[dict[str, str]] = []
 TABLE_START, TABLE_END = "<!-- faults table: written by make faults -->", "<!-- end of the faults table -->"
 
