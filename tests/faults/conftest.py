@@ -142,10 +142,10 @@ def record(fault: str, did: str, sees: str, same: bool | str) -> None:
                  "same": same if isinstance(same, str) else ("yes" if same else "no")})
 
 
-def table() -> str:
+def table(rows: list[dict[str, str]] | None = None) -> str:
     lines = ["| fault | what the batch did | what the user sees | final run files = uninterrupted batch's |",
              "|---|---|---|---|"]
-    for row in ROWS:
+    for row in ROWS if rows is None else rows:
         cells = [row[k].replace("|", "\\|").replace("\n", " ") for k in ("fault", "did", "sees", "same")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -167,12 +167,28 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         text = doc.read_text()
         if TABLE_START in text and TABLE_END in text:
             head, rest = text.split(TABLE_START, 1)
-            _, tail = rest.split(TABLE_END, 1)
+            old, tail = rest.split(TABLE_END, 1)
+            # A run of some of the faults (pytest -k) replaces their rows and keeps the others'.
+            rows = {row["fault"]: row for row in _rows_of(old)}
+            rows.update({row["fault"]: row for row in ROWS})
             seconds = time.monotonic() - START
-            stamp = (f"\n\n_{len(ROWS)} faults, {seconds / 60:.1f} min on {os.cpu_count()} cores, "
-                     f"{time.strftime('%Y-%m-%d')}; exit status {exitstatus}._\n\n")
-            doc.write_text(head + TABLE_START + "\n\n" + table() + stamp + TABLE_END + tail)
+            stamp = (f"\n\n_Last run: {len(ROWS)} of the {len(rows)} faults, {seconds / 60:.1f} min on "
+                     f"{os.cpu_count()} cores, {time.strftime('%Y-%m-%d')}; pytest exit status {exitstatus}._\n\n")
+            doc.write_text(head + TABLE_START + "\n\n" + table(list(rows.values())) + stamp + TABLE_END + tail)
             terminalreporter.write_line(f"table written to {doc}")
+
+
+def _rows_of(markdown: str) -> list[dict[str, str]]:
+    """The rows of a table ``table`` wrote."""
+    import re
+
+    rows = []
+    for line in markdown.splitlines():
+        if line.startswith("| ") and not line.startswith(("| fault |", "|---")):
+            cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip()[1:-1])]
+            if len(cells) == 4:
+                rows.append(dict(zip(("fault", "did", "sees", "same"), cells)))
+    return rows
 
 
 START = time.monotonic()
@@ -180,8 +196,14 @@ START = time.monotonic()
 
 @pytest.fixture(scope="session")
 def reference(tmp_path_factory, child_processes) -> Path:
-    """The uninterrupted batch every fault's final files are compared with, made once per session."""
+    """The uninterrupted batch every fault's final files are compared with, made once per session
+    (``GAITLIB_FAULTS_REFERENCE``: a copy of that folder instead, one made so by this code, to rerun some faults)."""
     out = tmp_path_factory.mktemp("reference") / "outputs"
+    given = os.environ.get("GAITLIB_FAULTS_REFERENCE")
+    if given:
+        from conftest import copy_outputs
+
+        return copy_outputs(Path(given), out)
     done = run_batch(out)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-3000:]
     assert "5 ok of 5 jobs" in done.stdout, done.stdout[-2000:]

@@ -4,6 +4,7 @@ a user presses Ctrl-C) or SIGTERM, and a hung kernel ended by the per-job time l
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import time
@@ -73,7 +74,8 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
             batch.kill()
     text = text_of(log)
     assert batch.returncode == 128 + signum, text[-3000:]
-    assert f"STOPPED by {name}: 3 job(s) finished (preprocess, baselines case1, loso AB01)" in text, text[-3000:]
+    # preprocess, and the baselines and the LOSO fold unless they ran too (when code changed since the reference)
+    assert re.search(rf"STOPPED by {name}: \d job\(s\) finished \(preprocess[,)]", text), text[-3000:]
     assert f"INTERRUPTED train case1 gru-proposed (stopped by {name})" in text
     assert "NOT RUN report (the batch was stopped)" in text
     wait_for(lambda: not token_processes(out), 30, "the stopped jobs' processes to end")
@@ -86,7 +88,7 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
     record(f"{name} of the batch{' (Ctrl-C)' if signum == signal.SIGINT else ''}, during a training{twice}",
            "ends its running jobs and their kernels, starts no other, exits "
            f"{128 + signum}; the next batch reruns what did not finish",
-           f"`{name}: stopping the running jobs`, then `STOPPED by {name}: 3 job(s) finished (...)`, "
+           f"`{name}: stopping the running jobs`, then `STOPPED by {name}: N job(s) finished (...)`, "
            f"`INTERRUPTED train case1 gru-proposed (stopped by {name})`, `NOT RUN report`", True)
 
 
