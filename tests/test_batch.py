@@ -198,7 +198,7 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     run.record(job)
     assert run.why(job) == ""
     output.write_text("a,b\n1,3\n")                                  # an output rewritten by hand
-    assert run.why(job) == "outputs changed since the job finished"
+    assert run.why(job) == "outputs changed since the job finished: targets.csv"  # the files named
     run.record(job)
     data.write_bytes(b"other content")                              # new content at the same path
     assert run.why(job) == "data file changed"

@@ -226,13 +226,12 @@ class Runner:
         except (OSError, ValueError):
             return "no record of a finished run"
         changed = [k for k, v in job.stamp.items() if state.get("stamp", {}).get(k) != v]
-        if changed:
-            return ", ".join(changed) + " changed"
-        if state.get("outputs") != files_digest(job.outputs, root=self.output_dir):
-            changed = [name for name, sha in state.get("files", {}).items()
-                       if files_digest([self.output_dir / name], root=self.output_dir) != sha]
-            return "outputs changed since the job finished" + (f": {', '.join(changed)}" if changed else "")
-        return ""
+        reasons = [", ".join(changed) + " changed"] if changed else []
+        if state.get("outputs") != files_digest(job.outputs, root=self.output_dir):  # named, whatever else changed
+            edited = [name for name, sha in state.get("files", {}).items()
+                      if files_digest([self.output_dir / name], root=self.output_dir) != sha]
+            reasons.append("outputs changed since the job finished" + (f": {', '.join(edited)}" if edited else ""))
+        return "; ".join(reasons)
 
     def record(self, job: Job) -> None:
         """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
