@@ -64,7 +64,7 @@ class ProgressLine:
         self.note(line)
         self.jobs_done += 1
         self.bar.set_description_str(f"study: {self.jobs_done}/{len(self.jobs)} jobs", refresh=False)
-        self.bar.update(max(0.0, job.cost - credited))
+        self.bar.update(max(0.0, min(job.cost - credited, self.bar.total - self.bar.n)))  # sums' rounding: <= total
         self.tick()
 
     def tick(self) -> None:
@@ -74,7 +74,7 @@ class ProgressLine:
             job = self.jobs[name]
             found = read_progress(self.progress_file(job))
             fraction = fraction_done(found)
-            gained = job.cost * fraction - self.credited[name]
+            gained = min(job.cost * fraction - self.credited[name], self.bar.total - self.bar.n)
             if gained > 0:
                 self.credited[name] += gained
                 self.bar.update(gained)
