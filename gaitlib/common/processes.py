@@ -50,9 +50,11 @@ def xla_cache_dir() -> Path | None:
 
 # The kernels every process of the study is held to, so that any x86-64 CPU with AVX2 and FMA computes the same bits
 # (docs/reproducibility.md, "Across CPUs"): oneDNN (TensorFlow's kernels) and XLA (the compiled epochs) would use
-# AVX-512 where the CPU has it, and OpenBLAS (NumPy's matrix products: the baselines, the controller) its SkylakeX
-# kernels. They are read when each library loads or first runs: a process must start with them.
-CPU_PINS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "XLA_FLAGS": "--xla_cpu_max_isa=AVX2", "OPENBLAS_CORETYPE": "Haswell"}
+# AVX-512 where the CPU has it, OpenBLAS (NumPy's matrix products: the baselines, the controller) its SkylakeX
+# kernels, and NumPy its own AVX-512 loops (its dispatch groups of NumPy 2.4). They are read when each library loads
+# or first runs: a process must start with them.
+CPU_PINS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "XLA_FLAGS": "--xla_cpu_max_isa=AVX2", "OPENBLAS_CORETYPE": "Haswell",
+            "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
 PINS_VARIABLE = "GAITLIB_CPU_PINS"  # 'off': the libraries choose their kernels by CPU (experiments.cpu_dependence)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from gaitlib.common.processes import PINS_VARIABLE, with_cpu_pins
+from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
 
 ROUNDS = 2
 EPOCHS = 5
@@ -49,7 +49,7 @@ def _cpu_flags() -> str:
 
 
 def _epoch_seconds(pinned: bool) -> float:
-    env = {k: v for k, v in os.environ.items() if k not in ("ONEDNN_MAX_CPU_ISA", "XLA_FLAGS", "OPENBLAS_CORETYPE")}
+    env = {k: v for k, v in os.environ.items() if k not in CPU_PINS}
     env = with_cpu_pins(env) if pinned else {**env, PINS_VARIABLE: "off"}
     env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     done = subprocess.run([sys.executable, "-c", _TIMING.format(epochs=EPOCHS)], env=env, capture_output=True,

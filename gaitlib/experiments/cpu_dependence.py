@@ -35,9 +35,9 @@ VARIANTS: dict[str, dict[str, str]] = {
     "XLA --xla_cpu_max_isa=SSE4_2": {"XLA_FLAGS": "--xla_cpu_max_isa=SSE4_2"},
     "OPENBLAS_CORETYPE=Haswell": {"OPENBLAS_CORETYPE": "Haswell"},
     "OPENBLAS_CORETYPE=Sandybridge": {"OPENBLAS_CORETYPE": "Sandybridge"},
-    "NPY_DISABLE_CPU_FEATURES=AVX2 FMA3 (+AVX512)": {
-        "NPY_DISABLE_CPU_FEATURES": "AVX2 FMA3 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL "
-                                    "AVX512_SPR"},
+    "NPY_DISABLE_CPU_FEATURES=X86_V4 AVX512_ICL AVX512_SPR": {
+        "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"},
+    "NPY_DISABLE_CPU_FEATURES=X86_V3 (no AVX2 loops)": {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
 }
 DIGESTS = ("fast_weights", "plain_weights", "numpy_blas64", "numpy_blas32", "numpy_ufunc")
 
