@@ -58,11 +58,15 @@ def _record(folder: Path, profile: str, wall: dict, cpu: dict, estimated: dict) 
 
 
 def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tmp_path):
+    from gaitlib.study.schedule import ESTIMATE_SCALE
+
     out = tmp_path / "outputs"
-    assert machine_pace(out, "quick") == Pace()  # nothing measured: the cost model's constants
+    calibrated = machine_pace(out, "quick", probe=False)  # nothing measured here: the constants, calibrated
+    assert calibrated.source == "calibration" and calibrated.cpu_per_estimate == ESTIMATE_SCALE
+    assert calibrated.wall_per_cpu == pytest.approx(125.7 / 119.1)  # two jobs side by side on an idle machine
     (out / "bench").mkdir(parents=True)
     (out / "bench" / "bench.csv").write_text("model,study_gflops\ndnn,5\ngru,10\nlstm,20\n")
-    bench = machine_pace(out, "quick")
+    bench = machine_pace(out, "quick", probe=False)
     assert bench.source == "bench" and bench.cpu_per_estimate == pytest.approx(20.0 / 10)
     _record(tmp_path / "smoke-out", "smoke", {"a": 999.0}, {"a": 1.0}, {"a": 1.0})  # another profile: not read
     _record(tmp_path / "other", "quick", {"a": 30.0}, {"a": 30.0}, {"a": 10.0})
@@ -199,3 +203,12 @@ def test_both_training_paths_tell_the_epochs_and_train_the_same(study, keras_tra
 def test_clock_reads_like_a_person_would_say_it():
     assert [clock(s) for s in (40, 600, 3840, -5)] == ["40 s", "10 min", "1 h 04 min", "0 s"]
     assert os.sep not in clock(1)
+
+
+def test_the_load_probe_sees_more_slots_than_cores():
+    from gaitlib.study.schedule import load_factor
+
+    cores = len(os.sched_getaffinity(0))
+    alone = load_factor(1, seconds=0.3)
+    crowded = load_factor(4 * cores, seconds=0.3)
+    assert 1.0 <= alone < crowded and crowded > 2.0, (alone, crowded)  # 4 threads a core: about 4

@@ -364,7 +364,7 @@ class Runner:
         # On a cluster the scheduler decides how many run at once (one per worker slot).
         slots = self.parallel if self.client is None else max(1, len(jobs))
         profile = next((job.parameters["profile"] for job in jobs if "profile" in job.parameters), "")
-        pace = machine_pace(self.output_dir, profile)
+        pace = machine_pace(self.output_dir, profile, slots=slots, probe=self.client is None)
         runs = self._expected_to_run(jobs, needs)
         line = ProgressLine(jobs, needs, slots, pace, self.progress_dir, runs)
         self.forecast = line.forecast

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,8 +95,14 @@ def start_order(ready: list[CostedJob]) -> list[CostedJob]:
 
 
 # ---- the ETA -----------------------------------------------------------------------------------------------------
-PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "defaults": 0.05}  # the pace's weight, as a share of the plan's
-# expected cost, against the jobs finished in this batch: a measured pace is trusted longer than the constants
+# The pace's weight, as a share of the plan's expected cost, against the jobs finished in this batch: a pace
+# measured on this machine is trusted longer than one calibrated elsewhere.
+PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "calibration": 0.1, "defaults": 0.05}
+# The last whole quick study on 2 cores (README "Time": 119.1 CPU-min over its 56 jobs) against what this model
+# estimates for its plan (160 CPU-min): the constants' error, for a machine with no batch.json or bench of its own
+ESTIMATE_SCALE = 119.1 / 160.0
+IDLE_WALL_PER_CPU = 125.7 / 119.1  # and its jobs' wall against CPU minutes, two side by side on an idle machine
+PROBE_S = 1.0             # the load probe's seconds (``load_factor``)
 
 
 @dataclass(frozen=True)
@@ -145,10 +152,39 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
-def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None) -> Pace:
+def load_factor(slots: int, seconds: float = PROBE_S) -> float:
+    """Wall over CPU seconds of ``slots`` threads computing side by side for ``seconds`` (float32 matmuls, one BLAS
+    thread each): about 1 on an idle machine with a core per slot, more when other work or more slots than cores
+    share them."""
+    import threading
+
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    block = np.ones((192, 192), dtype=np.float32)
+    end = time.perf_counter() + seconds
+
+    def work() -> None:
+        while time.perf_counter() < end:
+            block @ block
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        cpu, wall = time.process_time(), time.perf_counter()
+        threads = [threading.Thread(target=work) for _ in range(max(1, slots))]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    return max(1.0, wall * max(1, slots) / cpu) if cpu > 0 else 1.0
+
+
+def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, slots: int = 1,
+                 probe: bool = True) -> Pace:
     """This machine's pace: the output folder's last ``batch.json``, else the newest of a folder beside it run with
     the same profile, else the bench's training throughput (``bench/bench.csv``, ``study_gflops``), else the
-    constants."""
+    constants as the last whole quick study measured them; the last two with the machine's load as ``slots``
+    jobs would meet it now (``load_factor``; ``probe`` False: none, e.g. on a cluster)."""
     output_dir = Path(output_dir)
     own = _read_json(output_dir / "batch.json")
     pace = pace_of_record(own, str(output_dir / "batch.json")) if own else None
@@ -161,10 +197,14 @@ def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None) 
             pace = pace_of_record(record, str(path))
             if pace is not None:
                 return pace
+    load = load_factor(slots) if probe else 1.0
+    loaded = f", and a {PROBE_S:.0f} s probe of the machine's load (x {load:.2f})" if probe else ""
     gflops = _bench_gflops(bench_csv or output_dir / "bench" / "bench.csv")
     if gflops:
-        return Pace(TRAINING_GFLOPS / gflops, 1.0, "bench", f"the bench's training throughput, {gflops:.1f} GFLOP/s")
-    return Pace()
+        return Pace(TRAINING_GFLOPS / gflops, load, "bench",
+                    f"the bench's training throughput, {gflops:.1f} GFLOP/s{loaded}")
+    return Pace(ESTIMATE_SCALE, max(load, IDLE_WALL_PER_CPU), "calibration",
+                f"the cost model as the last whole quick study measured it{loaded}")
 
 
 def _bench_gflops(path: Path) -> float | None:
