@@ -34,6 +34,7 @@ NOT_RESULT_NAMES = ("timing.yaml", "model.keras", "checksums.json")
 # every other file, is compared byte for byte.
 PROVENANCE = ("git", "gaitlib_source", "study_params", "seconds", "wall_s")
 ROWS: list[dict[str, str]] = []
+GIVEN: list[Path] = []  # a reference folder given by GAITLIB_FAULTS_REFERENCE
 TABLE_START, TABLE_END = "<!-- faults table: written by make faults -->", "<!-- end of the faults table -->"
 
 
@@ -111,7 +112,7 @@ def _without_provenance(content: bytes) -> bytes:
 
 def differences(reference: Path, folder: Path) -> list[str]:
     """The result files that differ between two output folders, or exist in one only."""
-    a, b = result_files(reference, (folder,)), result_files(folder, (reference,))
+    a, b = result_files(reference, (folder, *GIVEN)), result_files(folder, (reference, *GIVEN))
     return sorted(name for name in set(a) | set(b) if a.get(name) != b.get(name))
 
 
@@ -203,6 +204,7 @@ def reference(tmp_path_factory, child_processes) -> Path:
     if given:
         from conftest import copy_outputs
 
+        GIVEN.append(Path(given))  # the copy's records name it where they name their own folder
         return copy_outputs(Path(given), out)
     done = run_batch(out)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-3000:]
