@@ -40,8 +40,9 @@ def test_changed_and_truncated_outputs_are_found_and_rebuilt(reference, copy_of)
     done = run_batch(out)
     text = done.stdout + done.stderr
     assert done.returncode == 0, text[-4000:]
-    for path in edited:  # the batch names every changed file
-        assert str(path.relative_to(out)) in text, (path, text[-4000:])
+    for path in edited:  # the batch names every changed file (the combined one: the report, unless a LOSO fold
+        # job ran first and rebuilt it, as when the code changed since the reference)
+        assert str(path.relative_to(out)) in text or (path == combined and "ok  loso AB01" in text), (path, text)
     assert "ok  train case1 gru-proposed" in text and "ok  baselines case1" in text and "ok  report" in text
     executed = (run / "02_train.ipynb").read_text()
     assert "seeds [1, 2] (0 reused)" in executed  # a changed seed is never read as good
