@@ -20,7 +20,8 @@ TRAIN = "train_case1_gru-proposed"
 
 def _ran(text: str) -> set[str]:
     """The jobs a batch's output says it ran ('ok' lines)."""
-    return {line.split("  ", 1)[1].split(" in ")[0] for line in text.splitlines() if line.strip().startswith("ok  ")}
+    return {line.strip().split("  ", 1)[1].split(" in ")[0] for line in text.splitlines()
+            if line.strip().startswith("ok  ")}
 
 
 def test_sigkill_of_one_jobs_kernel(copy_of, reference, tmp_path):
