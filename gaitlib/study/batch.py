@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         lock.release()
         if client is not None:
             client.close()
-    print(summary(jobs, seconds, stopped))
+    print(summary(jobs, seconds, stopped, "the batch stopped: the disk is full" if disk_full else ""))
     if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
         return 128 + signal.Signals[stopped].value
     return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0

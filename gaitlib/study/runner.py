@@ -431,7 +431,7 @@ class Runner:
         print(f"report: {index}")
 
 
-def summary(jobs: list[Job], seconds: float | None = None, stopped: str = "") -> str:
+def summary(jobs: list[Job], seconds: float | None = None, stopped: str = "", halted: str = "") -> str:
     """The batch's last lines: the jobs counted by status, then each job that failed or did not finish, and why."""
     counts = {s: sum(j.status == s for j in jobs) for s in ("ok", "skipped", "failed", "interrupted", "not run")}
     counts["not run"] += sum(j.status == "pending" for j in jobs)
@@ -448,6 +448,6 @@ def summary(jobs: list[Job], seconds: float | None = None, stopped: str = "") ->
         elif job.status == "interrupted":
             lines.append(f"INTERRUPTED {job.name} ({job.reason or 'stopped'}), log {job.log}")
         elif job.status in ("not run", "pending"):
-            why = "the batch was stopped" if stopped else "the preprocessing failed"
+            why = "the batch was stopped" if stopped else (halted or "the preprocessing failed")
             lines.append(f"NOT RUN {job.name} ({why})")
     return "\n".join(lines)

@@ -4,6 +4,7 @@ not allowed, and never skipped where GAITLIB_REQUIRE_TMPFS=1, as in CI)."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 
@@ -46,8 +47,9 @@ def test_a_full_disk(reference, copy_of, tmp_path):
         full = run_batch(out)
         text = full.stdout + full.stderr
         assert full.returncode == 1, text[-3000:]
-        assert "FAILED train case1 gru-proposed: the disk is full" in text, text[-3000:]
-        assert f"could not write {point}" in text  # the path it could not write, on that disk
+        # The job writing when the space ran out, or the batch's own record, says so and names the path.
+        assert re.search(rf"(FAILED [^:]+: |error: )the disk is full.*could not write {re.escape(str(point))}", text), \
+            text[-3000:]
         # No seed folder claims to be complete without its files: each is absent, or has every file it recorded.
         for folder in (out / "runs").glob("case*/*/seed*"):
             assert changed_files(folder) == [], folder
@@ -63,4 +65,6 @@ def test_a_full_disk(reference, copy_of, tmp_path):
            "the seed's scratch folder is removed, the run folder left as it was (no seed folder without every "
            "file its checksums.json lists); the job fails, the batch exits 1; after space is freed the next "
            "batch finishes",
-           "`FAILED train case1 gru-proposed: the disk is full (N bytes free): could not write <path>`", True)
+           "`FAILED train case1 gru-proposed: the disk is full (N bytes free): could not write <path>`, or, when "
+           "the batch's own record cannot be written, `error: the disk is full: could not write <path> (N bytes "
+           "free)` with the jobs left `NOT RUN (the batch stopped: the disk is full)`", True)
