@@ -32,7 +32,8 @@ def test_a_full_disk(reference, copy_of, tmp_path):
 
     point = tmp_path / "disk"
     point.mkdir()
-    size = sum(p.stat().st_size for p in reference.rglob("*") if p.is_file()) + (32 << 20)
+    # room for the data file written again beside the old one (preprocessing reruns when the params changed)
+    size = sum(p.stat().st_size for p in reference.rglob("*") if p.is_file()) + (160 << 20)
     refused = _mount(point, size)
     if refused:
         if os.environ.get("GAITLIB_REQUIRE_TMPFS") == "1":
