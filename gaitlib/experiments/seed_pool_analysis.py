@@ -92,8 +92,18 @@ def _pool(seeds: pd.DataFrame) -> dict[str, pd.Series]:
     return {m: g.set_index("seed")["E"].sort_index() for m, g in seeds.groupby("model", sort=False)}
 
 
+def trained(seeds: pd.DataFrame) -> pd.DataFrame:
+    """The seeds that did not fail (docs/study.md 16), as the verdicts use them."""
+    return seeds[~seeds["failed"].astype(bool)]
+
+
 def model_table(seeds: pd.DataFrame) -> pd.DataFrame:
-    """Per model: seeds, failed seeds, mean E, seed SD, and the coverage of the 5-seed intervals of the mean."""
+    """Per model, on all its seeds and on those that trained: seeds, failed seeds, mean E, seed SD, and the
+    coverage of the 5-seed intervals of the mean."""
+    return pd.concat([_model_rows(seeds, "all"), _model_rows(trained(seeds), "trained")], ignore_index=True)
+
+
+def _model_rows(seeds: pd.DataFrame, which: str) -> pd.DataFrame:
     rows = []
     for model, E in _pool(seeds).items():
         values = E.to_numpy()
@@ -105,7 +115,8 @@ def model_table(seeds: pd.DataFrame) -> pd.DataFrame:
             coverage[name] = float(np.mean((low <= truth) & (truth <= high)))
             coverage[f"{name}_width"] = float(np.median(np.asarray(high) - np.asarray(low)))
         mine = seeds[seeds["model"] == model]
-        rows.append({"model": model, "seeds": len(values), "failed": int(mine["failed"].astype(bool).sum()),
+        rows.append({"model": model, "of seeds": which, "seeds": len(values),
+                     "failed": int(mine["failed"].astype(bool).sum()),
                      "E": truth, "sd": values.std(ddof=1), "cv": values.std(ddof=1) / truth,
                      "subsets": len(picks), "coverage_t": coverage["new"], "coverage_bootstrap": coverage["old"],
                      "width_t": coverage["new_width"], "width_bootstrap": coverage["old_width"]})
@@ -124,9 +135,10 @@ def _disjoint_pairs(n: int, k: int = SUBSET, count: int = DISJOINT_PAIRS) -> tup
 
 
 def comparison_table(seeds: pd.DataFrame) -> pd.DataFrame:
-    """Per comparison and check: r on all seeds, the coverage of 5-seed intervals of it, how often two disjoint 5-seed
-    sets disagree, and the fewest seeds that decide it in 90 % of subsets (new method)."""
-    pool = _pool(seeds)
+    """Per comparison and check, on the seeds that trained (as the study's verdicts are made): r on all of them, the
+    coverage of 5-seed intervals of it, how often two disjoint 5-seed sets disagree, and the fewest seeds that
+    decide it in 90 % of subsets (new method)."""
+    pool = _pool(trained(seeds))
     rows = []
     for a, b, used in COMPARISONS:
         if a not in pool or b not in pool:
@@ -176,8 +188,9 @@ def seeds_to_decide(x: np.ndarray, y: np.ndarray, bounds: tuple[float, float], s
 
 
 def epoch_answer(seeds: pd.DataFrame, curves: pd.DataFrame) -> dict:
-    """Whether the second half of each training lowered E: per seed, E at the watched epoch nearest half its epochs
-    against its final (kept) E; the paired mean change with its t interval, beside the seed SD."""
+    """Whether the second half of each training lowered E: per seed that trained, E at the watched epoch nearest half
+    its epochs against its final (kept) E; the paired mean change with its t interval, beside the seed SD."""
+    seeds = trained(seeds)
     changes, sds = [], {}
     for model, mine in seeds.groupby("model", sort=False):
         sds[model] = float(mine["E"].std(ddof=1))
@@ -233,11 +246,15 @@ def _figures(seeds: pd.DataFrame, curves: pd.DataFrame, folder: Path) -> list[Pa
     fig, axes = plt.subplots(1, len(pool), figsize=(3.2 * len(pool), 3.4), sharey=True)
     for ax, model in zip(np.atleast_1d(axes), pool):
         mine = curves[curves["model"] == model]
-        for _, curve in mine.groupby("seed"):
-            ax.plot(curve["epoch"], curve["E"], color="0.75", lw=0.7)
+        bad = set(seeds.loc[(seeds["model"] == model) & seeds["failed"].astype(bool), "seed"])
+        for seed, curve in mine.groupby("seed"):
+            ax.plot(curve["epoch"], curve["E"], color="tab:red" if seed in bad else "0.75", lw=0.7,
+                    ls="--" if seed in bad else "-")
+        kept = mine[~mine["seed"].isin(bad)].groupby("epoch")["E"]
+        enough = kept.count() >= max(1, kept.count().max() // 2)  # while half the seeds still train
         if len(mine):
-            ax.plot(*zip(*sorted(mine.groupby("epoch")["E"].median().items())), color="black", lw=1.5,
-                    label="median over seeds")
+            ax.plot(*zip(*sorted(kept.median()[enough].items())), color="black", lw=1.5,
+                    label="median over the seeds that trained,\nwhile half of them run")
         stop = seeds.loc[seeds["model"] == model, "epochs"].median()
         ax.axvline(stop, color="tab:red", ls="--", lw=1, label=f"median stop ({stop:.0f})")
         ax.set_title(LABELS.get(model, model))
@@ -264,27 +281,34 @@ def markdown(seeds: pd.DataFrame, curves: pd.DataFrame, record: dict) -> str:
              + ", ".join(f"{LABELS.get(m, m)} {s:.0f} s" for m, s in record.get("first_seed_s", {}).items())
              + ")" + (f", beside {record['beside']}" if record.get("beside") else "") + ".", ""]
     shown = models.assign(model=[LABELS.get(m, m) for m in models["model"]])
-    shown = shown[["model", "seeds", "failed", "E", "sd", "cv", "subsets", "coverage_t", "coverage_bootstrap",
-                   "width_t", "width_bootstrap"]]
-    lines += ["Per model: E over all its seeds, the seed SD, and how often the 95 % interval of 5 of them holds the "
-              "mean of all (every 5-subset; Student's t, the study's now, and the percentile bootstrap, the old one), "
-              "with each one's median width:", "", shown.to_markdown(index=False, floatfmt=".3g"), ""]
+    shown = shown[["model", "of seeds", "seeds", "failed", "E", "sd", "cv", "subsets", "coverage_t",
+                   "coverage_bootstrap", "width_t", "width_bootstrap"]]
+    failed = trained(seeds).shape[0] != seeds.shape[0]
+    named = ", ".join(f"{LABELS.get(r.model, r.model)} seed {r.seed} (rule {r.failed_rule}, E {r.E:.2f})"
+                      for r in seeds[seeds["failed"].astype(bool)].itertuples())
+    lines += [f"Failed seeds (docs/study.md 16, judged among each model's pool): {named or 'none'}." if failed
+              else "No seed of the pool failed.", "",
+              "Per model: E over its seeds (all of them, and those that trained), the seed SD, and how often the 95 % "
+              "interval of 5 of them holds the mean of all of them (every 5-subset; the old bootstrap on 5,000 of "
+              "them; Student's t, the study's now, and the percentile bootstrap, the old one), with each one's "
+              "median width:", "", shown.to_markdown(index=False, floatfmt=".3g"), ""]
     if len(compared):
         table = compared.assign(a=[LABELS.get(m, m) for m in compared["a"]],
                                 b=[LABELS.get(m, m) for m in compared["b"]])
         keep = ["a", "b", "used_by", "check", "seeds", "r", "full_verdict", "coverage_new", "coverage_old",
                 "decided_new", "decided_old"] + [c for c in ("opposite_new", "opposite_old", "one_inconclusive_new",
                                                              "one_inconclusive_old") if c in table]
-        lines += ["Per comparison (r = 1 - E_A / E_B, paired by seed): r and its verdict on all the pool's seeds; "
+        lines += ["Per comparison (r = 1 - E_A / E_B, paired by seed, on the seeds that trained): r and its verdict "
+                  "on all of them; "
                   "how often a 5-seed interval holds that r (`coverage_*`: Fieller, new; paired percentile bootstrap, "
                   "old); the share of 5-seed sets that decide (`decided_*`); over 5,000 pairs of disjoint 5-seed sets, "
                   "how often the two reach opposite verdicts (`opposite_*`) and how often exactly one is inconclusive "
                   "(`one_inconclusive_*`); and the fewest seeds at which 90 % of subsets decide (`seeds_to_decide`):",
                   "", table[keep + ["seeds_to_decide"]].to_markdown(index=False, floatfmt=".3g"), ""]
     if epochs:
-        lines += ["E against epochs (every 10 epochs, on the test tasks, for analysis only): per seed, E at the "
-                  "recorded epoch nearest half its epochs against its final E (the kept weights); the mean change "
-                  "with its 95 % t interval, beside the seed SD:", "",
+        lines += ["E against epochs (every 10 epochs, on the test tasks, for analysis only): per seed that trained, "
+                  "E at the recorded epoch nearest half its epochs against its final E (the kept weights); the mean "
+                  "change with its 95 % t interval, beside the seed SD:", "",
                   "| model | seeds | median epochs | mean change of E in the last half | 95 % CI | seed SD |",
                   "|---|---|---|---|---|---|"]
         for model, found in epochs.items():

@@ -1,0 +1,40 @@
+"""The seed pool's analysis (docs/reproducibility.md): its vectorised verdicts are the study's rule, and the committed
+pool is what the page says it is."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from gaitlib.evaluation import statistics as st
+from gaitlib.experiments import seed_pool_analysis as analysis
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+@pytest.mark.parametrize("bounds", [(0.0, np.inf), (0.25, 0.55)])
+def test_the_vectorised_verdicts_are_the_studys_rule(bounds):
+    rng = np.random.default_rng(1)
+    low = rng.normal(0.2, 0.3, 400)
+    high = low + rng.uniform(0.0, 0.5, 400)
+    open_low = bounds == (0.0, np.inf)
+    expected = [st.verdict_in_range(st.Interval((lo + hi) / 2, lo, hi, 5), *bounds, open_low=open_low)
+                for lo, hi in zip(low, high)]
+    assert list(analysis.verdicts(low, high, bounds, 5)) == expected
+    assert set(analysis.verdicts(low, high, bounds, st.MIN_SEEDS - 1)) == {"inconclusive"}
+
+
+def test_every_subset_or_enough_of_them():
+    assert len(analysis.subsets(20)) == 15504 and len(analysis.subsets(12)) == 792
+    drawn = analysis.subsets(30, 10)
+    assert len(drawn) == analysis.MAX_SUBSETS and (np.diff(drawn, axis=1) > 0).all()  # sorted, no repeats
+
+
+def test_the_committed_pool():
+    seeds = pd.read_csv(DOCS / "seed_pool.csv")
+    counts = seeds.groupby("model")["seed"].nunique().to_dict()
+    assert counts["dnn"] == counts["lstm"] == counts["gru"] == 20 and counts["bigru"] >= 10
+    curves = pd.read_csv(DOCS / "seed_pool_epochs.csv")
+    assert (curves["epoch"] % 10 == 0).all() and set(curves["model"]) == set(counts)
+    assert len(analysis.comparison_table(seeds.head(0))) == 0  # nothing to compare, nothing made up
