@@ -208,7 +208,8 @@ def test_shipped_profiles_pass(name, study):
     # each part parsed once: its seeds apart, its training settings without seeds or part blocks
     assert profile.main.seeds == tuple(profile.settings["seeds"])
     for part in (profile.main, profile.periodic, profile.loso):
-        assert set(part.training) == set(validation.RULES) - {"seeds", "periodic", "loso"} and part.seeds
+        assert set(part.training) == (set(validation.RULES) - {"seeds", "periodic", "loso"}
+                                      - set(validation.BATCH_SETTINGS)) and part.seeds
     assert profile.loso.training["tune"] is False
     with pytest.raises(TypeError):
         profile.main.training["epochs"] = 1  # read-only: a consumer cannot change what another reads
