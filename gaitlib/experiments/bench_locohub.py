@@ -6,7 +6,7 @@ The stand-in is a 2.0 file as a real conversion is: one row per phase sample, su
 subject's tasks together (walking and, a third of the rows, stairs and running, which the reader skips), and
 ``unused`` float32 columns the study does not read (moments, velocities, forces in a real file). It is written in
 row groups with ``pyarrow.parquet.ParquetWriter``, then read by ``read_locohub`` in a child process, whose peak
-resident memory (``ru_maxrss``) is the figure; the child's memory after its imports alone is given beside it.
+resident memory (its own ``VmHWM``) is the figure; the child's memory after its imports alone is given beside it.
 Writes ``<output-dir>/bench/locohub.csv`` and ``locohub.md``.
 """
 
@@ -29,15 +29,22 @@ SPEEDS, INCLINES = (0.8, 1.0, 1.2), (-10.0, -5.0, 0.0, 5.0, 10.0)
 OTHER_TASKS = ("stair_ascent", "stair_descent", "run")
 MEMORY_BUDGET_MB = 2048
 
+# The peak is this process's own (VmHWM, kB): ru_maxrss survives exec on Linux, so a child forked from a big parent
+# (a test worker holding TensorFlow) would report the parent's size.
 _CHILD = """
 import json, resource, sys, time
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def peak_kb():
+    try:
+        with open("/proc/self/status") as status:
+            return next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 from gaitlib.data.locohub import read_locohub
-imported = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+imported = peak_kb()
 started = time.perf_counter()
 gait = read_locohub(sys.argv[1])
 seconds = time.perf_counter() - started
-print(json.dumps({"seconds": seconds, "peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+print(json.dumps({"seconds": seconds, "peak_kb": peak_kb(),
                   "imports_kb": imported, "cycles": gait.reading["cycles_read"], "subjects": len(gait.subjects)}))
 """
 
