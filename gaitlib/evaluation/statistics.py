@@ -6,7 +6,7 @@ ratios theta for which a t test on the paired differences E_A,s - theta E_B,s do
 Both are exact for normal seeds at any seed count, and their coverage at the study's seed counts
 (normal, skewed, and good seeds mixed with a rare slow one) is measured by
 ``gaitlib.experiments.interval_coverage`` (docs/reproducibility.md). The percentile bootstrap used
-before covered about 82 % at 5 seeds. Seeds are paired: seed k means the same k for every model,
+before covered 84 % at 5 seeds (measured). Seeds are paired: seed k means the same k for every model,
 loss and case, so a comparison uses the seed indices both runs have. With one seed there is no
 interval: ``ci_low``/``ci_high`` are NaN and ``n_seeds`` says 1, never a zero-width interval.
 """
