@@ -39,6 +39,18 @@ def _fix_threads() -> None:
 _fix_threads()
 
 
+def write_notebook(path: Path, *sources: str) -> Path:
+    """A notebook of code cells (the first tagged ``parameters``) on the plain python3 kernel: a made-up job."""
+    import nbformat
+
+    cells = [nbformat.v4.new_code_cell(source) for source in sources]
+    cells[0].metadata["tags"] = ["parameters"]
+    metadata = {"kernelspec": {"name": "python3", "language": "python", "display_name": "Python 3"},
+                "language_info": {"name": "python"}}
+    nbformat.write(nbformat.v4.new_notebook(cells=cells, metadata=metadata), path)
+    return path
+
+
 def write_matlab(group: h5py.Group, name: str, strides_by_samples: np.ndarray, transpose: bool = True):
     """Write strides x 150 as MATLAB v7.3 would: transposed on disk unless told otherwise."""
     data = np.asarray(strides_by_samples, dtype=float)

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import KERNEL, REPO, copy_outputs, failed_logs, run_batch
+from conftest import KERNEL, REPO, copy_outputs, failed_logs, run_batch, write_notebook
 
 
 def command(output_dir, *args):
@@ -242,17 +242,6 @@ def test_batch_help_names_the_part_each_seed_option_changes():
     assert flat.count("it changes only this part") == 3
 
 
-def _notebook(path, *sources):
-    import nbformat
-
-    cells = [nbformat.v4.new_code_cell(source) for source in sources]
-    cells[0].metadata["tags"] = ["parameters"]
-    metadata = {"kernelspec": {"name": "python3", "language": "python", "display_name": "Python 3"},
-                "language_info": {"name": "python"}}
-    nbformat.write(nbformat.v4.new_notebook(cells=cells, metadata=metadata), path)
-    return path
-
-
 def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(tmp_path, monkeypatch, child_processes):
     """papermill's kernels started side by side can race for a port (papermill issue 511): such a run executed
     no cell, so the batch runs it again; a job that failed in a cell fails at once."""
@@ -272,8 +261,8 @@ def test_a_kernel_that_did_not_start_is_started_again_and_a_failed_cell_is_not(t
                                                   "display_name": "flaky", "language": "python"}))
     monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
     done = tmp_path / "out" / "done.txt"
-    ok = _notebook(tmp_path / "ok.ipynb", "target = ''", "open(target, 'w').write('done')")
-    bad = _notebook(tmp_path / "bad.ipynb", "target = ''", "raise ValueError('a bad parameter')")
+    ok = write_notebook(tmp_path / "ok.ipynb", "target = ''", "open(target, 'w').write('done')")
+    bad = write_notebook(tmp_path / "bad.ipynb", "target = ''", "raise ValueError('a bad parameter')")
     run = runner.Runner(tmp_path / "out", "flaky", 1, force=False)
     job = run.run_job(Job("flaky ok", str(ok), {"target": str(done)}, tmp_path / "out" / "ok.ipynb", [done]))
     assert job.status == "ok" and job.attempts == 2 and done.read_text() == "done"

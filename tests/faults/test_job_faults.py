@@ -10,10 +10,10 @@ import signal
 import time
 import uuid
 
-import nbformat
 import pytest
 
 from .conftest import differences, kernel_of, record, run_batch, start_batch, text_of, token_processes, wait_for
+from conftest import write_notebook
 
 TRAIN = "train_case1_gru-proposed"
 
@@ -93,15 +93,6 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
            f"`INTERRUPTED train case1 gru-proposed (stopped by {name})`, `NOT RUN report`", True)
 
 
-def _notebook(path, *sources):
-    cells = [nbformat.v4.new_code_cell(source) for source in sources]
-    cells[0].metadata["tags"] = ["parameters"]
-    metadata = {"kernelspec": {"name": "python3", "language": "python", "display_name": "Python 3"},
-                "language_info": {"name": "python"}}
-    nbformat.write(nbformat.v4.new_notebook(cells=cells, metadata=metadata), path)
-    return path
-
-
 def test_a_hung_kernel_is_ended_by_the_job_time_limit(tmp_path, monkeypatch, child_processes):
     """A kernel that never answers (it stops itself: SIGSTOP) is ended with its papermill process when the job
     passes its time limit; the job beside it finishes."""
@@ -114,8 +105,10 @@ def test_a_hung_kernel_is_ended_by_the_job_time_limit(tmp_path, monkeypatch, chi
     monkeypatch.setenv("GAITLIB_FAULT_MARK", mark)  # every process of these jobs carries it
     out = tmp_path / "out"
     done = out / "done.txt"
-    hung = _notebook(tmp_path / "hung.ipynb", "target = ''", "import os, signal\nos.kill(os.getpid(), signal.SIGSTOP)")
-    fine = _notebook(tmp_path / "fine.ipynb", "target = ''", "import time\ntime.sleep(2)\nopen(target, 'w').write('x')")
+    hung = write_notebook(tmp_path / "hung.ipynb", "target = ''",
+                          "import os, signal\nos.kill(os.getpid(), signal.SIGSTOP)")
+    fine = write_notebook(tmp_path / "fine.ipynb", "target = ''",
+                          "import time\ntime.sleep(2)\nopen(target, 'w').write('x')")
     jobs = [Job("hung job", str(hung), {"target": ""}, out / "hung.ipynb", [out / "never.txt"], cost=5.0),
             Job("other job", str(fine), {"target": str(done)}, out / "fine.ipynb", [done], cost=5.0)]
     run = runner.Runner(out, "gaitlib", 2, force=False, time_limit=1.0)
