@@ -7,10 +7,9 @@ moves by about the seed-to-seed spread.
 """
 
 import json
-import platform
 from pathlib import Path
 
-from gaitlib.experiments.cpu_dependence import DIGESTS, run_variant
+from gaitlib.experiments.cpu_dependence import DIGESTS, cpu_description, run_variant
 
 SNAPSHOT = Path(__file__).parent / "snapshots" / "cpu_digests.json"
 MEANING = {
@@ -22,25 +21,17 @@ MEANING = {
 }
 
 
-def _cpu() -> str:
-    try:
-        names = [line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                 if line.startswith("model name")]
-        return names[0] if names else platform.processor()
-    except OSError:
-        return platform.processor() or platform.machine()
-
-
 def test_a_short_training_gives_the_recorded_bits_on_this_cpu(child_processes, request):
     found = run_variant({})  # this environment: the tests run with the study's CPU pins (tests/conftest.py)
     assert not any(value.startswith("error") for value in found.values()), found
     if request.config.getoption("--update-snapshots"):
-        SNAPSHOT.write_text(json.dumps({"cpu": _cpu(), "digests": found}, indent=1) + "\n")
+        SNAPSHOT.write_text(json.dumps({"cpu": cpu_description(), "digests": found}, indent=1) + "\n")
     recorded = json.loads(SNAPSHOT.read_text())
     moved = [key for key in DIGESTS if found[key] != recorded["digests"][key]]
     assert not moved, (
-        f"This CPU ({_cpu()}) computes other bits than the one the digests were recorded on ({recorded['cpu']}), "
-        f"with the study's CPU pins in place: {'; '.join(MEANING[key] for key in moved)}. The study runs and its "
-        "numbers are as valid here, but they will not equal the README's bit for bit: each seed's training takes "
-        "another path, and E moves by about the seed-to-seed spread (docs/reproducibility.md, 'Across CPUs'). "
+        f"This CPU ({cpu_description()}) computes other bits than the one the digests were recorded on "
+        f"({recorded['cpu']}), with the study's CPU pins in place: {'; '.join(MEANING[key] for key in moved)}. "
+        "The study runs and its numbers are as valid here, but they will not equal the README's bit for bit: "
+        "each seed's training takes another path, and E moves by about the seed-to-seed spread "
+        "(docs/reproducibility.md, 'Across CPUs'). "
         "If this machine is to be the reference, record it: pytest tests/test_cpu_digest.py --update-snapshots")

@@ -58,6 +58,14 @@ CPU_PINS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "XLA_FLAGS": "--xla_cpu_max_isa=AVX2",
 PINS_VARIABLE = "GAITLIB_CPU_PINS"  # 'off': the libraries choose their kernels by CPU (experiments.cpu_dependence)
 
 
+def with_training_threads(env: dict[str, str], threads: int) -> dict[str, str]:
+    """``env`` with every thread pool a training touches (TensorFlow's, OpenMP's, the BLAS') at ``threads``: the
+    trained weights' sums depend on them, so every process of the study that trains gets the same count."""
+    count = str(threads)
+    return {**env, "TF_NUM_INTRAOP_THREADS": count, "TF_NUM_INTEROP_THREADS": count, "OMP_NUM_THREADS": count,
+            "OPENBLAS_NUM_THREADS": count, "MKL_NUM_THREADS": count}
+
+
 def with_cpu_pins(env: dict[str, str], pins: dict[str, str] | None = None) -> dict[str, str]:
     """``env`` with ``pins`` (the study's CPU_PINS by default, unless ``env`` turns them off); XLA_FLAGS are merged
     with any already there."""

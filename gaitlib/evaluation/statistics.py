@@ -40,10 +40,6 @@ class Interval:
     def has_ci(self) -> bool:
         return bool(np.isfinite(self.ci_low) and np.isfinite(self.ci_high))
 
-    @property
-    def width(self) -> float:
-        return self.ci_high - self.ci_low if self.has_ci else np.nan
-
     def text(self, percent: bool = False) -> str:
         scale, unit = (100.0, " %") if percent else (1.0, "")
         if not np.isfinite(self.value):

@@ -117,12 +117,13 @@ def write_docs(markdown: str, page: Path) -> None:
     if BEGIN not in text or END not in text:
         raise ValueError(f"{page}: no {BEGIN} ... {END} block to write the table into")
     head, rest = text.split(BEGIN, 1)
-    note = (f"\n_Written by `python -m gaitlib.experiments.cpu_dependence --write-docs` on {_cpu()}; each cell: "
-            "the digest's first 16 hex digits, or `same` where it equals the default's._\n\n")
+    note = (f"\n_Written by `python -m gaitlib.experiments.cpu_dependence --write-docs` on {cpu_description()}; "
+            "each cell: the digest's first 16 hex digits, or `same` where it equals the default's._\n\n")
     page.write_text(head + BEGIN + note + markdown + "\n" + END + rest.split(END, 1)[1])
 
 
-def _cpu() -> str:
+def cpu_description() -> str:
+    """This CPU's model name and which of AVX2, FMA and AVX-512F it has."""
     try:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:

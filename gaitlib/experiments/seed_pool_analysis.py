@@ -154,8 +154,9 @@ def comparison_table(seeds: pd.DataFrame) -> pd.DataFrame:
         if first is not None:
             intervals_first, intervals_second = r_intervals(x[first], y[first]), r_intervals(x[second], y[second])
         for check, bounds in checks:
+            full = r_intervals(x[None, :], y[None, :], old=False)["new"]
             row = {"a": a, "b": b, "used_by": used, "check": check, "seeds": len(x), "r": truth,
-                   "full_verdict": str(verdicts(*(np.atleast_1d(v) for v in _full(x, y)), bounds, len(x))[0])}
+                   "full_verdict": str(verdicts(*full, bounds, len(x))[0])}
             for name, (low, high) in covering.items():
                 row[f"coverage_{name}"] = float(np.mean((low <= truth) & (truth <= high)))
                 row[f"decided_{name}"] = float(np.mean(verdicts(low, high, bounds, SUBSET) != "inconclusive"))
@@ -171,18 +172,11 @@ def comparison_table(seeds: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _full(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    low, high = fieller_interval(x, y)
-    return 1 - high, 1 - low
-
-
 def seeds_to_decide(x: np.ndarray, y: np.ndarray, bounds: tuple[float, float], share: float = 0.9) -> int | None:
     """The fewest seeds n (from MIN_SEEDS) at which at least ``share`` of n-seed subsets decide the check."""
     for n in range(MIN_SEEDS, len(x) + 1):
         picks = subsets(len(x), n)[:4000]
-        with np.errstate(all="ignore"):
-            low, high = fieller_interval(x[picks], y[picks])
-        if np.mean(verdicts(1 - high, 1 - low, bounds, n) != "inconclusive") >= share:
+        if np.mean(verdicts(*r_intervals(x[picks], y[picks], old=False)["new"], bounds, n) != "inconclusive") >= share:
             return n
     return None
 

@@ -28,7 +28,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from gaitlib.common.config import load_profile, load_study
-from gaitlib.common.processes import die_with_parent, end_process_tree, with_cpu_pins, with_xla_cache
+from gaitlib.common.processes import (
+    die_with_parent,
+    end_process_tree,
+    with_cpu_pins,
+    with_training_threads,
+    with_xla_cache,
+)
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
 from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for, write_json
 from gaitlib.common.validation import JOB_TIME_LIMIT
@@ -249,9 +255,7 @@ class Runner:
         env = dict(os.environ)
         # Every job, on any --jobs, gets the same thread counts: floating-point sums, and so the
         # trained weights, depend on them. Parallelism comes from running jobs side by side.
-        threads = str(self.study.training_threads)
-        env.update(TF_NUM_INTRAOP_THREADS=threads, TF_NUM_INTEROP_THREADS=threads, OMP_NUM_THREADS=threads,
-                   OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
+        env = with_training_threads(env, self.study.training_threads)
         env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
         env = with_cpu_pins(env)  # the kernels of an AVX2 CPU on any CPU: the same bits on any x86-64 with AVX2 and FMA
         if self.client is None:  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds); a
