@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from gaitlib.common.runs import TIMING
 from gaitlib.data import load_incline_experiment
 from gaitlib.evaluation import continuity_tables
 from gaitlib.evaluation.metrics import boundary_jumps
@@ -144,14 +145,19 @@ def test_batch_runs_the_periodic_ablation_and_loso_folds(locohub_study, study):
             assert (out / "loso" / setting / model / LOCOHUB_SUBJECT / "params.yaml").is_file()
             assert combined["seed"].isna().all() == (model in ("basis", "interp"))
             fold = yaml.safe_load((out / "loso" / setting / model / LOCOHUB_SUBJECT / "params.yaml").read_text())
-            if model == "gru":  # each fold's training on the main recipe, its ending recorded
+            if model == "gru":  # each fold's training on the main recipe, its ending recorded; its wall time apart
                 ending = fold["convergence"][1]
-                assert ending["recipe"] == "converge" and ending["epochs_run"] >= 1 and ending["wall_s"] > 0
+                assert ending["recipe"] == "converge" and ending["epochs_run"] >= 1 and "wall_s" not in ending
+                timing = yaml.safe_load((out / "loso" / setting / model / LOCOHUB_SUBJECT / TIMING).read_text())
+                assert timing["wall_s"][1] > 0 and timing["seconds"] >= timing["wall_s"][1]
+                assert "seconds" not in fold
     assert (out / "loso" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").is_file()  # notebook 05: one job, both settings
-    # one training serves both settings: the very same record (its wall time included) in both folds' params
+    # one training serves both settings: the very same record in both folds' params, the same wall time apart
     records = [yaml.safe_load((out / "loso" / setting / "gru" / LOCOHUB_SUBJECT / "params.yaml").read_text())
                for setting in ("new-person", "new-person-new-condition")]
     assert records[0]["convergence"] == records[1]["convergence"]
+    assert len({(out / "loso" / setting / "gru" / LOCOHUB_SUBJECT / TIMING).read_text()
+                for setting in ("new-person", "new-person-new-condition")}) == 1
     assert records[0]["trained_for"] == records[1]["trained_for"] == ["new person", "new person, new condition"]
     assert records[0]["train_tasks"] == records[1]["train_tasks"] == records[0]["test_tasks"]
     executed = (out / "loso" / "folds" / f"{LOCOHUB_SUBJECT}.ipynb").read_text()

@@ -10,13 +10,13 @@ import textwrap
 
 import pytest
 
-from gaitlib.common.runs import TOKEN_VARIABLE, BatchLock, BatchLocked, output_folder_lock
+from gaitlib.common.locks import TOKEN_VARIABLE, BatchLock, BatchLocked, output_folder_lock
 
 from conftest import REPO
 
 HOLDER = textwrap.dedent("""
     import json, sys, time
-    from gaitlib.common.runs import BatchLock
+    from gaitlib.common.locks import BatchLock
     lock = BatchLock(sys.argv[1]).acquire()
     print(json.dumps({"token": lock.token}), flush=True)
     time.sleep(120)

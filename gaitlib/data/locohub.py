@@ -267,7 +267,9 @@ def write_locohub(gait: GaitData, path: Path | str, joints: tuple[str, ...] = ("
     table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
     # The stand-in stays labelled as synthetic in any format: its report keeps the banner.
     mark = {MARK_KEY: json.dumps({"synthetic": bool(gait.synthetic), "written_by": "gaitlib.data.locohub"})}
-    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}), **mark}), tmp)
+    # Each page with its CRC, which the reader checks: damage inside a page is found, not read as other numbers.
+    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}), **mark}), tmp,
+                   write_page_checksum=True)
     tmp.replace(path)
     return path
 

@@ -23,11 +23,21 @@ STRING_KEYS = ("subject", "task", "task_id", "task_info", "observation_id", "ref
 PHASE_TOLERANCE = 1e-3  # of one whole cycle's 100 % (or 1): float32 storage of a grid point is far finer
 
 
+def _parquet_format(dictionary_columns: list[str] | None = None):
+    """Parquet read with each page's CRC checked where the writer stored one (``write_locohub`` does): damage
+    inside a page is then an error. A page without a CRC cannot be checked: damage there reads as other numbers."""
+    import pyarrow.dataset as ds
+
+    return ds.ParquetFileFormat(
+        read_options=ds.ParquetReadOptions(dictionary_columns=dictionary_columns or []),
+        default_fragment_scan_options=ds.ParquetFragmentScanOptions(page_checksum_verification=True))
+
+
 def _dataset(file: Path):
     import pyarrow.dataset as ds
 
     try:
-        return ds.dataset(str(file), format="parquet")
+        return ds.dataset(str(file), format=_parquet_format())
     except Exception as err:  # pyarrow's own errors for a file that is not parquet
         raise DataFileError(f"{file}: not a readable parquet file ({type(err).__name__}: {err})") from err
 
@@ -108,8 +118,7 @@ def _read_columns(file: Path, variant: Variant, tasks: list[str]) -> dict[str, n
     if variant.release == "2.0":
         wanted = wanted & (pc.field("observation_type") == INDIVIDUAL_CYCLE)
     columns = [c for c in variant.columns() if c != "observation_type"]
-    dataset = ds.dataset(str(file), format=ds.ParquetFileFormat(
-        read_options=ds.ParquetReadOptions(dictionary_columns=[c for c in columns if c in STRING_KEYS])))
+    dataset = ds.dataset(str(file), format=_parquet_format([c for c in columns if c in STRING_KEYS]))
     codes = {c: _Codes() for c in columns if not _numeric(dataset.schema.field(c).type)}  # strings: one code space
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
     try:

@@ -10,7 +10,7 @@ import pandas as pd
 import yaml
 
 from gaitlib.common.config import Study
-from gaitlib.common.runs import ERRORS_SEEDS, read_params
+from gaitlib.common.runs import ERRORS_SEEDS, TIMING, read_params
 
 from .failures import NOT_RECORDED, RULES, seed_failures, seed_loss
 from .runs_found import ENCODINGS, find_runs
@@ -54,8 +54,8 @@ def run_final_losses(output_dir: Path | str, study: Study) -> pd.DataFrame:
             for seed, loss in final_losses(Path(run.path)).items():
                 folder = Path(run.path) / f"seed{seed}"
                 record = dict((read_params(folder) or {}).get("convergence") or {})
-                if (folder / "timing.yaml").is_file():  # the wall time, kept apart from params.yaml
-                    record.update(yaml.safe_load((folder / "timing.yaml").read_text()) or {})
+                if (folder / TIMING).is_file():  # the wall time, kept apart from params.yaml
+                    record.update(yaml.safe_load((folder / TIMING).read_text()) or {})
                 records[seed] = (loss, record)
                 seeds[seed] = seed_loss(record, run.loss, loss)
             for seed, failure in seed_failures(seeds).items():

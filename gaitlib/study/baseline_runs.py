@@ -23,6 +23,7 @@ from gaitlib.common.config import (
     load_case,
     load_yaml,
 )
+from gaitlib.common.locks import writes_output_folder
 from gaitlib.common.provenance import file_sha256
 from gaitlib.common.runs import (
     Staging,
@@ -30,7 +31,6 @@ from gaitlib.common.runs import (
     data_dir,
     write_csv,
     write_yaml,
-    writes_output_folder,
 )
 from gaitlib.data.preprocess import (
     Targets,

@@ -21,9 +21,10 @@ import time
 from pathlib import Path
 
 from gaitlib.common.config import ParamsError, load_profile, load_study
+from gaitlib.common.locks import BatchLock, BatchLocked
 from gaitlib.common.profile import PARTS as PROFILE_PARTS
 from gaitlib.common.profile import Profile
-from gaitlib.common.runs import BatchLock, BatchLocked, resolve_data_path, resolve_path, sweep_scratch
+from gaitlib.common.runs import resolve_data_path, resolve_path, sweep_scratch
 
 from .job_plan import PARTS, Job, plan
 from .runner import Runner, Stopped, stop_on_signals, summary
@@ -174,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _end_orphans(token: str) -> None:
     """End the processes a killed batch left (its kernels outlive it by up to a second), before ours write."""
+    from gaitlib.common.locks import TOKEN_VARIABLE
     from gaitlib.common.processes import end_process_tree, processes_with
-    from gaitlib.common.runs import TOKEN_VARIABLE
 
     orphans = processes_with(TOKEN_VARIABLE, token)
     for process in orphans:

@@ -23,6 +23,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from gaitlib.common.locks import TOKEN_VARIABLE
 from gaitlib.common.processes import (  # noqa: F401 - connect and the errors are this module's API too
     ADDRESS_VARIABLE,
     ClusterError,
@@ -32,7 +33,6 @@ from gaitlib.common.processes import (  # noqa: F401 - connect and the errors ar
     with_xla_cache,
     worker_address,
 )
-from gaitlib.common.runs import TOKEN_VARIABLE
 
 
 class ClusterMismatch(ClusterError):

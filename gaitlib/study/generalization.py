@@ -27,10 +27,12 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, Task, load_case, load_profile, task_key
+from gaitlib.common.locks import writes_output_folder
 from gaitlib.common.profile import Profile, StudyPart
 from gaitlib.common.runs import LOSO_BASELINES as BASELINES
 from gaitlib.common.runs import (
     LOSO_COLUMNS,
+    TIMING,
     Staging,
     check_setting,
     combine_loso,
@@ -40,7 +42,6 @@ from gaitlib.common.runs import (
     study_for,
     write_csv,
     write_yaml,
-    writes_output_folder,
 )
 from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
 from gaitlib.data import GaitData, load_study_gait
@@ -176,6 +177,7 @@ class FoldModel:
     seeds: list[int | None]
     curves: np.ndarray  # (seeds, tasks, 150, joints) degrees
     record: dict[str, Any]
+    timing: dict[str, Any] | None = None  # wall seconds, kept apart in timing.yaml: a refit fold's record is unchanged
 
 
 def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task], profile: Profile,
@@ -192,11 +194,26 @@ def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: l
             pred, params = _predict_baseline(name, fold, train_tasks, tasks, study)
             found[name] = FoldModel([None], np.asarray(pred)[None], {"baseline_params": params})
         else:
+            record, timing = _without_wall_times(convergence.get(name) or {})
             found[name] = FoldModel(list(part.seeds), np.stack([predictions[name, seed] for seed in part.seeds]),
                                     {"profile": profile.name, "seeds": list(part.seeds),
-                                     "training": dict(part.training), "seconds": seconds.get(name),
-                                     "convergence": convergence.get(name)})
+                                     "training": dict(part.training), "convergence": record},
+                                    {"seconds": seconds.get(name), "wall_s": timing})
     return found
+
+
+def _without_wall_times(convergence: dict[int, dict]) -> tuple[dict[int, dict], dict[int, Any]]:
+    """A fold model's convergence record per seed without its wall times, and those apart (an ensemble's per
+    member): the record goes in params.yaml, which a refit fold must reproduce byte for byte."""
+    record, wall = {}, {}
+    for seed, entry in convergence.items():
+        if "final_loss" in entry:  # one model's record
+            record[seed] = {k: v for k, v in entry.items() if k != "wall_s"}
+            wall[seed] = entry.get("wall_s")
+        else:  # an ensemble's: {member: record}
+            record[seed] = {m: {k: v for k, v in e.items() if k != "wall_s"} for m, e in entry.items()}
+            wall[seed] = {m: e.get("wall_s") for m, e in entry.items()}
+    return record, wall
 
 
 def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[str], profile: Profile,
@@ -235,6 +252,8 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
                         "trained_for": [SETTINGS[s] for s in asked],  # one training serves these settings
                         **model.record,
                         **(record or {})}, tmp / "params.yaml")
+            if model.timing is not None:
+                write_yaml(model.timing, tmp / TIMING)
     return results
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, Task, task_key
+from gaitlib.common.locks import writes_output_folder
 from gaitlib.common.runs import (
     Staging,
     combine_folds,
@@ -31,7 +32,6 @@ from gaitlib.common.runs import (
     study_for,
     write_csv,
     write_yaml,
-    writes_output_folder,
 )
 from gaitlib.data import load_study_gait
 from gaitlib.data.preprocess import kept_strides_of, pooled_stride_sd, subject_curves

@@ -10,6 +10,7 @@ from gaitlib.common.config import (
     grid_of_tasks,
     load_study,
 )
+from gaitlib.common.locks import writes_output_folder
 from gaitlib.common.runs import (
     GRID_FILE,
     DataSource,
@@ -18,7 +19,6 @@ from gaitlib.common.runs import (
     write_csv,
     write_figure,
     write_json,
-    writes_output_folder,
 )
 from gaitlib.data import GaitData, load_gait, load_incline_experiment
 from gaitlib.data.preprocess import (

@@ -28,6 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from gaitlib.common.config import load_profile, load_study
+from gaitlib.common.locks import TOKEN_VARIABLE
 from gaitlib.common.processes import (
     die_with_parent,
     end_process_tree,
@@ -36,7 +37,7 @@ from gaitlib.common.processes import (
     with_xla_cache,
 )
 from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
-from gaitlib.common.runs import REPO, TOKEN_VARIABLE, study_for, write_json
+from gaitlib.common.runs import REPO, study_for, write_json
 from gaitlib.common.validation import JOB_TIME_LIMIT
 
 from .cluster import CANCELLED

@@ -19,7 +19,9 @@ from gaitlib.common.config import (
     load_profile,
     load_study,
 )
+from gaitlib.common.locks import writes_output_folder
 from gaitlib.common.runs import (
+    TIMING,
     Staging,
     data_dir,
     run_dir,
@@ -27,7 +29,6 @@ from gaitlib.common.runs import (
     study_for,
     write_csv,
     write_yaml,
-    writes_output_folder,
 )
 from gaitlib.data.preprocess import (
     Targets,
@@ -324,9 +325,6 @@ def _member_record(folder: Path, params: dict[str, Any]) -> dict[str, Any]:
     return {"folder": str(folder), **{k: params.get(k) for k in ("profile", "seed", "training", "study_params",
                                                                    "targets_sha256", "gaitlib_source")},
             "errors_sha256": file_sha256(folder / "errors.csv")}
-
-
-TIMING = "timing.yaml"  # a seed's training wall time: not a result, so no job or table depends on its bytes
 
 
 def _mean_of_members(members: list[Path], name: str) -> pd.DataFrame:

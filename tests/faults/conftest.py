@@ -23,16 +23,16 @@ from conftest import KERNEL, REPO
 BATCH_ARGS = ("--profile", "smoke", "--cases", "1", "--models", "gru", "--only", "main", "loso",
               "--loso-subjects", "AB01", "--jobs", "2")
 # What the byte-for-byte comparison leaves out: files that say when or how long, not what (an executed notebook's
-# timings, a seed's wall time, the .keras archive's save date and the checksums that digest those two, the batch's
-# own records and logs), and the report's products, rebuilt from the run files whenever they change (its HTML pages,
-# its tables, which carry each seed's wall seconds and pandas' random style ids, and its figures).
+# timings, a seed's or a LOSO fold's wall time, the .keras archive's save date and the checksums that digest those,
+# the batch's own records and logs), and the report's products, rebuilt from the run files whenever they change (its
+# HTML pages, its tables, which carry each seed's wall seconds and pandas' random style ids, and its figures).
 RESULTS = ("data", "runs", "baselines", "loso", "personal")
 NOT_RESULT_NAMES = ("timing.yaml", "model.keras", "checksums.json")
 # In a run's records (params.yaml, source.json), what says which checkout and when, not what: the git commit, the
 # digests of the gaitlib source and of the study's params files (they change when someone commits or edits beside
-# the suite; the results made from them are compared) and a LOSO fold's wall seconds. The rest of each record, and
-# every other file, is compared byte for byte.
-PROVENANCE = ("git", "gaitlib_source", "study_params", "seconds", "wall_s")
+# the suite; the results made from them are compared). The rest of each record, and every other file, is compared
+# byte for byte.
+PROVENANCE = ("git", "gaitlib_source", "study_params")
 ROWS: list[dict[str, str]] = []
 GIVEN: list[Path] = []  # a reference folder given by GAITLIB_FAULTS_REFERENCE
 TABLE_START, TABLE_END = "<!-- faults table: written by make faults -->", "<!-- end of the faults table -->"
@@ -126,8 +126,8 @@ def token_processes(out: Path) -> list:
     """Processes still running with a batch's lock token of ``out`` (its jobs, their kernels)."""
     import json
 
+    from gaitlib.common.locks import TOKEN_VARIABLE
     from gaitlib.common.processes import processes_with
-    from gaitlib.common.runs import TOKEN_VARIABLE
 
     try:
         token = json.loads((out / ".batch" / "lock").read_text() or "{}").get("token")

@@ -92,16 +92,37 @@ def test_a_mat_whose_strides_hold_nan(standin, reference, copy_of, tmp_path):
            f"`{failed[0][:200]}...`", "yes (untouched)")
 
 
-def test_a_damaged_parquet(standin, copy_of, tmp_path):
+def _zeroed_inside_a_page(source, bad):
+    """The file with 64 bytes zeroed in the middle of the knee column's first data page, the rest intact."""
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(source).metadata
+    names = [meta.schema.column(k).name for k in range(meta.num_columns)]
+    column = meta.row_group(0).column(next(k for k, name in enumerate(names) if "knee" in name))
+    middle = column.data_page_offset + column.total_compressed_size // 2
+    data = bytearray(source.read_bytes())
+    data[middle:middle + 64] = bytes(64)
+    bad.write_bytes(bytes(data))
+
+
+DAMAGE = {
+    "cut short (half of it, as an interrupted copy leaves it)":
+        lambda source, bad: bad.write_bytes(source.read_bytes()[: source.stat().st_size // 2]),
+    # Found through the page's CRC, which write_locohub stores and the reader checks. A file whose writer stored
+    # no CRC (LocoHub's downloads, pandas' default) cannot be checked so: such damage reads as other numbers.
+    "64 bytes zeroed inside a data page (a file written with page checksums)": _zeroed_inside_a_page,
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_parquet(damage, standin, copy_of, tmp_path):
     bad = tmp_path / "cycles.parquet"
-    # Half of it, as a copy cut short leaves it. (Zeroed bytes inside a data page are not found: parquet pages
-    # carry no checksum unless the writer adds one, so such a file reads as other numbers; docs/reliability.md.)
-    bad.write_bytes(standin[1].read_bytes()[: standin[1].stat().st_size // 2])
+    DAMAGE[damage](standin[1], bad)
     out = copy_of()
     before = tree_state(out)
     done = _batch(out, "--data-path", str(bad))
-    _refused_before_any_job(done, out, before, str(bad))
-    record("a parquet with damaged bytes: cut short (half of it, as an interrupted copy leaves it)",
+    _refused_before_any_job(done, out, before, str(bad), "not a readable parquet file")
+    record(f"a parquet with damaged bytes: {damage}",
            "refuses before any job runs (exit 2); the output folder is untouched",
            f"`error: {done.stderr.strip().splitlines()[-1][len('error: '):][:200]}`", "yes (untouched)")
 
