@@ -27,7 +27,14 @@ import keras_tuner
 import numpy as np
 
 from gaitlib.common.config import Task, task_key
-from gaitlib.common.processes import connect, die_with_parent, worker_address
+from gaitlib.common.processes import (
+    CPU_PINS,
+    PINS_VARIABLE,
+    connect,
+    die_with_parent,
+    with_training_threads,
+    worker_address,
+)
 
 from .architectures import build_model
 from .recipe import PAPER, Recipe
@@ -124,8 +131,9 @@ def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search:
 RAN_BY = "ran_by.json"
 SEARCH_SPEC = "search_spec.json"
 SEARCH_DATA = "search_data.npz"
-THREAD_VARIABLES = ("TF_NUM_INTRAOP_THREADS", "TF_NUM_INTEROP_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-                    "MKL_NUM_THREADS", "TF_CPP_MIN_LOG_LEVEL")
+# What a tuner process on a Dask worker gets of its caller's environment, beside the threads: its CPU pins (the
+# chief's kernels, so that every trial computes as the chief would) and TensorFlow's log level.
+FORWARDED_VARIABLES = (*CPU_PINS, PINS_VARIABLE, "TF_CPP_MIN_LOG_LEVEL")
 RPC_TIMEOUT = 300  # s; KerasTuner waits an hour for a silent chief, a tuner here gives up after this
 
 
@@ -257,7 +265,7 @@ def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], sear
     port = _free_port(host)
     address = f"{host}:{port}"
     oracle_env = {"KERASTUNER_ORACLE_IP": host, "KERASTUNER_ORACLE_PORT": str(port)}
-    jobs_env = {k: os.environ[k] for k in THREAD_VARIABLES if k in os.environ}
+    jobs_env = with_training_threads({k: os.environ[k] for k in FORWARDED_VARIABLES if k in os.environ}, threads)
     argv = _process_argv(spec_path)
     chief_log = project / "chief.log"
     with open(chief_log, "a") as log:
