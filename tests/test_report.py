@@ -509,3 +509,29 @@ def test_the_timing_section_is_refreshed_from_the_batch_record(tmp_path):
     assert "LOSO table" not in shown and "[results.md](results.md)" in shown  # the rest: on the full page
     with pytest.raises(ValueError, match="batch.json"):
         refresh_timing(summary, tmp_path / "missing" / "batch.json")
+
+
+def test_the_readme_says_how_long_a_whole_study_took(tmp_path):
+    """The two-command section's time is a whole study's batch.json: a batch that skipped jobs leaves it as it was."""
+    import json
+
+    from gaitlib.report.results import STUDY_TIME_BEGIN, STUDY_TIME_END, include_results
+
+    summary = tmp_path / "results.md"
+    summary.write_text("# Results\n\nE table\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"It takes {STUDY_TIME_BEGIN}a while{STUDY_TIME_END} here.\n<!-- results:begin -->\n"
+                      "<!-- results:end -->\n")
+    partial = {"profile": "quick", "seconds": 120.0, "jobs": 2, "cpus": 2, "finished": "then",
+               "status": {"preprocess": "skipped", "report": "ok"}}
+    (tmp_path / "batch.json").write_text(json.dumps(partial))
+    include_results(readme, summary, tmp_path / "batch.json")
+    assert f"{STUDY_TIME_BEGIN}a while{STUDY_TIME_END}" in readme.read_text()  # a partial rerun: not a study's time
+    whole = {**partial, "seconds": 3720.0, "expected_seconds": 3600.0, "finished": "now",
+             "status": {"preprocess": "ok", "report": "ok"}}
+    (tmp_path / "batch.json").write_text(json.dumps(whole))
+    include_results(readme, summary, tmp_path / "batch.json")
+    shown = readme.read_text()
+    assert (f"It takes {STUDY_TIME_BEGIN}On 2 cores the last whole quick study took 62.0 min in the batch (2 jobs, 2 "
+            "at a time, finished now; `seconds` in `outputs/batch.json`), against the 60.0 min it printed when it "
+            f"started (-3%).{STUDY_TIME_END} here.") in shown and "E table" in shown

@@ -1,6 +1,6 @@
 """``python -m gaitlib.report --results docs/results_quick.md --readme README.md [--batch-record outputs/batch.json]``:
 copy a results summary into the README between its markers, its timing section first refreshed from the batch
-record (`make study` calls it)."""
+record, and a whole study's time into the README's study-time markers (`make study` calls it)."""
 
 import argparse
 
@@ -18,4 +18,4 @@ if __name__ == "__main__":
     if arguments.batch_record:
         print(f"wrote {refresh_timing(arguments.results, arguments.batch_record)}")
     if arguments.readme:
-        print(f"wrote {include_results(arguments.readme, arguments.results)}")
+        print(f"wrote {include_results(arguments.readme, arguments.results, arguments.batch_record)}")

@@ -243,11 +243,40 @@ def _relative(target: Path | str, page: Path | str) -> str:
     return Path(os.path.relpath(Path(target).resolve(), Path(page).resolve().parent)).as_posix()
 
 
-def include_results(readme: Path | str, results: Path | str) -> Path:
+STUDY_TIME_BEGIN, STUDY_TIME_END = "<!-- study-time:begin -->", "<!-- study-time:end -->"
+
+
+def study_time_text(record: dict) -> str | None:
+    """How long the study took, from a batch.json in which every job ran (a whole study, not a partial rerun),
+    with the first estimate the batch printed; None for any other record."""
+    status = record.get("status") or {}
+    if "seconds" not in record or not status or any(value != "ok" for value in status.values()):
+        return None
+    cores = f"{record['cpus']} cores" if record.get("cpus") else "this machine"
+    text = (f"On {cores} the last whole {record.get('profile', '')} study took {record['seconds'] / 60:.1f} min in "
+            f"the batch ({len(status)} jobs, {record.get('jobs')} at a time, finished {record.get('finished', '?')}; "
+            "`seconds` in `outputs/batch.json`)")
+    if record.get("expected_seconds"):
+        error = record["expected_seconds"] / record["seconds"] - 1.0
+        text += f", against the {record['expected_seconds'] / 60:.1f} min it printed when it started ({error:+.0%})"
+    return text + "."
+
+
+def _between(page: str, begin: str, end: str, body: str) -> str:
+    head, rest = page.split(begin, 1)
+    return f"{head}{begin}{body}{end}{rest.split(end, 1)[1]}"
+
+
+def include_results(readme: Path | str, results: Path | str, batch_record: Path | str | None = None) -> Path:
     """Put a results summary (``write_results_summary``'s file) between the README's results markers, so the
-    README shows the numbers the code wrote, never typed ones. `make study` calls it."""
+    README shows the numbers the code wrote, never typed ones; with ``batch_record`` (a whole study's), its time
+    between the study-time markers too. `make study` calls it."""
     readme, text = Path(readme), Path(results).read_text()
     page = readme.read_text()
+    record = json.loads(Path(batch_record).read_text()) if batch_record and Path(batch_record).is_file() else {}
+    took = study_time_text(record)
+    if took and STUDY_TIME_BEGIN in page and STUDY_TIME_END in page:
+        page = _between(page, STUDY_TIME_BEGIN, STUDY_TIME_END, took)
     if RESULTS_BEGIN not in page or RESULTS_END not in page:
         raise ValueError(f"{readme}: no {RESULTS_BEGIN} ... {RESULTS_END} markers to put the results between")
     body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
@@ -255,7 +284,5 @@ def include_results(readme: Path | str, results: Path | str) -> Path:
         body = body.split(SUMMARY_END, 1)[0].rstrip() + (
             f"\n\nLeave one subject out, personalization and the stride boundary: [{Path(results).name}]"
             f"({_relative(results, readme)}).")
-    head, rest = page.split(RESULTS_BEGIN, 1)
-    _, tail = rest.split(RESULTS_END, 1)
-    return write_atomic(readme, lambda tmp: Path(tmp).write_text(f"{head}{RESULTS_BEGIN}\n{body.strip()}\n"
-                                                                 f"{RESULTS_END}{tail}"))
+    page = _between(page, RESULTS_BEGIN, RESULTS_END, f"\n{body.strip()}\n")
+    return write_atomic(readme, lambda tmp: Path(tmp).write_text(page))

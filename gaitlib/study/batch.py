@@ -241,7 +241,8 @@ def _write_batch_record(output_dir: Path, profile: Profile, data_path: str, para
     write_json({"profile": profile.name, "seeds": list(profile.main.seeds),
                 "part_seeds": {part: list(profile.part(part).seeds) for part in PROFILE_PARTS},
                 "data_path": data_path or "(synthetic stand-in)",
-                "jobs": parallel, "seconds": round(seconds, 1), "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+                "jobs": parallel, "cpus": os.cpu_count(), "seconds": round(seconds, 1),
+                "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
                 "status": {job.name: job.status for job in jobs},
                 "job_seconds": {job.name: round(job.seconds, 1) for job in jobs if job.status == "ok"},
                 "job_cpu_seconds": {job.name: round(job.cpu_seconds, 1) for job in jobs
