@@ -535,3 +535,6 @@ def test_the_readme_says_how_long_a_whole_study_took(tmp_path):
     assert (f"It takes {STUDY_TIME_BEGIN}On 2 cores the last whole quick study took 62.0 min in the batch (2 jobs, 2 "
             "at a time, finished now; `seconds` in `outputs/batch.json`), against the 60.0 min it printed when it "
             f"started (-3%).{STUDY_TIME_END} here.") in shown and "E table" in shown
+    from gaitlib.report.results import study_time_text
+
+    assert study_time_text({k: v for k, v in whole.items() if k != "cpus"}).startswith("The last whole quick study")

@@ -252,8 +252,8 @@ def study_time_text(record: dict) -> str | None:
     status = record.get("status") or {}
     if "seconds" not in record or not status or any(value != "ok" for value in status.values()):
         return None
-    cores = f"{record['cpus']} cores" if record.get("cpus") else "this machine"
-    text = (f"On {cores} the last whole {record.get('profile', '')} study took {record['seconds'] / 60:.1f} min in "
+    where = f"On {record['cpus']} cores the" if record.get("cpus") else "The"  # older records: no CPU count
+    text = (f"{where} last whole {record.get('profile', '')} study took {record['seconds'] / 60:.1f} min in "
             f"the batch ({len(status)} jobs, {record.get('jobs')} at a time, finished {record.get('finished', '?')}; "
             "`seconds` in `outputs/batch.json`)")
     if record.get("expected_seconds"):
