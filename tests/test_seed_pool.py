@@ -38,3 +38,41 @@ def test_the_committed_pool():
     curves = pd.read_csv(DOCS / "seed_pool_epochs.csv")
     assert (curves["epoch"] % 10 == 0).all() and set(curves["model"]) == set(counts)
     assert len(analysis.comparison_table(seeds.head(0))) == 0  # nothing to compare, nothing made up
+
+
+POOL_SCRIPT = """
+import os, sys, time
+from gaitlib.experiments.seed_pool import worker_pool
+pool = worker_pool(1)
+print(pool.submit(os.getpid).result(), flush=True)
+time.sleep(120)
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_pool_leaves_no_worker(tmp_path):
+    """SIGKILL of the pool's process (no cleanup runs) ends its workers too: none trains on unseen."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", POOL_SCRIPT], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(parent.stdout.readline())
+        os.kill(worker, 0)  # alive while its parent is
+        parent.kill()
+        parent.wait(timeout=30)
+        end = time.monotonic() + 20
+        while time.monotonic() < end:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(worker, signal.SIGKILL)
+            raise AssertionError(f"worker {worker} outlived its killed pool by 20 s")
+    finally:
+        parent.kill()

@@ -107,6 +107,14 @@ def _bigru_seeds(first: dict[str, float], seeds: int, jobs: int, budget_min: flo
     return int(np.clip(left_s // max(first.get("bigru", 1.0), 1.0), 5, seeds))
 
 
+def worker_pool(jobs: int) -> ProcessPoolExecutor:
+    """``jobs`` fresh interpreters (spawned: TensorFlow does not survive a fork), each killed when this process dies,
+    so that a killed pool leaves no training running."""
+    from gaitlib.common.processes import die_with_parent
+
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=die_with_parent)
+
+
 def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: float = BUDGET_MIN,
                bigru_seeds: int | None = None, docs: Path = DOCS, models: tuple[str, ...] = MODELS,
                profile: str = PROFILE) -> pd.DataFrame:
@@ -120,7 +128,7 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
     _environment()
     began = time.perf_counter()
     results: list[dict] = []
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+    with worker_pool(jobs) as pool:
         def run(tasks: list[tuple[str, int]]) -> None:
             futures = [pool.submit(train_one, str(seed_output(output_dir, model, seed)), model, seed, profile)
                        for model, seed in tasks]
