@@ -115,62 +115,72 @@ def main(argv: list[str] | None = None) -> int:
     except BatchLocked as err:
         print(f"error: {err}", file=sys.stderr)
         return 3
-    try:
-        previous = lock.previous
-        if previous and previous.get("pid"):
-            print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
-                  "which is no longer running; its unfinished jobs rerun")
-        if previous and previous.get("token"):
-            from .cluster import cancel_remote_jobs, remote_jobs
-
-            if remote_jobs(output_dir / ".batch", previous["token"]):
-                # Its jobs on the cluster outlived it: stop them before any job of ours writes beside them.
-                try:
-                    cancelled = cancel_remote_jobs(output_dir / ".batch", previous["token"])
-                except RuntimeError as err:
-                    print(f"error: {err}", file=sys.stderr)
-                    return 3
-                print(f"note: cancelled {len(cancelled)} job(s) of that batch still running on the cluster: "
-                      + ", ".join(cancelled))
-            _end_orphans(previous["token"])
-        swept = sweep_scratch(output_dir)  # only the lock's holder writes here: any scratch left is a dead writer's
-        if swept:
-            print(f"note: removed {len(swept)} scratch file(s) or folder(s) a killed run left: "
-                  + ", ".join(str(p.relative_to(output_dir)) for p in swept[:5]) + (" ..." if len(swept) > 5 else ""))
-        at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
-        seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
-        print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
-              f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
-        start = time.perf_counter()
-        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler,
-                        profile.settings["job_time_limit"])
-        runner.lock_fds = (lock.handle.fileno(),)
-        runner.lock_token = lock.token
+    runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler,
+                    profile.settings["job_time_limit"])
+    runner.lock_fds = (lock.handle.fileno(),)
+    runner.lock_token = lock.token
+    # Until the batch returns, not only while its jobs run: a second Ctrl-C while it stops, or while it says what
+    # stopped, is said and ignored (the default handler would end it without its summary or exit code).
+    with stop_on_signals(runner):
+        start = None
         try:
-            with stop_on_signals(runner):
-                runner.run(jobs)
-        except Stopped as err:
-            stopped = str(err)
-        seconds = time.perf_counter() - start
-        if not stopped:
+            if not _take_over(lock, output_dir):
+                return 3
+            at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
+            seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
+            print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
+                  f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
+            start = time.perf_counter()
+            runner.run(jobs)
+            seconds = time.perf_counter() - start
             _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs, runner.forecast)
             runner.render_reports(jobs)
-    except OSError as err:
-        if err.errno != errno.ENOSPC:
-            raise
-        # The batch's own files (its records, the report's pages): what failed, and where, not a traceback.
-        print(f"error: the disk is full: could not write {err.filename or output_dir} "
-              f"({shutil.disk_usage(output_dir).free} bytes free); free some space and run the batch again: "
-              "what finished is kept", file=sys.stderr)
-        disk_full = True
-    finally:
-        lock.release()
-        if client is not None:
-            client.close()
-    print(summary(jobs, seconds, stopped, "the batch stopped: the disk is full" if disk_full else ""))
-    if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
-        return 128 + signal.Signals[stopped].value
-    return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0
+        except Stopped as err:
+            stopped = str(err)
+            seconds = None if start is None else time.perf_counter() - start
+        except OSError as err:
+            if err.errno != errno.ENOSPC:
+                raise
+            # The batch's own files (its records, the report's pages): what failed, and where, not a traceback.
+            print(f"error: the disk is full: could not write {err.filename or output_dir} "
+                  f"({shutil.disk_usage(output_dir).free} bytes free); free some space and run the batch again: "
+                  "what finished is kept", file=sys.stderr)
+            disk_full = True
+        finally:
+            lock.release()
+            if client is not None:
+                client.close()
+        print(summary(jobs, seconds, stopped, "the batch stopped: the disk is full" if disk_full else ""))
+        if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
+            return 128 + signal.Signals[stopped].value
+        return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0
+
+
+def _take_over(lock: BatchLock, output_dir: Path) -> bool:
+    """Clear what a killed batch left in the folder whose lock we took over: its jobs on a cluster, its orphaned
+    processes, its scratch files. False (the error said) when its cluster jobs cannot be cancelled."""
+    previous = lock.previous
+    if previous and previous.get("pid"):
+        print(f"note: took over the lock left by PID {previous['pid']} (started {previous.get('started')}), "
+              "which is no longer running; its unfinished jobs rerun")
+    if previous and previous.get("token"):
+        from .cluster import cancel_remote_jobs, remote_jobs
+
+        if remote_jobs(output_dir / ".batch", previous["token"]):
+            # Its jobs on the cluster outlived it: stop them before any job of ours writes beside them.
+            try:
+                cancelled = cancel_remote_jobs(output_dir / ".batch", previous["token"])
+            except RuntimeError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return False
+            print(f"note: cancelled {len(cancelled)} job(s) of that batch still running on the cluster: "
+                  + ", ".join(cancelled))
+        _end_orphans(previous["token"])
+    swept = sweep_scratch(output_dir)  # only the lock's holder writes here: any scratch left is a dead writer's
+    if swept:
+        print(f"note: removed {len(swept)} scratch file(s) or folder(s) a killed run left: "
+              + ", ".join(str(p.relative_to(output_dir)) for p in swept[:5]) + (" ..." if len(swept) > 5 else ""))
+    return True
 
 
 def _end_orphans(token: str) -> None:

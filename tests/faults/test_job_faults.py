@@ -1,5 +1,5 @@
-"""Faults of one job: its kernel killed (as the out-of-memory killer does), the batch stopped by SIGINT (twice, as
-a user presses Ctrl-C) or SIGTERM, and a hung kernel ended by the per-job time limit."""
+"""Faults of one job: its kernel killed (as the out-of-memory killer does), the batch stopped by SIGINT (again and
+again, as an impatient user presses Ctrl-C) or SIGTERM, and a hung kernel ended by the per-job time limit."""
 
 from __future__ import annotations
 
@@ -66,15 +66,20 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
         wait_for(lambda: kernel_of(out, TRAIN), 600, "the training job's kernel", process=batch)
         time.sleep(3)
         batch.send_signal(signum)
-        if signum == signal.SIGINT:  # Ctrl-C pressed twice: the second is said and ignored
-            time.sleep(0.3)
-            batch.send_signal(signum)
-        batch.wait(timeout=120)
+        # Pressed again and again until the batch ends (an impatient user, or a supervisor repeating SIGTERM): each
+        # one after the first is said and ignored, also while the batch says what stopped and returns.
+        deadline = time.monotonic() + 120
+        while batch.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            if batch.poll() is None:
+                batch.send_signal(signum)
+        batch.wait(timeout=10)
     finally:
         if batch.poll() is None:
             batch.kill()
     text = text_of(log)
     assert batch.returncode == 128 + signum, text[-3000:]
+    assert f"{name}: already stopping the running jobs" in text, text[-3000:]
     # preprocess, and the baselines and the LOSO fold unless they ran too (when code changed since the reference)
     assert re.search(rf"STOPPED by {name}: \d job\(s\) finished \(preprocess[,)]", text), text[-3000:]
     assert f"INTERRUPTED train case1 gru-proposed (stopped by {name})" in text
@@ -85,7 +90,7 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
     assert again.returncode == 0, again.stdout[-3000:]
     same = differences(reference, out)
     assert same == [], same
-    twice = " (pressed twice: the second is said and ignored)" if signum == signal.SIGINT else ""
+    twice = " (sent again every 0.1 s until the batch ends: each repeat is said and ignored)"
     record(f"{name} of the batch{' (Ctrl-C)' if signum == signal.SIGINT else ''}, during a training{twice}",
            "ends its running jobs and their kernels, starts no other, exits "
            f"{128 + signum}; the next batch reruns what did not finish",
