@@ -107,7 +107,9 @@ def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...], lim
 @contextmanager
 def stop_on_signals(runner: "Runner", signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
     """While the batch runs, SIGINT (Ctrl-C) and SIGTERM end its running jobs (``Runner.stop``) and raise Stopped
-    with the signal's name; another signal while it stops is said and ignored (a second Ctrl-C loses nothing)."""
+    with the signal's name; another signal while it stops is said and ignored (a second Ctrl-C loses nothing).
+    After a stop they stay ignored: the process is on its way out with 128 + the signal's number, and a repeat
+    during its exit would end it by the signal instead (a status of -N to a supervisor, not 128 + N)."""
     def handle(signum, frame):
         name = signal.Signals(signum).name
         if runner.stopping:
@@ -122,7 +124,7 @@ def stop_on_signals(runner: "Runner", signals: tuple[int, ...] = (signal.SIGINT,
         yield
     finally:
         for number, handler in previous.items():
-            signal.signal(number, handler)
+            signal.signal(number, signal.SIG_IGN if runner.stopping else handler)
 
 
 def time_limit(job: Job, factor: float) -> float:
