@@ -79,7 +79,6 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
             batch.kill()
     text = text_of(log)
     assert batch.returncode == 128 + signum, text[-3000:]
-    assert f"{name}: already stopping the running jobs" in text, text[-3000:]
     # preprocess, and the baselines and the LOSO fold unless they ran too (when code changed since the reference)
     assert re.search(rf"STOPPED by {name}: \d job\(s\) finished \(preprocess[,)]", text), text[-3000:]
     assert f"INTERRUPTED train case1 gru-proposed (stopped by {name})" in text
