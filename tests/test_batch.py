@@ -181,7 +181,8 @@ def test_one_batch_per_output_folder(tmp_path, child_processes):
 
 def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     """A job reruns when the gaitlib source, the data file's content or its outputs changed after it ran."""
-    from gaitlib.study import runner
+    from gaitlib.common.config import load_study
+    from gaitlib.study import stamps
     from gaitlib.study.job_plan import Job
 
     data = tmp_path / "InclineExperiment.mat"
@@ -193,7 +194,7 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     executed.write_text("{}")
     job = Job("preprocess", "01_preprocess.ipynb", {"data_path": str(data)}, executed, [output],
               data_file=str(data))
-    run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
+    run = stamps.Stamps(tmp_path / "out", load_study())
     assert run.why(job) == "no record of a finished run"
     run.record(job)
     assert run.why(job) == ""
@@ -203,10 +204,10 @@ def test_stamps_see_code_data_and_outputs(tmp_path, monkeypatch):
     data.write_bytes(b"other content")                              # new content at the same path
     assert run.why(job) == "data file changed"
     run.record(job)
-    monkeypatch.setattr(runner, "source_digest", lambda roots=None: "a fix in gaitlib")
+    monkeypatch.setattr(stamps, "source_digest", lambda roots=None: "a fix in gaitlib")
     assert run.why(job) == "gaitlib source changed"
     cache = json.loads((tmp_path / "out" / ".batch" / "data_hashes.json").read_text())
-    assert len(cache) == 1 and next(iter(cache.values())) == runner.data_identity(data)["sha256"]
+    assert len(cache) == 1 and next(iter(cache.values())) == stamps.data_identity(data)["sha256"]
 
 
 def test_seeds_have_one_grammar_and_name_their_part(study):

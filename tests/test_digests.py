@@ -145,11 +145,12 @@ def test_versions_include_keras_tuner():
 
 
 def test_batch_params_digest_reads_only_the_jobs_profile(tmp_path):
-    from gaitlib.study import runner
+    from gaitlib.common.config import load_study
+    from gaitlib.study.stamps import Stamps
 
-    run = runner.Runner(tmp_path / "out", KERNEL, 1, force=False)
-    smoke = run._params_digest("smoke")
-    assert smoke != run._params_digest("quick") and smoke != run._params_digest(None)
+    stamps = Stamps(tmp_path / "out", load_study())
+    smoke = stamps.params_digest("smoke")
+    assert smoke != stamps.params_digest("quick") and smoke != stamps.params_digest(None)
     assert "search_workers" not in json.loads(smoke)["profile"]
 
 

@@ -33,10 +33,6 @@ def test_the_frames_their_clock_and_eta():
     assert found[1].state == "0/4 0% | train a: seed 1/2, epoch 10" and found[0].state == "0/4 0%"
 
 
-@pytest.mark.parametrize("text, seconds", [("1 h 03 min", 3780), ("41 min", 2460), ("35 s", 35), ("0 s", 0),
-                                           ("?", None), ("", None)])
-def test_eta_text(text, seconds):
-    assert eta_accuracy.eta_seconds(text) == seconds
 
 
 def test_accuracy_against_the_record(tmp_path):

@@ -15,7 +15,7 @@ import pytest
 
 from gaitlib.study import progress as progress_module
 from gaitlib.study.progress import JobProgress, fraction_done, progress_text, read_progress
-from gaitlib.study.schedule import Forecast, Pace, clock, dependencies, machine_pace, plan_seconds
+from gaitlib.study.schedule import Forecast, Pace, clock, dependencies, machine_pace, plan_seconds, read_clock
 
 
 @dataclass
@@ -203,6 +203,17 @@ def test_both_training_paths_tell_the_epochs_and_train_the_same(study, keras_tra
 def test_clock_reads_like_a_person_would_say_it():
     assert [clock(s) for s in (40, 600, 3840, -5)] == ["40 s", "10 min", "1 h 04 min", "0 s"]
     assert os.sep not in clock(1)
+
+
+@pytest.mark.parametrize("seconds", [0, 35, 59, 600, 2460, 3780, 3840, 36000])
+def test_read_clock_is_clocks_inverse_to_its_precision(seconds):
+    """The ETA tools read what the progress line printed: to the second under a minute, else to the minute."""
+    assert read_clock(clock(seconds)) == (seconds if seconds < 60 else round(seconds / 60) * 60)
+
+
+@pytest.mark.parametrize("text", ["?", "", "soon", "1 h 03"])
+def test_read_clock_refuses_other_text(text):
+    assert read_clock(text) is None
 
 
 def test_the_load_probe_sees_more_slots_than_cores():

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaitlib.models.recipe import PAPER, Recipe, convergence_record, load_recipe
+from gaitlib.models.recipe import PAPER, Recipe, convergence_record, load_recipe, without_wall_time
 
 
 class _Model:
@@ -94,6 +94,14 @@ def test_paper_recipe_has_no_callbacks_and_fixed_epochs():
     assert PAPER.callbacks() == [] and PAPER.clipnorm is None
     _, _, record = _drive(PAPER, [3.0, 2.0, 2.5])
     assert record["stop_reason"] == "fixed epochs" and record["epochs_run"] == 3 and record["final_loss"] == 2.5
+
+
+def test_the_wall_time_is_split_off_the_convergence_record():
+    """params.yaml gets the record without the wall time (a retrained seed reproduces it), timing.yaml the time."""
+    _, _, record = _drive(PAPER, [3.0, 2.0, 2.5])
+    kept, wall_s = without_wall_time(record)
+    assert wall_s == record["wall_s"] == 1.0 and "wall_s" not in kept
+    assert kept == {k: v for k, v in record.items() if k != "wall_s"} and kept["final_loss"] == 2.5
 
 
 def test_recipe_thresholds_are_checked():

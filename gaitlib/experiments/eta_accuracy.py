@@ -21,6 +21,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from gaitlib.study.schedule import read_clock
+
 FRAME = re.compile(r"\[(?P<elapsed>(?:\d+:)?\d+:\d\d) elapsed, ETA (?P<eta>[^|\]]+?)\s*(?:\||\])(?P<rest>[^\[]*)")
 STATE = re.compile(r"study: (?P<jobs>\d+)/(?P<total>\d+) jobs,\s+(?P<cost>\d+)% of the expected cost")
 
@@ -43,16 +45,6 @@ def clock_seconds(text: str) -> float:
     return float(seconds)
 
 
-def eta_seconds(text: str) -> float | None:
-    """The line's ETA ('1 h 03 min', '41 min', '35 s', '0 s') as seconds; None for one it cannot read."""
-    text = text.strip()
-    found = re.fullmatch(r"(?:(\d+) h)?\s*(?:(\d+) min)?\s*(?:(\d+) s)?", text)
-    if not text or not found or not any(found.groups()):
-        return None
-    hours, minutes, seconds = (int(g) if g else 0 for g in found.groups())
-    return float(hours * 3600 + minutes * 60 + seconds)
-
-
 def frames(log: str) -> list[Frame]:
     """Every progress-line update in a captured terminal output, in order."""
     found = []
@@ -62,7 +54,7 @@ def frames(log: str) -> list[Frame]:
         if not state or not frame:
             continue
         running = frame.group("rest").strip().rstrip("]").strip()
-        found.append(Frame(clock_seconds(frame.group("elapsed")), eta_seconds(frame.group("eta")),
+        found.append(Frame(clock_seconds(frame.group("elapsed")), read_clock(frame.group("eta")),
                            f"{state.group('jobs')}/{state.group('total')} {state.group('cost')}%"
                            + (f" | {running}" if running else "")))
     return found

@@ -213,6 +213,12 @@ def stopped(callbacks: list[keras.callbacks.Callback]) -> bool:
     return any(getattr(cb, "stopped", False) or getattr(cb, "stopped_epoch", 0) > 0 for cb in callbacks)
 
 
+def without_wall_time(record: dict[str, Any]) -> tuple[dict[str, Any], float | None]:
+    """A convergence record without its wall time, and that time: the record goes in params.yaml, which a
+    retrained seed or refit fold must reproduce byte for byte, the time in the folder's timing.yaml."""
+    return {k: v for k, v in record.items() if k != "wall_s"}, record.get("wall_s")
+
+
 def convergence_record(recipe: Recipe, callbacks: list[keras.callbacks.Callback], losses: list[float],
                        cap: int, wall_s: float) -> dict[str, Any]:
     """What params.yaml records per seed: epochs run, why it stopped, best and final loss, wall time."""

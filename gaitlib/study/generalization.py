@@ -205,14 +205,16 @@ def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: l
 def _without_wall_times(convergence: dict[int, dict]) -> tuple[dict[int, dict], dict[int, Any]]:
     """A fold model's convergence record per seed without its wall times, and those apart (an ensemble's per
     member): the record goes in params.yaml, which a refit fold must reproduce byte for byte."""
+    from gaitlib.models.recipe import without_wall_time
+
     record, wall = {}, {}
     for seed, entry in convergence.items():
         if "final_loss" in entry:  # one model's record
-            record[seed] = {k: v for k, v in entry.items() if k != "wall_s"}
-            wall[seed] = entry.get("wall_s")
+            record[seed], wall[seed] = without_wall_time(entry)
         else:  # an ensemble's: {member: record}
-            record[seed] = {m: {k: v for k, v in e.items() if k != "wall_s"} for m, e in entry.items()}
-            wall[seed] = {m: e.get("wall_s") for m, e in entry.items()}
+            split = {member: without_wall_time(member_record) for member, member_record in entry.items()}
+            record[seed] = {member: kept for member, (kept, _) in split.items()}
+            wall[seed] = {member: seconds for member, (_, seconds) in split.items()}
     return record, wall
 
 

@@ -6,10 +6,9 @@ longest ready job first, up to ``jobs`` papermill processes at a time (or on a D
 progress line (``progress_line``) shows the plan's ETA from the jobs' expected costs at this machine's pace, from
 the start, and what each running job trains (``progress``). Every training job uses the
 same fixed thread count (``training_threads`` in params/study.yaml), so results never depend
-on how many run at once. A job is skipped only when its stamp matches: its notebook, parameters, the
-params files, the ``gaitlib`` source, its inputs' content (the data file's for preprocessing)
-and its outputs' content as they were when it finished; so an interrupted batch resumes, and
-a code fix, a replaced data file or a hand-edited output reruns what depends on it. Each job
+on how many run at once. A job is skipped only when its stamp and its outputs match its last success
+(``stamps``), so an interrupted batch resumes, and a code fix, a replaced data file or a hand-edited
+output reruns what depends on it. Each job
 executes into a scratch notebook and moves it next to its outputs only when it succeeds; a
 failing job does not stop the others.
 """
@@ -27,7 +26,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from pathlib import Path
 
-from gaitlib.common.config import load_profile, load_study
+from gaitlib.common.config import load_study
 from gaitlib.common.locks import TOKEN_VARIABLE
 from gaitlib.common.processes import (
     die_with_parent,
@@ -36,16 +35,14 @@ from gaitlib.common.processes import (
     with_training_threads,
     with_xla_cache,
 )
-from gaitlib.common.provenance import data_identity, environment_digest, files_digest, notebook_modules, source_digest
-from gaitlib.common.runs import REPO, study_for, write_json
+from gaitlib.common.runs import REPO, study_for
 from gaitlib.common.validation import JOB_TIME_LIMIT
 
 from .cluster import CANCELLED
 from .job_plan import Job
 from .progress import PROGRESS_VARIABLE
+from .stamps import NOTEBOOKS, Stamps
 
-NOTEBOOKS = REPO / "notebooks"
-LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
 KERNEL_ATTEMPTS = 3     # papermill runs of a job whose kernel ran no cell, before it counts as failed
 CLUSTER_FAILED = -1     # the return code of a job the cluster could not run (its workers kept dying)
 START_TIMEOUT_S = 180   # papermill's wait for a new kernel (its default of 60 s is short on a loaded machine)
@@ -172,7 +169,7 @@ def failure_reason(job: Job, returncode: int, output_dir: Path) -> str:
 class Runner:
     def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
                  scheduler: str | None = None, time_limit: float = JOB_TIME_LIMIT):
-        self.output_dir, self.kernel, self.parallel, self.force = Path(output_dir), kernel, max(1, jobs), force
+        self.output_dir, self.kernel, self.parallel = Path(output_dir), kernel, max(1, jobs)
         self.time_limit = time_limit  # the profile's job_time_limit: a multiple of each job's expected cost
         self.children: dict[str, subprocess.Popen] = {}  # the running jobs' processes, for ``stop``
         self.stopping = ""  # the signal that stops the batch, once one came
@@ -185,74 +182,9 @@ class Runner:
         self.forecast = None  # the ETA (schedule.Forecast), once ``run`` has planned
         self.scratch = self.state / f"running-{os.getpid()}"
         self.study = load_study()
-        self.data_cache = self.state / "data_hashes.json"
+        self.stamps = Stamps(self.output_dir, self.study, force)  # whether a job may be skipped, and why not
         self.lock_fds: tuple[int, ...] = ()
         self.lock_token = ""  # the batch's lock token: its jobs write under its lock (gaitlib.common.runs)
-        # The same for every job of this batch: read once, when the batch starts.
-        self.params_digests: dict[str, str] = {}
-        self.environment = environment_digest()
-
-    def _params_digest(self, profile: str | None) -> str:
-        """The params a job reads: study.yaml, the cases, baselines.yaml, and its profile's settings as resolved,
-        without the parallelism ones (other profiles, and how a run is spread, never rerun it)."""
-        key = profile or ""
-        if key not in self.params_digests:
-            folder = self.study.params_dir
-            read = [folder / "study.yaml", folder / "baselines.yaml", *sorted(folder.glob("cases/*.yaml"))]
-            files = files_digest(read, root=folder)
-            settings = {}
-            if profile:
-                settings = load_profile(profile, self.study).record
-            self.params_digests[key] = json.dumps({"files": files, "profile": settings}, sort_keys=True, default=str)
-        return self.params_digests[key]
-
-    def _stamp(self, job: Job) -> dict:
-        """What the job's result depends on, part by part, so a rerun can say what changed. Paths are hashed
-        relative to the repository or the output folder, so moving either reruns nothing."""
-        notebook = NOTEBOOKS / job.notebook
-        return {"notebook": files_digest([notebook], root=REPO),
-                "parameters": json.dumps({k: v for k, v in job.parameters.items() if k not in LOCATIONS},
-                                         sort_keys=True, default=str),
-                "params files": self._params_digest(job.parameters.get("profile")),
-                "gaitlib source": source_digest(notebook_modules(notebook)),
-                "inputs": files_digest(list(job.inputs), root=self.output_dir),
-                "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
-                              if job.data_file and Path(job.data_file).is_file() else job.data_file),
-                "environment": self.environment}
-
-    def _state_file(self, job: Job) -> Path:
-        return self.state / f"{job.slug}.json"
-
-    def why(self, job: Job) -> str:
-        """'' when the job can be skipped, else what changed since its last success."""
-        job.stamp = self._stamp(job)
-        if self.force:
-            return "--force"
-        if not all(p.is_file() for p in job.outputs) or not job.executed.is_file():
-            return "outputs missing"
-        try:
-            state = json.loads(self._state_file(job).read_text())
-        except (OSError, ValueError):
-            return "no record of a finished run"
-        changed = [k for k, v in job.stamp.items() if state.get("stamp", {}).get(k) != v]
-        reasons = [", ".join(changed) + " changed"] if changed else []
-        if state.get("outputs") != files_digest(job.outputs, root=self.output_dir):  # named, whatever else changed
-            edited = [name for name, sha in state.get("files", {}).items()
-                      if files_digest([self.output_dir / name], root=self.output_dir) != sha]
-            reasons.append("outputs changed since the job finished" + (f": {', '.join(edited)}" if edited else ""))
-        return "; ".join(reasons)
-
-    def record(self, job: Job) -> None:
-        """Remember a success: the stamp the job ran with and its outputs' digest as it left them."""
-        state = {"stamp": job.stamp or self._stamp(job), "outputs": files_digest(job.outputs, root=self.output_dir),
-                 # each output's own digest, so that a rerun names the files that changed
-                 "files": {p.relative_to(self.output_dir).as_posix(): files_digest([p], root=self.output_dir)
-                           for p in job.outputs if p.is_relative_to(self.output_dir)},
-                 "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"), "seconds": round(job.seconds, 1)}
-        if job.cpu_seconds is not None:
-            state["cpu_seconds"] = round(job.cpu_seconds, 1)
-        # Atomic: a batch killed while it writes the record leaves the old one or none, never half of one.
-        write_json(state, self._state_file(job))
 
     def _environment(self, job: Job | None = None) -> dict:
         env = dict(os.environ)
@@ -270,7 +202,7 @@ class Runner:
         return env
 
     def run_job(self, job: Job) -> Job:
-        job.why = self.why(job)
+        job.why = self.stamps.why(job)
         if not job.why:
             job.status = "skipped"
             return job
@@ -296,7 +228,7 @@ class Runner:
         if returncode == 0 and all(p.is_file() for p in job.outputs) and not self.stopping:
             job.executed.parent.mkdir(parents=True, exist_ok=True)
             os.replace(scratch, job.executed)
-            self.record(job)
+            self.stamps.record(job)
             job.status = "ok"
         else:
             failed = self.logs / f"{job.slug}.ipynb"
@@ -364,7 +296,7 @@ class Runner:
         from .schedule import dependencies, machine_pace, previous_cost, start_order
 
         for job in jobs:  # the last batch's measured time beats the estimate
-            job.cost = previous_cost(self._state_file(job)) or job.cost
+            job.cost = previous_cost(self.stamps.record_file(job)) or job.cost
         needs = dependencies(jobs)
         finished: set[str] = set()
         pending = list(jobs)
@@ -408,7 +340,7 @@ class Runner:
         """The jobs this batch will run, for its first ETA: those whose stamp changed, and every job after one."""
         runs: set[str] = set()
         for job in sorted(jobs, key=lambda j: j.wave):
-            if needs[job.name] & runs or self.why(job):
+            if needs[job.name] & runs or self.stamps.why(job):
                 runs.add(job.name)
         return runs
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -291,3 +292,13 @@ def clock(seconds: float) -> str:
         return f"{seconds:.0f} s"
     minutes = round(seconds / 60)
     return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+def read_clock(text: str) -> float | None:
+    """What ``clock`` printed ('1 h 03 min', '41 min', '35 s') as seconds, to its precision; None for other text."""
+    text = text.strip()
+    found = re.fullmatch(r"(?:(\d+) h)?\s*(?:(\d+) min)?\s*(?:(\d+) s)?", text)
+    if not text or not found or not any(found.groups()):
+        return None
+    hours, minutes, seconds = (int(g) if g else 0 for g in found.groups())
+    return float(hours * 3600 + minutes * 60 + seconds)

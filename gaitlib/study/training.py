@@ -203,10 +203,12 @@ def train_seed(output_dir: Path, base: dict[str, Any], seed: int, study: Study, 
         history = None
     else:
         keras_model, history, best = _fit_single(params, study, targets, train_tasks, output_dir)
+        from gaitlib.models.recipe import without_wall_time
+
         # How training ended (epochs run, why it stopped, best and final loss) in params.yaml; its wall time,
         # which differs from run to run, in timing.yaml, so that a retrained seed's params.yaml is unchanged.
-        params["convergence"] = {k: v for k, v in history.attrs["convergence"].items() if k != "wall_s"}
-        timing = {"wall_s": history.attrs["convergence"]["wall_s"]}
+        params["convergence"], wall_s = without_wall_time(history.attrs["convergence"])
+        timing = {"wall_s": wall_s}
         if best:
             params["tuned"] = best
     personal = personal or _Personal(output_dir, study, targets.tasks)
