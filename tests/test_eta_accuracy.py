@@ -33,8 +33,6 @@ def test_the_frames_their_clock_and_eta():
     assert found[1].state == "0/4 0% | train a: seed 1/2, epoch 10" and found[0].state == "0/4 0%"
 
 
-
-
 def test_accuracy_against_the_record(tmp_path):
     result = eta_accuracy.accuracy(LOG, {"seconds": 720.0, "expected_seconds": 600.0, "job_seconds": {"a": 1}})
     assert result["first_error"] == pytest.approx(600 / 720 - 1)

@@ -49,8 +49,7 @@ time.sleep(120)
 """
 
 
-@pytest.mark.slow
-def test_a_killed_pool_leaves_no_worker(tmp_path):
+def test_a_killed_pool_leaves_no_worker(tmp_path, child_processes):
     """SIGKILL of the pool's process (no cleanup runs) ends its workers too: none trains on unseen."""
     import os
     import signal
