@@ -19,7 +19,8 @@ KERNEL = os.environ["GAITLIB_KERNEL"]
 
 def _share_compiled_epochs() -> None:
     """The tests' own trainings reuse compiled epochs as the batch's jobs do (before TensorFlow starts)."""
-    from gaitlib.common.processes import with_cpu_pins, with_xla_cache
+    from gaitlib.common.cpu_pins import with_cpu_pins
+    from gaitlib.common.xla_cache import with_xla_cache
 
     os.environ.update(with_xla_cache(with_cpu_pins(dict(os.environ))))  # and the batch's CPU pins, for child processes
 

@@ -1,6 +1,6 @@
 """XLA's persistent compilation cache changes seconds, never numbers.
 
-The batch gives every job ``TF_XLA_FLAGS=--tf_xla_persistent_cache_directory=...`` (``gaitlib.common.processes``),
+The batch gives every job ``TF_XLA_FLAGS=--tf_xla_persistent_cache_directory=...`` (``gaitlib.common.xla_cache``),
 so that a job loads the epochs an earlier job compiled. The same training is run in three fresh processes:
 without the cache, with an empty cache (it compiles and stores), and with that cache filled (it loads). Every
 file a seed writes that holds a number must be byte-identical across the three.
@@ -16,7 +16,7 @@ import sys
 from conftest import REPO
 
 TRAIN = ("import os\n"
-         "from gaitlib.common.processes import with_xla_cache\n"
+         "from gaitlib.common.xla_cache import with_xla_cache\n"
          "os.environ.update(with_xla_cache(dict(os.environ)))\n"
          "print('TF_XLA_FLAGS=' + os.environ.get('TF_XLA_FLAGS', ''))\n"
          "from gaitlib.study.training import train_run\n"

@@ -1,6 +1,6 @@
 """The same short training gives the recorded bits on this CPU (docs/reproducibility.md, "Across CPUs").
 
-With the study's CPU pins (``common.processes.CPU_PINS``) every x86-64 CPU with AVX2 and FMA should compute the
+With the study's CPU pins (``common.cpu_pins.CPU_PINS``) every x86-64 CPU with AVX2 and FMA should compute the
 digests recorded in tests/snapshots/cpu_digests.json. Where one differs, this CPU makes other floating-point sums:
 the study still runs and its numbers are as valid, but they will not equal the README's bit for bit; each seed
 moves by about the seed-to-seed spread.

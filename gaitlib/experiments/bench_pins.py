@@ -1,4 +1,4 @@
-"""Bench row: what the CPU pins cost (``common.processes.CPU_PINS``; docs/reproducibility.md, "Across CPUs").
+"""Bench row: what the CPU pins cost (``common.cpu_pins.CPU_PINS``; docs/reproducibility.md, "Across CPUs").
 
 Seconds per epoch of the fast path (a GRU at the quick profile's batch size on a Case 1-sized epoch) in fresh
 processes with the pins and without them (``GAITLIB_CPU_PINS=off``: each library picks its kernels by CPU),
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
+from gaitlib.common.cpu_pins import CPU_PINS, PINS_VARIABLE, with_cpu_pins
 
 ROUNDS = 2
 EPOCHS = 5

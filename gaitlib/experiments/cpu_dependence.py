@@ -21,7 +21,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
+from gaitlib.common.cpu_pins import CPU_PINS, PINS_VARIABLE, with_cpu_pins
+from gaitlib.common.doc_blocks import write_between
 
 # name: the environment it adds (XLA_FLAGS merged with any already there)
 VARIANTS: dict[str, dict[str, str]] = {
@@ -113,13 +114,9 @@ BEGIN, END = "<!-- cpu:begin -->", "<!-- cpu:end -->"
 
 def write_docs(markdown: str, page: Path) -> None:
     """The table between the cpu markers of docs/reproducibility.md."""
-    text = page.read_text()
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{page}: no {BEGIN} ... {END} block to write the table into")
-    head, rest = text.split(BEGIN, 1)
     note = (f"\n_Written by `python -m gaitlib.experiments.cpu_dependence --write-docs` on {cpu_description()}; "
             "each cell: the digest's first 16 hex digits, or `same` where it equals the default's._\n\n")
-    page.write_text(head + BEGIN + note + markdown + "\n" + END + rest.split(END, 1)[1])
+    write_between(page, BEGIN, END, note + markdown + "\n")
 
 
 def cpu_description() -> str:

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from gaitlib.common.doc_blocks import write_between
 from gaitlib.evaluation.statistics import CONFIDENCE, fieller_interval, t_interval
 
 SEED_COUNTS = (3, 4, 5, 10, 20)
@@ -201,18 +202,12 @@ BEGIN, END = "<!-- coverage:begin -->", "<!-- coverage:end -->"
 def write_docs(table: pd.DataFrame, docs: Path = DOCS) -> None:
     """docs/interval_coverage.csv, and the table between the coverage markers of docs/reproducibility.md."""
     table.to_csv(docs / "interval_coverage.csv", index=False, float_format="%.4f")
-    page = docs / "reproducibility.md"
-    text = page.read_text()
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{page}: no {BEGIN} ... {END} block to write the coverage table into")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
     chosen = choose_methods(table)
     body = (f"\n_Written by `python -m gaitlib.experiments.interval_coverage --write-docs`._\n\n{markdown(table)}\n"
             f"Chosen (closest to 95 % on normal seeds, never under {100 * NORMAL_FLOOR:.0f} % there): "
             f"{chosen['mean']} for the mean, {chosen['ratio']} for the ratio; the smallest n that decides "
             f"(`MIN_SEEDS`): {smallest_deciding_n(table, chosen)}.\n")
-    page.write_text(head + BEGIN + body + END + tail)
+    write_between(docs / "reproducibility.md", BEGIN, END, body)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -93,11 +93,9 @@ def _environment() -> None:
     """The batch's job environment (``study.runner``): one thread everywhere, the CPU pins, the XLA cache; set
     before the workers start, so that their TensorFlow starts with it."""
     from gaitlib.common.config import load_study
-    from gaitlib.common.processes import with_cpu_pins, with_training_threads, with_xla_cache
+    from gaitlib.common.training_env import job_environment
 
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    os.environ.update(with_xla_cache(with_cpu_pins(with_training_threads(dict(os.environ),
-                                                                         load_study().training_threads))))
+    os.environ.update(job_environment(dict(os.environ), load_study().training_threads))
 
 
 def _bigru_seeds(first: dict[str, float], seeds: int, jobs: int, budget_min: float) -> int:

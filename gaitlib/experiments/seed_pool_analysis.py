@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from gaitlib.common.doc_blocks import write_between
 from gaitlib.evaluation.statistics import CONFIDENCE, MIN_SEEDS, fieller_interval, t_interval
 
 SEEDS_CSV, EPOCHS_CSV, RECORD_JSON = "seed_pool.csv", "seed_pool_epochs.csv", "seed_pool.json"  # what the pool writes
@@ -346,9 +347,5 @@ def write_docs(docs: Path) -> None:
     page = docs / "reproducibility.md"
     if not page.is_file():
         page.write_text(f"{BEGIN}\n{END}\n")
-    content = page.read_text()
-    if BEGIN not in content:
-        raise ValueError(f"{page}: no {BEGIN} ... {END} block to write the seed pool into")
-    head, rest = content.split(BEGIN, 1)
-    page.write_text(head + BEGIN + "\n" + text + END + rest.split(END, 1)[1])
+    write_between(page, BEGIN, END, "\n" + text)
     print(text)

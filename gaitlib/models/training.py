@@ -72,12 +72,12 @@ def configure_threads(threads: int) -> None:
 
 
 def _pin_kernels() -> None:
-    """oneDNN's and XLA's CPU pins (``common.processes.CPU_PINS``) for a process started without them, such as a
+    """oneDNN's and XLA's CPU pins (``common.cpu_pins.CPU_PINS``) for a process started without them, such as a
     notebook opened by hand: both libraries read them when they first run, which is after import. (OpenBLAS reads
     its pin when NumPy loads: only a process started with it has it, as the batch's jobs are.)"""
-    from gaitlib.common.processes import CPU_PINS, PINS_VARIABLE, with_cpu_pins
+    from gaitlib.common.cpu_pins import CPU_PINS, pins_off, with_cpu_pins
 
-    if os.environ.get(PINS_VARIABLE, "").strip().lower() == "off":
+    if pins_off(os.environ):
         return
     chosen = {"ONEDNN_MAX_CPU_ISA": "ONEDNN_MAX_CPU_ISA" in os.environ,
               "XLA_FLAGS": "--xla_cpu_max_isa" in os.environ.get("XLA_FLAGS", "")}  # a process's own choice stays

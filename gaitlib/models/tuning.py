@@ -27,14 +27,10 @@ import keras_tuner
 import numpy as np
 
 from gaitlib.common.config import Task, task_key
-from gaitlib.common.processes import (
-    CPU_PINS,
-    PINS_VARIABLE,
-    connect,
-    die_with_parent,
-    with_training_threads,
-    worker_address,
-)
+from gaitlib.common.cpu_pins import CPU_PINS, PINS_VARIABLE
+from gaitlib.common.dask_client import connect, worker_address
+from gaitlib.common.processes import die_with_parent
+from gaitlib.common.threads import with_training_threads
 
 from .architectures import build_model
 from .recipe import PAPER, Recipe

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from gaitlib.common.config import Study, load_study
+from gaitlib.common.doc_blocks import replace_between
 from gaitlib.common.runs import PROPOSED, study_for, write_atomic
 from gaitlib.evaluation import claims
 from gaitlib.evaluation.continuity_tables import DATA_MEAN
@@ -262,11 +263,6 @@ def study_time_text(record: dict) -> str | None:
     return text + "."
 
 
-def _between(page: str, begin: str, end: str, body: str) -> str:
-    head, rest = page.split(begin, 1)
-    return f"{head}{begin}{body}{end}{rest.split(end, 1)[1]}"
-
-
 def include_results(readme: Path | str, results: Path | str, batch_record: Path | str | None = None) -> Path:
     """Put a results summary (``write_results_summary``'s file) between the README's results markers, so the
     README shows the numbers the code wrote, never typed ones; with ``batch_record`` (a whole study's), its time
@@ -276,7 +272,7 @@ def include_results(readme: Path | str, results: Path | str, batch_record: Path 
     record = json.loads(Path(batch_record).read_text()) if batch_record and Path(batch_record).is_file() else {}
     took = study_time_text(record)
     if took and STUDY_TIME_BEGIN in page and STUDY_TIME_END in page:
-        page = _between(page, STUDY_TIME_BEGIN, STUDY_TIME_END, took)
+        page = replace_between(page, STUDY_TIME_BEGIN, STUDY_TIME_END, took)
     if RESULTS_BEGIN not in page or RESULTS_END not in page:
         raise ValueError(f"{readme}: no {RESULTS_BEGIN} ... {RESULTS_END} markers to put the results between")
     body = "\n".join(line for line in text.splitlines() if not line.startswith("# "))  # the README has the heading
@@ -284,5 +280,5 @@ def include_results(readme: Path | str, results: Path | str, batch_record: Path 
         body = body.split(SUMMARY_END, 1)[0].rstrip() + (
             f"\n\nLeave one subject out, personalization and the stride boundary: [{Path(results).name}]"
             f"({_relative(results, readme)}).")
-    page = _between(page, RESULTS_BEGIN, RESULTS_END, f"\n{body.strip()}\n")
+    page = replace_between(page, RESULTS_BEGIN, RESULTS_END, f"\n{body.strip()}\n")
     return write_atomic(readme, lambda tmp: Path(tmp).write_text(page))

@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     client, scheduler = None, None
     try:
         client, scheduler = _connect_cluster(args.scheduler, output_dir)
-    except RuntimeError as err:  # gaitlib.common.processes.ClusterError: unreachable, no workers, a mismatched worker
+    except RuntimeError as err:  # gaitlib.common.dask_client.ClusterError: unreachable, no workers, a mismatched worker
         print(f"error: {err}", file=sys.stderr)
         return 2
     lock = BatchLock(output_dir)

@@ -23,16 +23,16 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from gaitlib.common.locks import TOKEN_VARIABLE
-from gaitlib.common.processes import (  # noqa: F401 - connect and the errors are this module's API too
+from gaitlib.common.dask_client import (  # noqa: F401 - connect and the errors are this module's API too
     ADDRESS_VARIABLE,
     ClusterError,
     connect,
-    die_with_parent,
     scheduler_address,
-    with_xla_cache,
     worker_address,
 )
+from gaitlib.common.locks import TOKEN_VARIABLE
+from gaitlib.common.processes import die_with_parent
+from gaitlib.common.xla_cache import with_xla_cache
 
 
 class ClusterMismatch(ClusterError):

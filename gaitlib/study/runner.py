@@ -28,14 +28,9 @@ from pathlib import Path
 
 from gaitlib.common.config import load_study
 from gaitlib.common.locks import TOKEN_VARIABLE
-from gaitlib.common.processes import (
-    die_with_parent,
-    end_process_tree,
-    with_cpu_pins,
-    with_training_threads,
-    with_xla_cache,
-)
+from gaitlib.common.processes import die_with_parent, end_process_tree
 from gaitlib.common.runs import REPO, study_for
+from gaitlib.common.training_env import job_environment
 from gaitlib.common.validation import JOB_TIME_LIMIT
 
 from .cluster import CANCELLED
@@ -190,11 +185,9 @@ class Runner:
         env = dict(os.environ)
         # Every job, on any --jobs, gets the same thread counts: floating-point sums, and so the
         # trained weights, depend on them. Parallelism comes from running jobs side by side.
-        env = with_training_threads(env, self.study.training_threads)
-        env.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        env = with_cpu_pins(env)  # the kernels of an AVX2 CPU on any CPU: the same bits on any x86-64 with AVX2 and FMA
-        if self.client is None:  # a job reuses the epochs earlier jobs compiled (same numbers, fewer seconds); a
-            env = with_xla_cache(env)  # cluster worker names its own cache, for its own CPU (cluster.run_job)
+        # The CPU pins, and the compile cache: a job reuses the epochs earlier jobs compiled (same numbers, fewer
+        # seconds); a cluster worker names its own cache, for its own CPU (cluster.run_job).
+        env = job_environment(env, self.study.training_threads, xla_cache=self.client is None)
         if self.lock_token:
             env[TOKEN_VARIABLE] = self.lock_token
         if job is not None:  # where the job reports its seed and epoch (gaitlib.study.progress)

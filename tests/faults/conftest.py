@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from gaitlib.common.doc_blocks import without_tmp_paths, write_between
+
 from conftest import KERNEL, REPO
 
 # The reference: the smoke profile, Case 1, the GRU (one training job of two seeds), the baselines, one LOSO fold
@@ -167,15 +169,15 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         doc = Path(path) if Path(path).is_absolute() else REPO / path
         text = doc.read_text()
         if TABLE_START in text and TABLE_END in text:
-            head, rest = text.split(TABLE_START, 1)
-            old, tail = rest.split(TABLE_END, 1)
+            old = text.split(TABLE_START, 1)[1].split(TABLE_END, 1)[0]
             # A run of some of the faults (pytest -k) replaces their rows and keeps the others'.
             rows = {row["fault"]: row for row in _rows_of(old)}
             rows.update({row["fault"]: row for row in ROWS})
             seconds = time.monotonic() - START
             stamp = (f"\n\n_Last run: {len(ROWS)} of the {len(rows)} faults, {seconds / 60:.1f} min on "
                      f"{os.cpu_count()} cores, {time.strftime('%Y-%m-%d')}; pytest exit status {exitstatus}._\n\n")
-            doc.write_text(head + TABLE_START + "\n\n" + table(list(rows.values())) + stamp + TABLE_END + tail)
+            body = without_tmp_paths(table(list(rows.values())))  # a row names pytest's folder as <tmp>
+            write_between(doc, TABLE_START, TABLE_END, "\n\n" + body + stamp)
             terminalreporter.write_line(f"table written to {doc}")
 
 

@@ -1,0 +1,40 @@
+"""Text that code writes into a page between two markers: the one way every written block of the docs is replaced."""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+TMP_PATH = re.compile(r"(?:/private)?(?:/tmp|/var/folders)/[^\s|`'\")]*")  # a temporary folder's whole path
+
+
+def replace_between(text: str, begin: str, end: str, body: str, where: str = "the page") -> str:
+    """``text`` with what lies between ``begin`` and ``end`` replaced by ``body``; ValueError naming ``where`` and
+    the markers when either is missing."""
+    if begin not in text or end not in text.split(begin, 1)[1]:
+        raise ValueError(f"{where}: no {begin} ... {end} block to write into")
+    head, rest = text.split(begin, 1)
+    return f"{head}{begin}{body}{end}{rest.split(end, 1)[1]}"
+
+
+def write_between(page: Path | str, begin: str, end: str, body: str) -> Path:
+    """Replace the block between ``begin`` and ``end`` of the file ``page`` by ``body``, atomically: a failure
+    leaves the page as it was."""
+    page = Path(page)
+    text = replace_between(page.read_text(), begin, end, body, where=str(page))
+    handle, tmp = tempfile.mkstemp(dir=page.parent, prefix=f".{page.name}.")
+    try:
+        with os.fdopen(handle, "w") as out:
+            out.write(text)
+        os.replace(tmp, page)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return page
+
+
+def without_tmp_paths(text: str) -> str:
+    """``text`` with every temporary folder's path shown as ``<tmp>``: a written table names no machine's scratch."""
+    return TMP_PATH.sub("<tmp>", text)
