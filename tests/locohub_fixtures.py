@@ -164,25 +164,32 @@ def write_2_0(strides: dict, path: Path, reference_side="right", ensemble: bool 
     return path
 
 
-def write_left_right(strides: dict, path: Path, left_only=()) -> Path:
+def write_left_right(strides: dict, path: Path, left_only=(), sides=("right", "left")) -> Path:
     """The phase-fraction release: ``phase`` 0 to 1 - 1/150, key:value task_info, _left_/_right_ angles in radians.
     The right leg holds ``strides``, the left leg those plus LEFT_OFFSET_DEG; subjects of ``left_only`` have their
-    strides on the left leg and NaN on the right (a converter's fill for a leg not recorded)."""
+    strides on the left leg and NaN on the right (a converter's fill for a leg not recorded). ``sides``: the legs
+    with columns at all; a file of one leg holds ``strides`` on it, whichever it is."""
     rows = _rows(strides, "exclusive", 1.0)
     table = pd.DataFrame({"subject": rows["subject"], "task": rows["task"], "task_id": _task_id(rows),
                           "task_info": _key_value(rows), "step": rows["step"], "phase": rows["phase"]})
     only = rows["subject"].isin(left_only).to_numpy()
     for joint in JOINTS:
         values = rows[joint].to_numpy()
-        table[f"{joint}_{MOTION[joint]}_angle_right_rad"] = np.radians(np.where(only, np.nan, values))
-        table[f"{joint}_{MOTION[joint]}_angle_left_rad"] = np.radians(np.where(only, values, values + LEFT_OFFSET_DEG))
+        legs = {"right": np.where(only, np.nan, values), "left": np.where(only, values, values + LEFT_OFFSET_DEG)}
+        if len(sides) == 1:
+            legs = {sides[0]: values}
+        for side in sides:
+            table[f"{joint}_{MOTION[joint]}_angle_{side}_rad"] = np.radians(legs[side])
     table.to_parquet(path, index=False)
     return path
 
 
-def write_oldest(strides: dict, path: Path, with_conditions: bool = True) -> Path:
+def write_oldest(strides: dict, path: Path, with_conditions: bool = True, task_id: bool = True,
+                 sides=("r", "l")) -> Path:
     """The earliest release: ``phase`` as a fraction, free-text task_info with walking_speed and incline columns,
-    ``<joint>_angle_s_r``/``_l`` in degrees (no unit suffix), stair, run and transition cycles beside."""
+    ``<joint>_angle_s_r``/``_l`` in degrees (no unit suffix), stair, run and transition cycles beside. Without
+    ``task_id`` as the first converters (UMich 2021's) wrote it: subject, task, free-text task_info, the condition
+    columns, step, phase and the angles. ``sides``: the legs with columns; one alone holds ``strides``."""
     rows = _rows(strides, "exclusive", 1.0)
     rows = pd.concat([rows, _other_tasks(sorted({k[0] for k in strides}), "exclusive", 1.0)], ignore_index=True)
     text = "treadmill walking at " + rows["speed"].map("{:g}".format) + " m/s on " + rows["incline"].map(
@@ -193,9 +200,12 @@ def write_oldest(strides: dict, path: Path, with_conditions: bool = True) -> Pat
     table["task_id"] = np.where(rows["speed"].isna(), table["task_id"], _task_id(rows))
     if with_conditions:
         table["walking_speed"], table["incline"] = rows["speed"], rows["incline"]
+    if not task_id:
+        table = table.drop(columns=["task_id"])
     for joint in JOINTS:
-        table[f"{joint}_angle_s_r"] = rows[joint]
-        table[f"{joint}_angle_s_l"] = rows[joint] + LEFT_OFFSET_DEG
-        table[f"{joint}_angle_f_r"] = 0.1 * rows[joint]  # a frontal-plane angle the study does not read
+        legs = {"r": rows[joint], "l": rows[joint] + LEFT_OFFSET_DEG} if len(sides) > 1 else {sides[0]: rows[joint]}
+        for side in sides:
+            table[f"{joint}_angle_s_{side}"] = legs[side]
+        table[f"{joint}_angle_f_{sides[0]}"] = 0.1 * rows[joint]  # a frontal-plane angle the study does not read
     table.to_parquet(path, index=False)
     return path

@@ -44,13 +44,23 @@ def _written(kind: str, path):
         return fx.write_left_right(exclusive, path, left_only=("S03",)), RESAMPLED_STRIDE_DEG, ()
     if kind == "phase fraction, _l/_r degrees, free text with condition columns":
         return fx.write_oldest(exclusive, path), RESAMPLED_STRIDE_DEG, ()
+    if kind == "phase fraction, _right_ only":
+        return fx.write_left_right(exclusive, path, sides=("right",)), RESAMPLED_STRIDE_DEG, ()
+    if kind == "phase fraction, _left_ only":
+        return fx.write_left_right(exclusive, path, sides=("left",)), RESAMPLED_STRIDE_DEG, ()
+    if kind == "phase fraction, _l/_r degrees, no task_id":
+        return fx.write_oldest(exclusive, path, task_id=False), RESAMPLED_STRIDE_DEG, ()
+    if kind == "phase fraction, _l only, no task_id":
+        return fx.write_oldest(exclusive, path, task_id=False, sides=("l",)), RESAMPLED_STRIDE_DEG, ()
     raise KeyError(kind)
 
 
 VARIANTS = ["key:value (today's)", "2.0 with JSON and identity columns", "2.0 mixing cycles and ensemble curves",
             "2.0 with a left-only subject", "2.0 with a subject missing one task",
             "phase fraction, _left_/_right_, a left-only subject",
-            "phase fraction, _l/_r degrees, free text with condition columns"]
+            "phase fraction, _l/_r degrees, free text with condition columns",
+            "phase fraction, _right_ only", "phase fraction, _left_ only", "phase fraction, _l/_r degrees, no task_id",
+            "phase fraction, _l only, no task_id"]
 
 
 @pytest.mark.parametrize("kind", VARIANTS)
@@ -96,6 +106,51 @@ def test_what_was_read_and_left_out_is_recorded(tmp_path, study):
     assert lr["left_out"]["cycles of the left leg, not read"] == 81
 
 
+@pytest.mark.parametrize("sides, read", [(("right",), "right"), (("left",), "left")])
+def test_a_file_of_one_leg_reads_that_leg_and_records_it(sides, read, tmp_path, study):
+    """A _left_/_right_ file with one leg's columns only: that leg for every subject, whichever the study prefers,
+    and nothing counted as the other leg left out (the file has none)."""
+    path = fx.write_left_right(fx.truth_strides("exclusive"), tmp_path / "one.parquet", sides=sides)
+    for preferred in ("right", "left"):
+        gait = read_locohub(path, study.joints, side=preferred)
+        assert gait.side == read and gait.reading["sides"]["in_file"] == [read]
+        assert set(gait.reading["sides"]["subjects"].values()) == {read}
+        assert gait.reading["left_out"] == {} and gait.reading["cycles_read"] == 108
+        assert gait.reading["angles"]["knee"] == [f"knee_flexion_angle_{read}_rad (rad)"]
+
+
+def test_a_folder_of_one_leg_files_and_two_leg_files(tmp_path, study):
+    """Per-subject files, some with one leg's columns: each subject's leg by the rule, the folder read as one."""
+    truth = fx.truth_strides("exclusive")
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    for subject in ("S01", "S02", "S03", "S04"):
+        mine = {key: angles for key, angles in truth.items() if key[0] == subject}
+        if subject == "S03":
+            fx.write_left_right(mine, folder / f"{subject}.parquet", sides=("left",))
+        else:
+            fx.write_left_right(mine, folder / f"{subject}.parquet")
+    reading = read_locohub(folder, study.joints).reading
+    assert reading["sides"]["in_file"] == ["left", "right"]
+    assert reading["sides"]["subjects"] == {"S01": "right", "S02": "right", "S03": "left", "S04": "right"}
+    assert reading["left_out"] == {"cycles of the left leg, not read": 81} and reading["cycles_read"] == 108
+
+
+def test_without_task_id_a_task_is_its_name_and_condition_columns(tmp_path, study):
+    """The earliest files: two tasks of one name (level_walking at 0.8 and 1.0 m/s) are two tasks, each step one
+    cycle; the cycle identity read is recorded."""
+    truth = fx.truth_strides("exclusive")
+    gait = read_locohub(fx.write_oldest(truth, tmp_path / "umich_like.parquet", task_id=False), study.joints)
+    assert sorted(gait.strides) == sorted(truth)
+    assert {len(angles["knee"]) for angles in gait.strides.values()} == {3}
+    assert gait.reading["cycle_identity"] == "subject + task + walking_speed + incline + step"
+    assert gait.reading["cycles_read"] == 108
+    with_id = read_locohub(fx.write_oldest(truth, tmp_path / "gtech_like.parquet"), study.joints).reading
+    assert with_id["cycle_identity"] == "subject + task_id + step"
+    two = read_locohub(fx.write_2_0(fx.truth_strides(), tmp_path / "two.parquet"), study.joints).reading
+    assert two["cycle_identity"] == "subject + observation_id"
+
+
 def test_a_reference_side_with_both_legs_keeps_the_studys(tmp_path, study):
     """2.0 cycles of both legs for one subject: the right leg's are read, the left leg's counted as left out."""
     strides = fx.truth_strides()
@@ -131,7 +186,11 @@ def test_cohorts_are_kept_apart(tmp_path, study):
 def _variant_file(kind: str, tmp_path, change=None):
     writers = {"2.0": lambda p: fx.write_2_0(fx.truth_strides(), p),
                "key:value": lambda p: fx.write_key_value(fx.truth_strides(), p),
-               "oldest": lambda p: fx.write_oldest(fx.truth_strides("exclusive"), p)}
+               "oldest": lambda p: fx.write_oldest(fx.truth_strides("exclusive"), p),
+               "no task_id": lambda p: fx.write_oldest(fx.truth_strides("exclusive"), p, task_id=False),
+               "left and right": lambda p: fx.write_left_right(fx.truth_strides("exclusive"), p),
+               "right only": lambda p: fx.write_left_right(fx.truth_strides("exclusive"), p, sides=("right",)),
+               "left only": lambda p: fx.write_left_right(fx.truth_strides("exclusive"), p, sides=("left",))}
     path = writers[kind](tmp_path / f"{kind.replace(':', '')}.parquet")
     if change is not None:
         change(pd.read_parquet(path)).to_parquet(path, index=False)
@@ -140,6 +199,13 @@ def _variant_file(kind: str, tmp_path, change=None):
 
 def _drop_one_sample(table: pd.DataFrame) -> pd.DataFrame:
     first = table[(table["subject"] == "S02") & (table["task_id"] == "level_walking_1_0") & (table["step"] == 1)]
+    return table.drop(index=first.index[5])
+
+
+def _drop_one_sample_by_conditions(table: pd.DataFrame) -> pd.DataFrame:
+    """As ``_drop_one_sample``, in a file without task_id: the task by its name and condition columns."""
+    first = table[(table["subject"] == "S02") & (table["task"] == "level_walking") & (table["walking_speed"] == 1.0)
+                  & (table["incline"] == 0.0) & (table["step"] == 1)]
     return table.drop(index=first.index[5])
 
 
@@ -160,6 +226,20 @@ def _drop_one_sample(table: pd.DataFrame) -> pd.DataFrame:
     ("oldest", _drop_one_sample, r"looks like LocoHub earliest release .*subject S02, task level_walking "
      r"\(1 m/s, \+0 deg\), task_id level_walking_1_0, step 1: 149 samples"),
     ("oldest", lambda t: t.drop(columns=["walking_speed"]), "task_info is free text .* no walking_speed and incline"),
+    ("no task_id", _drop_one_sample_by_conditions, r"looks like LocoHub earliest release .*subject S02, task "
+     r"level_walking \(1 m/s, \+0 deg\), step 1: 149 samples"),
+    ("no task_id", lambda t: t.drop(columns=["walking_speed"]),
+     r"missing column\(s\) task_id \(a file without task_id needs the condition columns walking_speed and incline\)"),
+    ("right only", lambda t: t.drop(columns=[c for c in t.columns if "_angle_" in c]),
+     "no joint angle column of any release: missing, for one side at least, hip_flexion_angle_right_rad, "
+     "knee_flexion_angle_right_rad, ankle_dorsiflexion_angle_right_rad"),
+    ("left and right", lambda t: t.drop(columns=["knee_flexion_angle_left_rad"]),
+     r"the left side is half present: missing column\(s\) knee_flexion_angle_left_rad"),
+    ("left and right", lambda t: t.drop(columns=["hip_flexion_angle_right_rad", "ankle_dorsiflexion_angle_left_rad"]),
+     r"the left side is half present: missing column\(s\) ankle_dorsiflexion_angle_left_rad; the right side is half "
+     r"present: missing column\(s\) hip_flexion_angle_right_rad"),
+    ("left only", lambda t: t.drop(columns=["ankle_dorsiflexion_angle_left_rad"]),
+     r"missing angle column\(s\) for ankle: expected e.g. ankle_dorsiflexion_angle_left_rad"),
     ("2.0", lambda t: t.assign(task_info="speed 1.2"), r"task_info 'speed 1.2' is not a JSON object"),
     ("2.0", lambda t: t.assign(observation_type="ensemble_curve"),
      r"no individual_cycle rows, only ensemble_curve \(\d+ rows\)"),
@@ -214,10 +294,32 @@ def test_preprocessing_records_the_variant_in_source_json(tmp_path, study, heavy
     assert source["reading"]["left_out"]["task run"] == 4 * fx.N
 
 
+def test_preprocessing_records_the_leg_and_cycle_identity_in_source_json(tmp_path, study, heavy_files):
+    """A file of the left leg only and without task_id: the leg read and the cycle identity used, in source.json."""
+    from gaitlib.study.preprocessing import preprocess
+
+    path = fx.write_oldest(fx.truth_strides("exclusive"), tmp_path / "umich_like.parquet", task_id=False, sides=("l",))
+    preprocess(str(path), tmp_path / "out", study=study)
+    reading = json.loads((tmp_path / "out" / "data" / "source.json").read_text())["reading"]
+    assert reading["sides"]["in_file"] == ["left"]
+    assert reading["sides"]["subjects"] == {f"S0{k}": "left" for k in range(1, 5)}
+    assert reading["cycle_identity"] == "subject + task + walking_speed + incline + step"
+    assert reading["angles"]["hip"] == ["hip_angle_s_l (deg)"] and "cycles of the right leg, not read" not in (
+        reading["left_out"])
+
+
 def test_the_bench_row_reads_a_stand_in_with_unused_columns(tmp_path, child_processes):
+    """One subject's 2.0 stand-in (15 walking and 9 stair and running tasks of 20 cycles each) with 5 unused columns:
+    the row has the file's size and the 300 walking cycles the reader kept, and locohub.csv and .md hold that row."""
     from gaitlib.experiments.bench_locohub import measure, write
 
     frame = measure(rows=60_000, unused=5, log=lambda _: None)
     row = frame.iloc[0]
-    assert row["walking_cycles"] > 0 and row["rows_per_s"] > 0 and 0 < row["peak_mib"] < row["peak_budget_mib"]
-    assert "Reading a big LocoHub file" in (write(frame, tmp_path) / "locohub.md").read_text()
+    assert (row["rows"], row["unused_columns"], row["walking_cycles"]) == (24 * 20 * fx.N, 5, 15 * 20)
+    assert row["rows_per_s"] == pytest.approx(row["rows"] / row["read_s"])
+    assert 0 < row["imports_mib"] <= row["peak_mib"] < row["peak_budget_mib"]
+    folder = write(frame, tmp_path)
+    assert pd.read_csv(folder / "locohub.csv").iloc[0]["walking_cycles"] == 300
+    table = (folder / "locohub.md").read_text()
+    assert f"| 72,000 | 5 | {row['file_mib']:.0f} | 300 | {row['read_s']:.1f} |" in table
+    assert f"Peak resident memory within the budget of {int(row['peak_budget_mib'])} MiB" in table

@@ -6,8 +6,9 @@ release a file is comes from its columns (``gaitlib.data.locohub_variants``): 2.
 columns, ``observation_type``), the ``key:value`` release (``phase_ipsi`` in percent, ``_ipsi_`` angles in radians,
 what ``write_locohub`` writes) and the earlier ones (``phase`` as a fraction on the exclusive grid k/150, resampled
 periodically to the study's phi_i = i/149; ``_left_``/``_right_`` or ``_l``/``_r`` angles, degrees in the oldest;
-free-text ``task_info`` beside ``walking_speed`` and ``incline`` columns). The walking tasks with a speed and an
-incline are read; each cycle is one stride; one leg per subject (``SIDE_RULE``); hip flexion, knee flexion and ankle
+free-text ``task_info`` beside ``walking_speed`` and ``incline`` columns, and no ``task_id`` in the earliest, where a
+task is its name with those condition columns). The walking tasks with a speed and an incline are read; each cycle
+is one stride; one leg per subject (``SIDE_RULE``; a file may hold one leg only); hip flexion, knee flexion and ankle
 dorsiflexion in degrees. There is no stepsout list: nothing is dropped before the outlier step of section 2. What was
 read and what was left out is ``GaitData.reading``, which preprocessing writes to ``data/source.json``.
 
@@ -37,7 +38,7 @@ ANGLE_COLUMNS = {"hip": "hip_flexion_angle_ipsi_rad", "knee": "knee_flexion_angl
 ID_COLUMNS = ("subject", "task", "task_id", "task_info", "step", "phase_ipsi")
 SIDE_RULE = ("one leg per subject: the ipsilateral one where the file has _ipsi_ columns (of 2.0's reference_side, "
              "the study's side if the subject has cycles on it, else the other); else the study's side (right) if "
-             "the subject has it, else the other")
+             "the subject has it, else the other (the only one, in a file holding one leg's columns)")
 RESAMPLING = ("cycles on the exclusive grid k/150 resampled to phi_i = i/149 by periodic linear interpolation "
               "(numpy.interp, period 1)")
 
@@ -140,9 +141,11 @@ def _choose_sides(cycles: Cycles, preferred: str, joints: tuple[str, ...]
             chosen[subject] = ("ipsi", pick)
             left["cycles of the other reference_side"] += int(np.sum(mine & (cycles.side != pick)))
             continue
-        has = {leg: np.stack([np.isfinite(cycles.angles[leg][j]).any(axis=1) for j in joints]).any(axis=0)
-               for leg in cycles.angles}
-        leg = preferred if has[preferred][mine].any() else other
+        # A file may hold one leg's columns only: the leg it lacks has no cycles for anyone.
+        has = {leg: (np.stack([np.isfinite(cycles.angles[leg][j]).any(axis=1) for j in joints]).any(axis=0)
+                     if leg in cycles.angles else np.zeros(len(cycles.subject), dtype=bool))
+               for leg in (preferred, other)}
+        leg = preferred if has[preferred][mine].any() or other not in cycles.angles else other
         chosen[subject] = (leg, "")
         unread = {"right": "left", "left": "right"}[leg]
         left[f"cycles of the {unread} leg, not read"] += int(np.sum(mine & has[unread]))
@@ -151,6 +154,11 @@ def _choose_sides(cycles: Cycles, preferred: str, joints: tuple[str, ...]
 
 def _side_record(leg: str, reference_side: str) -> str:
     return f"ipsi (reference_side {reference_side})" if reference_side not in ("", "ipsi") else leg
+
+
+def _one_or_all(values: set[str]) -> str | list[str]:
+    """One value where every file of a folder has the same, else the sorted list of them."""
+    return next(iter(values)) if len(values) == 1 else sorted(values)
 
 
 def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "ankle"), side: str = "right"
@@ -172,14 +180,15 @@ def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "an
                             f"{dict(sum((p.left_out for p in parts), Counter()))}")
     cycles = _concatenate([part for part in parts if len(part.subject)])
     chosen, side_left = _choose_sides(cycles, side, joints)
-    gait = GaitData(source=str(path), side="ipsi" if "ipsi" in cycles.angles else side, synthetic=is_synthetic(path))
+    legs_read = {leg for leg, _ in chosen.values()}  # "ipsi"; or one leg, where a file holds one only
+    gait = GaitData(source=str(path), side=next(iter(legs_read)) if len(legs_read) == 1 else side,
+                    synthetic=is_synthetic(path))
     kept = _fill(gait, cycles, chosen, joints, left)
-    variants = sorted({found.variant.name for found in scans})
     left.update(side_left)
     for part in parts:
         left.update(part.left_out)
     gait.reading = {
-        "variant": variants[0] if len(variants) == 1 else variants,
+        "variant": _one_or_all({found.variant.name for found in scans}),
         "release": sorted({found.variant.release for found in scans}),
         "files": len(scans),
         "cohort": cohort or None,
@@ -187,7 +196,9 @@ def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "an
                   **({"resampled": RESAMPLING} if any(p.grid.get("exclusive, resampled") for p in parts) else {})},
         "angles": {j: sorted({f"{c.name} ({c.unit})" for found in scans for c in found.variant.angles[j].values()})
                    for j in joints},
-        "sides": {"rule": SIDE_RULE, "subjects": {name: _side_record(*pick) for name, pick in chosen.items()}},
+        "cycle_identity": _one_or_all({found.variant.cycle_identity for found in scans}),
+        "sides": {"rule": SIDE_RULE, "in_file": sorted({leg for found in scans for leg in found.variant.sides()}),
+                  "subjects": {name: _side_record(*pick) for name, pick in chosen.items()}},
         "cycles_read": kept,
         "left_out": {k: int(v) for k, v in sorted(left.items()) if v},
     }
@@ -195,16 +206,22 @@ def read_locohub(path: Path | str, joints: tuple[str, ...] = ("hip", "knee", "an
 
 
 def _concatenate(parts: list[Cycles]) -> Cycles:
-    legs = set.intersection(*(set(p.angles) for p in parts))
-    if len({frozenset(p.angles) for p in parts}) > 1:
+    if len({"ipsi" in p.angles for p in parts}) > 1:
         raise DataFileError(f"{parts[0].file[0] if len(parts[0].file) else ''}: the folder's files use different "
                             "side schemes (_ipsi_ and _left_/_right_); convert them to one release")
+    legs = sorted(set().union(*(p.angles for p in parts)))
+    joints = list(next(iter(parts[0].angles.values())))
 
     def joined(name: str) -> np.ndarray:
         return np.concatenate([getattr(p, name) for p in parts])
 
-    angles = {leg: {j: np.concatenate([p.angles[leg][j] for p in parts]) for j in parts[0].angles[leg]}
-              for leg in legs}
+    def leg_of(part: Cycles, leg: str, joint: str) -> np.ndarray:
+        # A file of one leg beside files of both: its missing leg is NaN, as a converter fills a leg not recorded.
+        if leg in part.angles:
+            return part.angles[leg][joint]
+        return np.full((len(part.subject), N_PHASE), np.nan)
+
+    angles = {leg: {j: np.concatenate([leg_of(p, leg, j) for p in parts]) for j in joints} for leg in legs}
     return Cycles(joined("subject"), joined("task"), joined("speed"), joined("incline"), joined("label"),
                   joined("side"), joined("file"), angles)
 

@@ -72,7 +72,7 @@ class Cycles:
     task: np.ndarray
     speed: np.ndarray
     incline: np.ndarray
-    label: np.ndarray  # "observation_id ..." or "task_id ..., step ...", for messages
+    label: np.ndarray  # "observation_id ...", "task_id ..., step ..." or (no task_id) "step ...", for messages
     side: np.ndarray  # 2.0's reference_side per cycle, "ipsi" without one, "" in left/right files
     file: np.ndarray
     angles: dict[str, dict[str, np.ndarray]]  # leg -> joint -> (cycles, 150)
@@ -266,6 +266,8 @@ def _labels(columns: dict[str, np.ndarray], variant: Variant, first: np.ndarray)
 
     if variant.identity == ("observation_id",):
         return np.array([f"observation_id {v}" for v in value("observation_id")], dtype=object)
+    if "task_id" not in variant.identity:  # the earliest files: messages name the task and its conditions beside
+        return np.array([f"step {s}" for s in value("step")], dtype=object)
     return np.array([f"task_id {t}, step {s}" for t, s in zip(value("task_id"), value("step"))], dtype=object)
 
 

@@ -7,7 +7,12 @@ Three things vary between releases, each read from the column names alone, never
 * the phase: ``phase_ipsi`` in percent, or the earliest converters' ``phase`` as a fraction;
 * the sides and units of the angles: ``<joint>_<motion>_angle_ipsi_<unit>`` (with ``_contra_``),
   ``<joint>_<motion>_angle_left_<unit>``/``_right_``, or the oldest ``<joint>_angle_s_l``/``_r`` (plane letter
-  ``s``, sagittal; degrees when no unit suffix).
+  ``s``, sagittal; degrees when no unit suffix). A ``_left_``/``_right_`` or ``_l``/``_r`` file may hold one leg
+  only; each leg it holds needs every joint read.
+
+A cycle is ``subject`` + ``observation_id`` in 2.0, else ``subject`` + ``task_id`` + ``step``; the earliest
+converters wrote no ``task_id``, and there a task is its name with its condition columns (``walking_speed``,
+``incline``).
 """
 
 from __future__ import annotations
@@ -64,6 +69,15 @@ class Variant:
                 "columns": "free-text task_info with condition columns"}[self.task_info]
         phase = "phase_ipsi in %" if self.phase_column == "phase_ipsi" else "phase as a fraction"
         return f"LocoHub {self.release} ({info}, {phase}, {self.side_scheme} sides)"
+
+    @property
+    def cycle_identity(self) -> str:
+        """The columns that make one cycle, for source.json (docs/study.md 17)."""
+        if self.identity == ("observation_id",):
+            return "subject + observation_id"
+        if "task_id" in self.identity:
+            return "subject + task_id + step"
+        return f"subject + task + {' + '.join(CONDITION_COLUMNS)} + step"
 
     @property
     def phase_scale(self) -> float:
@@ -132,30 +146,59 @@ def detect_variant(names: list[str], where: str, joints: tuple[str, ...]) -> Var
     variant.reference_side = "reference_side" in present
     if release == "2.0" and "observation_id" in present:
         variant.identity = ("observation_id",)
+    elif "task_id" not in present and task_info == "columns":
+        # The earliest converters wrote no task_id: a task is its name with its condition columns, which
+        # read_cycles keys every cycle by already (docs/study.md 17).
+        variant.identity = ("step",)
     else:
         variant.identity = ("task_id", "step")
     if not angles:
-        raise DataFileError(f"{where} (looks like {variant.name}): no joint angle column of any release (e.g. "
-                            f"hip_flexion_angle_ipsi_rad, hip_flexion_angle_right_rad or hip_angle_s_r; "
+        usual, others = (("ipsi/contra", "_right_ or _left_") if phase == "phase_ipsi" else
+                         ("left/right", "_left_ or _ipsi_"))
+        raise DataFileError(f"{where} (looks like {variant.name}): no joint angle column of any release: missing, "
+                            f"for one side at least, {', '.join(_example(usual, j) for j in joints)} (or the same "
+                            f"with {others}, or {_example('l/r with plane letter', joints[0])} and so on; "
                             f"columns: {listed})")
+    sides = sorted({side for joint in joints for side in angles.get(joint, {})})
     missing = [j for j in joints if j not in angles]
     if missing:
+        side = "right" if "right" in sides or not sides else sides[0]
         raise DataFileError(f"{where} (looks like {variant.name}): missing angle column(s) for "
-                            f"{', '.join(missing)}: expected e.g. {_example(scheme, missing[0])}")
+                            f"{', '.join(missing)}: expected e.g. {_example(scheme, missing[0], side)}")
     variant.angles = {joint: angles[joint] for joint in joints}
-    if not variant.sides():
-        raise DataFileError(f"{where} (looks like {variant.name}): no leg has an angle column for every joint "
-                            f"({ {j: sorted(s) for j, s in variant.angles.items()} })")
+    half = {side: _missing_columns(variant.angles, side, joints, scheme) for side in sides}
+    half = {side: columns for side, columns in half.items() if columns}
+    if half:  # a leg with some joints only is a converter's fault, not a one-sided file: refused, never half read
+        faults = "; ".join(f"the {side} side is half present: missing column(s) {', '.join(columns)}"
+                           for side, columns in sorted(half.items()))
+        raise DataFileError(f"{where} (looks like {variant.name}): {faults} (a file may hold one side only, but "
+                            f"each side it holds needs {', '.join(joints)})")
     required = [c for c in variant.columns() if c not in present]
     if required:
-        raise DataFileError(f"{where} (looks like {variant.name}): missing column(s) {', '.join(required)}")
+        hint = (f" (a file without task_id needs the condition columns {' and '.join(CONDITION_COLUMNS)})"
+                if "task_id" in required else "")
+        raise DataFileError(f"{where} (looks like {variant.name}): missing column(s) {', '.join(required)}{hint}")
     return variant
 
 
-def _example(scheme: str, joint: str) -> str:
+def _missing_columns(angles: dict[str, dict[str, AngleColumn]], side: str, joints: tuple[str, ...],
+                     scheme: str) -> list[str]:
+    """The angle columns ``side`` lacks among ``joints``, spelled (unit suffix included) as its other columns are."""
+    sibling = next(by_side[side] for by_side in angles.values() if side in by_side)
+    rest = sibling.name[len(_prefix(sibling.joint, scheme)):]
+    return [_prefix(joint, scheme) + rest for joint in joints if side not in angles[joint]]
+
+
+def _prefix(joint: str, scheme: str) -> str:
+    """An angle column's name up to '_angle': 'knee_flexion_', or 'knee_' in the earliest release's spelling."""
+    return f"{joint}_" if scheme == "l/r with plane letter" else f"{joint}_{MOTIONS[joint]}_"
+
+
+def _example(scheme: str, joint: str, side: str = "right") -> str:
     motion = MOTIONS[joint]
-    return {"ipsi/contra": f"{joint}_{motion}_angle_ipsi_rad", "left/right": f"{joint}_{motion}_angle_right_rad",
-            "l/r with plane letter": f"{joint}_angle_s_r"}.get(scheme, f"{joint}_{motion}_angle_ipsi_rad")
+    side = "ipsi" if scheme == "ipsi/contra" else side
+    return {"ipsi/contra": f"{joint}_{motion}_angle_ipsi_rad", "left/right": f"{joint}_{motion}_angle_{side}_rad",
+            "l/r with plane letter": f"{joint}_angle_s_{side[0]}"}.get(scheme, f"{joint}_{motion}_angle_ipsi_rad")
 
 
 def check_unit(column: AngleColumn, values: np.ndarray, where: str, variant: Variant) -> None:
