@@ -22,9 +22,11 @@ CONFIDENCE = 0.95
 MEAN_METHOD = "Student's t"
 RATIO_METHOD = "Fieller's interval on the paired seeds"
 METHOD_TEXT = f"{MEAN_METHOD} for a mean, {RATIO_METHOD} for r"
-# The fewest seeds that decide a verdict: the smallest n of the coverage grid (3, 4, 5, 10, 20) at which both
-# intervals' measured coverage on normal seeds is at least 93 % (tests/test_interval_coverage.py checks it).
-MIN_SEEDS = 3
+# The fewest seeds a verdict may rest on: the smallest n of the coverage grid from which both intervals' measured
+# coverage is at least 93 % on normal seeds and on skewed seeds more spread than the seed pool's, at every pairing
+# (``interval_coverage.smallest_deciding_n``; tests/test_interval_coverage.py checks it). Two seeds: a t interval
+# on 2 is exact, if wide (its quantile is 12.7), so it rarely decides; it is never wrong more often.
+MIN_SEEDS = 2
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,9 @@ class Interval:
         return f"{head}, 95 % CI {bounds}, {self.n_seeds} seeds"
 
 
-def _t_quantile(n: np.ndarray | int) -> np.ndarray:
+def t_quantile(n: np.ndarray | int) -> np.ndarray:
+    """The two-sided 95 % quantile of Student's t for ``n`` seeds (n - 1 degrees of freedom): every t interval and
+    test of the study and its experiments uses this one."""
     return stats.t.ppf(0.5 + CONFIDENCE / 2, np.asarray(n) - 1)
 
 
@@ -64,7 +68,7 @@ def t_interval(values: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarr
         shape = np.delete(values.shape, axis % values.ndim) if values.ndim > 1 else ()
         return np.full(shape, np.nan), np.full(shape, np.nan)
     mean = values.mean(axis=axis)
-    half = _t_quantile(n) * values.std(axis=axis, ddof=1) / np.sqrt(n)
+    half = t_quantile(n) * values.std(axis=axis, ddof=1) / np.sqrt(n)
     return mean - half, mean + half
 
 
@@ -82,7 +86,7 @@ def fieller_interval(a: np.ndarray, b: np.ndarray, axis: int = -1) -> tuple[np.n
     da, db = a - np.expand_dims(mean_a, axis), b - np.expand_dims(mean_b, axis)
     s_aa, s_bb = (da * da).sum(axis=axis) / (n - 1), (db * db).sum(axis=axis) / (n - 1)
     s_ab = (da * db).sum(axis=axis) / (n - 1)
-    q2n = _t_quantile(n) ** 2 / n
+    q2n = t_quantile(n) ** 2 / n
     quad = mean_b ** 2 - q2n * s_bb      # theta^2 coefficient
     lin = mean_a * mean_b - q2n * s_ab   # half the theta coefficient, sign flipped
     const = mean_a ** 2 - q2n * s_aa
@@ -144,21 +148,26 @@ def probability_of_improvement(errors_a: np.ndarray | list[float], errors_b: np.
     return float(np.mean((a < b) + 0.5 * (a == b)))
 
 
+def verdicts_in_range(value, ci_low, ci_high, n_seeds, low: float = -np.inf, high: float = np.inf,
+                      open_low: bool = False) -> np.ndarray:
+    """``verdict_in_range`` over arrays of intervals (the seed pool judges thousands of subsets at once)."""
+    value, ci_low, ci_high = (np.asarray(v, dtype=float) for v in (value, ci_low, ci_high))
+    bounded = np.isfinite(ci_low) & np.isfinite(ci_high) & (np.asarray(n_seeds) >= MIN_SEEDS)
+    with np.errstate(invalid="ignore"):
+        above = ci_low > low if open_low else ci_low >= low
+        below = ci_high <= low if open_low else ci_high < low
+        holds = bounded & above & (ci_high <= high)
+        fails = bounded & ~holds & (below | (ci_low > high))
+    found = np.where(holds, "holds", np.where(fails, "does not hold", "inconclusive"))
+    return np.where(np.isfinite(value), found, "not run")
+
+
 def verdict_in_range(interval: Interval, low: float = -np.inf, high: float = np.inf, open_low: bool = False) -> str:
     """``holds`` when the whole CI lies in [low, high] ((low, high] with ``open_low``: a claim "r > 0" is not
     shown by a CI that reaches 0), ``does not hold`` when wholly outside, ``inconclusive`` otherwise, including
-    when there is no CI (one seed) or fewer than MIN_SEEDS seeds."""
-    if not np.isfinite(interval.value):
-        return "not run"
-    if not interval.has_ci or interval.n_seeds < MIN_SEEDS:
-        return "inconclusive"
-    above = interval.ci_low > low if open_low else interval.ci_low >= low
-    if above and interval.ci_high <= high:
-        return "holds"
-    below = interval.ci_high <= low if open_low else interval.ci_high < low
-    if below or interval.ci_low > high:
-        return "does not hold"
-    return "inconclusive"
+    when there is no CI (one seed) or fewer than MIN_SEEDS seeds; ``not run`` without a value."""
+    return str(verdicts_in_range(interval.value, interval.ci_low, interval.ci_high, interval.n_seeds, low, high,
+                                 open_low))
 
 
 NOT_COMPARABLE = "not comparable"  # the runs compared were made differently (profile, settings, code, targets)
