@@ -57,17 +57,33 @@ def _record(folder: Path, profile: str, wall: dict, cpu: dict, estimated: dict) 
     return path
 
 
-def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tmp_path):
-    from gaitlib.study.schedule import ESTIMATE_SCALE
+def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tmp_path, monkeypatch):
+    from gaitlib.study import schedule
 
+    probed = []
+
+    def probe(slots, seconds=schedule.PROBE_S):  # a known load for the probe to find: 3 on 2 slots, none on 1
+        probed.append(slots)
+        return {1: 1.0, 2: 3.0}[slots]
+
+    monkeypatch.setattr(schedule, "load_factor", probe)
     out = tmp_path / "outputs"
-    calibrated = machine_pace(out, "quick", probe=False)  # nothing measured here: the constants, calibrated
-    assert calibrated.source == "calibration" and calibrated.cpu_per_estimate == ESTIMATE_SCALE
-    assert calibrated.wall_per_cpu == pytest.approx(125.7 / 119.1)  # two jobs side by side on an idle machine
+    # nothing measured here: the constants as the last whole quick study measured them (docs/performance.md: 119.1
+    # CPU-min where the model estimates 160; 125.7 wall-min, two jobs side by side on an idle machine) ...
+    idle = machine_pace(out, "quick", slots=1)
+    assert idle.source == "calibration" and idle.cpu_per_estimate == pytest.approx(119.1 / 160.0)
+    assert idle.wall_per_cpu == pytest.approx(125.7 / 119.1)  # an idle machine: the study's own wall over CPU
+    # ... at the load the probe finds for the batch's slots, where it is more than that
+    loaded = machine_pace(out, "quick", slots=2)
+    assert probed == [1, 2] and loaded.source == "calibration" and loaded.wall_per_cpu == pytest.approx(3.0)
+    assert loaded.cpu_per_estimate == pytest.approx(119.1 / 160.0) and "x 3.00" in loaded.where
+    assert machine_pace(out, "quick", slots=2, probe=False).wall_per_cpu == pytest.approx(125.7 / 119.1)
+    assert probed == [1, 2]  # no probe: none run
     (out / "bench").mkdir(parents=True)
     (out / "bench" / "bench.csv").write_text("model,study_gflops\ndnn,5\ngru,10\nlstm,20\n")
     bench = machine_pace(out, "quick", probe=False)
     assert bench.source == "bench" and bench.cpu_per_estimate == pytest.approx(20.0 / 10)
+    assert bench.wall_per_cpu == 1.0 and machine_pace(out, "quick", slots=2).wall_per_cpu == pytest.approx(3.0)
     _record(tmp_path / "smoke-out", "smoke", {"a": 999.0}, {"a": 1.0}, {"a": 1.0})  # another profile: not read
     _record(tmp_path / "other", "quick", {"a": 30.0}, {"a": 30.0}, {"a": 10.0})
     beside = machine_pace(out, "quick")
@@ -202,7 +218,10 @@ def test_both_training_paths_tell_the_epochs_and_train_the_same(study, keras_tra
 
 def test_clock_reads_like_a_person_would_say_it():
     assert [clock(s) for s in (40, 600, 3840, -5)] == ["40 s", "10 min", "1 h 04 min", "0 s"]
-    assert os.sep not in clock(1)
+    # seconds under a minute, whole; then minutes, to the nearest; from an hour, hours and two-digit minutes
+    assert [clock(s) for s in (0.4, 12.6, 59, 60)] == ["0 s", "13 s", "59 s", "1 min"]
+    assert [clock(s) for s in (89, 91, 3569, 3600, 3660, 36000)] == ["1 min", "2 min", "59 min", "1 h 00 min",
+                                                                     "1 h 01 min", "10 h 00 min"]
 
 
 @pytest.mark.parametrize("seconds", [0, 35, 59, 600, 2460, 3780, 3840, 36000])
@@ -216,10 +235,32 @@ def test_read_clock_refuses_other_text(text):
     assert read_clock(text) is None
 
 
+def test_the_load_is_the_cpu_time_the_probes_threads_wanted_over_what_they_got():
+    from gaitlib.study.schedule import load_of
+
+    assert load_of(wall=1.0, cpu=4.0, slots=4) == pytest.approx(1.0)  # a core each
+    assert load_of(wall=1.0, cpu=2.0, slots=4) == pytest.approx(2.0)  # 4 threads on 2 cores
+    assert load_of(wall=2.0, cpu=0.5, slots=1) == pytest.approx(4.0)  # one thread, a quarter of a core
+    assert load_of(wall=1.5, cpu=2.0, slots=3) == pytest.approx(2.25)
+    assert load_of(wall=1.0, cpu=0.5, slots=0) == pytest.approx(2.0)  # no slots: one thread
+    assert load_of(wall=1.0, cpu=1.1, slots=1) == 1.0 and load_of(wall=1.0, cpu=0.0, slots=2) == 1.0
+
+
+def test_the_load_probe_gives_its_threads_and_measured_seconds_to_the_load(monkeypatch):
+    from gaitlib.study import schedule
+
+    seen = []
+    monkeypatch.setattr(schedule, "load_of", lambda wall, cpu, slots: seen.append((wall, cpu, slots)) or 2.5)
+    assert schedule.load_factor(3, seconds=0.05) == 2.5
+    [(wall, cpu, slots)] = seen
+    assert slots == 3 and wall > 0 and cpu > 0
+
+
+@pytest.mark.slow  # timing-dependent: how the machine's cores are shared while it runs
 def test_the_load_probe_sees_more_slots_than_cores():
     from gaitlib.study.schedule import load_factor
 
     cores = len(os.sched_getaffinity(0))
     alone = load_factor(1, seconds=0.3)
     crowded = load_factor(4 * cores, seconds=0.3)
-    assert 1.0 <= alone < crowded and crowded > 2.0, (alone, crowded)  # 4 threads a core: about 4
+    assert crowded > 2.0 and crowded > alone, (alone, crowded)  # 4 threads a core: about 4

@@ -37,7 +37,28 @@ def test_the_committed_pool():
     assert counts["dnn"] == counts["lstm"] == counts["gru"] == 20 and counts["bigru"] >= 10
     curves = pd.read_csv(DOCS / "seed_pool_epochs.csv")
     assert (curves["epoch"] % 10 == 0).all() and set(curves["model"]) == set(counts)
-    assert len(analysis.comparison_table(seeds.head(0))) == 0  # nothing to compare, nothing made up
+
+
+def test_the_comparisons_are_made_on_the_seeds_that_trained_and_only_between_models_in_the_pool():
+    """A made-up pool of known ratios: the GRU's E is 0.6 x the DNN's on every seed (r = 0.4: claim 1's direction and
+    size hold), the LSTM's 0.9 x (r = 0.1: its direction holds, its size does not); no BiGRU. The DNN's seed 10
+    failed (E 50): it, and the GRU's and LSTM's seeds 10 that it would pair with, are left out."""
+    base = np.random.default_rng(3).uniform(1.5, 2.5, 9)
+    rows = [{"model": model, "seed": seed, "E": E, "failed": False}
+            for model, factor in (("dnn", 1.0), ("lstm", 0.9), ("gru", 0.6)) for seed, E in enumerate(base * factor, 1)]
+    rows += [{"model": "dnn", "seed": 10, "E": 50.0, "failed": True},
+             *({"model": model, "seed": 10, "E": 1.0, "failed": False} for model in ("lstm", "gru"))]
+    table = analysis.comparison_table(pd.DataFrame(rows)).set_index(["a", "b", "check"])
+    direction, size = "direction r > 0", "size r in [25 %, 55 %]"
+    # claim 1's two checks for each of its comparisons; the BiGRU's comparisons are not made up
+    assert sorted(table.index) == [("gru", "dnn", direction), ("gru", "dnn", size), ("lstm", "dnn", direction),
+                                   ("lstm", "dnn", size)]
+    assert (table["seeds"] == 9).all()
+    assert table["r"].to_dict() == pytest.approx({("gru", "dnn", direction): 0.4, ("gru", "dnn", size): 0.4,
+                                                  ("lstm", "dnn", direction): 0.1, ("lstm", "dnn", size): 0.1})
+    assert table["full_verdict"].to_dict() == {("gru", "dnn", direction): "holds", ("gru", "dnn", size): "holds",
+                                               ("lstm", "dnn", direction): "holds",
+                                               ("lstm", "dnn", size): "does not hold"}
 
 
 POOL_SCRIPT = """

@@ -88,10 +88,23 @@ def _import_graph(package: Path, signature: tuple) -> dict[str, dict[str, int]]:
     return graph
 
 
+# Modules that only report (relative to the package): a job's seed and epoch in its progress file, the batch's
+# progress line and ETA. They decide no number, so no digest of what a result depends on holds them (nor what is
+# imported only through them): an edit to them retrains no seed and reruns no job (tests/test_fingerprint.py).
+REPORTING_ONLY = ("study.progress", "study.progress_line")
+
+
+def reporting_modules(package: Path = PACKAGE) -> set[str]:
+    """The module names of ``REPORTING_ONLY`` in ``package``."""
+    return {f"{Path(package).name}.{name}" for name in REPORTING_ONLY}
+
+
 def module_closure(roots: tuple[str, ...], package: Path = PACKAGE) -> list[Path]:
     """The source files of ``roots`` and of every module they import, directly or not (and the package's
-    ``__init__``): the code a job that imports ``roots`` can run."""
+    ``__init__``): the code a job that imports ``roots`` can run to make its results, less the modules that only
+    report (``REPORTING_ONLY``) and what it reaches only through them."""
     graph = import_graph(package)
+    reporting = reporting_modules(package)
     seen: set[str] = set()
     todo = [root for root in roots if root in graph]
     unknown = [root for root in roots if root not in graph]
@@ -99,7 +112,7 @@ def module_closure(roots: tuple[str, ...], package: Path = PACKAGE) -> list[Path
         raise ValueError(f"source_digest: no module {unknown} in {package}")
     while todo:
         module = todo.pop()
-        if module not in seen:
+        if module not in seen and module not in reporting:
             seen.add(module)
             todo += graph[module]
     seen.add(package.name)
@@ -114,8 +127,9 @@ def module_closure(roots: tuple[str, ...], package: Path = PACKAGE) -> list[Path
 @lru_cache(maxsize=None)
 def source_digest(roots: tuple[str, ...] | None = None, package: Path = PACKAGE) -> str:
     """sha256 over the ``gaitlib`` source a stage runs (relative path and content of each file): the modules
-    ``roots`` import, found from the import graph; every ``gaitlib/**/*.py`` when ``roots`` is None. Computed
-    once per process and roots."""
+    ``roots`` import, found from the import graph, less those that only report (``module_closure``); every
+    ``gaitlib/**/*.py`` when ``roots`` is None (the same code on every worker of a cluster). Computed once per
+    process and roots."""
     paths = sorted(package.rglob("*.py")) if roots is None else module_closure(tuple(roots), package)
     digest = hashlib.sha256()
     for path in paths:

@@ -4,7 +4,8 @@ The runner names the file in ``$GAITLIB_PROGRESS`` (``<output_dir>/.batch/progre
 own state and never in a run folder, so no result file, seed checksum or stamp ever sees it) and reads it to show
 the running jobs; a notebook run by hand has no such variable and reports nothing. The file is replaced atomically
 (a temporary file renamed), at most every ``EVERY_S`` seconds within a training, so a reader never sees half a file
-and training never waits on the disk. It reports; it decides nothing.
+and training never waits on the disk. It reports; it decides nothing, so no seed's fingerprint or job's stamp
+holds its source (``provenance.REPORTING_ONLY``): an edit here retrains nothing.
 """
 
 from __future__ import annotations

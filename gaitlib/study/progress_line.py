@@ -5,7 +5,8 @@
     train case2 bigru-proposed: seed 3/5, epoch 140 | loso AB05: gru seed 1 (2/7)]
 
 A job's finished trainings count in the cost done as they finish; a job that has reported nothing for longer than
-its expected time is marked "no progress for N min" (a warning: the time limit is the runner's business).
+its expected time is marked "no progress for N min" (a warning: the time limit is the runner's business). It only
+reports: no digest of what a result depends on holds it (``provenance.REPORTING_ONLY``).
 """
 
 from __future__ import annotations

@@ -153,10 +153,18 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
+def load_of(wall: float, cpu: float, slots: int) -> float:
+    """The load ``slots`` threads that computed side by side for ``wall`` seconds met, from the ``cpu`` seconds they
+    got in all: the CPU seconds they wanted (``wall`` x ``slots``) over those, e.g. 2 for 4 threads that got 2 cores;
+    never below 1 (a probe's noise), 1 when no CPU time was measured."""
+    wanted = wall * max(1, slots)
+    return max(1.0, wanted / cpu) if cpu > 0 else 1.0
+
+
 def load_factor(slots: int, seconds: float = PROBE_S) -> float:
     """Wall over CPU seconds of ``slots`` threads computing side by side for ``seconds`` (float32 matmuls, one BLAS
     thread each): about 1 on an idle machine with a core per slot, more when other work or more slots than cores
-    share them."""
+    share them (``load_of``)."""
     import threading
 
     import numpy as np
@@ -177,7 +185,7 @@ def load_factor(slots: int, seconds: float = PROBE_S) -> float:
         for thread in threads:
             thread.join()
         cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
-    return max(1.0, wall * max(1, slots) / cpu) if cpu > 0 else 1.0
+    return load_of(wall, cpu, slots)
 
 
 def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, slots: int = 1,
