@@ -1,37 +1,61 @@
-"""The same short training gives the recorded bits on this CPU (docs/reproducibility.md, "Across CPUs").
+"""A seed trained as the study trains it gives the recorded bits on the CPU that recorded them
+(docs/reproducibility.md, "Across CPUs").
 
-With the study's CPU pins (``common.cpu_pins.CPU_PINS``) every x86-64 CPU with AVX2 and FMA should compute the
-digests recorded in tests/snapshots/cpu_digests.json. Where one differs, this CPU makes other floating-point sums:
-the study still runs and its numbers are as valid, but they will not equal the README's bit for bit; each seed
-moves by about the seed-to-seed spread.
+The digest's seed (``gaitlib.experiments.training_digest``: a quick-profile GRU seed on the stand-in's Case 1
+targets, 50 epochs, in a process built by the batch's own ``job_environment``) is compared with
+tests/snapshots/training_digest.json. On the CPU kind that wrote it (the same model name and instruction sets) a
+differing digest fails: the code, the libraries or the pins changed the bits. On another CPU kind the pins do not
+make a whole training compute the same bits (measured: docs/reproducibility.md), so the test says which kernels
+differ and skips: the study runs and its numbers are as valid there, but they are not the README's bit for bit.
 """
 
 import json
-from pathlib import Path
 
-from gaitlib.experiments.cpu_dependence import DIGESTS, cpu_description, run_variant
+import pytest
 
-SNAPSHOT = Path(__file__).parent / "snapshots" / "cpu_digests.json"
-MEANING = {
-    "fast_weights": "XLA's compiled epochs (the fast training path)",
-    "plain_weights": "TensorFlow's and oneDNN's kernels (Keras' plain fit)",
-    "numpy_blas64": "OpenBLAS's float64 kernels (the basis model's fit, the controller in float64)",
-    "numpy_blas32": "OpenBLAS's float32 kernels (the controller's matrix products)",
-    "numpy_ufunc": "NumPy's own SIMD loops (sums and exp: preprocessing's means and SEs)",
-}
+from gaitlib.common.cpu_pins import CPU_PINS
+from gaitlib.experiments import training_digest as td
 
 
-def test_a_short_training_gives_the_recorded_bits_on_this_cpu(child_processes, request):
-    found = run_variant({})  # this environment: the tests run with the study's CPU pins (tests/conftest.py)
-    assert not any(value.startswith("error") for value in found.values()), found
+@pytest.fixture(scope="module")
+def found(child_processes) -> dict:
+    return td.run_digest()
+
+
+def test_the_digest_runs_pinned_as_a_batch_job(monkeypatch):
+    """The digest's process gets what a batch job gets (``Runner._environment``), the pins among it."""
+    from gaitlib.common.config import load_study
+    from gaitlib.study.runner import Runner
+
+    base = {"PATH": "/usr/bin", "HOME": "/tmp", "XLA_FLAGS": "--xla_dump_to=/dev/null", "GAITLIB_XLA_CACHE": "off"}
+    monkeypatch.setattr("os.environ", dict(base))
+    runner = Runner.__new__(Runner)  # its environment only: no output folder is made
+    runner.study, runner.client, runner.lock_token = load_study(), None, ""
+    assert td.digest_environment(base) == runner._environment()
+    env = td.digest_environment(base)
+    for name, value in CPU_PINS.items():
+        assert set(value.split()) <= set(env[name].split()), name
+    assert "--xla_dump_to=/dev/null" in env["XLA_FLAGS"].split()
+
+
+def test_a_seed_trained_as_the_study_trains_gives_the_recorded_bits(found, request):
     if request.config.getoption("--update-snapshots"):
-        SNAPSHOT.write_text(json.dumps({"cpu": cpu_description(), "digests": found}, indent=1) + "\n")
-    recorded = json.loads(SNAPSHOT.read_text())
-    moved = [key for key in DIGESTS if found[key] != recorded["digests"][key]]
-    assert not moved, (
-        f"This CPU ({cpu_description()}) computes other bits than the one the digests were recorded on "
-        f"({recorded['cpu']}), with the study's CPU pins in place: {'; '.join(MEANING[key] for key in moved)}. "
-        "The study runs and its numbers are as valid here, but they will not equal the README's bit for bit: "
-        "each seed's training takes another path, and E moves by about the seed-to-seed spread "
-        "(docs/reproducibility.md, 'Across CPUs'). "
-        "If this machine is to be the reference, record it: pytest tests/test_cpu_digest.py --update-snapshots")
+        td.SNAPSHOT.write_text(json.dumps({"cpu": td.cpu_description(), "epochs": td.DIGEST_EPOCHS, **found},
+                                          indent=1) + "\n")
+        pytest.skip(f"written {td.SNAPSHOT.name}: compare it in a run of its own")
+    recorded = json.loads(td.SNAPSHOT.read_text())
+    assert recorded["epochs"] == td.DIGEST_EPOCHS
+    moved = td.differing(found, recorded)
+    kernels = "; ".join(f"{key}: {td.KERNELS[key]}" for key in moved)
+    if moved and td.cpu_description() != recorded["cpu"]:
+        pytest.skip(f"This CPU ({td.cpu_description()}) is not the kind the digest was recorded on "
+                    f"({recorded['cpu']}) and computes other bits: {kernels}. The study runs and its numbers are "
+                    "as valid here, but not the README's bit for bit: each seed takes another path, and E moves "
+                    "by up to about the seed-to-seed spread; a verdict can move between inconclusive and a "
+                    "decided one, as between two sets of seeds (docs/reproducibility.md, 'Across CPUs'; "
+                    "python -m gaitlib.experiments.training_digest prints how far)")
+    assert not moved, (f"On the CPU kind the digest was recorded on ({recorded['cpu']}) the seed now computes other "
+                       f"bits: {kernels}. The code, a library or the pins changed what a training computes: every "
+                       "seed retrains to other numbers. If that is meant, record it: pytest tests/test_cpu_digest.py "
+                       "--update-snapshots, then run the test again.")
+    assert found["E"] == recorded["E"]

@@ -16,6 +16,7 @@ import platform
 from pathlib import Path
 
 from .cpu_pins import CPU_PINS
+from .machine import cpu_lines
 
 XLA_CACHE_VARIABLE = "GAITLIB_XLA_CACHE"  # a folder for compiled epochs shared by processes; '' or 'off': none
 XLA_CACHE_FLAG = "--tf_xla_persistent_cache_directory"
@@ -39,12 +40,7 @@ def _tensorflow_version() -> str:
 
 def _cpu() -> str:
     """A digest of this CPU's model name and instruction sets."""
-    try:
-        lines = [line for line in Path("/proc/cpuinfo").read_text().splitlines()
-                 if line.startswith(("model name", "flags"))][:2]
-    except OSError:
-        lines = [platform.processor()]
-    return _short_digest(lines)
+    return _short_digest(cpu_lines())
 
 
 def compile_settings(env: dict[str, str]) -> dict[str, str]:

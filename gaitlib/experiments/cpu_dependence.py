@@ -23,6 +23,7 @@ from pathlib import Path
 
 from gaitlib.common.cpu_pins import CPU_PINS, PINS_VARIABLE, with_cpu_pins
 from gaitlib.common.doc_blocks import write_between
+from gaitlib.common.machine import cpu_description
 
 # name: the environment it adds (XLA_FLAGS merged with any already there)
 VARIANTS: dict[str, dict[str, str]] = {
@@ -117,18 +118,6 @@ def write_docs(markdown: str, page: Path) -> None:
     note = (f"\n_Written by `python -m gaitlib.experiments.cpu_dependence --write-docs` on {cpu_description()}; "
             "each cell: the digest's first 16 hex digits, or `same` where it equals the default's._\n\n")
     write_between(page, BEGIN, END, note + markdown + "\n")
-
-
-def cpu_description() -> str:
-    """This CPU's model name and which of AVX2, FMA and AVX-512F it has."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return "this machine"
-    name = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "this machine")
-    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
-    sets = [s for s in ("avx2", "fma", "avx512f") if s in flags]
-    return f"{name} ({', '.join(sets) or 'no AVX2'})"
 
 
 def main(argv: list[str] | None = None) -> None:

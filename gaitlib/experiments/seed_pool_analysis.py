@@ -98,7 +98,8 @@ def finite_pool_coverage(pool_size: int, k: int = SUBSET, correlation: float | N
     Without ``correlation``: Student's t of the mean over normal pools (exact for normal seeds drawn from an
     endless supply). With it: Fieller's interval of the ratio over bivariate normal pools, the two runs with
     coefficients of variation ``cv`` and that correlation between their paired seeds (as the pool's own)."""
-    rng = np.random.default_rng([seed, pool_size, k, 0 if correlation is None else 1 + int(round(1000 * (1 + correlation)))])
+    pairing = 0 if correlation is None else 1 + int(round(1000 * (1 + correlation)))  # a stream per cell
+    rng = np.random.default_rng([seed, pool_size, k, pairing])
     picks = subsets(pool_size, k, limit=REFERENCE_SUBSETS, seed=seed)
     z = rng.standard_normal((pools, pool_size))
     if correlation is None:

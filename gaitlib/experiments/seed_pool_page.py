@@ -10,8 +10,8 @@ import pandas as pd
 from gaitlib.common.doc_blocks import write_between
 
 from .seed_pool_analysis import (
-    EPOCHS_CSV,
     DECIDE_SUBSETS,
+    EPOCHS_CSV,
     LABELS,
     RECORD_JSON,
     REFERENCE_POOLS,
@@ -57,14 +57,16 @@ def markdown(seeds: pd.DataFrame, curves: pd.DataFrame, record: dict) -> str:
         table = compared.assign(a=[LABELS.get(m, m) for m in compared["a"]],
                                 b=[LABELS.get(m, m) for m in compared["b"]])
         keep = ["a", "b", "used_by", "check", "seeds", "r", "correlation", "full_verdict", "coverage_new",
-                "coverage_exact_interval", "coverage_old", "decided_new", "decided_old"] + [c for c in ("opposite_new", "opposite_old", "one_inconclusive_new",
-                                                             "one_inconclusive_old") if c in table]
+                "coverage_exact_interval", "coverage_old", "decided_new", "decided_old"]
+        keep += [c for c in ("opposite_new", "opposite_old", "one_inconclusive_new", "one_inconclusive_old")
+                 if c in table]
         lines += ["Per comparison (r = 1 - E_A / E_B, paired by seed, on the seeds that trained): r and its verdict "
                   "on all of them; "
                   "the correlation of the two models' paired seeds; "
                   "how often a 5-seed interval holds that r (`coverage_*`: Fieller, new; paired percentile bootstrap, "
                   "old), beside what Fieller's interval covers from bivariate normal pools of the same size, "
-                  "coefficients of variation and correlation (`coverage_exact_interval`); the share of 5-seed sets that decide (`decided_*`); over 5,000 pairs of disjoint 5-seed sets, "
+                  "coefficients of variation and correlation (`coverage_exact_interval`); the share of 5-seed sets "
+                  "that decide (`decided_*`); over 5,000 pairs of disjoint 5-seed sets, "
                   "how often the two reach opposite verdicts (`opposite_*`) and how often exactly one is inconclusive "
                   "(`one_inconclusive_*`); and the fewest seeds at which 90 % of subsets decide (`seeds_to_decide`, "
                   f"over {DECIDE_SUBSETS:,} subsets drawn at random at each n):",
@@ -105,8 +107,8 @@ def reading(models: pd.DataFrame, compared: pd.DataFrame) -> list[str]:
              f"{_span(kept['width_t'] / kept['width_bootstrap'], False)} x as wide as the old ones."]
     failing = every[every["failed"] > 0]
     if len(failing):
-        lines.append(f"- On all seeds, failed ones included, of the models with a failed seed: the 5-seed interval held "
-                     f"the all-seed mean in {_span(failing['coverage_t'])} of subsets (old bootstrap: "
+        lines.append("- On all seeds, failed ones included, of the models with a failed seed: the 5-seed interval "
+                     f"held the all-seed mean in {_span(failing['coverage_t'])} of subsets (old bootstrap: "
                      f"{_span(failing['coverage_bootstrap'])}): the simulation's rare slow seed, met in real "
                      "trainings, and why failed seeds are judged apart.")
     if len(compared):

@@ -10,6 +10,7 @@ import pandas as pd
 
 from gaitlib.common.config import Study, load_study
 from gaitlib.common.doc_blocks import replace_between
+from gaitlib.common.machine import cpu_description
 from gaitlib.common.runs import PROPOSED, study_for, write_atomic
 from gaitlib.evaluation import claims
 from gaitlib.evaluation.continuity_tables import DATA_MEAN
@@ -37,7 +38,8 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     else:
         profile_line = f"profile `{next(iter(profiles), None) or record.get('profile')}`" if (
             profiles or "profile" in record) else None
-    settings = [profile_line, f"{len(seeds)} seeds {seeds}" if seeds else None]
+    settings = [profile_line, f"{len(seeds)} seeds {seeds}" if seeds else None,
+                f"computed on {cpu_description()} (another CPU kind gives other bits: docs/reproducibility.md)"]
     lines += ["Written by `gaitlib.report.results.write_results_summary` from the runs under the output folder: "
               + "; ".join(s for s in settings if s) + ".", ""]
     lines += ["E = mean over test tasks of g (eq. 13), averaged over hip, knee and ankle; learned models: the mean "
