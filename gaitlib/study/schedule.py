@@ -99,10 +99,14 @@ def start_order(ready: list[CostedJob]) -> list[CostedJob]:
 # The pace's weight, as a share of the plan's expected cost, against the jobs finished in this batch: a pace
 # measured on this machine is trusted longer than one calibrated elsewhere.
 PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "calibration": 0.1, "defaults": 0.05}
-# The last whole quick study on 2 cores (README "Time": 119.1 CPU-min over its 56 jobs) against what this model
-# estimates for its plan (160 CPU-min): the constants' error, for a machine with no batch.json or bench of its own
+# Measured by the whole quick study whose batch finished 2026-12-21 00:38:33 +0000 (`make study` from a fresh clone,
+# 56 jobs, 2 at a time, on an idle 2-core AMD EPYC with AVX-512): its jobs summed to 119.1 CPU-min and 125.7 wall-min
+# (`job_cpu_seconds` and `job_seconds` of that run's outputs/batch.json; per part in docs/performance.md, "The whole
+# quick study"), where this model estimated 160 CPU-min for its plan when these constants were set (commit 72e841b).
+# ESTIMATE_SCALE is the constants' error, for a machine with no batch.json or bench of its own; a later study's
+# batch.json paces its own machine and leaves these two as they are.
 ESTIMATE_SCALE = 119.1 / 160.0
-IDLE_WALL_PER_CPU = 125.7 / 119.1  # and its jobs' wall against CPU minutes, two side by side on an idle machine
+IDLE_WALL_PER_CPU = 125.7 / 119.1  # its jobs' wall against CPU minutes, two side by side on that idle machine
 PROBE_S = 1.0             # the load probe's seconds (``load_factor``)
 
 
