@@ -1,4 +1,5 @@
-"""Ending child processes, and finding them: for every stage that starts them (the batch, the search, the pool)."""
+"""Child processes: tying each to its parent's life (``with_parent`` in the parent, ``die_with_parent`` in the child),
+ending them, and finding them: for every stage that starts them (the batch, the search, the pool)."""
 
 from __future__ import annotations
 
@@ -7,16 +8,36 @@ import os
 import signal
 import sys
 
-try:  # loaded here, not in the forked child, where loading a library is not safe
+try:
     _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 except OSError:
     _LIBC = None
+PR_SET_PDEATHSIG = 1
+PARENT_VARIABLE = "GAITLIB_PARENT_PID"  # the PID of the process a child dies with (``die_with_parent``)
+
+
+def with_parent(env: dict) -> dict:
+    """``env`` naming this process as the parent its child must die with: the child arms itself at its start
+    (``die_with_parent``), never in a ``preexec_fn``, which is unsafe in a process that runs threads."""
+    return {**env, PARENT_VARIABLE: str(os.getpid())}
+
+
+def die_with(parent_pid: int) -> None:
+    """In a child, at its start: SIGKILL when ``parent_pid`` (its parent) dies, so a dead batch, worker or pool
+    leaves nothing running; if that parent is gone already (it died before the signal was armed, and the child
+    was handed to another parent), the child ends at once."""
+    if _LIBC is not None:  # elsewhere the orphan finishes into its own scratch file, which nothing reads
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGKILL)  # what the armed signal would have done
 
 
 def die_with_parent() -> None:
-    """In the child, before exec: get SIGKILL when the worker dies, so a dead worker leaves no job running."""
-    if _LIBC is not None:  # elsewhere the orphan finishes into its own scratch file, which nothing reads
-        _LIBC.prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+    """In a child started with ``with_parent``'s environment: ``die_with`` the PID it names. The variable is
+    removed, so that the child's own children never read a PID that is not their parent's."""
+    parent = os.environ.pop(PARENT_VARIABLE, "")
+    if parent.isdigit():
+        die_with(int(parent))
 
 
 def end_process_tree(pid: int, grace_s: float = 3.0) -> None:

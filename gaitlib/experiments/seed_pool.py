@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .seed_pool_analysis import EPOCHS_CSV, RECORD_JSON, SEEDS_CSV, write_docs
+from .seed_pool_analysis import EPOCHS_CSV, RECORD_JSON, SEEDS_CSV
+from .seed_pool_page import write_docs
 
 MODELS = ("dnn", "lstm", "gru", "bigru")
 CASE, LOSS, PROFILE = 1, "proposed", "quick"
@@ -108,9 +109,11 @@ def _bigru_seeds(first: dict[str, float], seeds: int, jobs: int, budget_min: flo
 def worker_pool(jobs: int) -> ProcessPoolExecutor:
     """``jobs`` fresh interpreters (spawned: TensorFlow does not survive a fork), each killed when this process dies,
     so that a killed pool leaves no training running."""
-    from gaitlib.common.processes import die_with_parent
+    from gaitlib.common.processes import die_with
 
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=die_with_parent)
+    # Armed in each worker as it starts (after its exec: safe there), with this process's PID to check against.
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=die_with,
+                               initargs=(os.getpid(),))
 
 
 def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: float = BUDGET_MIN,

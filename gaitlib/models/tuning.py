@@ -29,7 +29,7 @@ import numpy as np
 from gaitlib.common.config import Task, task_key
 from gaitlib.common.cpu_pins import CPU_PINS, PINS_VARIABLE
 from gaitlib.common.dask_client import connect, worker_address
-from gaitlib.common.processes import die_with_parent
+from gaitlib.common.processes import with_parent
 from gaitlib.common.threads import with_training_threads
 
 from .architectures import build_model
@@ -177,8 +177,9 @@ def search_process_main(spec_path: str) -> int:
 
 
 def _process_argv(spec_path: Path) -> list[str]:
-    code = ("import sys; from gaitlib.models.tuning import search_process_main; "
-            "sys.exit(search_process_main(sys.argv[1]))")
+    # It dies with the process that started it (``with_parent`` names it), armed before the search's imports.
+    code = ("import sys; from gaitlib.common.processes import die_with_parent; die_with_parent(); "
+            "from gaitlib.models.tuning import search_process_main; sys.exit(search_process_main(sys.argv[1]))")
     return ["-c", code, str(spec_path)]
 
 
@@ -266,8 +267,7 @@ def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], sear
     chief_log = project / "chief.log"
     with open(chief_log, "a") as log:
         chief = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
-                                 env={**os.environ, **oracle_env, "KERASTUNER_TUNER_ID": "chief"},
-                                 preexec_fn=die_with_parent)
+                                 env=with_parent({**os.environ, **oracle_env, "KERASTUNER_TUNER_ID": "chief"}))
     client = None
     ids = [f"tuner{k}" for k in range(workers)]
     try:
@@ -369,6 +369,6 @@ def run_tuner(argv: list[str], env: dict[str, str], log: str, project: str, tune
         handle.write(f"# {tuner_id} on {worker} (host {socket.gethostname()}, PID {os.getpid()})\n")
         handle.flush()
         result = subprocess.run([sys.executable, *argv], stdout=handle, stderr=subprocess.STDOUT,
-                                env={**os.environ, **env}, preexec_fn=die_with_parent)
+                                env=with_parent({**os.environ, **env}))
     return {"tuner_id": tuner_id, "returncode": result.returncode, "seconds": time.perf_counter() - start,
             "worker": worker, "ran": True}

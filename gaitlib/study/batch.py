@@ -27,7 +27,7 @@ from gaitlib.common.profile import Profile
 from gaitlib.common.runs import resolve_data_path, resolve_path, sweep_scratch
 
 from .job_plan import PARTS, Job, plan
-from .runner import Runner, Stopped, stop_on_signals, summary
+from .runner import Runner, Stopped, StopSignals, summary
 
 
 def check_kernel(name: str) -> None:
@@ -51,6 +51,9 @@ def _cores() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The batch with the command line ``argv`` (None: this process's own, ``sys.argv``): its exit status, 0 when
+    every job finished, 1 when one failed, 2 or 3 when it refused to start, 130 or 143 when SIGINT or SIGTERM
+    stopped it. ``python -m gaitlib.batch`` exits with it; a Python session may call it again and again."""
     study = load_study()
     parser = argparse.ArgumentParser(prog="python -m gaitlib.batch", description=__doc__.split("\n")[0])
     parser.add_argument("--profile", default="quick", help="params/profiles/<name>.yaml (default: quick)")
@@ -109,51 +112,62 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     lock = BatchLock(output_dir)
-    seconds, stopped, disk_full = None, "", False
     try:
         lock.acquire()
     except BatchLocked as err:
         print(f"error: {err}", file=sys.stderr)
         return 3
-    runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler,
-                    profile.settings["job_time_limit"])
-    runner.lock_fds = (lock.handle.fileno(),)
-    runner.lock_token = lock.token
-    # Until the batch returns, not only while its jobs run: a second Ctrl-C while it stops, or while it says what
-    # stopped, is said and ignored (the default handler would end it without its summary or exit code).
-    with stop_on_signals(runner):
-        start = None
-        try:
-            if not _take_over(lock, output_dir):
-                return 3
-            at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
-            seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
-            print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
-                  f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
-            start = time.perf_counter()
-            runner.run(jobs)
-            seconds = time.perf_counter() - start
-            _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs, runner.forecast)
-            runner.render_reports(jobs)
-        except Stopped as err:
-            stopped = str(err)
-            seconds = None if start is None else time.perf_counter() - start
-        except OSError as err:
-            if err.errno != errno.ENOSPC:
-                raise
-            # The batch's own files (its records, the report's pages): what failed, and where, not a traceback.
-            print(f"error: the disk is full: could not write {err.filename or output_dir} "
-                  f"({shutil.disk_usage(output_dir).free} bytes free); free some space and run the batch again: "
-                  "what finished is kept", file=sys.stderr)
-            disk_full = True
-        finally:
-            lock.release()
-            if client is not None:
-                client.close()
-        print(summary(jobs, seconds, stopped, "the batch stopped: the disk is full" if disk_full else ""))
-        if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
-            return 128 + signal.Signals[stopped].value
-        return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0
+    # From the lock on, SIGINT and SIGTERM only ask for a stop (their handler sets a flag): the runner's loop ends
+    # the running jobs, and whatever step it lands in (its cleanup, its summary included), the batch returns 128 +
+    # the signal's number. The caller's handlers are back when it returns; on the command line (``argv`` None,
+    # the process exits next) a stopped batch's signals stay ignored until it has exited.
+    with StopSignals(keep_ignored=argv is None) as signals:
+        jobs_status = _run_locked(args, study, profile, output_dir, data_path, jobs, lock, client, scheduler, signals)
+    return signals.status(jobs_status)
+
+
+def _run_locked(args, study, profile: Profile, output_dir: Path, data_path: str, jobs: list[Job], lock: BatchLock,
+                client, scheduler, signals: StopSignals) -> int:
+    """The batch once its lock is taken: its jobs, its record and report, the lock released, the summary; the exit
+    status (``main`` makes it 128 + N when signal N asked for a stop)."""
+    seconds, stopped, disk_full, start = None, "", False, None
+    try:
+        runner = Runner(output_dir, args.kernel, args.jobs, args.force, client, scheduler,
+                        profile.settings["job_time_limit"], signals=signals)
+        runner.lock_fds = (lock.handle.fileno(),)
+        runner.lock_token = lock.token
+        if not _take_over(lock, output_dir):
+            return 3
+        at_once = f"{args.jobs} job(s) at a time" if client is None else "one job per worker slot on the cluster"
+        seeds = ", ".join(f"{part} {list(profile.part(part).seeds)}" for part in PROFILE_PARTS)
+        print(f"batch: profile {args.profile}, seeds: {seeds}; parts {', '.join(args.only)}, {at_once}, "
+              f"{study.training_threads} thread(s) per training, output {output_dir}", flush=True)
+        start = time.perf_counter()
+        runner.run(jobs)  # Stopped once a stop is asked for
+        seconds = time.perf_counter() - start
+        _write_batch_record(output_dir, profile, data_path, args.jobs, seconds, jobs, runner.forecast)
+        runner.check_stop()  # asked for as the last job ended: no HTML step
+        runner.render_reports(jobs)
+    except Stopped as err:
+        stopped = str(err)
+        seconds = None if start is None else time.perf_counter() - start
+    except OSError as err:
+        if err.errno != errno.ENOSPC:
+            raise
+        # The batch's own files (its records, the report's pages): what failed, and where, not a traceback.
+        print(f"error: the disk is full: could not write {err.filename or output_dir} "
+              f"({shutil.disk_usage(output_dir).free} bytes free); free some space and run the batch again: "
+              "what finished is kept", file=sys.stderr)
+        disk_full = True
+    finally:
+        lock.release()
+        if client is not None:
+            client.close()
+    stopped = stopped or signals.name  # one that came during the HTML step or the cleanup
+    print(summary(jobs, seconds, stopped, "the batch stopped: the disk is full" if disk_full else ""))
+    if stopped:  # the shell's convention: 128 + the signal's number (130 for Ctrl-C, 143 for SIGTERM)
+        return 128 + signal.Signals[stopped].value
+    return 1 if disk_full or any(job.status in ("failed", "not run") for job in jobs) else 0
 
 
 def _take_over(lock: BatchLock, output_dir: Path) -> bool:

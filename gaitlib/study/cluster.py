@@ -31,7 +31,7 @@ from gaitlib.common.dask_client import (  # noqa: F401 - connect and the errors 
     worker_address,
 )
 from gaitlib.common.locks import TOKEN_VARIABLE
-from gaitlib.common.processes import die_with_parent
+from gaitlib.common.processes import with_parent
 from gaitlib.common.xla_cache import with_xla_cache
 
 
@@ -167,8 +167,10 @@ def run_job(argv: list[str], env: dict[str, str], log: str, scratch_dir: str, sl
     with open(log, "a" if append else "w") as handle:
         handle.write(f"# on Dask worker {worker} (host {socket.gethostname()}, PID {os.getpid()})\n")
         handle.flush()
+        # The job's process (gaitlib.study.kernel_watch) dies with this worker: it arms that itself, from the PID
+        # ``with_parent`` names.
         process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, cwd=cwd,
-                                   env=with_xla_cache({**os.environ, **env}), preexec_fn=die_with_parent)
+                                   env=with_parent(with_xla_cache({**os.environ, **env})))
         returncode = _watch(process, alive, remote / f"cancel-{token}", {"token": token, "worker": worker,
                                                                           "job": slug})
     return {"returncode": returncode, "seconds": time.perf_counter() - start, "worker": worker,

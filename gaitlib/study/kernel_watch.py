@@ -3,6 +3,10 @@
 papermill reports a dead kernel only as ``DeadKernelError: Kernel died``. The signal that ended it (SIGKILL from
 the out-of-memory killer, say) is known only to papermill's own process, which reaps the kernel; this prints it
 into the job's log (``KERNEL_SIGNAL``), where the batch reads it to name the failure (``runner.failure_reason``).
+
+It is the batch's job process: first of all it arms its own death with the batch (``die_with_parent``: SIGKILL
+when the process that started it dies, and an exit at once if that one is gone already), so that a killed batch
+leaves no job holding its lock.
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ def _report_kernel_signal() -> None:
 
 
 def main() -> None:
+    from gaitlib.common.processes import die_with_parent
+
+    die_with_parent()  # the PID its starter named (runner.start_child, cluster.run_job), before anything else
     _report_kernel_signal()
     from papermill.cli import papermill
 

@@ -10,7 +10,8 @@ on how many run at once. A job is skipped only when its stamp and its outputs ma
 (``stamps``), so an interrupted batch resumes, and a code fix, a replaced data file or a hand-edited
 output reruns what depends on it. Each job
 executes into a scratch notebook and moves it next to its outputs only when it succeeds; a
-failing job does not stop the others.
+failing job does not stop the others. SIGINT (Ctrl-C) or SIGTERM asks the batch to stop (``StopSignals``): its
+loop ends the running jobs and starts no other.
 """
 
 from __future__ import annotations
@@ -21,14 +22,14 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from contextlib import contextmanager
 from pathlib import Path
 
 from gaitlib.common.config import load_study
 from gaitlib.common.locks import TOKEN_VARIABLE
-from gaitlib.common.processes import die_with_parent, end_process_tree
+from gaitlib.common.processes import end_process_tree, with_parent
 from gaitlib.common.runs import REPO, study_for
 from gaitlib.common.training_env import job_environment
 from gaitlib.common.validation import JOB_TIME_LIMIT
@@ -65,18 +66,17 @@ class Stopped(Exception):
     """The batch was asked to stop (SIGINT, SIGTERM): its running jobs were ended; the signal's name."""
 
 
-def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...], limit_s: float | None = None,
-              started=None) -> tuple[int, float, bool]:
-    """Run ``command`` to its end with its output in ``log``: its return code, its CPU seconds (user + system,
-    with those of the children it waited for, such as papermill's kernel) and whether ``limit_s`` ended it.
+def start_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...]) -> subprocess.Popen:
+    """``command`` started with its output in ``log``, told this process's PID (``with_parent``): the job's
+    process (``kernel_watch``) arms its own SIGKILL on the batch's death at its start, so a killed batch leaves no
+    job holding its lock (nothing runs between the fork and the exec: this process runs threads)."""
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=with_parent(env), pass_fds=pass_fds)
 
-    The child gets SIGKILL if the batch dies (``die_with_parent``), so a killed batch leaves no job holding its
-    lock; past ``limit_s`` seconds it is ended with every process it started (``end_process_tree``: its kernel
-    too, even a stopped one). ``started(child)`` is told the process, so that a stop can end it."""
-    child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, pass_fds=pass_fds,
-                             preexec_fn=die_with_parent)
-    if started is not None:
-        started(child)
+
+def watch_child(child: subprocess.Popen, limit_s: float | None = None) -> tuple[int, float, bool]:
+    """Wait for ``child``: its return code, its CPU seconds (user + system, with those of the children it waited
+    for, such as papermill's kernel) and whether ``limit_s`` ended it: past ``limit_s`` seconds it is ended with
+    every process it started (``end_process_tree``: its kernel too, even a stopped one)."""
     deadline = None if limit_s is None else time.monotonic() + limit_s
     timed_out = False
     try:
@@ -96,27 +96,59 @@ def run_child(command: list[str], log, env: dict, pass_fds: tuple[int, ...], lim
     return child.returncode, usage.ru_utime + usage.ru_stime, timed_out
 
 
-@contextmanager
-def stop_on_signals(runner: "Runner", signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
-    """While the batch runs, SIGINT (Ctrl-C) and SIGTERM end its running jobs (``Runner.stop``) and raise Stopped
-    with the signal's name; another signal while it stops is said and ignored (a second Ctrl-C loses nothing).
-    After a stop they stay ignored: the process is on its way out with 128 + the signal's number, and a repeat
-    during its exit would end it by the signal instead (a status of -N to a supervisor, not 128 + N)."""
-    def handle(signum, frame):
-        name = signal.Signals(signum).name
-        if runner.stopping:
-            print(f"{name}: already stopping the running jobs", flush=True)
-            return
-        print(f"\n{name}: stopping the running jobs", flush=True)
-        runner.stop(name)
-        raise Stopped(name)
-
-    previous = {number: signal.signal(number, handle) for number in signals}
+def _say(text: str) -> None:
+    """``text`` on stderr in one ``os.write``, as a signal handler may: no buffer of Python's, nothing raised."""
     try:
-        yield
-    finally:
-        for number, handler in previous.items():
-            signal.signal(number, signal.SIG_IGN if runner.stopping else handler)
+        os.write(2, text.encode())
+    except OSError:
+        pass
+
+
+class StopSignals:
+    """SIGINT (Ctrl-C) and SIGTERM as a request to stop the batch, inside ``with StopSignals():``.
+
+    The handler only notes the first signal's name (``name``) and says so on stderr (``_say``): it neither prints
+    (a print can land inside the main thread's own write to the same stream, and raise there) nor raises (the
+    exception would come out of whatever the main thread was doing, a ``finally`` or the summary included). The
+    runner's loop sees the request within ``POLL_S`` and ends the running jobs (``Runner.check_stop``); the batch's
+    ``main`` returns 128 + the signal's number (``status``), wherever it was. A signal after the first is said and
+    ignored: a second Ctrl-C loses nothing.
+
+    On leaving, the caller's own handlers are back, so that Ctrl-C works again in a Python session that called the
+    batch. With ``keep_ignored`` (the command line, whose process exits next) a stopped batch leaves both signals
+    ignored instead: a repeat during the interpreter's exit would end it by the signal (a status of -N to a
+    supervisor, not 128 + N). Outside the main thread, where Python sets no handler, it does nothing."""
+
+    def __init__(self, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM), keep_ignored: bool = False):
+        self.signals, self.keep_ignored = tuple(signals), keep_ignored
+        self.name = ""  # the first signal's name, once one came
+        self.previous: dict[int, object] = {}
+
+    def handle(self, signum, frame) -> None:
+        name = signal.Signals(signum).name
+        if self.name:
+            _say(f"{name}: already stopping the running jobs\n")
+            return
+        self.name = name
+        _say(f"\n{name}: stopping the running jobs\n")
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for number in self.signals:
+                self.previous[number] = signal.signal(number, self.handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for number, handler in self.previous.items():
+            if self.keep_ignored and self.name:
+                handler = signal.SIG_IGN
+            # None: a handler not set from Python, which cannot be set back from Python: the default then.
+            signal.signal(number, signal.SIG_DFL if handler is None else handler)
+        self.previous = {}
+
+    def status(self, code: int) -> int:
+        """``code``, or 128 + the signal's number once one came (130 for Ctrl-C, 143 for SIGTERM)."""
+        return 128 + signal.Signals[self.name].value if self.name else code
 
 
 def time_limit(job: Job, factor: float) -> float:
@@ -163,11 +195,13 @@ def failure_reason(job: Job, returncode: int, output_dir: Path) -> str:
 
 class Runner:
     def __init__(self, output_dir: Path, kernel: str, jobs: int, force: bool, client=None,
-                 scheduler: str | None = None, time_limit: float = JOB_TIME_LIMIT):
+                 scheduler: str | None = None, time_limit: float = JOB_TIME_LIMIT, signals: StopSignals | None = None):
         self.output_dir, self.kernel, self.parallel = Path(output_dir), kernel, max(1, jobs)
         self.time_limit = time_limit  # the profile's job_time_limit: a multiple of each job's expected cost
         self.children: dict[str, subprocess.Popen] = {}  # the running jobs' processes, for ``stop``
-        self.stopping = ""  # the signal that stops the batch, once one came
+        self.stopping = ""  # the signal that stops the batch, once ``stop`` began
+        self.signals = signals  # where a stop is asked for (``StopSignals``): the loop looks every POLL_S
+        self._starting = threading.Lock()  # a job starts and is registered, or a stop takes the children: not both
         # With a Dask client every job is a task on the cluster (gaitlib.study.cluster); without, a local process.
         self.client, self.scheduler = client, scheduler
         self.workers: dict[str, str] = {}  # job name -> the Dask worker it ran on
@@ -209,7 +243,7 @@ class Runner:
         start = time.perf_counter()
         for job.attempts in range(1, KERNEL_ATTEMPTS + 1):
             returncode, scratch, ran = self._execute(job, command, scratch, append=job.attempts > 1)
-            ours = job.reason or self.stopping  # its time limit or a stop ended it: never a start that failed
+            ours = job.reason or self.asked()  # its time limit or a stop ended it: never a start that failed
             settled = returncode in (0, CLUSTER_FAILED, CANCELLED) or ours or not ran_no_cell(scratch)
             if settled or job.attempts == KERNEL_ATTEMPTS:
                 break
@@ -218,7 +252,8 @@ class Runner:
                           f"{returncode}): attempt {job.attempts + 1} of {KERNEL_ATTEMPTS}\n")
             scratch.unlink(missing_ok=True)
         job.seconds = time.perf_counter() - start if ran is None else ran
-        if returncode == 0 and all(p.is_file() for p in job.outputs) and not self.stopping:
+        stopped = self.asked()
+        if returncode == 0 and all(p.is_file() for p in job.outputs) and not stopped:
             job.executed.parent.mkdir(parents=True, exist_ok=True)
             os.replace(scratch, job.executed)
             self.stamps.record(job)
@@ -228,30 +263,51 @@ class Runner:
             if scratch.exists():
                 os.replace(scratch, failed)
             job.executed = failed
-            job.status = "interrupted" if self.stopping else "failed"
-            job.reason = (f"stopped by {self.stopping}" if self.stopping
-                          else failure_reason(job, returncode, self.output_dir))
+            job.status = "interrupted" if stopped else "failed"
+            job.reason = f"stopped by {stopped}" if stopped else failure_reason(job, returncode, self.output_dir)
         return job
 
     def stop(self, why: str) -> None:
         """End every running job's processes (their kernels too) and start no other: ``why`` (e.g. 'SIGINT')
-        names the cause in their lines and the summary."""
-        self.stopping = self.stopping or why
-        for child in list(self.children.values()):
+        names the cause in their lines and the summary. A job being started meanwhile is registered before this
+        takes the children, or sees ``stopping`` and never starts (``_execute``)."""
+        with self._starting:
+            self.stopping = self.stopping or why
+            children = list(self.children.values())
+        for child in children:
             end_process_tree(child.pid)
+
+    def asked(self) -> str:
+        """The signal that stops the batch ('SIGINT'), once one came (``signals``) or ``stop`` began; else ''."""
+        return self.stopping or (self.signals.name if self.signals is not None else "")
+
+    def check_stop(self) -> None:
+        """Once a stop was asked for: end the running jobs (``stop``) and raise Stopped with the signal's name."""
+        why = self.asked()
+        if why:
+            self.stop(why)
+            raise Stopped(why)
 
     def _execute(self, job: Job, command: list[str], scratch: Path, append: bool) -> tuple[int, Path, float | None]:
         """One papermill run of ``job``: its return code, scratch notebook and, on a cluster, its seconds there."""
         if self.client is not None:
+            if self.asked():  # a stop came between the plan and this start
+                return -15, scratch, None
             return self._run_on_cluster(job, command, append)
-        if self.stopping:  # a stop came between the plan and this start
-            return -15, scratch, None
         limit = time_limit(job, self.time_limit)
-        with open(job.log, "a" if append else "w") as log:
-            # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
-            returncode, cpu, timed_out = run_child(command, log, self._environment(job), self.lock_fds, limit,
-                                                   lambda child: self.children.__setitem__(job.name, child))
-        self.children.pop(job.name, None)
+        env = self._environment(job)
+        with self._starting:  # atomic with a stop: the stop ends this child, or this child never starts
+            if self.asked():  # a stop came between the plan and this start
+                return -15, scratch, None
+            with open(job.log, "a" if append else "w") as log:
+                # The child holds the batch's lock too: while it lives, no other batch takes the folder over.
+                child = start_child(command, log, env, self.lock_fds)
+            self.children[job.name] = child
+        try:
+            returncode, cpu, timed_out = watch_child(child, limit)
+        finally:
+            with self._starting:
+                self.children.pop(job.name, None)
         if timed_out:
             job.reason = (f"ended after its time limit of {limit:.0f} s ({self.time_limit:g} x its expected cost of "
                           f"{job.cost:.0f} s, plus {START_TIMEOUT_S} s for its kernel to start; the profile's "
@@ -288,6 +344,7 @@ class Runner:
         from .progress_line import ProgressLine
         from .schedule import dependencies, machine_pace, previous_cost, start_order
 
+        self.check_stop()  # one asked for while the batch took its folder over: nothing starts
         for job in jobs:  # the last batch's measured time beats the estimate
             job.cost = previous_cost(self.stamps.record_file(job)) or job.cost
         needs = dependencies(jobs)
@@ -304,7 +361,9 @@ class Runner:
         try:
             with ThreadPoolExecutor(slots) as pool:
                 running: dict = {}
+                tick = time.monotonic() + poll_s
                 while pending or running:
+                    self.check_stop()  # a stop: the running jobs ended, the pending ones left (the pool waits)
                     ready = start_order([job for job in pending if needs[job.name] <= finished])
                     for job in ready[:slots - len(running)]:
                         pending.remove(job)
@@ -312,8 +371,9 @@ class Runner:
                         running[pool.submit(self.run_job, job)] = job
                     if not running:
                         raise RuntimeError(f"jobs wait for each other: {', '.join(j.name for j in pending)}")
-                    done, _ = wait(running, timeout=poll_s, return_when=FIRST_COMPLETED)
-                    if not done:
+                    done, _ = wait(running, timeout=POLL_S, return_when=FIRST_COMPLETED)  # a stop is seen soon
+                    if not done and time.monotonic() >= tick:
+                        tick = time.monotonic() + poll_s
                         line.tick()
                     for future in done:
                         job = running.pop(future)

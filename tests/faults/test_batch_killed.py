@@ -1,4 +1,4 @@
-"""SIGKILL of the batch's own process (as the out-of-memory killer or a crash would do it) at four moments: during
+"""SIGKILL of the batch's own process (as the out-of-memory killer or a crash would do it) at five moments: during
 the first job, between jobs, during a write, during a training after its first seed, and during the report. Each
 next batch takes the dead one's lock over, reuses what finished, and the last one ends with the reference's files.
 """

@@ -3,7 +3,6 @@ again, as an impatient user presses Ctrl-C) or SIGTERM, and a hung kernel ended 
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import signal
@@ -146,4 +145,6 @@ def test_the_time_limit_comes_from_the_profile(study):
     assert time_limit(job, load_profile("smoke", study, {"job_time_limit": 2}).settings["job_time_limit"]) == 300.0
     with pytest.raises(ParamsError, match=r"job_time_limit=0 \(from notebook/batch parameter\): expected a finite"):
         load_profile("smoke", study, {"job_time_limit": 0})
-    assert os.environ.get("GAITLIB_FAULT_MARK") is None
+    # A job expected to cost less than a second is given a second's worth: never a limit shorter than the factor.
+    quick = Job("quick", "01_preprocess.ipynb", {}, None, [], cost=0.2)
+    assert time_limit(quick, smoke.settings["job_time_limit"]) == 10.0 + START_TIMEOUT_S
