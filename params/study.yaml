@@ -49,3 +49,18 @@ recipe:
   min_lr: 1.0e-5
   stop_patience: 10    # stop after stop_patience epochs without such an improvement; the profile's epochs is a cap
   min_delta: 1.0e-2    # relative: the training loss must fall below best x (1 - min_delta)
+  # The recipe `budget` (a profile's `recipe: budget`; docs/convergence.md "The budget recipe"): every seed trains
+  # exactly its model family's epochs (the profile's `epochs` is not read), Adam's rate a Keras schedule stepped per
+  # batch: a linear warm-up from 0 to the profile's learning_rate, then a decay to floor x that rate at the end of
+  # the last epoch; no plateau cut, no early stop; the last epoch's weights; a non-finite loss stops the seed.
+  # Chosen on training tasks only (docs/convergence.md, "The budget recipe's choice"); no profile uses it yet.
+  budget:
+    clipnorm: 1.0        # gradients clipped by global norm (Keras' global_clipnorm)
+    schedule: linear     # the decay after the warm-up: linear (PolynomialDecay, power 1) or cosine (CosineDecay)
+    warmup_epochs: 5     # the linear warm-up, below every family's budget
+    floor: 0.0           # the rate at the end of the last epoch, as a fraction of the peak
+    epsilon: 1.0e-7      # Adam's epsilon (Keras' default)
+    epochs:              # per model family; an ensemble (lstm_gru, bilstm_bigru) trains nothing: its members do
+      dense: 120         # dnn
+      recurrent: 120     # lstm, gru
+      bidirectional: 120 # bilstm, bigru

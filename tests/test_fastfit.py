@@ -273,3 +273,39 @@ def test_schedule_counts_the_plans_macs(study, encoding, keras_training):
     for name in SINGLE_MODELS:
         plan = build_plan(build_model(name, study.hidden, n_inputs=n_inputs))
         assert forward_macs(name, study.hidden, study.ensembles, n_inputs) == plan.forward_macs, name
+
+
+def test_a_kept_trainer_serves_the_budget_recipe_only_for_the_same_schedule(study, data, keras_training):
+    """Under the budget recipe the compiled epoch holds the schedule's numbers: a second seed of the same schedule
+    reuses the kept trainer bit for bit (one trace), another budget gets a trainer of its own."""
+    from dataclasses import replace
+
+    from gaitlib import models
+    from gaitlib.models import fastfit, training
+    from gaitlib.models.recipe import load_recipe
+
+    x, y = data[0][:130], data[1][:130]
+    recipe = load_recipe("budget", {"budget": {"clipnorm": 1.0, "schedule": "cosine", "warmup_epochs": 1,
+                                               "floor": 0.0, "epsilon": 1e-7,
+                                               "epochs": {"dense": 3, "recurrent": 4, "bidirectional": 4}}})
+
+    def train(seed, recipe=recipe):
+        training.set_seed(seed)
+        model = models.build_model("gru", study.hidden)
+        history = fastfit.fit_fast(model, x, y, loss="proposed", learning_rate=1e-2, batch_size=32, epochs=50,
+                                   verbose=False, seed=seed, recipe=recipe)
+        return history, [w.numpy() for w in model.weights]
+
+    fastfit._TRAINERS.clear()
+    train(1)
+    (kept,) = fastfit._TRAINERS.values()
+    reused, reused_weights = train(2)
+    assert list(fastfit._TRAINERS.values()) == [kept] and kept.epoch_fn.experimental_get_tracing_count() == 1
+    longer, _ = train(2, replace(recipe, budgets={"dense": 3, "recurrent": 5, "bidirectional": 4}))
+    assert len(fastfit._TRAINERS) == 2 and len(longer) == 5 and len(reused) == 4
+    fastfit._TRAINERS.clear()
+    alone, alone_weights = train(2)
+    np.testing.assert_array_equal(reused["loss"].to_numpy(), alone["loss"].to_numpy())
+    np.testing.assert_array_equal(reused["learning_rate"].to_numpy(), alone["learning_rate"].to_numpy())
+    for a, b in zip(reused_weights, alone_weights):
+        np.testing.assert_array_equal(a, b)

@@ -222,8 +222,10 @@ RULES: dict[str, Callable[[Any], Any]] = {
     "periodic": part_block("periodic", ()),
     "loso": part_block("loso", ("epochs", "learning_rate", "batch_size")),
     "search_workers": lambda value: integer(value, low=0),  # 0: the search in-process; W: W tuner processes
-    # docs/study.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml) or paper
-    "recipe": one_of("converge", "paper"),
+    # docs/study.md 16: converge (clipping, schedule, stop rule, best weights; thresholds in study.yaml), budget
+    # (clipping, warm-up and decay over each model family's fixed epochs, the last weights: study.yaml's
+    # recipe.budget; the profile's epochs not read) or paper
+    "recipe": one_of("converge", "paper", "budget"),
     # the batch's per-job time limit, as a multiple of each job's expected cost (gaitlib.study.schedule)
     "job_time_limit": positive_real,
 }

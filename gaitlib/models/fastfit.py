@@ -37,6 +37,7 @@ Threads: the compiled epoch runs on TensorFlow's intra-op thread pool, so
 
 from __future__ import annotations
 
+import json
 import time
 import warnings
 from collections.abc import Callable
@@ -47,11 +48,11 @@ import pandas as pd
 import tensorflow as tf
 
 from .fast_plan import Plan, build_plan
-from .fitting import Watch, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .fitting import Watch, check_shuffle, compile_model, epoch_orders, keras_order, order_seed, steps_per_epoch
 from .losses import get_loss
-from .recipe import PAPER, Recipe, convergence_record
+from .recipe import EPSILON, PAPER, Recipe, convergence_record
 
-BETA_1, BETA_2, EPSILON = 0.9, 0.999, 1e-7  # keras.optimizers.Adam defaults
+BETA_1, BETA_2 = 0.9, 0.999  # keras.optimizers.Adam defaults (EPSILON: recipe.EPSILON, its default)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -61,10 +62,12 @@ BETA_1, BETA_2, EPSILON = 0.9, 0.999, 1e-7  # keras.optimizers.Adam defaults
 class _Trainer:
     def __init__(self, model: keras.Model, loss_fn, learning_rate: float, batch_size: int,
                  use_plan: bool = True, jit_compile: bool = True, clipnorm: float | None = None,
-                 plan: Plan | None = None):
-        """``plan``: the model's plan when the caller has built it already."""
+                 plan: Plan | None = None, schedule=None, epsilon: float = EPSILON):
+        """``plan``: the model's plan when the caller has built it already. ``schedule``: a Keras learning-rate
+        schedule (the budget recipe's), called on the step count before each update as Keras' Adam does;
+        ``learning_rate`` is then not read."""
         self.model, self.loss_fn, self.batch_size = model, loss_fn, int(batch_size)
-        self.clipnorm = clipnorm
+        self.clipnorm, self.schedule, self.epsilon = clipnorm, schedule, float(epsilon)
         self.plan, self.reason = None, "generic path (asked for)"
         if use_plan:
             try:
@@ -92,14 +95,16 @@ class _Trainer:
         return tf.reduce_mean(self.loss_fn(yb, self._forward(xb, training)))
 
     def _adam(self, grads):
+        # Keras' Adam reads its schedule at the step count before the update (``optimizer.learning_rate``)
+        lr = self.lr if self.schedule is None else tf.cast(self.schedule(self.iterations), tf.float32)
         self.iterations.assign_add(1)
         step = tf.cast(self.iterations, tf.float32)
-        alpha = self.lr * tf.sqrt(1 - tf.pow(tf.constant(BETA_2, tf.float32), step)) / (
+        alpha = lr * tf.sqrt(1 - tf.pow(tf.constant(BETA_2, tf.float32), step)) / (
             1 - tf.pow(tf.constant(BETA_1, tf.float32), step))
         for var, m, v, g in zip(self.values, self.m, self.v, grads):
             m.assign_add((g - m) * (1 - BETA_1))
             v.assign_add((tf.square(g) - v) * (1 - BETA_2))
-            var.assign_sub((m * alpha) / (tf.sqrt(v) + EPSILON))
+            var.assign_sub((m * alpha) / (tf.sqrt(v) + self.epsilon))
 
     def _train_batch(self, xb, yb):
         with tf.GradientTape() as tape:
@@ -128,10 +133,11 @@ class _Trainer:
     def _evaluate(self, x, y):
         return self._batch_loss(x, y, training=False)
 
-    def restart(self, model: keras.Model, plan: Plan, learning_rate: float) -> None:
+    def restart(self, model: keras.Model, plan: Plan, learning_rate: float, schedule=None) -> None:
         """Train ``model`` from its own initial weights with the compiled epoch already traced for a model
-        of the same plan: the values, Adam's moments and step count set as a new trainer would set them."""
-        self.model, self.plan = model, plan
+        of the same plan (and schedule: its configuration is in the trainer's key, its numbers in the trace):
+        the values, Adam's moments and step count set as a new trainer would set them."""
+        self.model, self.plan, self.schedule = model, plan, schedule
         for variable, param in zip(self.values, plan.params):
             variable.assign(param.initial())
         for slot in (*self.m, *self.v):
@@ -167,10 +173,16 @@ class _TrainerAsModel:
 
         @property
         def learning_rate(self) -> float:
-            return float(self._trainer.lr.numpy())
+            """The rate the next update uses: a schedule's at the trainer's step count, as Keras' Adam reads it."""
+            trainer = self._trainer
+            if trainer.schedule is not None:
+                return float(keras.ops.convert_to_numpy(trainer.schedule(trainer.iterations)))
+            return float(trainer.lr.numpy())
 
         @learning_rate.setter
         def learning_rate(self, value):
+            if self._trainer.schedule is not None:  # as Keras' optimizer refuses it
+                raise TypeError("the learning rate is a schedule: it cannot be set")
             self._trainer.lr.assign(float(value))
 
     def __init__(self, trainer: _Trainer):
@@ -194,9 +206,11 @@ _KEPT_TRAINERS = 4
 
 
 def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_size: int, use_plan: bool,
-                 jit_compile: bool, clipnorm: float | None, n_rows: int) -> tuple[_Trainer, tuple | None]:
-    """A trainer for ``model`` and the key to give it back under: a kept one of the same plan, loss, settings and
-    number of training rows (the epoch's loop is traced for one size) restarted, else a new one."""
+                 jit_compile: bool, clipnorm: float | None, n_rows: int, schedule=None,
+                 epsilon: float = EPSILON) -> tuple[_Trainer, tuple | None]:
+    """A trainer for ``model`` and the key to give it back under: a kept one of the same plan, loss, settings,
+    schedule and number of training rows (the epoch's loop is traced for one size and schedule) restarted,
+    else a new one."""
     plan, key = None, None
     if use_plan and isinstance(loss, str):
         try:
@@ -205,13 +219,20 @@ def _trainer_for(model: keras.Model, loss, loss_fn, learning_rate: float, batch_
             pass  # the new trainer below records why
     if plan is not None:
         key = (tuple(plan.description), tuple(tuple(p.variable.shape) for p in plan.params), loss, int(batch_size),
-               bool(jit_compile), clipnorm, int(n_rows))
+               bool(jit_compile), clipnorm, int(n_rows), _schedule_key(schedule), float(epsilon))
         kept = _TRAINERS.pop(key, None)
         if kept is not None:
-            kept.restart(model, plan, learning_rate)
+            kept.restart(model, plan, learning_rate, schedule)
             return kept, key
     return _Trainer(model, loss_fn, learning_rate, batch_size, use_plan=use_plan, jit_compile=jit_compile,
-                    clipnorm=clipnorm, plan=plan), key
+                    clipnorm=clipnorm, plan=plan, schedule=schedule, epsilon=epsilon), key
+
+
+def _schedule_key(schedule) -> str | None:
+    """A schedule's configuration (its class and numbers), part of a kept trainer's key: the trace holds them."""
+    if schedule is None:
+        return None
+    return json.dumps(keras.optimizers.schedules.serialize(schedule), sort_keys=True, default=str)
 
 
 def _give_back(trainer: _Trainer, key: tuple | None) -> None:
@@ -235,7 +256,8 @@ def _check_plan(trainer: _Trainer, x: np.ndarray) -> None:
         warnings.warn(f"fastfit: the packed plan of {trainer.model.name!r} does not reproduce the "
                       "model's outputs; using the generic compiled path", RuntimeWarning, stacklevel=3)
         trainer.__init__(trainer.model, trainer.loss_fn, float(trainer.lr.numpy()), trainer.batch_size,
-                         use_plan=False, clipnorm=trainer.clipnorm)
+                         use_plan=False, clipnorm=trainer.clipnorm, schedule=trainer.schedule,
+                         epsilon=trainer.epsilon)
 
 
 def _log_line(label, done, epochs, logs, start):
@@ -252,7 +274,9 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
 
     ``recipe`` (``gaitlib.models.recipe``): clipping, schedule, stop rule and best weights, by the
     same Keras callbacks as the plain path, called after every compiled epoch; ``epochs`` is then
-    a cap. The history's ``attrs["convergence"]`` says how the training ended.
+    a cap (``converge``) or not read (``budget``: the model family's budget, and Adam's rate the recipe's
+    schedule, called per update inside the compiled epoch). The history's ``attrs["convergence"]`` says
+    how the training ended.
 
     ``shuffle``: "epoch" (default) a fresh permutation each epoch from ``seed``
     (``training.epoch_orders``; ``seed=None``: drawn from NumPy's global generator, which
@@ -263,12 +287,20 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     ``jit_compile`` and ``use_plan`` exist for benchmarks.
     """
     loss_fn = get_loss(loss) if isinstance(loss, str) else loss
-    if isinstance(loss, str):
-        compile_model(model, loss, learning_rate)  # as fit_plain leaves it: compiled, ready to evaluate
     x = np.asarray(x, dtype="float32")
     y = np.asarray(y, dtype="float32")
     if len(x) != len(y) or len(x) == 0:
         raise ValueError(f"x has {len(x)} rows and y {len(y)}: need the same, non-zero number")
+    epochs = recipe.epochs_for(model, epochs)  # the budget recipe: the model family's budget
+    # Under the budget recipe, Adam's rate is a schedule: the very object the plain path's Adam gets (built here the
+    # same way), which the compiled epoch calls on its own step count.
+    rate = recipe.learning_rate(learning_rate, epochs, steps_per_epoch(len(x), batch_size))
+    schedule = None if isinstance(rate, float) else rate
+    if isinstance(loss, str):  # as fit_plain leaves it: compiled, ready to evaluate
+        if recipe.budgeted:
+            model.compile(optimizer=recipe.optimizer(schedule), loss=loss_fn)
+        else:
+            compile_model(model, loss, learning_rate)
     check_shuffle(shuffle)
     fixed_order, orders = None, None
     if shuffle == "epoch":
@@ -278,7 +310,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
     else:
         fixed_order = tf.range(len(x), dtype=tf.int32)
     trainer, key = _trainer_for(model, loss, loss_fn, learning_rate, batch_size, use_plan, jit_compile,
-                                recipe.clipnorm, len(x))
+                                recipe.clipnorm, len(x), schedule, recipe.epsilon if recipe.budgeted else EPSILON)
     _check_plan(trainer, x)
     callbacks = recipe.callbacks()
     shim = _TrainerAsModel(trainer)
@@ -313,7 +345,7 @@ def fit_fast(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss, learning
             if "learning_rate" in logs:  # the schedule logs the rate the epoch ran at, as in model.fit
                 history.setdefault("learning_rate", []).append(logs["learning_rate"])
             if verbose and (done % every == 0 or done == epochs or done == 1 or shim.stop_training):
-                _log_line(label, done, epochs, {**logs, "lr": float(trainer.lr.numpy())}, start)
+                _log_line(label, done, epochs, {**logs, "lr": shim.optimizer.learning_rate}, start)
             if progress is not None:  # watches only: told the epochs done
                 progress(done)
             if watch is not None:  # analysis only (the seed pool): the weights as they are now, never the stop

@@ -3,6 +3,7 @@ and the batch order (``shuffle``; see ``gaitlib.models.training``'s docstring fo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 
 import keras
@@ -48,3 +49,8 @@ def compile_model(model: keras.Model, loss: str, learning_rate: float, clipnorm:
     model.compile(optimizer=keras.optimizers.Adam(learning_rate=learning_rate, global_clipnorm=clipnorm),
                   loss=get_loss(loss), **compile_options)
     return model
+
+
+def steps_per_epoch(n_rows: int, batch_size: int) -> int:
+    """Optimizer steps per epoch: the full batches and a partial last one (both paths)."""
+    return max(1, math.ceil(int(n_rows) / int(batch_size)))

@@ -29,11 +29,22 @@ import keras
 import numpy as np
 import pandas as pd
 
-from .fitting import SHUFFLES, Watch, check_shuffle, compile_model, epoch_orders, keras_order, order_seed
+from .fitting import (
+    SHUFFLES,
+    Watch,
+    check_shuffle,
+    compile_model,
+    epoch_orders,
+    keras_order,
+    order_seed,
+    steps_per_epoch,
+)
+from .losses import get_loss
 from .recipe import PAPER, Recipe, convergence_record
 
-__all__ = ["SHUFFLES", "check_shuffle", "compile_model", "epoch_orders", "keras_order", "order_seed",
-           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "EpochLog", "Recipe"]
+__all__ = ["SHUFFLES", "check_shuffle", "compile_model", "compile_for", "epoch_orders", "keras_order", "order_seed",
+           "configure_threads", "set_seed", "fit", "fit_plain", "history_frame", "steps_per_epoch", "EpochLog",
+           "Recipe"]
 
 def configure_threads(threads: int) -> None:
     """Fix TensorFlow's intra-op and inter-op thread pools, and NumPy's BLAS, to ``threads`` threads each.
@@ -148,11 +159,13 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
     epoch per permutation of ``epoch_orders`` (``shuffle=False`` on the permuted arrays; the
     optimizer state carries over), "keras" one ``model.fit(shuffle=True)``, "none" one
     ``model.fit(shuffle=False)``. ``recipe``: Keras' ``global_clipnorm`` and the recipe's Keras
-    callbacks (``gaitlib.models.recipe``); ``epochs`` is then a cap. ``attrs["convergence"]`` says
-    how the training ended.
+    callbacks (``gaitlib.models.recipe``); ``epochs`` is then a cap (``converge``), or not read
+    (``budget``: the model family's budget, Adam's rate the recipe's schedule, ``compile_for``).
+    ``attrs["convergence"]`` says how the training ended.
     """
     check_shuffle(shuffle)
-    compile_model(model, loss, learning_rate, clipnorm=recipe.clipnorm)
+    epochs = recipe.epochs_for(model, epochs)
+    compile_for(model, loss, learning_rate, recipe, epochs, steps_per_epoch(len(x), batch_size))
     recipe_callbacks = recipe.callbacks()
     start = time.perf_counter()
     logging = [EpochLog(epochs, label=label)] if verbose else []
@@ -189,6 +202,17 @@ def fit_plain(model: keras.Model, x: np.ndarray, y: np.ndarray, *, loss: str, le
     for callback in recipe_callbacks:
         callback.on_train_end()  # restores the best weights
     return _finished(merged, recipe, recipe_callbacks, epochs, start)
+
+
+def compile_for(model: keras.Model, loss: str, learning_rate: float, recipe: Recipe, epochs: int,
+                steps: int) -> keras.Model:
+    """Compile ``model`` for ``recipe``: Adam at ``learning_rate`` with the recipe's clipping, or under ``budget``
+    Adam whose learning rate is the recipe's schedule over ``epochs`` x ``steps`` (its clipping and epsilon)."""
+    if not recipe.budgeted:
+        return compile_model(model, loss, learning_rate, clipnorm=recipe.clipnorm)
+    model.compile(optimizer=recipe.optimizer(recipe.learning_rate(learning_rate, epochs, steps)),
+                  loss=get_loss(loss))
+    return model
 
 
 def _predictor(model: keras.Model) -> Callable[[np.ndarray], np.ndarray]:
