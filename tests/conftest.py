@@ -252,3 +252,18 @@ class LocoHubStudy:
 @pytest.fixture(scope="session")
 def locohub_study(tmp_path_factory, study, child_processes):
     return LocoHubStudy(tmp_path_factory.mktemp("locohub_study"), study)
+
+
+@pytest.fixture
+def package_copy(tmp_path):
+    """A copy of gaitlib to edit, and a function that appends a comment line to one of its modules."""
+    from gaitlib.common.provenance import PACKAGE
+
+    copy = tmp_path / "gaitlib"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+
+    def touch(relative: str) -> None:
+        path = copy / relative
+        path.write_text(path.read_text() + "\n# a one-line change\n")
+
+    return copy, touch

@@ -22,19 +22,6 @@ LOSO = ("gaitlib.study.generalization",)
 REPORT = ("gaitlib.report.html",)
 
 
-@pytest.fixture
-def package_copy(tmp_path):
-    """A copy of gaitlib to edit, and a function that appends a comment line to one of its modules."""
-    copy = tmp_path / "gaitlib"
-    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-
-    def touch(relative: str) -> None:
-        path = copy / relative
-        path.write_text(path.read_text() + "\n# a one-line change\n")
-
-    return copy, touch
-
-
 def digests(package: Path) -> dict[str, str]:
     return {name: source_digest.__wrapped__(roots, package) for name, roots in
             (("training", TRAINING), ("loso", LOSO), ("report", REPORT))}

@@ -4,8 +4,6 @@ no seed, refits no fold and reruns no job, while an edit to the training code st
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
 from gaitlib.common.provenance import PACKAGE, files_digest, module_closure, notebook_modules, source_digest
@@ -59,14 +57,8 @@ def _digests(package) -> dict[str, str]:
     return found
 
 
-def test_an_edit_to_the_reporter_retrains_no_seed_and_an_edit_to_training_code_does(tmp_path):
-    copy = tmp_path / "gaitlib"
-    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-
-    def touch(relative: str) -> None:
-        path = copy / relative
-        path.write_text(path.read_text() + "\n# a one-line change\n")
-
+def test_an_edit_to_the_reporter_retrains_no_seed_and_an_edit_to_training_code_does(package_copy):
+    copy, touch = package_copy
     seed, digests = _seed_fingerprint(copy), _digests(copy)
     reporters = files_digest([copy / name for name in REPORTERS], root=copy)
     for name in REPORTERS:

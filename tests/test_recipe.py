@@ -152,19 +152,24 @@ FAST_RULE = Recipe("converge", clipnorm=1.0, lr_factor=0.5, lr_patience=2, min_l
                    min_delta=0.05, hold_epochs=2, warmup_epochs=2)
 
 
-@pytest.mark.parametrize("name", ["dnn", "gru"])
-def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name, keras_training):
+def _train_both_paths(x, y, name: str, **options) -> dict:
+    """The same seed trained on the plain and the fast path: path -> (history, weights, model)."""
     from gaitlib import models
     from gaitlib.models import fastfit, training
 
-    x, y = small_data
-    options = {"loss": "mse", "learning_rate": 3e-2, "batch_size": 16, "epochs": 60, "verbose": False,
-               "shuffle": "epoch", "seed": 4, "recipe": FAST_RULE}
     trained = {}
     for path, fit in (("plain", training.fit_plain), ("fast", fastfit.fit_fast)):
         training.set_seed(11)
         model = models.build_model(name, (16, 32, 8))
-        trained[path] = (fit(model, x, y, **options), [w.numpy() for w in model.weights])
+        trained[path] = (fit(model, x, y, **options), [w.numpy() for w in model.weights], model)
+    return trained
+
+
+@pytest.mark.parametrize("name", ["dnn", "gru"])
+def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name, keras_training):
+    x, y = small_data
+    trained = _train_both_paths(x, y, name, loss="mse", learning_rate=3e-2, batch_size=16, epochs=60,
+                                verbose=False, shuffle="epoch", seed=4, recipe=FAST_RULE)
     plain, fast = trained["plain"][0], trained["fast"][0]
     record = fast.attrs["convergence"]
     assert record["stop_reason"] == "converged" and record["epochs_run"] < 60, record
@@ -178,22 +183,6 @@ def test_fast_and_plain_paths_equal_under_the_recipe(small_data, name, keras_tra
     for ours, theirs in zip(trained["fast"][1], trained["plain"][1]):
         np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=5e-5)
     assert record["best_loss"] == pytest.approx(float(fast["loss"].min()))
-
-
-@pytest.mark.parametrize("fast", [True, False])
-def test_non_finite_loss_stops_the_seed_at_once(small_data, fast):
-    from gaitlib import models
-    from gaitlib.models import training
-
-    x, y = small_data
-    y = y.copy()
-    y[7, 0] = np.nan  # one sample's target: every epoch's loss is NaN
-    training.set_seed(2)
-    history = training.fit(models.build_model("dnn", (8, 8, 4)), x, y, fast=fast, loss="mse", learning_rate=1e-2,
-                           batch_size=16, epochs=40, verbose=False, seed=1, recipe=FAST_RULE)
-    record = history.attrs["convergence"]
-    assert record["stop_reason"] == "non-finite loss" and record["epochs_run"] == 1
-    assert record["final_loss"] == "nan" and not np.isfinite(history["loss"].iloc[-1])
 
 
 def test_clipping_by_global_norm_matches_keras():
@@ -328,18 +317,10 @@ def test_fast_and_plain_paths_step_the_same_schedule(small_data, name, shape, ke
     same rate at the end of every epoch, down to the floor at the last, the same losses and the last weights."""
     from dataclasses import replace
 
-    from gaitlib import models
-    from gaitlib.models import fastfit, training
-
     x, y = small_data  # 60 rows, batch 16: 4 steps an epoch, the last one partial
     recipe = replace(BUDGET, schedule=shape, floor=0.02)
-    options = {"loss": "mse", "learning_rate": 2e-2, "batch_size": 16, "epochs": 300, "verbose": False,
-               "shuffle": "epoch", "seed": 4, "recipe": recipe}
-    trained = {}
-    for path, fit in (("plain", training.fit_plain), ("fast", fastfit.fit_fast)):
-        training.set_seed(11)
-        model = models.build_model(name, (16, 32, 8))
-        trained[path] = (fit(model, x, y, **options), [w.numpy() for w in model.weights], model)
+    trained = _train_both_paths(x, y, name, loss="mse", learning_rate=2e-2, batch_size=16, epochs=300,
+                                verbose=False, shuffle="epoch", seed=4, recipe=recipe)
     (plain, plain_weights, plain_model), (fast, fast_weights, fast_model) = trained["plain"], trained["fast"]
     budget = recipe.budget("dense" if name == "dnn" else "recurrent")
     expected = _epoch_end_rates(recipe.learning_rate(2e-2, budget, 4), budget, 4)
@@ -359,8 +340,9 @@ def test_fast_and_plain_paths_step_the_same_schedule(small_data, name, shape, ke
         np.testing.assert_allclose(ours, theirs, rtol=1e-3, atol=5e-5)
 
 
+@pytest.mark.parametrize("recipe", ["converge", "budget"])
 @pytest.mark.parametrize("fast", [True, False])
-def test_non_finite_loss_stops_a_budget_seed_at_once(small_data, fast, keras_training):
+def test_non_finite_loss_stops_the_seed_at_once(small_data, fast, recipe, keras_training):
     from gaitlib import models
     from gaitlib.models import training
 
@@ -369,10 +351,13 @@ def test_non_finite_loss_stops_a_budget_seed_at_once(small_data, fast, keras_tra
     y[7, 0] = np.nan  # one sample's target: every epoch's loss is NaN
     training.set_seed(2)
     history = training.fit(models.build_model("dnn", (8, 8, 4)), x, y, fast=fast, loss="mse", learning_rate=1e-2,
-                           batch_size=16, epochs=40, verbose=False, seed=1, recipe=BUDGET)
+                           batch_size=16, epochs=40, verbose=False, seed=1,
+                           recipe=BUDGET if recipe == "budget" else FAST_RULE)
     record = history.attrs["convergence"]
-    assert record["stop_reason"] == "non-finite loss" and record["epochs_run"] == 1 and record["epoch_cap"] == 6
-    assert record["final_loss"] == "nan" and record["best_loss"] == "nan" and record["best_epoch"] == 0
+    assert record["stop_reason"] == "non-finite loss" and record["epochs_run"] == 1
+    assert record["final_loss"] == "nan" and not np.isfinite(history["loss"].iloc[-1])
+    if recipe == "budget":  # its cap is the family's budget, not the 40 asked for; no weights were better
+        assert record["epoch_cap"] == 6 and record["best_loss"] == "nan" and record["best_epoch"] == 0
 
 
 def test_the_budget_choice_trains_on_training_tasks_only(study):

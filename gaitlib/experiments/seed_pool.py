@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gaitlib.common.machine import cpu_description
+
 from .seed_pool_analysis import EPOCHS_CSV, RECORD_JSON, SEEDS_CSV
 from .seed_pool_page import write_docs
 
@@ -34,19 +36,19 @@ WATCH_EVERY = 10          # epochs between two recordings of E on the test tasks
 BUDGET_MIN = 40.0         # the pool's wall-time budget on 2 cores; over it, BiGRU trains fewer seeds
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 SEED_COLUMNS = ["model", "seed", "E", "failed", "failed_rule", "epochs", "best_epoch", "stop_reason", "best_loss",
-                "wall_s"]
+                "wall_s", "cpu_s"]
 
 
 class TestE:
     """The analysis watch: every WATCH_EVERY epochs, E on the case's test tasks from the current weights."""
 
-    def __init__(self, output_dir: Path):
+    def __init__(self, output_dir: Path, case: int = CASE):
         from gaitlib.common.config import load_case
         from gaitlib.common.runs import study_for
         from gaitlib.data.preprocess import load_targets, task_inputs
 
         study = study_for(output_dir)
-        train = {tuple(t) for t in load_case(CASE, study)}
+        train = {tuple(t) for t in load_case(case, study)}
         targets = load_targets(output_dir, study)
         tests = [t for t in targets.tasks if tuple(t) not in train]
         self.targets = targets.select(tests)
@@ -61,23 +63,25 @@ class TestE:
         self.curve.append((done, float(g.mean())))
 
 
-def train_one(output_dir: str, model: str, seed: int, profile: str = PROFILE) -> dict:
+def train_one(output_dir: str, model: str, seed: int, profile: str = PROFILE, case: int = CASE,
+              recipe: str | None = None) -> dict:
     """One seed of the pool, in a worker process: its run folder, E, record and E against epochs."""
     from gaitlib.common.runs import read_params
     from gaitlib.evaluation.e_statistic import seed_errors
     from gaitlib.models.training import watching
     from gaitlib.study.training import train_run
 
-    watch = TestE(Path(output_dir))
-    began = time.perf_counter()
+    watch = TestE(Path(output_dir), case)
+    began, cpu_began = time.perf_counter(), time.process_time()  # the worker's own CPU: its training alone
     with watching(watch):
-        run = train_run(output_dir=output_dir, case=CASE, model=model, loss=LOSS, profile=profile, seeds=[seed])
-    wall_s = time.perf_counter() - began
+        run = train_run(output_dir=output_dir, case=case, model=model, loss=LOSS, profile=profile, seeds=[seed],
+                        overrides={"recipe": recipe} if recipe else None)
+    wall_s, cpu_s = time.perf_counter() - began, time.process_time() - cpu_began
     trained = run.seeds[0]
-    errors = trained.errors.assign(case=CASE, model=model, loss=LOSS, kind="model", seed=seed)
+    errors = trained.errors.assign(case=case, model=model, loss=LOSS, kind="model", seed=seed)
     record = read_params(trained.folder).get("convergence", {})
     return {"model": model, "seed": seed, "E": float(seed_errors(errors)["E"].iloc[0]), "record": record,
-            "wall_s": wall_s, "curve": watch.curve, "reused": trained.reused}
+            "wall_s": wall_s, "cpu_s": cpu_s, "curve": watch.curve, "reused": trained.reused}
 
 
 def seed_output(output_dir: Path, model: str, seed: int) -> Path:
@@ -118,7 +122,7 @@ def worker_pool(jobs: int) -> ProcessPoolExecutor:
 
 def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: float = BUDGET_MIN,
                bigru_seeds: int | None = None, docs: Path = DOCS, models: tuple[str, ...] = MODELS,
-               profile: str = PROFILE) -> pd.DataFrame:
+               profile: str = PROFILE, case: int = CASE, recipe: str | None = None) -> pd.DataFrame:
     """Train the pool (seed 1 of every model first, to measure its cost), write docs/seed_pool*.csv."""
     from gaitlib.evaluation.failures import seed_failures, seed_loss
     from gaitlib.study.preprocessing import preprocess
@@ -131,7 +135,8 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
     results: list[dict] = []
     with worker_pool(jobs) as pool:
         def run(tasks: list[tuple[str, int]]) -> None:
-            futures = [pool.submit(train_one, str(seed_output(output_dir, model, seed)), model, seed, profile)
+            futures = [pool.submit(train_one, str(seed_output(output_dir, model, seed)), model, seed, profile, case,
+                                   recipe)
                        for model, seed in tasks]
             for future in as_completed(futures):
                 done = future.result()
@@ -160,7 +165,7 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
                          "failed_rule": judged[r["seed"]].rules, "epochs": record.get("epochs_run"),
                          "best_epoch": record.get("best_epoch"),
                          "stop_reason": record.get("stop_reason"), "best_loss": record.get("best_loss"),
-                         "wall_s": round(r["wall_s"], 1)})
+                         "wall_s": round(r["wall_s"], 1), "cpu_s": round(r["cpu_s"], 1)})
             curves += [{"model": model, "seed": r["seed"], "epoch": epoch, "E": E} for epoch, E in r["curve"]]
     table = pd.DataFrame(rows, columns=SEED_COLUMNS)
     docs.mkdir(parents=True, exist_ok=True)
@@ -172,7 +177,8 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
     (docs / RECORD_JSON).write_text(json.dumps({
         "wall_min": round(wall_min, 1), "jobs": jobs, "seeds": planned, "first_seed_s": first,
         "reused_seeds": sum(bool(r["reused"]) for r in results), "machine": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(), "profile": profile, "case": CASE, "watch_every": WATCH_EVERY}, indent=1))
+        "cpus": os.cpu_count(), "profile": profile, "case": case, "recipe": recipe or "the profile's",
+        "cpu": cpu_description(), "watch_every": WATCH_EVERY}, indent=1))
     print(f"seed pool: {len(table)} seeds in {wall_min:.1f} min -> {docs / SEEDS_CSV}", flush=True)
     return table
 
@@ -186,6 +192,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated (default: the four)")
     parser.add_argument("--profile", default=PROFILE, help="the recipe's profile (quick; smoke for a trial)")
+    parser.add_argument("--case", type=int, default=CASE, help="the case trained and scored (default: 1)")
+    parser.add_argument("--recipe", default=None, help="a recipe instead of the profile's (e.g. budget)")
     parser.add_argument("--docs", default=str(DOCS), help="where the CSVs, figures and page are")
     parser.add_argument("--analyse", action="store_true", help="only analyse the CSVs")
     parser.add_argument("--train-only", action="store_true", help="train, write the CSVs, analyse nothing")
@@ -193,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
     docs = Path(args.docs)
     if not args.analyse:
         train_pool(Path(args.output_dir), args.seeds, args.jobs, args.budget_min, args.bigru_seeds, docs,
-                   tuple(args.models.split(",")), args.profile)
+                   tuple(args.models.split(",")), args.profile, args.case, args.recipe)
     if not args.train_only:
         write_docs(docs)
 

@@ -220,12 +220,7 @@ def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params
     if name == "budget":
         return load_budget(block.get("budget"), where)
     block = {k: v for k, v in block.items() if k != "budget"}  # the budget recipe's own block
-    unknown = sorted(set(block) - set(RECIPE_KEYS))
-    missing = [k for k in RECIPE_KEYS if k not in block]
-    if unknown or missing:
-        raise ValueError(f"{where}: 'recipe' needs exactly the keys {', '.join(RECIPE_KEYS)} (and 'budget')"
-                         f"{'; unknown: ' + ', '.join(unknown) if unknown else ''}"
-                         f"{'; missing: ' + ', '.join(missing) if missing else ''}")
+    _exact_keys(block, RECIPE_KEYS, "recipe", where, also=" (and 'budget')")
     values = {}
     for key, kind in RECIPE_KEYS.items():
         value = block[key]
@@ -241,17 +236,22 @@ def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params
     return Recipe(name="converge", **values)
 
 
+def _exact_keys(block: Mapping[str, Any], keys, name: str, where: str, also: str = "") -> None:
+    """ValueError naming ``where``, ``name`` and the unknown and missing keys unless ``block`` has exactly ``keys``."""
+    unknown = sorted(set(block) - set(keys))
+    missing = [k for k in keys if k not in block]
+    if unknown or missing:
+        raise ValueError(f"{where}: '{name}' needs exactly the keys {', '.join(keys)}{also}"
+                         f"{'; unknown: ' + ', '.join(unknown) if unknown else ''}"
+                         f"{'; missing: ' + ', '.join(missing) if missing else ''}")
+
+
 def load_budget(block: Mapping[str, Any] | None, where: str = "params/study.yaml") -> Recipe:
     """The budget recipe from ``recipe.budget`` of study.yaml; ValueError naming the key at fault."""
     if not isinstance(block, Mapping):
         raise ValueError(f"{where}: recipe.budget={block!r}: `recipe: budget` needs a mapping with the keys "
                          f"{', '.join(BUDGET_KEYS)}")
-    unknown = sorted(set(block) - set(BUDGET_KEYS))
-    missing = [k for k in BUDGET_KEYS if k not in block]
-    if unknown or missing:
-        raise ValueError(f"{where}: 'recipe.budget' needs exactly the keys {', '.join(BUDGET_KEYS)}"
-                         f"{'; unknown: ' + ', '.join(unknown) if unknown else ''}"
-                         f"{'; missing: ' + ', '.join(missing) if missing else ''}")
+    _exact_keys(block, BUDGET_KEYS, "recipe.budget", where)
 
     def number(key: str, value: Any, low: float, low_ok: bool, high: float | None = None,
                integer: bool = False) -> float:

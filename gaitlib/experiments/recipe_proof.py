@@ -1,0 +1,184 @@
+"""The budgeted recipe against today's, on the seed pool: paired by seed, on one machine (docs/convergence.md).
+
+Each pool is ``python -m gaitlib.experiments.seed_pool --recipe R --case K --train-only --docs FOLDER``; this reads
+the pools' CSVs only. Per case and model: E_new / E_old on the seeds that trained under both recipes, with Fieller's
+95 % interval on the paired seeds (and on all seeds), the failed seeds of each recipe by rule, the median epochs and
+the CPU seconds per seed, and whether the new recipe wins by the rule below.
+
+    python -m gaitlib.experiments.recipe_proof --pools docs/recipe_proof            # the table
+    python -m gaitlib.experiments.recipe_proof --pools docs/recipe_proof --write-docs
+
+The new recipe wins when no model's E is worse (the upper end of the paired interval of E_new / E_old at most
+``WORSE_BOUND``), fewer of the Case 1 pool's seeds fail than under the old one and none of LSTM's in Case 2, and
+its CPU time per seed is at most ``CPU_BOUND`` x the old one's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gaitlib.common.doc_blocks import write_between
+from gaitlib.evaluation.statistics import fieller_interval
+
+from .seed_pool_analysis import EPOCHS_CSV, LABELS, RECORD_JSON, SEEDS_CSV
+
+OLD, NEW = "converge", "budget"
+WORSE_BOUND = 1.03
+CPU_BOUND = 0.6
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+BEGIN, END = "<!-- recipe-proof:begin -->", "<!-- recipe-proof:end -->"
+
+
+def read_pool(folder: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """One pool's seeds, its E against epochs and its record."""
+    folder = Path(folder)
+    return (pd.read_csv(folder / SEEDS_CSV), pd.read_csv(folder / EPOCHS_CSV),
+            json.loads((folder / RECORD_JSON).read_text()))
+
+
+def pools(root: Path) -> dict[tuple[str, int], tuple[pd.DataFrame, pd.DataFrame, dict]]:
+    """(recipe, case) -> pool, from the folders ``<recipe>_c<case>`` under ``root``."""
+    found = {}
+    for folder in sorted(Path(root).glob("*_c*")):
+        if (folder / SEEDS_CSV).is_file():
+            recipe, case = folder.name.rsplit("_c", 1)
+            found[recipe, int(case)] = read_pool(folder)
+    return found
+
+
+def _ratio(new: np.ndarray, old: np.ndarray) -> tuple[float, float, float]:
+    with np.errstate(all="ignore"):
+        low, high = fieller_interval(new, old)
+    return float(new.mean() / old.mean()), float(low), float(high)
+
+
+def comparison(found: dict) -> pd.DataFrame:
+    """One row per (case, model) that both recipes trained."""
+    rows = []
+    for (recipe, case), (seeds_new, _, _) in sorted(found.items()):
+        if recipe != NEW or (OLD, case) not in found:
+            continue
+        seeds_old = found[OLD, case][0]
+        for model in seeds_new["model"].unique():
+            new = seeds_new[seeds_new["model"] == model].set_index("seed")
+            old = seeds_old[seeds_old["model"] == model].set_index("seed")
+            paired = new.index.intersection(old.index)
+            new, old = new.loc[paired], old.loc[paired]
+            both = ~new["failed"].astype(bool) & ~old["failed"].astype(bool)
+            ratio, low, high = _ratio(new.loc[both, "E"].to_numpy(), old.loc[both, "E"].to_numpy())
+            ratio_all, low_all, high_all = _ratio(new["E"].to_numpy(), old["E"].to_numpy())
+
+            def failed(frame: pd.DataFrame) -> str:
+                bad = frame[frame["failed"].astype(bool)]
+                return ", ".join(f"{seed} ({rule})" for seed, rule in zip(bad.index, bad["failed_rule"])) or "none"
+
+            rows.append({
+                "case": case, "model": model, "seeds": len(paired), "seeds_trained_both": int(both.sum()),
+                "E_old": float(old.loc[both, "E"].mean()), "E_new": float(new.loc[both, "E"].mean()),
+                "ratio": ratio, "ratio_low": low, "ratio_high": high,
+                "ratio_all_seeds": ratio_all, "ratio_all_low": low_all, "ratio_all_high": high_all,
+                "failed_old": int(old["failed"].astype(bool).sum()),
+                "failed_new": int(new["failed"].astype(bool).sum()),
+                "failed_seeds_old": failed(old), "failed_seeds_new": failed(new),
+                "epochs_old": float(old["epochs"].median()), "epochs_new": float(new["epochs"].median()),
+                "cpu_s_old": float(old["cpu_s"].mean()), "cpu_s_new": float(new["cpu_s"].mean()),
+                "cpu_ratio": float(new["cpu_s"].sum() / old["cpu_s"].sum())})
+    return pd.DataFrame(rows)
+
+
+def verdict(table: pd.DataFrame) -> dict[str, object]:
+    """Each criterion of the rule, and whether the new recipe wins."""
+    case1, case2 = table[table["case"] == 1], table[(table["case"] == 2) & (table["model"] == "lstm")]
+    not_worse = bool(len(table)) and bool((table["ratio_high"] <= WORSE_BOUND).all())
+    fewer = bool(len(case1)) and case1["failed_new"].sum() < case1["failed_old"].sum()
+    lstm_case2 = bool(len(case2)) and int(case2["failed_new"].sum()) == 0
+    cpu = float(table["cpu_s_new"].mul(table["seeds"]).sum() / table["cpu_s_old"].mul(table["seeds"]).sum()) \
+        if len(table) else np.nan
+    return {"no model worse": not_worse, "fewer Case 1 failures": fewer, "no LSTM Case 2 failure": lstm_case2,
+            "cpu_ratio": cpu, "cpu within bound": bool(cpu <= CPU_BOUND),
+            "wins": not_worse and fewer and lstm_case2 and bool(cpu <= CPU_BOUND)}
+
+
+def figure(found: dict, path: Path) -> Path:
+    """E against epochs, old and new, one panel per case and model: each seed, and the median of those trained."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(case, model) for (recipe, case), (seeds, _, _) in found.items() for model in seeds["model"]})
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), sharey=True, squeeze=False)
+    for ax, (case, model) in zip(axes[0], panels):
+        for recipe, color in ((OLD, "tab:red"), (NEW, "tab:blue")):
+            if (recipe, case) not in found:
+                continue
+            seeds, curves, _ = found[recipe, case]
+            mine = curves[curves["model"] == model]
+            bad = set(seeds.loc[(seeds["model"] == model) & seeds["failed"].astype(bool), "seed"])
+            for _, curve in mine.groupby("seed"):
+                ax.plot(curve["epoch"], curve["E"], color=color, lw=0.4, alpha=0.35)
+            kept = mine[~mine["seed"].isin(bad)].groupby("epoch")["E"]
+            enough = kept.count() >= max(1, kept.count().max() // 2)
+            if len(mine):
+                ax.plot(*zip(*sorted(kept.median()[enough].items())), color=color, lw=1.8,
+                        label=f"{recipe} (median of the seeds that trained)")
+        ax.set_title(f"{LABELS.get(model, model)}, Case {case}")
+        ax.set_xlabel("epoch")
+        ax.set_yscale("log")
+    axes[0][0].set_ylabel("E on the test tasks (analysis only)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def markdown(table: pd.DataFrame, found: dict) -> str:
+    decided = verdict(table)
+    record = next(iter(found.values()))[2] if found else {}
+    shown = table.assign(model=[LABELS.get(m, m) for m in table["model"]])
+    shown["E_new / E_old (trained in both)"] = [f"{r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}]"
+                                                for r in table.itertuples()]
+    shown["on all seeds"] = [f"{r.ratio_all_seeds:.3f} [{r.ratio_all_low:.3f}, {r.ratio_all_high:.3f}]"
+                             for r in table.itertuples()]
+    columns = ["case", "model", "seeds", "seeds_trained_both", "E_old", "E_new", "E_new / E_old (trained in both)",
+               "on all seeds", "failed_seeds_old", "failed_seeds_new", "epochs_old", "epochs_new", "cpu_s_old",
+               "cpu_s_new", "cpu_ratio"]
+    lines = [f"_Written by `python -m gaitlib.experiments.recipe_proof --write-docs` from the pools under "
+             f"`docs/recipe_proof/` (profile `{record.get('profile')}`, {record.get('jobs')} trainings side by side "
+             f"on {record.get('cpus')} cores of {record.get('cpu', 'an unrecorded CPU')}; E on the test tasks, "
+             "for analysis only; Fieller's 95 % interval on the paired seeds)._", "",
+             shown[columns].to_markdown(index=False, floatfmt=".3g"), "",
+             f"The rule: no model worse (every upper bound <= {WORSE_BOUND}): {decided['no model worse']}; fewer "
+             f"Case 1 failures: {decided['fewer Case 1 failures']}; no LSTM Case 2 failure: "
+             f"{decided['no LSTM Case 2 failure']}; CPU per seed {decided['cpu_ratio']:.2f} x the old recipe's "
+             f"(bound {CPU_BOUND}): {decided['cpu within bound']}. "
+             + ("**The budgeted recipe wins.**" if decided["wins"] else
+                "**The budgeted recipe does not win: the quick profile keeps `converge`.**"), "",
+             "![E against epochs, old and new](images/recipe_proof_epochs.png)", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pools", default=str(DOCS / "recipe_proof"), help="folders <recipe>_c<case> of pools")
+    parser.add_argument("--write-docs", action="store_true", help="the table, figure and block in docs/")
+    args = parser.parse_args(argv)
+    found = pools(Path(args.pools))
+    table = comparison(found)
+    text = markdown(table, found)
+    print(text)
+    if args.write_docs:
+        table.to_csv(DOCS / "recipe_proof.csv", index=False, float_format="%.5g")
+        figure(found, DOCS / "images" / "recipe_proof_epochs.png")
+        write_between(DOCS / "convergence.md", BEGIN, END, "\n" + text)
+
+
+if __name__ == "__main__":
+    main()
