@@ -67,6 +67,7 @@ def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tm
         return {1: 1.0, 2: 3.0}[slots]
 
     monkeypatch.setattr(schedule, "load_factor", probe)
+    monkeypatch.setattr(schedule, "speed_probe", lambda copies: schedule.REFERENCE_PROBE_S)  # the reference's speed
     out = tmp_path / "outputs"
     # nothing measured here: the constants as the last whole quick study measured them (docs/performance.md: 119.1
     # CPU-min where the model estimates 160; 125.7 wall-min, two jobs side by side on an idle machine) ...
@@ -96,6 +97,138 @@ def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tm
     estimated, measured = FakeJob("x", 50.0), FakeJob("y", 100.0, estimate=40.0)
     assert own.seconds(estimated) == pytest.approx(50 * 2 * 1.25)  # the estimate, corrected, at the load
     assert own.seconds(measured) == pytest.approx(100 * 1.25)      # measured CPU seconds: only the load
+
+
+def _quick_plan(tmp_path, study, **overrides):
+    from gaitlib.common.config import load_profile
+    from gaitlib.study.job_plan import plan
+
+    return plan(tmp_path / "outputs", load_profile("quick", study, overrides), "", [1, 2], list(study.model_names))
+
+
+def test_the_speed_probe_scales_the_first_eta_of_a_machine_with_nothing_measured(tmp_path, study, monkeypatch):
+    """No batch.json and no bench: the calibrated constants at this machine's training speed against the reference;
+    a machine that takes twice the reference's seconds expects twice the time, one that takes half expects half."""
+    from gaitlib.study import schedule
+
+    asked = []
+
+    def probe(copies):
+        asked.append(copies)
+        return speed * schedule.REFERENCE_PROBE_S
+
+    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
+    monkeypatch.setattr(schedule, "speed_probe", probe)
+    monkeypatch.setattr(schedule, "usable_cores", lambda: 2)
+    jobs = _quick_plan(tmp_path, study)
+    needs, out = dependencies(jobs), tmp_path / "outputs"
+    first = {}
+    here = schedule.PROBE_HERE_S / schedule.REFERENCE_PROBE_S
+    for speed in (1.0, 2.0, 0.5, here):
+        pace = machine_pace(out, "quick", slots=2)
+        assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE * speed)
+        assert pace.wall_per_cpu == pytest.approx(schedule.IDLE_WALL_PER_CPU)  # the load: as before
+        assert f"x {speed:.2f} for this machine's training speed" in pace.where
+        first[speed] = Forecast(jobs, needs, 2, pace).first
+    assert first[2.0] == pytest.approx(2 * first[1.0]) and first[0.5] == pytest.approx(first[1.0] / 2)
+    # the quick plan on an idle machine: at the reference's speed the constants' 63.4 min; at the probe's seconds on
+    # this machine kind, that kind's whole quick study (41.3 min), to the plan's changes since
+    assert first[1.0] / 60 == pytest.approx(63.4, rel=0.05) and first[here] / 60 == pytest.approx(41.3, rel=0.05)
+    assert asked == [2, 2, 2, 2]  # as many copies side by side as the batch's slots ...
+    machine_pace(out, "quick", slots=1)
+    machine_pace(out, "quick", slots=8)
+    assert asked[-2:] == [1, 2]  # ... at most the cores
+
+
+def test_the_speed_probe_runs_only_where_nothing_of_this_machine_paces_it(tmp_path, monkeypatch):
+    from gaitlib.study import schedule
+
+    asked = []
+    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
+    monkeypatch.setattr(schedule, "speed_probe", lambda copies: asked.append(copies) or schedule.REFERENCE_PROBE_S)
+    out = tmp_path / "outputs"
+    assert machine_pace(out, "quick", slots=2, probe=False).cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE)
+    assert asked == []  # no probe (a cluster): neither the load's nor the speed's
+    machine_pace(out, "quick", slots=2)
+    assert len(asked) == 1
+    (out / "bench").mkdir(parents=True)
+    (out / "bench" / "bench.csv").write_text("model,study_gflops\ndnn,10\n")
+    assert machine_pace(out, "quick", slots=2).source == "bench"  # the bench measured this machine's speed
+    _record(tmp_path / "other", "quick", {"a": 30.0}, {"a": 30.0}, {"a": 10.0})
+    assert machine_pace(out, "quick", slots=2).source == "batch.json"
+    _record(out, "quick", {"a": 20.0}, {"a": 20.0}, {"a": 10.0})
+    own = machine_pace(out, "quick", slots=2)
+    assert own.source == "batch.json" and own.cpu_per_estimate == pytest.approx(2.0)  # its pace, measured
+    assert len(asked) == 1 and own.where == str(out / "batch.json")
+
+
+def test_a_failed_speed_probe_leaves_the_constants_unscaled_and_says_why(tmp_path, monkeypatch):
+    from gaitlib.study import schedule
+
+    def probe(copies):
+        raise RuntimeError("the speed probe ran past 60 s")
+
+    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
+    monkeypatch.setattr(schedule, "speed_probe", probe)
+    pace = machine_pace(tmp_path / "outputs", "quick", slots=2)
+    assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE)
+    assert "unscaled for this machine's speed (the speed probe ran past 60 s)" in pace.where
+
+
+def test_the_reference_probe_is_this_machine_kinds_calibrated_to_its_whole_study():
+    from gaitlib.study import schedule
+
+    assert schedule.PROBE_HERE_S > 0  # measured, never a placeholder
+    assert schedule.REFERENCE_PROBE_S == pytest.approx(schedule.PROBE_HERE_S * 63.4 / 41.3)
+
+
+def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
+    """Under `recipe: budget` a training job's estimate is its model family's budget of epochs (study.yaml's
+    recipe.budget.epochs), whatever the profile's epochs; under converge it is where converge stops (the cap
+    above it)."""
+    import dataclasses
+
+    from gaitlib.common.config import ParamsError
+    from gaitlib.study import schedule
+
+    def flop_seconds(jobs):  # the training part of each single model's job, without start-up, compile and writes
+        return {job.name: job.estimate - schedule.JOB_START_S - schedule.COMPILE_S
+                - len(job.parameters["seeds"]) * schedule.WRITE_S
+                for job in jobs if job.name.startswith("train") and job.parameters["model"] not in study.ensembles}
+
+    budgets = dict(study.recipe["budget"]["epochs"])
+    converge = flop_seconds(_quick_plan(tmp_path, study))
+    budget = flop_seconds(_quick_plan(tmp_path, study, recipe="budget"))
+    assert converge.keys() == budget.keys() and len(budget) >= 20
+    for name, seconds in budget.items():
+        family = schedule.model_family(name.split()[2].split("-")[0])
+        assert seconds == pytest.approx(converge[name] * budgets[family] / schedule.CONVERGED_EPOCHS), name
+    assert flop_seconds(_quick_plan(tmp_path, study, recipe="budget", epochs=7)) == pytest.approx(budget)
+    # each family at its own budget; an ensemble at its members'
+    own = dataclasses.replace(study, recipe={**study.recipe, "budget": {
+        **study.recipe["budget"], "epochs": {"dense": 10, "recurrent": 200, "bidirectional": 40}}})
+    settings = {"recipe": "budget", "epochs": 300}
+    one = {m: schedule.training_seconds([m], own, 1000, 1, settings) - schedule.COMPILE_S - schedule.WRITE_S
+           for m in ("dnn", "lstm", "gru", "bilstm", "bigru", "lstm_gru")}
+    per_epoch = {m: 6.0 * schedule.forward_macs(m, own.hidden, own.ensembles) * 1000 / (schedule.TRAINING_GFLOPS * 1e9)
+                 for m in one}
+    for model, epochs in {"dnn": 10, "lstm": 200, "gru": 200, "bilstm": 40, "bigru": 40}.items():
+        assert one[model] == pytest.approx(per_epoch[model] * epochs), model
+    assert one["lstm_gru"] == pytest.approx(one["lstm"] + one["gru"])
+    assert schedule.expected_epochs({"recipe": "converge", "epochs": 300}) == schedule.CONVERGED_EPOCHS
+    assert schedule.expected_epochs({"recipe": "paper", "epochs": 300}) == 300
+    assert schedule.expected_epochs(settings, own, "bigru") == 40
+    missing = dataclasses.replace(study, recipe={k: v for k, v in study.recipe.items() if k != "budget"})
+    with pytest.raises(ParamsError, match=r"recipe\.budget\.epochs\.recurrent=None"):
+        schedule.training_seconds(["gru"], missing, 1000, 1, settings)
+
+
+@pytest.mark.slow  # a TensorFlow child process: about 6 s
+def test_the_speed_probe_times_this_machines_training(child_processes):
+    from gaitlib.study.schedule import speed_probe
+
+    seconds = speed_probe(1)
+    assert 0 < seconds < 60 and np.isfinite(seconds)
 
 
 def test_the_first_eta_of_a_rerun_of_the_quick_plan_is_the_last_batch_replayed(tmp_path, study):

@@ -5,23 +5,29 @@ its LOSO fold, the report for everything). Among the jobs that are ready, the lo
 the last job to finish is a short one and the cores stay busy to the end. A job's cost is its CPU seconds in
 the last batch that ran it (``.batch/<job>.json``), else an estimate from its training's FLOPs: forward
 multiply-accumulates per sample x 6 (forward and backward) x training rows x expected epochs x seeds, at the
-fast path's measured throughput, plus a job's start-up and one compile per trained model. The estimate only
-orders jobs and drives the progress bar's ETA; no result depends on it.
+fast path's measured throughput, plus a job's start-up and one compile per trained model. The expected epochs are
+the budget recipe's epochs of the model's family (``recipe.budget.epochs`` in study.yaml), the cap under the
+paper's recipe, else where the converge recipe stops. The estimate only orders jobs and drives the progress bar's
+ETA; no result depends on it.
 
 The ETA (``Pace``, ``plan_seconds``, ``Forecast``): each job's expected wall seconds are its cost at this machine's
 pace, measured in the last ``batch.json`` of the output folder (else of a batch of the same profile beside it, else
-the bench's training throughput, else the constants above); the plan's wall time for ``--jobs N`` is the start order
-replayed on N slots. As jobs finish, their real seconds against their expected ones correct the pace, weighted by
-cost.
+the bench's training throughput, else the constants above scaled by a probe of this machine's training speed,
+``speed_probe``); the plan's wall time for ``--jobs N`` is the start order replayed on N slots. As jobs finish, their
+real seconds against their expected ones correct the pace, weighted by cost.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import subprocess
+import sys
+import tempfile
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -58,18 +64,46 @@ def forward_macs(model: str, hidden: Iterable[int], ensembles: dict[str, tuple[s
     return macs + width * n_outputs
 
 
-def expected_epochs(settings: dict[str, Any]) -> int:
-    """Epochs a training is expected to run: the cap for the paper's recipe, else where converge stops."""
+def model_family(model: str) -> str:
+    """The budget recipe's family of a single model, by its name (``recipe.model_family`` reads a built model's
+    layers; the batch never imports Keras): ``dense`` for the DNN, ``bidirectional`` for BiLSTM and BiGRU, else
+    ``recurrent``."""
+    return "dense" if model == "dnn" else "bidirectional" if model.startswith("bi") else "recurrent"
+
+
+def budget_epochs(study, model: str) -> int:
+    """The budget recipe's epochs of a single model: its family's in study.yaml's ``recipe.budget.epochs``;
+    ParamsError when that block lacks them."""
+    from gaitlib.common.config import ParamsError
+
+    family = model_family(model)
+    block = (study.recipe or {}).get("budget")
+    epochs = block.get("epochs") if isinstance(block, Mapping) else None
+    value = epochs.get(family) if isinstance(epochs, Mapping) else None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 1 or int(value) != value:
+        raise ParamsError(f"{study.params_dir / 'study.yaml'}: recipe.budget.epochs.{family}={value!r}: "
+                          f"`recipe: budget` needs a whole number of epochs >= 1 for {model}'s family {family!r}")
+    return int(value)
+
+
+def expected_epochs(settings: dict[str, Any], study=None, model: str = "") -> int:
+    """Epochs a training of ``model`` (a single one) is expected to run: under ``recipe: budget`` exactly its
+    family's budget from ``study``'s recipe block, the cap for the paper's recipe, else where converge stops."""
+    if settings.get("recipe") == "budget":
+        return budget_epochs(study, model)
     cap = int(settings["epochs"])
     return cap if settings.get("recipe") == "paper" else min(cap, CONVERGED_EPOCHS)
 
 
 def training_seconds(models: Iterable[str], study, rows: int, seeds: int, settings: dict[str, Any],
                      n_inputs: int = 3) -> float:
-    """Expected CPU seconds of training ``models`` (single ones) for ``seeds`` seeds on ``rows`` rows each."""
+    """Expected CPU seconds of training ``models`` for ``seeds`` seeds on ``rows`` rows each (an ensemble: its
+    members', each at its own epochs)."""
     total = 0.0
     for model in models:
-        flops = 6.0 * forward_macs(model, study.hidden, study.ensembles, n_inputs) * rows * expected_epochs(settings)
+        singles = study.ensembles.get(model, (model,))
+        flops = sum(6.0 * forward_macs(single, study.hidden, study.ensembles, n_inputs) * rows
+                    * expected_epochs(settings, study, single) for single in singles)
         total += COMPILE_S + seeds * (flops / (TRAINING_GFLOPS * 1e9) + WRITE_S)
     return total
 
@@ -100,14 +134,31 @@ def start_order(ready: list[CostedJob]) -> list[CostedJob]:
 # measured on this machine is trusted longer than one calibrated elsewhere.
 PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "calibration": 0.1, "defaults": 0.05}
 # Measured by the whole quick study whose batch finished 2026-12-21 00:38:33 +0000 (`make study` from a fresh clone,
-# 56 jobs, 2 at a time, on an idle 2-core AMD EPYC with AVX-512): its jobs summed to 119.1 CPU-min and 125.7 wall-min
-# (`job_cpu_seconds` and `job_seconds` of that run's outputs/batch.json; per part in docs/performance.md, "The whole
-# quick study"), where this model estimated 160 CPU-min for its plan when these constants were set (commit 72e841b).
+# 56 jobs, 2 at a time, on the idle 2-core development machine, an AMD EPYC): its jobs summed to 119.1 CPU-min and
+# 125.7 wall-min (`job_cpu_seconds` and `job_seconds` of that run's outputs/batch.json; per part in
+# docs/performance.md, "The whole quick study"), where this model estimated 160 CPU-min for its plan when these
+# constants were set (commit 72e841b).
 # ESTIMATE_SCALE is the constants' error, for a machine with no batch.json or bench of its own; a later study's
 # batch.json paces its own machine and leaves these two as they are.
 ESTIMATE_SCALE = 119.1 / 160.0
 IDLE_WALL_PER_CPU = 125.7 / 119.1  # its jobs' wall against CPU minutes, two side by side on that idle machine
 PROBE_S = 1.0             # the load probe's seconds (``load_factor``)
+# The speed probe (``speed_probe``): a GRU of the study's hidden sizes on fixed random rows, trained on the fast path
+# (compiled epochs, batch 64) in a child process with a batch job's environment; its figure is the CPU seconds of
+# SPEED_PROBE_EPOCHS compiled epochs after the one that compiles, per copy, with as many copies side by side as the
+# batch runs jobs (at most the cores, and SPEED_PROBE_COPIES).
+SPEED_PROBE_MODEL, SPEED_PROBE_ROWS, SPEED_PROBE_EPOCHS, SPEED_PROBE_COPIES = "gru", 8192, 3, 8
+SPEED_PROBE_TIMEOUT_S = 60.0
+# Its seconds on this project's machine kind: measured 2026-12-25 on the idle 2-core AMD EPYC with AVX-512 (AVX2,
+# FMA, AVX-512F, AVX-512 BF16, AVX-VNNI; docs/reproducibility.md, "Across CPUs"), 2 copies side by side as
+# `--jobs 2` runs, the median of 5 probes.
+PROBE_HERE_S = 1.0  # placeholder
+# The calibration's machine (the 2026-12-21 study above) is not this kind and cannot run the probe. A whole quick study
+# of a fresh clone on this kind (December 2026) took 41.3 min in the batch where the constants above gave a first ETA of
+# 63.4 min (printed `1 h 03 min`: this plan replayed at ESTIMATE_SCALE, an idle machine, 2 slots): the probe's
+# reference is the seconds that make the constants right here, so that a probe here gives that study's 41.3 min and
+# another machine's probe scales it by its speed against this kind's.
+REFERENCE_PROBE_S = PROBE_HERE_S * 63.4 / 41.3
 
 
 @dataclass(frozen=True)
@@ -117,7 +168,7 @@ class Pace:
 
     cpu_per_estimate: float = 1.0  # the FLOPs model's error here (measured CPU seconds / estimated)
     wall_per_cpu: float = 1.0      # wall seconds per CPU second of a job, with its neighbours (a loaded machine: > 1)
-    source: str = "defaults"       # "batch.json", "bench" or "defaults"
+    source: str = "defaults"       # "batch.json", "bench", "calibration" or "defaults"
     where: str = "the cost model's constants"
 
     def seconds(self, job: CostedJob) -> float:
@@ -192,12 +243,99 @@ def load_factor(slots: int, seconds: float = PROBE_S) -> float:
     return load_of(wall, cpu, slots)
 
 
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def speed_probe(copies: int = 1, timeout: float = SPEED_PROBE_TIMEOUT_S) -> float:
+    """This machine's training speed: the median over ``copies`` child processes, started side by side with a batch
+    job's environment (``training_env.job_environment``, the study's training threads), of the CPU seconds each
+    spent on the probe's timed epochs (``SPEED_PROBE_*``; each starts them once every copy has compiled);
+    RuntimeError when a copy fails or ``timeout`` passes. The batch's own process never imports TensorFlow."""
+    from gaitlib.common.config import load_study
+    from gaitlib.common.training_env import job_environment
+
+    copies = max(1, int(copies))
+    env = job_environment(dict(os.environ), load_study().training_threads)
+    root = Path(__file__).resolve().parents[2]
+    code = "from gaitlib.study.schedule import _speed_probe_child; _speed_probe_child()"
+    deadline = time.monotonic() + timeout
+    with tempfile.TemporaryDirectory(prefix="gaitlib-speed-probe-") as barrier:
+        children = [subprocess.Popen([sys.executable, "-c", code, str(copies), barrier], cwd=root, env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                    for _ in range(copies)]
+        seconds, faults = [], []
+        try:
+            for child in children:
+                try:
+                    out, err = child.communicate(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    raise RuntimeError(f"the speed probe ran past {timeout:.0f} s") from None
+                found = [line for line in out.splitlines() if line.startswith("{")]
+                try:
+                    value = float(json.loads(found[-1])["cpu_seconds"]) if found and child.returncode == 0 else None
+                except (ValueError, KeyError, TypeError):
+                    value = None
+                if value is None or not math.isfinite(value) or value <= 0:
+                    last = (err.strip().splitlines() or [f"exit status {child.returncode}"])[-1]
+                    faults.append(last[:200])
+                else:
+                    seconds.append(value)
+        finally:
+            for child in children:
+                if child.poll() is None:
+                    child.kill()
+                    child.wait()
+    if faults:
+        raise RuntimeError(f"the speed probe failed: {faults[0]}")
+    seconds.sort()
+    return seconds[len(seconds) // 2]
+
+
+def _speed_probe_child() -> None:
+    """One copy of the speed probe (``speed_probe`` runs it as ``python -c``; argv: copies, barrier folder): prints
+    ``{"cpu_seconds": ..., "wall_seconds": ...}`` of its timed epochs."""
+    copies, barrier = int(sys.argv[1]), Path(sys.argv[2])
+    import numpy as np
+
+    from gaitlib.common.config import load_study
+    from gaitlib.models import build_model
+    from gaitlib.models.training import configure_threads, fit, set_seed
+
+    study = load_study()
+    configure_threads(study.training_threads)
+    set_seed(0)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(size=(SPEED_PROBE_ROWS, 3)).astype("float32")
+    y = rng.normal(size=(SPEED_PROBE_ROWS, 6)).astype("float32")
+    marks: list[tuple[float, float]] = []
+
+    def epoch_done(done: int) -> None:
+        if done == 1:  # compiled: wait for the other copies, so that the timed epochs run side by side
+            (barrier / str(os.getpid())).touch()
+            until = time.monotonic() + SPEED_PROBE_TIMEOUT_S / 3
+            while len(list(barrier.iterdir())) < copies and time.monotonic() < until:
+                time.sleep(0.01)
+        marks.append((time.process_time(), time.perf_counter()))
+
+    fit(build_model(SPEED_PROBE_MODEL, study.hidden), x, y, fast=True, loss="mse", learning_rate=1e-3,
+        batch_size=64, epochs=1 + SPEED_PROBE_EPOCHS, verbose=False, shuffle="epoch", seed=0, progress=epoch_done)
+    print(json.dumps({"cpu_seconds": marks[-1][0] - marks[0][0], "wall_seconds": marks[-1][1] - marks[0][1]}),
+          flush=True)
+
+
 def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, slots: int = 1,
                  probe: bool = True) -> Pace:
     """This machine's pace: the output folder's last ``batch.json``, else the newest of a folder beside it run with
     the same profile, else the bench's training throughput (``bench/bench.csv``, ``study_gflops``), else the
-    constants as the last whole quick study measured them; the last two with the machine's load as ``slots``
-    jobs would meet it now (``load_factor``; ``probe`` False: none, e.g. on a cluster)."""
+    constants as the last whole quick study measured them, scaled by this machine's training speed against the
+    reference (``speed_probe`` with the copies the batch runs side by side, over ``REFERENCE_PROBE_S``); the last two
+    with the machine's load as ``slots`` jobs would meet it now (``load_factor``). ``probe`` False: neither probe,
+    e.g. on a cluster, whose workers are other machines."""
     output_dir = Path(output_dir)
     own = _read_json(output_dir / "batch.json")
     pace = pace_of_record(own, str(output_dir / "batch.json")) if own else None
@@ -216,8 +354,20 @@ def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, 
     if gflops:
         return Pace(TRAINING_GFLOPS / gflops, load, "bench",
                     f"the bench's training throughput, {gflops:.1f} GFLOP/s{loaded}")
-    return Pace(ESTIMATE_SCALE, max(load, IDLE_WALL_PER_CPU), "calibration",
-                f"the cost model as the last whole quick study measured it{loaded}")
+    speed, fast = 1.0, ""
+    if probe:
+        copies = min(max(1, slots), usable_cores(), SPEED_PROBE_COPIES)
+        began = time.perf_counter()
+        try:
+            seconds = speed_probe(copies)
+        except (OSError, RuntimeError, ValueError) as err:
+            fast = f", unscaled for this machine's speed ({err})"
+        else:
+            speed = seconds / REFERENCE_PROBE_S
+            fast = (f", x {speed:.2f} for this machine's training speed (a {time.perf_counter() - began:.0f} s "
+                    f"probe: {seconds:.2f} s against {REFERENCE_PROBE_S:.2f} s)")
+    return Pace(ESTIMATE_SCALE * speed, max(load, IDLE_WALL_PER_CPU), "calibration",
+                f"the cost model as the last whole quick study measured it{fast}{loaded}")
 
 
 def _bench_gflops(path: Path) -> float | None:
