@@ -72,9 +72,11 @@ def test_batch_writes_seeds_tables_and_claims_and_reports_failures(smoke_batch):
     row = comparisons[(comparisons["a"] == "gru-proposed") & (comparisons["b"] == "dnn-proposed")].iloc[0]
     assert row.n_seeds == 2 and row.ci_low <= row.reduction <= row.ci_high
     claims = pd.read_csv(out / "tables" / "claims.csv", keep_default_na=False).set_index("id")
-    assert set(claims["verdict"]) <= {"holds", "does not hold", "inconclusive", "not run"}
+    from gaitlib.evaluation.statistics import base_verdict
+
+    assert {base_verdict(v) for v in claims["verdict"]} <= {"holds", "does not hold", "inconclusive", "not run"}
     assert (claims.drop(index=4)["verdict"] == "not run").all()  # most models were not run
-    assert claims.loc[4, "verdict"] == "inconclusive"  # the loss ablation ran, on 2 seeds: too few to decide
+    assert claims.loc[4, "verdict"] != "not run"  # the loss ablation ran, on 2 seeds (MIN_SEEDS: they may decide)
     summary = pd.read_csv(out / "tables" / "T5_summary_case1.csv")
     assert (summary.loc[summary["kind"] == "model", "n_seeds"] == 2).all()
     index = (out / "reports" / "index.html").read_text()

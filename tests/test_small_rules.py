@@ -60,12 +60,12 @@ def test_periodic_against_linear_is_a_paired_comparison(study):
     assert fewer[(1, "dnn-proposed-periodic", "dnn-proposed")].interval.n_seeds == 2  # paired on the common seeds
 
 
-def test_t9_shows_no_ci_from_fewer_than_five_seeds():
+def test_t9_shows_no_ci_from_fewer_than_min_seeds():
     from gaitlib.evaluation.continuity_tables import _ci_from_enough_seeds
-    from gaitlib.evaluation.statistics import Interval
+    from gaitlib.evaluation.statistics import MIN_SEEDS, Interval
 
-    assert np.isnan(_ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 2)).ci_low)
-    assert _ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, 5)).ci_low == 0.9
+    assert np.isnan(_ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, MIN_SEEDS - 1)).ci_low)
+    assert _ci_from_enough_seeds(Interval(1.0, 0.9, 1.1, MIN_SEEDS)).ci_low == 0.9
 
 
 def test_the_report_jobs_outputs_are_exactly_what_it_writes(tmp_path, study):

@@ -7,7 +7,9 @@ import re
 import tempfile
 from pathlib import Path
 
-TMP_PATH = re.compile(r"(?:/private)?(?:/tmp|/var/folders)/[^\s|`'\")]*")  # a temporary folder's whole path
+# A temporary folder: pytest's (/tmp/pytest-of-<user>/pytest-<n>/<test>) or another one directly under /tmp; what
+# lies inside it (a file's name) is kept.
+TMP_PATH = re.compile(r"(?:/private)?/tmp(?:/pytest-of-[^/\s]+/pytest-\d+/[^/\s|`'\")]+|/[^/\s|`'\")]+)")
 
 
 def replace_between(text: str, begin: str, end: str, body: str, where: str = "the page") -> str:
@@ -36,5 +38,6 @@ def write_between(page: Path | str, begin: str, end: str, body: str) -> Path:
 
 
 def without_tmp_paths(text: str) -> str:
-    """``text`` with every temporary folder's path shown as ``<tmp>``: a written table names no machine's scratch."""
+    """``text`` with every temporary folder shown as ``<tmp>`` (``<tmp>/cycles.parquet``): a written table names no
+    machine's scratch."""
     return TMP_PATH.sub("<tmp>", text)

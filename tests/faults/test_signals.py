@@ -133,7 +133,9 @@ def test_main_twice_in_one_python_process(copy_of, reference, tmp_path, child_pr
     assert "harness: first main returned 130" in text and "INTERRUPTED train case1 gru-proposed" in text
     assert "harness: KeyboardInterrupt" in text and "harness: second main returned 0" in text, text[-3000:]
     second = text.split("harness: KeyboardInterrupt", 1)[1]
-    assert "ok  train case1 gru-proposed" in second and "ok  report" in second, second[-3000:]
+    assert "ok  train case1 gru-proposed" in second, second[-3000:]  # the stopped job, run again
+    # the report reruns only if the retrained seeds' files differ from those it read (they do not on one machine)
+    assert "ok  report" in second or "skipped  report" in second, second[-3000:]
     same = differences(reference, out)
     assert same == [], same
     record("a Python session that runs `gaitlib.batch.main([...])` twice, the first stopped by SIGINT",
