@@ -144,15 +144,16 @@ ESTIMATE_SCALE = 119.1 / 160.0
 IDLE_WALL_PER_CPU = 125.7 / 119.1  # its jobs' wall against CPU minutes, two side by side on that idle machine
 PROBE_S = 1.0             # the load probe's seconds (``load_factor``)
 # The speed probe (``speed_probe``): a GRU of the study's hidden sizes on fixed random rows, trained on the fast path
-# (compiled epochs, batch 64) in a child process with a batch job's environment; its figure is the CPU seconds of
-# SPEED_PROBE_EPOCHS compiled epochs after the one that compiles, per copy, with as many copies side by side as the
-# batch runs jobs (at most the cores, and SPEED_PROBE_COPIES).
-SPEED_PROBE_MODEL, SPEED_PROBE_ROWS, SPEED_PROBE_EPOCHS, SPEED_PROBE_COPIES = "gru", 8192, 3, 8
+# (compiled epochs, batch 64) in a child process with a batch job's environment; its figure is the CPU seconds of the
+# fastest of SPEED_PROBE_EPOCHS compiled epochs after the one that compiles (the fastest: a passing neighbour's burst
+# left out), the mean over as many copies side by side as the batch runs jobs (at most the cores, SPEED_PROBE_COPIES).
+SPEED_PROBE_MODEL, SPEED_PROBE_ROWS, SPEED_PROBE_EPOCHS, SPEED_PROBE_COPIES = "gru", 8192, 2, 8
 SPEED_PROBE_TIMEOUT_S = 60.0
-# Its seconds on this project's machine kind: measured 2026-12-25 on the idle 2-core AMD EPYC with AVX-512 (AVX2,
-# FMA, AVX-512F, AVX-512 BF16, AVX-VNNI; docs/reproducibility.md, "Across CPUs"), 2 copies side by side as
-# `--jobs 2` runs, the median of 5 probes.
-PROBE_HERE_S = 1.0  # placeholder
+# Its seconds on this project's machine kind: measured 2026-12-25 02:14-02:19 UTC on the idle 2-core AMD EPYC with
+# AVX-512 (AVX2, FMA, AVX-512F, AVX-512 BF16, AVX-VNNI; a KVM guest; docs/reproducibility.md, "Across CPUs"), 2 copies
+# side by side as `--jobs 2` runs, 16 probes with nothing else running: median 0.184 s, mean 0.180 s, from 0.149 to
+# 0.221 s (one probe's spread on that machine: about +-20 %, steady within a probe, changing between probes).
+PROBE_HERE_S = 0.18
 # The calibration's machine (the 2026-12-21 study above) is not this kind and cannot run the probe. A whole quick study
 # of a fresh clone on this kind (December 2026) took 41.3 min in the batch where the constants above gave a first ETA of
 # 63.4 min (printed `1 h 03 min`: this plan replayed at ESTIMATE_SCALE, an idle machine, 2 slots): the probe's
@@ -252,15 +253,16 @@ def usable_cores() -> int:
 
 
 def speed_probe(copies: int = 1, timeout: float = SPEED_PROBE_TIMEOUT_S) -> float:
-    """This machine's training speed: the median over ``copies`` child processes, started side by side with a batch
+    """This machine's training speed: the mean over ``copies`` child processes, started side by side with a batch
     job's environment (``training_env.job_environment``, the study's training threads), of the CPU seconds each
-    spent on the probe's timed epochs (``SPEED_PROBE_*``; each starts them once every copy has compiled);
+    spent on its fastest timed epoch (``SPEED_PROBE_*``; each starts them once every copy has compiled);
     RuntimeError when a copy fails or ``timeout`` passes. The batch's own process never imports TensorFlow."""
     from gaitlib.common.config import load_study
+    from gaitlib.common.processes import with_parent
     from gaitlib.common.training_env import job_environment
 
     copies = max(1, int(copies))
-    env = job_environment(dict(os.environ), load_study().training_threads)
+    env = with_parent(job_environment(dict(os.environ), load_study().training_threads))  # dies with the batch
     root = Path(__file__).resolve().parents[2]
     code = "from gaitlib.study.schedule import _speed_probe_child; _speed_probe_child()"
     deadline = time.monotonic() + timeout
@@ -292,13 +294,15 @@ def speed_probe(copies: int = 1, timeout: float = SPEED_PROBE_TIMEOUT_S) -> floa
                     child.wait()
     if faults:
         raise RuntimeError(f"the speed probe failed: {faults[0]}")
-    seconds.sort()
-    return seconds[len(seconds) // 2]
+    return sum(seconds) / len(seconds)
 
 
 def _speed_probe_child() -> None:
     """One copy of the speed probe (``speed_probe`` runs it as ``python -c``; argv: copies, barrier folder): prints
-    ``{"cpu_seconds": ..., "wall_seconds": ...}`` of its timed epochs."""
+    ``{"cpu_seconds": ..., "wall_seconds": ...}`` of its fastest timed epoch, and every timed epoch's CPU seconds."""
+    from gaitlib.common.processes import die_with_parent
+
+    die_with_parent()
     copies, barrier = int(sys.argv[1]), Path(sys.argv[2])
     import numpy as np
 
@@ -324,8 +328,10 @@ def _speed_probe_child() -> None:
 
     fit(build_model(SPEED_PROBE_MODEL, study.hidden), x, y, fast=True, loss="mse", learning_rate=1e-3,
         batch_size=64, epochs=1 + SPEED_PROBE_EPOCHS, verbose=False, shuffle="epoch", seed=0, progress=epoch_done)
-    print(json.dumps({"cpu_seconds": marks[-1][0] - marks[0][0], "wall_seconds": marks[-1][1] - marks[0][1]}),
-          flush=True)
+    cpu = [b[0] - a[0] for a, b in zip(marks, marks[1:])]
+    wall = [b[1] - a[1] for a, b in zip(marks, marks[1:])]
+    print(json.dumps({"cpu_seconds": min(cpu), "wall_seconds": min(wall), "epochs_cpu_seconds": cpu}), flush=True)
+    os._exit(0)  # TensorFlow's teardown adds a second to the batch's wait and nothing to the figure
 
 
 def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, slots: int = 1,
@@ -364,8 +370,8 @@ def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, 
             fast = f", unscaled for this machine's speed ({err})"
         else:
             speed = seconds / REFERENCE_PROBE_S
-            fast = (f", x {speed:.2f} for this machine's training speed (a {time.perf_counter() - began:.0f} s "
-                    f"probe: {seconds:.2f} s against {REFERENCE_PROBE_S:.2f} s)")
+            fast = (f", x {speed:.2f} for this machine's training speed (its probe: {seconds:.2f} s against "
+                    f"{REFERENCE_PROBE_S:.2f} s, in {time.perf_counter() - began:.0f} s)")
     return Pace(ESTIMATE_SCALE * speed, max(load, IDLE_WALL_PER_CPU), "calibration",
                 f"the cost model as the last whole quick study measured it{fast}{loaded}")
 
