@@ -134,8 +134,8 @@ def start_order(ready: list[CostedJob]) -> list[CostedJob]:
 # measured on this machine is trusted longer than one calibrated elsewhere.
 PRIOR_WEIGHT = {"batch.json": 0.5, "bench": 0.15, "calibration": 0.1, "defaults": 0.05}
 # Measured by the whole quick study whose batch finished 2026-12-21 00:38:33 +0000 (`make study` from a fresh clone,
-# 56 jobs, 2 at a time, on the idle 2-core development machine, an AMD EPYC): its jobs summed to 119.1 CPU-min and
-# 125.7 wall-min (`job_cpu_seconds` and `job_seconds` of that run's outputs/batch.json; per part in
+# 56 jobs, 2 at a time, on an idle 2-core AMD EPYC with AVX-512, docs/performance.md): its jobs summed to 119.1
+# CPU-min and 125.7 wall-min (`job_cpu_seconds` and `job_seconds` of that run's outputs/batch.json; per part in
 # docs/performance.md, "The whole quick study"), where this model estimated 160 CPU-min for its plan when these
 # constants were set (commit 72e841b).
 # ESTIMATE_SCALE is the constants' error, for a machine with no batch.json or bench of its own; a later study's
@@ -154,7 +154,7 @@ SPEED_PROBE_TIMEOUT_S = 60.0
 # side by side as `--jobs 2` runs, 16 probes with nothing else running: median 0.184 s, mean 0.180 s, from 0.149 to
 # 0.221 s (one probe's spread on that machine: about +-20 %, steady within a probe, changing between probes).
 PROBE_HERE_S = 0.18
-# The calibration's machine (the 2026-12-21 study above) is not this kind and cannot run the probe. A whole quick study
+# The calibration (the 2026-12-21 study above) predates the probe, and the code has changed since. A whole quick study
 # of a fresh clone on this kind (December 2026) took 41.3 min in the batch where the constants above gave a first ETA of
 # 63.4 min (printed `1 h 03 min`: this plan replayed at ESTIMATE_SCALE, an idle machine, 2 slots): the probe's
 # reference is the seconds that make the constants right here, so that a probe here gives that study's 41.3 min and
