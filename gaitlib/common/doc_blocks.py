@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
+
+from .runs import write_atomic
 
 # A temporary folder: pytest's (/tmp/pytest-of-<user>/pytest-<n>/<test>) or another one directly under /tmp; what
 # lies inside it (a file's name) is kept.
@@ -22,19 +22,11 @@ def replace_between(text: str, begin: str, end: str, body: str, where: str = "th
 
 
 def write_between(page: Path | str, begin: str, end: str, body: str) -> Path:
-    """Replace the block between ``begin`` and ``end`` of the file ``page`` by ``body``, atomically: a failure
-    leaves the page as it was."""
+    """Replace the block between ``begin`` and ``end`` of the file ``page`` by ``body``, atomically
+    (``runs.write_atomic``): a failure leaves the page as it was."""
     page = Path(page)
     text = replace_between(page.read_text(), begin, end, body, where=str(page))
-    handle, tmp = tempfile.mkstemp(dir=page.parent, prefix=f".{page.name}.")
-    try:
-        with os.fdopen(handle, "w") as out:
-            out.write(text)
-        os.replace(tmp, page)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return page
+    return write_atomic(page, lambda tmp: Path(tmp).write_text(text))
 
 
 def without_tmp_paths(text: str) -> str:
