@@ -188,6 +188,7 @@ def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
     above it)."""
     import dataclasses
 
+    from gaitlib.common.budget import model_family
     from gaitlib.common.config import ParamsError
     from gaitlib.study import schedule
 
@@ -201,7 +202,7 @@ def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
     budget = flop_seconds(_quick_plan(tmp_path, study, recipe="budget"))
     assert converge.keys() == budget.keys() and len(budget) >= 20
     for name, seconds in budget.items():
-        family = schedule.model_family(name.split()[2].split("-")[0])
+        family = model_family(name.split()[2].split("-")[0])
         assert seconds == pytest.approx(converge[name] * budgets[family] / schedule.CONVERGED_EPOCHS), name
     assert flop_seconds(_quick_plan(tmp_path, study, recipe="budget", epochs=7)) == pytest.approx(budget)
     # each family at its own budget; an ensemble at its members'
@@ -219,8 +220,12 @@ def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
     assert schedule.expected_epochs({"recipe": "paper", "epochs": 300}) == 300
     assert schedule.expected_epochs(settings, own, "bigru") == 40
     missing = dataclasses.replace(study, recipe={k: v for k, v in study.recipe.items() if k != "budget"})
-    with pytest.raises(ParamsError, match=r"recipe\.budget\.epochs\.recurrent=None"):
+    with pytest.raises(ParamsError, match=r"study\.yaml: recipe\.budget=None"):
         schedule.training_seconds(["gru"], missing, 1000, 1, settings)
+    no_dense = dataclasses.replace(study, recipe={**study.recipe, "budget": {
+        **study.recipe["budget"], "epochs": {"recurrent": 200, "bidirectional": 40}}})
+    with pytest.raises(ParamsError, match=r"recipe\.budget\.epochs=.*exactly the model families"):
+        schedule.training_seconds(["gru"], no_dense, 1000, 1, settings)
 
 
 @pytest.mark.slow  # a TensorFlow child process: about 6 s

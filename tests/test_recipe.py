@@ -302,9 +302,9 @@ def test_a_missing_budget_block_or_key_is_named():
 
 def test_each_model_trains_its_familys_budget(study):
     from gaitlib import models
-    from gaitlib.models.recipe import model_family
+    from gaitlib.common.budget import model_family
 
-    families = {name: model_family(models.build_model(name, (4, 4, 2))) for name in models.SINGLE_MODELS}
+    families = {name: model_family(models.build_model(name, (4, 4, 2)).name) for name in models.SINGLE_MODELS}
     assert families == {"dnn": "dense", "lstm": "recurrent", "gru": "recurrent", "bilstm": "bidirectional",
                         "bigru": "bidirectional"}
     assert BUDGET.epochs_for(models.build_model("bigru", (4, 4, 2)), 300) == 8  # the profile's epochs not read

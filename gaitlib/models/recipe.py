@@ -37,12 +37,12 @@ from typing import Any
 import keras
 import numpy as np
 
+from gaitlib.common.budget import FAMILIES, SCHEDULES, budget_block, exact_keys, model_family
+
 RECIPES = ("converge", "paper", "budget")
 
 STOP_REASONS = ("converged", "non-finite loss", "epoch cap", "fixed epochs", "budget")
 
-SCHEDULES = ("linear", "cosine")                    # the budget recipe's decay after the warm-up
-FAMILIES = ("dense", "recurrent", "bidirectional")  # the budget recipe's epochs, per model family
 EPSILON = 1e-7                                      # keras.optimizers.Adam's default
 # The fields only the budget recipe reads, and those only the converge recipe reads: ``record`` leaves out the
 # other recipe's, so the converge and paper recipes' records (and so their seeds' fingerprints) are as before.
@@ -97,7 +97,7 @@ class Recipe:
     def epochs_for(self, model: keras.Model, epochs: int) -> int:
         """The epochs a training of ``model`` runs: its family's budget under ``budget`` (the given ``epochs``,
         a profile's, is not read), else ``epochs`` (a cap under ``converge``, fixed under ``paper``)."""
-        return self.budget(model_family(model)) if self.budgeted else int(epochs)
+        return self.budget(model_family(model.name)) if self.budgeted else int(epochs)
 
     def learning_rate(self, peak: float, epochs: int, steps_per_epoch: int):
         """What Adam gets as its learning rate: ``peak`` itself, or under ``budget`` the Keras schedule over
@@ -136,22 +136,6 @@ class Recipe:
 
 
 PAPER = Recipe()
-
-
-def model_family(model: keras.Model) -> str:
-    """The budget recipe's family of a model (``FAMILIES``), from its layers: ``bidirectional`` with a
-    Bidirectional layer, else ``recurrent`` with an LSTM or GRU, else ``dense``."""
-    def layers_of(layer):
-        for inner in getattr(layer, "layers", []):
-            yield inner
-            yield from layers_of(inner)
-
-    found = list(layers_of(model))
-    if any(isinstance(layer, keras.layers.Bidirectional) for layer in found):
-        return "bidirectional"
-    if any(isinstance(layer, (keras.layers.LSTM, keras.layers.GRU)) for layer in found):
-        return "recurrent"
-    return "dense"
 
 
 @keras.saving.register_keras_serializable(package="gaitlib")
@@ -204,10 +188,6 @@ RECIPE_KEYS = {"clipnorm": float, "lr_factor": float, "lr_patience": int, "min_l
                "min_delta": float, "hold_epochs": int, "warmup_epochs": int, "escape_fraction": float}
 
 
-BUDGET_KEYS = {"clipnorm": float, "schedule": str, "warmup_epochs": int, "floor": float, "epsilon": float,
-               "epochs": dict}
-
-
 def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params/study.yaml") -> Recipe:
     """The named recipe: ``converge`` with the thresholds of ``block`` (``recipe`` in study.yaml), ``budget``
     with those of its ``budget`` sub-block, or ``paper``."""
@@ -220,7 +200,7 @@ def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params
     if name == "budget":
         return load_budget(block.get("budget"), where)
     block = {k: v for k, v in block.items() if k != "budget"}  # the budget recipe's own block
-    _exact_keys(block, RECIPE_KEYS, "recipe", where, also=" (and 'budget')")
+    exact_keys(block, RECIPE_KEYS, "recipe", where, also=" (and 'budget')")
     values = {}
     for key, kind in RECIPE_KEYS.items():
         value = block[key]
@@ -236,51 +216,9 @@ def load_recipe(name: str, block: Mapping[str, Any] | None, where: str = "params
     return Recipe(name="converge", **values)
 
 
-def _exact_keys(block: Mapping[str, Any], keys, name: str, where: str, also: str = "") -> None:
-    """ValueError naming ``where``, ``name`` and the unknown and missing keys unless ``block`` has exactly ``keys``."""
-    unknown = sorted(set(block) - set(keys))
-    missing = [k for k in keys if k not in block]
-    if unknown or missing:
-        raise ValueError(f"{where}: '{name}' needs exactly the keys {', '.join(keys)}{also}"
-                         f"{'; unknown: ' + ', '.join(unknown) if unknown else ''}"
-                         f"{'; missing: ' + ', '.join(missing) if missing else ''}")
-
-
 def load_budget(block: Mapping[str, Any] | None, where: str = "params/study.yaml") -> Recipe:
     """The budget recipe from ``recipe.budget`` of study.yaml; ValueError naming the key at fault."""
-    if not isinstance(block, Mapping):
-        raise ValueError(f"{where}: recipe.budget={block!r}: `recipe: budget` needs a mapping with the keys "
-                         f"{', '.join(BUDGET_KEYS)}")
-    _exact_keys(block, BUDGET_KEYS, "recipe.budget", where)
-
-    def number(key: str, value: Any, low: float, low_ok: bool, high: float | None = None,
-               integer: bool = False) -> float:
-        fine = (not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
-                and (value >= low if low_ok else value > low) and (high is None or value < high)
-                and (not integer or int(value) == value))
-        if not fine:
-            wanted = f"{'an integer' if integer else 'a finite number'} {'>=' if low_ok else '>'} {low:g}"
-            raise ValueError(f"{where}: recipe.budget.{key}={value!r}: expected {wanted}"
-                             f"{f' and below {high:g}' if high is not None else ''}")
-        return int(value) if integer else float(value)
-
-    if block["schedule"] not in SCHEDULES:
-        raise ValueError(f"{where}: recipe.budget.schedule={block['schedule']!r}: expected one of "
-                         f"{', '.join(SCHEDULES)}")
-    epochs = block["epochs"]
-    if not isinstance(epochs, Mapping) or set(epochs) != set(FAMILIES):
-        raise ValueError(f"{where}: recipe.budget.epochs={epochs!r}: expected a mapping with exactly the model "
-                         f"families {', '.join(FAMILIES)}")
-    budgets = {family: number(f"epochs.{family}", epochs[family], 1, True, integer=True) for family in FAMILIES}
-    warmup = number("warmup_epochs", block["warmup_epochs"], 0, True, integer=True)
-    shortest = min(budgets, key=budgets.get)
-    if warmup >= budgets[shortest]:
-        raise ValueError(f"{where}: recipe.budget.warmup_epochs={warmup}: must be below every family's budget "
-                         f"(recipe.budget.epochs.{shortest}={budgets[shortest]})")
-    return Recipe(name="budget", clipnorm=number("clipnorm", block["clipnorm"], 0, False),
-                  warmup_epochs=warmup, schedule=block["schedule"],
-                  floor=number("floor", block["floor"], 0, True, high=1),
-                  epsilon=number("epsilon", block["epsilon"], 0, False), budgets=budgets)
+    return Recipe(name="budget", **budget_block(block, where))
 
 
 class _Relative:

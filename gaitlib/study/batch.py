@@ -103,8 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     if fault:  # before any job runs or anything is written
         print(f"error: {fault}", file=sys.stderr)
         return 2
-    jobs = plan(output_dir, profile, data_path, args.cases, models, args.data_seed, tuple(args.only),
-                args.loso_subjects)
+    try:  # the cost model reads study.yaml's recipe block (a budget recipe's epochs)
+        jobs = plan(output_dir, profile, data_path, args.cases, models, args.data_seed, tuple(args.only),
+                    args.loso_subjects)
+    except ParamsError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     client, scheduler = None, None
     try:
         client, scheduler = _connect_cluster(args.scheduler, output_dir)

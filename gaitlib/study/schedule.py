@@ -27,10 +27,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
+
+from gaitlib.common import budget
 
 TRAINING_GFLOPS = 20.0    # the fast path at the study's batch size on one core, two jobs side by side (19-21 measured)
 JOB_START_S = 15.0        # a papermill job before it computes: kernel start, TensorFlow import
@@ -64,26 +66,15 @@ def forward_macs(model: str, hidden: Iterable[int], ensembles: dict[str, tuple[s
     return macs + width * n_outputs
 
 
-def model_family(model: str) -> str:
-    """The budget recipe's family of a single model, by its name (``recipe.model_family`` reads a built model's
-    layers; the batch never imports Keras): ``dense`` for the DNN, ``bidirectional`` for BiLSTM and BiGRU, else
-    ``recurrent``."""
-    return "dense" if model == "dnn" else "bidirectional" if model.startswith("bi") else "recurrent"
-
-
 def budget_epochs(study, model: str) -> int:
-    """The budget recipe's epochs of a single model: its family's in study.yaml's ``recipe.budget.epochs``;
-    ParamsError when that block lacks them."""
+    """The budget recipe's epochs of a single model: its family's in study.yaml's ``recipe.budget``;
+    ParamsError naming the key when that block is not a budget's."""
     from gaitlib.common.config import ParamsError
 
-    family = model_family(model)
-    block = (study.recipe or {}).get("budget")
-    epochs = block.get("epochs") if isinstance(block, Mapping) else None
-    value = epochs.get(family) if isinstance(epochs, Mapping) else None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 1 or int(value) != value:
-        raise ParamsError(f"{study.params_dir / 'study.yaml'}: recipe.budget.epochs.{family}={value!r}: "
-                          f"`recipe: budget` needs a whole number of epochs >= 1 for {model}'s family {family!r}")
-    return int(value)
+    try:
+        return budget.budget_epochs((study.recipe or {}).get("budget"), model, str(study.params_dir / "study.yaml"))
+    except ValueError as error:
+        raise ParamsError(str(error)) from None
 
 
 def expected_epochs(settings: dict[str, Any], study=None, model: str = "") -> int:
