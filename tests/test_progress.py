@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from gaitlib.study import progress as progress_module
+from gaitlib.study.eta import Forecast, Pace, clock, machine_pace, plan_seconds, read_clock
 from gaitlib.study.progress import JobProgress, fraction_done, progress_text, read_progress
-from gaitlib.study.schedule import Forecast, Pace, clock, dependencies, machine_pace, plan_seconds, read_clock
+from gaitlib.study.schedule import dependencies
 
 
 @dataclass
@@ -58,16 +59,16 @@ def _record(folder: Path, profile: str, wall: dict, cpu: dict, estimated: dict) 
 
 
 def test_the_pace_comes_from_the_last_batch_else_one_beside_it_else_the_bench(tmp_path, monkeypatch):
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
     probed = []
 
-    def probe(slots, seconds=schedule.PROBE_S):  # a known load for the probe to find: 3 on 2 slots, none on 1
+    def probe(slots, seconds=eta.PROBE_S):  # a known load for the probe to find: 3 on 2 slots, none on 1
         probed.append(slots)
         return {1: 1.0, 2: 3.0}[slots]
 
-    monkeypatch.setattr(schedule, "load_factor", probe)
-    monkeypatch.setattr(schedule, "speed_probe", lambda copies: schedule.REFERENCE_PROBE_S)  # the reference's speed
+    monkeypatch.setattr(eta, "load_factor", probe)
+    monkeypatch.setattr(eta, "speed_probe", lambda copies: eta.REFERENCE_PROBE_S)  # the reference's speed
     out = tmp_path / "outputs"
     # nothing measured here: the constants as the last whole quick study measured them (docs/performance.md: 119.1
     # CPU-min where the model estimates 160; 125.7 wall-min, two jobs side by side on an idle machine) ...
@@ -109,25 +110,25 @@ def _quick_plan(tmp_path, study, **overrides):
 def test_the_speed_probe_scales_the_first_eta_of_a_machine_with_nothing_measured(tmp_path, study, monkeypatch):
     """No batch.json and no bench: the calibrated constants at this machine's training speed against the reference;
     a machine that takes twice the reference's seconds expects twice the time, one that takes half expects half."""
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
     asked = []
 
     def probe(copies):
         asked.append(copies)
-        return speed * schedule.REFERENCE_PROBE_S
+        return speed * eta.REFERENCE_PROBE_S
 
-    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
-    monkeypatch.setattr(schedule, "speed_probe", probe)
-    monkeypatch.setattr(schedule, "usable_cores", lambda: 2)
+    monkeypatch.setattr(eta, "load_factor", lambda slots, seconds=eta.PROBE_S: 1.0)
+    monkeypatch.setattr(eta, "speed_probe", probe)
+    monkeypatch.setattr(eta, "usable_cores", lambda: 2)
     jobs = _quick_plan(tmp_path, study)
     needs, out = dependencies(jobs), tmp_path / "outputs"
     first = {}
-    here = schedule.PROBE_HERE_S / schedule.REFERENCE_PROBE_S
+    here = eta.PROBE_HERE_S / eta.REFERENCE_PROBE_S
     for speed in (1.0, 2.0, 0.5, here):
         pace = machine_pace(out, "quick", slots=2)
-        assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE * speed)
-        assert pace.wall_per_cpu == pytest.approx(schedule.IDLE_WALL_PER_CPU)  # the load: as before
+        assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(eta.ESTIMATE_SCALE * speed)
+        assert pace.wall_per_cpu == pytest.approx(eta.IDLE_WALL_PER_CPU)  # the load: as before
         assert f"x {speed:.2f} for this machine's training speed" in pace.where
         first[speed] = Forecast(jobs, needs, 2, pace).first
     assert first[2.0] == pytest.approx(2 * first[1.0]) and first[0.5] == pytest.approx(first[1.0] / 2)
@@ -141,13 +142,13 @@ def test_the_speed_probe_scales_the_first_eta_of_a_machine_with_nothing_measured
 
 
 def test_the_speed_probe_runs_only_where_nothing_of_this_machine_paces_it(tmp_path, monkeypatch):
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
     asked = []
-    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
-    monkeypatch.setattr(schedule, "speed_probe", lambda copies: asked.append(copies) or schedule.REFERENCE_PROBE_S)
+    monkeypatch.setattr(eta, "load_factor", lambda slots, seconds=eta.PROBE_S: 1.0)
+    monkeypatch.setattr(eta, "speed_probe", lambda copies: asked.append(copies) or eta.REFERENCE_PROBE_S)
     out = tmp_path / "outputs"
-    assert machine_pace(out, "quick", slots=2, probe=False).cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE)
+    assert machine_pace(out, "quick", slots=2, probe=False).cpu_per_estimate == pytest.approx(eta.ESTIMATE_SCALE)
     assert asked == []  # no probe (a cluster): neither the load's nor the speed's
     machine_pace(out, "quick", slots=2)
     assert len(asked) == 1
@@ -163,23 +164,23 @@ def test_the_speed_probe_runs_only_where_nothing_of_this_machine_paces_it(tmp_pa
 
 
 def test_a_failed_speed_probe_leaves_the_constants_unscaled_and_says_why(tmp_path, monkeypatch):
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
     def probe(copies):
         raise RuntimeError("the speed probe ran past 60 s")
 
-    monkeypatch.setattr(schedule, "load_factor", lambda slots, seconds=schedule.PROBE_S: 1.0)
-    monkeypatch.setattr(schedule, "speed_probe", probe)
+    monkeypatch.setattr(eta, "load_factor", lambda slots, seconds=eta.PROBE_S: 1.0)
+    monkeypatch.setattr(eta, "speed_probe", probe)
     pace = machine_pace(tmp_path / "outputs", "quick", slots=2)
-    assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(schedule.ESTIMATE_SCALE)
+    assert pace.source == "calibration" and pace.cpu_per_estimate == pytest.approx(eta.ESTIMATE_SCALE)
     assert "unscaled for this machine's speed (the speed probe ran past 60 s)" in pace.where
 
 
 def test_the_reference_probe_is_this_machine_kinds_calibrated_to_its_whole_study():
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
-    assert schedule.PROBE_HERE_S > 0  # measured, never a placeholder
-    assert schedule.REFERENCE_PROBE_S == pytest.approx(schedule.PROBE_HERE_S * 63.4 / 41.3)
+    assert eta.PROBE_HERE_S > 0  # measured, never a placeholder
+    assert eta.REFERENCE_PROBE_S == pytest.approx(eta.PROBE_HERE_S * 63.4 / 41.3)
 
 
 def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
@@ -230,7 +231,7 @@ def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):
 
 @pytest.mark.slow  # a TensorFlow child process: about 6 s
 def test_the_speed_probe_times_this_machines_training(child_processes):
-    from gaitlib.study.schedule import speed_probe
+    from gaitlib.study.eta import speed_probe
 
     seconds = speed_probe(1)
     assert 0 < seconds < 60 and np.isfinite(seconds)
@@ -374,7 +375,7 @@ def test_read_clock_refuses_other_text(text):
 
 
 def test_the_load_is_the_cpu_time_the_probes_threads_wanted_over_what_they_got():
-    from gaitlib.study.schedule import load_of
+    from gaitlib.study.eta import load_of
 
     assert load_of(wall=1.0, cpu=4.0, slots=4) == pytest.approx(1.0)  # a core each
     assert load_of(wall=1.0, cpu=2.0, slots=4) == pytest.approx(2.0)  # 4 threads on 2 cores
@@ -385,18 +386,18 @@ def test_the_load_is_the_cpu_time_the_probes_threads_wanted_over_what_they_got()
 
 
 def test_the_load_probe_gives_its_threads_and_measured_seconds_to_the_load(monkeypatch):
-    from gaitlib.study import schedule
+    from gaitlib.study import eta
 
     seen = []
-    monkeypatch.setattr(schedule, "load_of", lambda wall, cpu, slots: seen.append((wall, cpu, slots)) or 2.5)
-    assert schedule.load_factor(3, seconds=0.05) == 2.5
+    monkeypatch.setattr(eta, "load_of", lambda wall, cpu, slots: seen.append((wall, cpu, slots)) or 2.5)
+    assert eta.load_factor(3, seconds=0.05) == 2.5
     [(wall, cpu, slots)] = seen
     assert slots == 3 and wall > 0 and cpu > 0
 
 
 @pytest.mark.slow  # timing-dependent: how the machine's cores are shared while it runs
 def test_the_load_probe_sees_more_slots_than_cores():
-    from gaitlib.study.schedule import load_factor
+    from gaitlib.study.eta import load_factor
 
     cores = len(os.sched_getaffinity(0))
     alone = load_factor(1, seconds=0.3)

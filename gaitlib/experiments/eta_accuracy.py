@@ -21,7 +21,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from gaitlib.study.schedule import read_clock
+from gaitlib.study.eta import read_clock
 
 FRAME = re.compile(r"\[(?P<elapsed>(?:\d+:)?\d+:\d\d) elapsed, ETA (?P<eta>[^|\]]+?)\s*(?:\||\])(?P<rest>[^\[]*)")
 STATE = re.compile(r"study: (?P<jobs>\d+)/(?P<total>\d+) jobs,\s+(?P<cost>\d+)% of the expected cost")

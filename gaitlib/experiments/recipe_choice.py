@@ -18,8 +18,9 @@ BiGRU on Case 2 for the bidirectional family, all with the proposed loss), on th
 in docs/recipe_choice_budget.csv (its columns differ from the old table's: CPU seconds, the kept loss and the
 references the failed-seed rule judges it by), appended as it goes and resumed; then the figure
 docs/images/recipe_choice_budget.png and the table in docs/convergence.md (between the ``BUDGET_BEGIN`` and
-``BUDGET_END`` markers). The kernel initialiser (``he_uniform`` against Keras' ``glorot_uniform``) is not a
-candidate: ``models.build_model`` fixes it, and a recipe does not build the model.
+``BUDGET_END`` markers). The kernel initialiser is a candidate too (``-he``: every layer's input kernel drawn again
+from ``he_uniform`` after ``models.build_model`` has built the model with Keras' default ``glorot_uniform``; the
+recurrent kernels stay orthogonal and the biases zero), for the seeds that fail.
 """
 
 from __future__ import annotations
@@ -73,13 +74,15 @@ SHAPES = ("linear", "cosine")
 PEAKS = (0.01, 0.003)
 BATCHES = (64, 128)
 EPSILONS = (1e-7, 1e-8)  # Keras' default, and a lower one
+INITIALIZERS = ("glorot_uniform", "he_uniform")  # Keras' default (models.build_model's), and a candidate: ``-he``
 LABELS = {"dnn": "DNN", "lstm": "LSTM", "gru": "GRU", "bilstm": "BiLSTM", "bigru": "BiGRU"}
 LOSS = "proposed"        # the seed pool's loss (gaitlib.experiments.seed_pool)
 # The hard runs, hardest first: (case, model, seeds), on the case's training tasks less 2 held back.
 HARD_RUNS = {"lstm-case2": (2, "lstm", (1, 2, 3)),
              "pool-failed": ((1, "dnn", (8, 14)), (1, "gru", (19,))),
              "bigru-case2": (2, "bigru", (1, 2, 3))}  # the bidirectional family's
-BUDGET_COLUMNS = ["candidate", "recipe", "schedule", "budget", "learning_rate", "batch_size", "epsilon", "case",
+BUDGET_COLUMNS = ["candidate", "recipe", "schedule", "budget", "learning_rate", "batch_size", "epsilon",
+                  "initializer", "case",
                   "model", "loss", "seed", "epochs_run", "stop_reason", "final_loss", "best_loss", "no_skill_loss",
                   "noise_floor", "train_rmse_deg", "validation_rmse_deg", "cpu_s", "wall_s"]
 
@@ -91,12 +94,13 @@ class Candidate:
     batch_size: int
     schedule: str           # "converge" for the reference
     budget: int | None      # None: the converge recipe (epochs: CAP as its cap)
+    initializer: str = INITIALIZERS[0]  # the input kernels' initialiser (``with_initializer``)
 
 
 def budget_candidates(study) -> dict[str, Candidate]:
     """name -> candidate: the budget recipe (study.yaml's ``recipe.budget``, its warm-up, floor and clipping) at every
     shape x budget (the same for every family) x peak rate x batch x epsilon, and the converge recipe at each peak
-    rate and batch as the reference."""
+    rate and batch as the reference; each also with ``he_uniform`` kernels (its name ending ``-he``)."""
     from gaitlib.models.recipe import FAMILIES, load_recipe
 
     base = load_recipe("budget", study.recipe)
@@ -113,7 +117,22 @@ def budget_candidates(study) -> dict[str, Candidate]:
                         name = (f"budget-{shape}-{budget}-lr{rate:g}-b{batch}"
                                 f"{'' if epsilon == EPSILONS[0] else f'-eps{epsilon:g}'}")
                         found[name] = Candidate(recipe, rate, batch, shape, budget)
-    return found
+    return {**found, **{f"{name}-he": replace(candidate, initializer=INITIALIZERS[1])
+                        for name, candidate in found.items()}}
+
+
+def with_initializer(model, initializer: str, seed: int):
+    """``model`` with every input kernel (a Dense layer's, an LSTM's or GRU's ``kernel``, both directions of a
+    Bidirectional) drawn again from ``initializer``, seeded by ``seed``; the recurrent kernels and biases as built."""
+    import keras
+
+    if initializer == INITIALIZERS[0]:
+        return model  # what build_model built
+    kernels = [weight for weight in model.weights if weight.path.split("/")[-1] == "kernel"]
+    for k, kernel in enumerate(kernels):
+        kernel.assign(keras.initializers.get({"class_name": initializer, "config": {"seed": seed * 1000 + k}})(
+            kernel.shape, dtype=kernel.dtype))
+    return model
 
 
 def pick(patterns: list[str], known: dict[str, Candidate]) -> list[str]:
@@ -164,7 +183,7 @@ def train_budget_one(output_dir: str, name: str, case: int, model: str, seed: in
     x, y, se = training_arrays(targets, fitted, study)
     x_val, y_val, _ = training_arrays(targets, held, study)
     set_seed(seed)
-    keras_model = build_model(model, study.hidden)
+    keras_model = with_initializer(build_model(model, study.hidden), candidate.initializer, seed)
     wall, cpu = time.perf_counter(), time.process_time()
     history = fit(keras_model, x, pack_targets(y, se), loss=LOSS, learning_rate=candidate.learning_rate,
                   batch_size=candidate.batch_size, epochs=CAP, verbose=False, seed=seed, recipe=candidate.recipe)
@@ -173,7 +192,8 @@ def train_budget_one(output_dir: str, name: str, case: int, model: str, seed: in
     return {"candidate": name, "recipe": candidate.recipe.name, "schedule": candidate.schedule,
             "budget": candidate.budget, "learning_rate": candidate.learning_rate, "batch_size": candidate.batch_size,
             "epsilon": getattr(candidate.recipe, "epsilon", None) if candidate.budget else None,
-            "case": case, "model": model, "loss": LOSS, "seed": seed, "epochs_run": ending["epochs_run"],
+            "initializer": candidate.initializer, "case": case, "model": model, "loss": LOSS, "seed": seed,
+            "epochs_run": ending["epochs_run"],
             "stop_reason": ending["stop_reason"], "final_loss": ending["final_loss"],
             "best_loss": ending["best_loss"], "no_skill_loss": no_skill_loss(y, se, LOSS, study.n_phase),
             "noise_floor": noise_floor(se, LOSS), "train_rmse_deg": _rmse(keras_model, x, y),
@@ -191,6 +211,9 @@ def run_budget(output_dir: Path, names: list[str], runs: list[tuple[int, str, in
     if not (output_dir / "data" / "targets.csv").is_file():
         preprocess("", output_dir)
     done = pd.read_csv(table) if table.is_file() else pd.DataFrame(columns=BUDGET_COLUMNS)
+    if table.is_file() and "initializer" not in done.columns:  # rows from before the initialiser was a candidate
+        done.insert(BUDGET_COLUMNS.index("initializer"), "initializer", INITIALIZERS[0])
+        done.to_csv(table, index=False)
     known = set(zip(done["candidate"], done["case"], done["model"], done["seed"]))
     todo = [(name, case, model, seed) for case, model, seed in runs for name in names
             if (name, case, model, seed) not in known]

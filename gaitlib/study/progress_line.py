@@ -1,5 +1,5 @@
 """The batch's progress line (tqdm): the jobs' expected cost done, the ETA from the cost model at this machine's pace
-(``schedule.Forecast``), and what each running job is training (``progress``), e.g.
+(``eta.Forecast``), and what each running job is training (``progress``), e.g.
 
     study: 12/56 jobs,  31% of the expected cost |######              | [14:02 elapsed, ETA 41 min |
     train case2 bigru-proposed: seed 3/5, epoch 140 | loso AB05: gru seed 1 (2/7)]
@@ -18,8 +18,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .eta import Forecast, Pace, clock
 from .progress import fraction_done, progress_text, read_progress
-from .schedule import Forecast, Pace, clock
 
 BAR_FORMAT = "{desc}, {percentage:3.0f}% of the expected cost |{bar:20}| [{elapsed} elapsed{postfix}]"
 

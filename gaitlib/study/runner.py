@@ -341,8 +341,9 @@ class Runner:
     def run(self, jobs: list[Job]) -> list[Job]:
         """Every job, each once the jobs writing its inputs are done, the longest ready one first; when the
         preprocessing fails, nothing else runs."""
+        from .eta import machine_pace
         from .progress_line import ProgressLine
-        from .schedule import dependencies, machine_pace, previous_cost, start_order
+        from .schedule import dependencies, previous_cost, start_order
 
         self.check_stop()  # one asked for while the batch took its folder over: nothing starts
         for job in jobs:  # the last batch's measured time beats the estimate
