@@ -208,6 +208,8 @@ def part_block(name: str, optional: tuple[str, ...]) -> Callable[[Any], dict[str
     return rule
 
 
+KERNEL_INITIALIZERS = ("glorot_uniform", "he_uniform")  # Keras' default first
+
 RULES: dict[str, Callable[[Any], Any]] = {
     "epochs": positive_int,
     "learning_rate": positive_real,
@@ -226,6 +228,8 @@ RULES: dict[str, Callable[[Any], Any]] = {
     # (clipping, warm-up and decay over each model family's fixed epochs, the last weights: study.yaml's
     # recipe.budget; the profile's epochs not read) or paper
     "recipe": one_of("converge", "paper", "budget"),
+    # every layer's input kernel: Keras' default (the paper's) or he_uniform (docs/convergence.md)
+    "kernel_initializer": one_of(*KERNEL_INITIALIZERS),
     # the batch's per-job time limit, as a multiple of each job's expected cost (gaitlib.study.schedule)
     "job_time_limit": positive_real,
 }
@@ -236,7 +240,7 @@ BATCH_SETTINGS = ("job_time_limit",)  # read by the batch only, so not among a r
 JOB_TIME_LIMIT = 10.0  # a job running 10 x its expected cost (plus the kernel's start timeout) is taken as hung
 
 OPTIONAL: dict[str, Any] = {"search_workers": 0, "periodic": None, "loso": None, "recipe": "converge",
-                            "job_time_limit": JOB_TIME_LIMIT}
+                            "job_time_limit": JOB_TIME_LIMIT, "kernel_initializer": KERNEL_INITIALIZERS[0]}
 
 
 # ---------------------------------------------------------------- whole profiles

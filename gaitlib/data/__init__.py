@@ -1,9 +1,11 @@
-"""Data: the ``InclineExperiment.mat`` loader, the LocoHub phase-indexed reader and writer (``locohub``), the
-synthetic stand-in in the ``.mat`` layout, and preprocessing.
+"""Data: the ``InclineExperiment.mat`` loader, its continuous walks (``continuous``), the LocoHub phase-indexed
+reader and writer (``locohub``), the synthetic stand-in in the ``.mat`` layout (``synth``, its walks
+``synth_walks``), and preprocessing.
 
 Takes in: a data file, ``.mat`` or LocoHub ``.parquet`` (or a folder of them), or none: the synthetic stand-in.
 Gives out: ``GaitData`` (strides per subject, task and joint), then ``Targets`` (the inter-subject mean and SE
-per task, phase and joint, ``data/targets.csv``) and the normalised model inputs.
+per task, phase and joint, ``data/targets.csv``) and the normalised model inputs; and, from a ``.mat`` file's
+``Continuous`` group, ``Walk``s (angles over time, heel strikes, and their phase, speed and incline as truth).
 """
 
 from .loader import (

@@ -1,8 +1,11 @@
-"""Deployment: the NumPy-only gait controller (``controller``), its personalization maths (``personal``),
+"""Deployment: the NumPy-only gait controller (``controller``), its personalization maths (``personal``), the online
+estimator of phase, phase rate, speed and incline with any controller as its measurement model (``estimator``),
 continuous walking through it (``walking``) and the file it reads, on the writing side (``controller_files``).
 
-Takes in: a ``controller.npz`` exported by ``gaitlib.models.export`` or ``gaitlib.baselines.export``, and optionally
-a few strides of one person. Gives out: joint angles and velocities in degrees at any (phase, incline, speed) in the
-trained range, for the population or for that person. Imports only NumPy (and pandas for ``walking``), nothing
-else of ``gaitlib``, so a robot controller can vendor ``controller.py`` and ``personal.py`` as they are.
+Takes in: a ``controller.npz`` exported by ``gaitlib.models.export`` or ``gaitlib.baselines.export``, optionally a
+few strides of one person, and for the estimator a stream of measured joint angles. Gives out: joint angles and
+velocities in degrees at any (phase, incline, speed) in the trained range, for the population or for that person;
+and, sample by sample, the estimated state of the walk. Imports only NumPy (and pandas for ``walking``), nothing
+else of ``gaitlib``, so a robot controller can vendor ``controller.py``, ``personal.py`` and ``estimator.py`` as
+they are.
 """

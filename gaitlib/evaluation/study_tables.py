@@ -15,7 +15,7 @@ from gaitlib.common.config import Study
 from gaitlib.common.runs import study_for, write_atomic, write_csv
 
 from . import claims as claims_check
-from . import personal_tables
+from . import estimation_tables, personal_tables
 from .comparisons import compare_pairs, comparisons_table
 from .continuity_tables import continuity_table
 from .convergence import convergence_summary, failed_by_run, failed_seed_text, run_final_losses
@@ -68,6 +68,9 @@ class StudyTables:
     personal: pd.DataFrame = field(default_factory=pd.DataFrame)  # T10 (docs/study.md 15)
     study: Study | None = None                # the study on the data's task grid these tables were built on
     personal_joints: pd.DataFrame = field(default_factory=pd.DataFrame)  # per joint, for "no joint worse"
+    estimation: pd.DataFrame = field(default_factory=pd.DataFrame)  # T11 (docs/estimation.md)
+    estimation_ranking: pd.DataFrame = field(default_factory=pd.DataFrame)  # T11's ranking against E
+    estimation_trace: pd.DataFrame = field(default_factory=pd.DataFrame)  # T11's figure: one walk
 
     def profiles(self) -> dict[str, list[str]]:
         """{profile: the learned runs made with it ('case1 dnn-proposed')}, from each run's own params.yaml."""
@@ -141,14 +144,18 @@ def build_tables(output_dir: Path | str, study: Study | None = None) -> StudyTab
     compared = compare_pairs(errors, study, settings, errors_by_encoding["periodic"], failed)
     judged = claims_check.judge(E_by_run(errors), compared, study, failed)
     loso = loso_table(output_dir, study)
+    E = error_table(errors, study, failed)
+    estimation = estimation_tables.t11_table(output_dir, study)
     return StudyTables(
+        estimation=estimation, estimation_ranking=estimation_tables.ranking_table(output_dir, study, E),
+        estimation_trace=estimation_tables.trace_frame(output_dir, estimation, study),
         study=study, synthetic=is_synthetic(output_dir), errors=errors, errors_by_encoding=errors_by_encoding,
         settings=settings, failed=failed, final_losses=final,
         missing=missing_runs(errors, study), cases=cases, g_tidy=g_tidy,
         g_wide={case: g_table_wide(tidy, study) for case, tidy in g_tidy.items()},
         summary={case: summary_table(errors, case, study) for case in cases},
         level_walking=level_walking_table(errors, study), loss_ablation=loss_ablation_table(errors, study),
-        E=error_table(errors, study, failed), E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
+        E=E, E_per_seed=seed_errors(errors), comparisons=comparisons_table(compared),
         claims=claims_check.claim_table(judged), claim_details=claims_check.detail_table(judged),
         continuity=continuity_table(output_dir, study, errors_by_encoding),
         loso=loso, loso_budget=loso_budget_note(loso),
@@ -167,7 +174,7 @@ def table_files(cases: list[int]) -> list[str]:
         names += [f"{g_id}_g_case{case}.{ext}" for ext in ("csv", "md", "html")] + [f"{g_id}_g_case{case}_tidy.csv"]
         names += [f"{summary_id}_summary_case{case}.{ext}" for ext in ("csv", "md")]
     for name in ("T7_level_walking", "T8_loss_ablation", "E_summary", "comparisons", "T9_continuity", "loso",
-                 "convergence", "T10_personalization"):
+                 "convergence", "T10_personalization", "T11_estimation", "T11_ranking"):
         names += [f"{name}.csv", f"{name}.md"]
     return names + ["missing_runs.csv", "claims.csv", "claims_detail.csv", "claims.md", "results.md"]
 
@@ -234,6 +241,19 @@ def write_tables(output_dir: Path | str, study: Study | None = None, built: Stud
                    "and what `recommended` chose", synthetic,
                    personal_tables.summary_line(built.personal, study or built.study))
     written += _write_table(built.personal, folder, "T10_personalization", text)
+    estimation = getattr(built, "estimation", pd.DataFrame())
+    ranking = getattr(built, "estimation_ranking", pd.DataFrame())
+    text = caption("T11: online estimation (docs/estimation.md), every model as the measurement model of the EKF: "
+                   "phase (% of the gait cycle), speed (m/s) and incline (deg) RMSE, mean over subjects of each "
+                   "subject's mean over seeds with Student's t 95 % CI over subjects; the phase RMSE's ratio to the "
+                   "basis model (Fieller's paired CI over subjects); kidnap recovery within k strides (Wilson's 95 % "
+                   "CI over trials); loso: held-out people of the LOSO folds, case<c>: the main runs' seeds at the "
+                   "case's test tasks", synthetic,
+                   estimation_tables.summary_line(estimation, ranking, study or built.study))
+    written += _write_table(estimation, folder, "T11_estimation", text)
+    text = caption("T11's ranking: Spearman's rho over models between the phase RMSE as an estimator and the curve "
+                   "error (LOSO RMSE for the folds, E for the main runs), bootstrap 95 % CI over subjects", synthetic)
+    written += _write_table(ranking, folder, "T11_ranking", text)
     written.append(write_csv(built.claims, folder / "claims.csv"))
     written.append(write_csv(built.claim_details, folder / "claims_detail.csv"))
     text = caption("Claims check (docs/study.md sections 10 and 12)", synthetic,

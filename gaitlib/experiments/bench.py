@@ -75,7 +75,8 @@ COLUMNS = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "p
            "fast_peak_fraction", "train_flops_per_sample", "keras_train_flops_per_sample", "plain_first_epoch_s",
            "fast_first_epoch_s", "plain_loss", "fast_loss", "n_samples_measured", "epochs_measured",
            "controller_max_abs_diff_deg", "controller_kb", "numpy_query_blas_threads_us",
-           "numpy_query_blas_threads_p99_us", "numpy_stride_blas_threads_us", "numpy_stride_blas_threads_p99_us"]
+           "numpy_query_blas_threads_p99_us", "numpy_stride_blas_threads_us", "numpy_stride_blas_threads_p99_us",
+           "ekf_step_hip_us", "ekf_step_hip_p99_us", "ekf_step_all_us", "ekf_step_all_p99_us"]
 
 
 def _data(output_dir: Path, quick: bool, study):
@@ -340,6 +341,19 @@ def write(frame: pd.DataFrame, output_dir: Path, quick: bool, peak_note: str, so
          "never imports TensorFlow, as a controller would run it, with one BLAS thread (OPENBLAS_NUM_THREADS=1; "
          "the `numpy_*_blas_threads_*` columns of bench.csv use the default BLAS threads, which on a loaded "
          "machine wait for each other for milliseconds)."),
+        "",
+        "## One step of the online estimator beside one query",
+        "",
+        _markdown_table(frame, ["model", "numpy_query_us", "ekf_step_hip_us", "ekf_step_hip_p99_us", "ekf_step_all_us",
+                                "ekf_step_all_p99_us"],
+                        {"numpy_query_us": "{:.0f}", "ekf_step_hip_us": "{:.0f}", "ekf_step_hip_p99_us": "{:.0f}",
+                         "ekf_step_all_us": "{:.0f}", "ekf_step_all_p99_us": "{:.0f}"}),
+        "",
+        ("One predict and update of `gaitlib.deploy.estimator.GaitEKF` (one filter, B = 1) with the model as its "
+         "measurement model, in microseconds (median and 99th percentile over the steps of a walk the model itself "
+         "makes), in the same TensorFlow-free child and with one BLAS thread as the query: the hip's angle and "
+         "velocity (`hip`), or all three joints' (`all`). A step evaluates the model and its analytic Jacobian at "
+         "three phases, 12 rows through each layer."),
         "",
         *_personal_section(frame),
         *_explorer_section(explorer, Path(output_dir)),

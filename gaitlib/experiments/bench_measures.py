@@ -82,7 +82,7 @@ def _latencies(fn, calls: int, budget_s: float, warmup: int = 3) -> tuple[float,
 CHILD = r"""
 import json, sys, time
 import numpy as np
-from gaitlib.deploy import controller
+from gaitlib.deploy import controller, estimator
 assert "tensorflow" not in sys.modules
 jobs = json.loads(sys.argv[1])
 def lat(fn, calls, budget):
@@ -95,6 +95,27 @@ def lat(fn, calls, budget):
         if t1 > deadline and len(times) >= 10:
             break
     return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
+def ekf_step(ev, joints, e, calls, budget):
+    # one filter (B = 1) tracking a walk the model itself generates, at the middle of its trained range, with the
+    # IMU's noise: the time of one step (predict, Jacobian, update) of params/estimation.yaml's filter
+    model = estimator.MeasurementModel(ev, joints)
+    (s_lo, s_hi), (i_lo, i_hi) = ev.trained_ranges["speed_mps"], ev.trained_ranges["incline_deg"]
+    rates, cross = e["phase_rate_hz"], e["cross_s"]
+    q = [e["phase_q"], (rates[1] - rates[0]) ** 2 / cross["phase_rate_hz"], (s_hi - s_lo) ** 2 / cross["speed_mps"],
+         (i_hi - i_lo) ** 2 / cross["incline_deg"]]
+    gain = estimator.CausalVelocity(e["sample_rate_hz"], e["cutoff_hz"]).noise_gain()
+    r = np.array([1.0, gain] * len(joints)) * e["angle_noise_deg"] ** 2
+    x0 = np.clip(e["state"], [0.0, rates[0], s_lo, i_lo], [1.0, rates[1], s_hi, i_hi])
+    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(np.square(e["sd"])), rates, e["divergence_trace"])
+    dt, n = 1.0 / e["sample_rate_hz"], 500
+    truth = np.stack([np.arange(n) * dt % 1.0, np.ones(n), np.full(n, (s_lo + s_hi) / 2),
+                      np.full(n, (i_lo + i_hi) / 2)], axis=1)
+    z = model(truth) + np.random.default_rng(0).normal(0.0, 1.0, (n, len(r))) * np.sqrt(r)
+    k = [0]
+    def one():
+        ekf.step(z[k[0] % n], dt)
+        k[0] += 1
+    return lat(one, calls, budget)
 phase = np.arange(150) / 149
 out = {}
 for name, path in jobs["paths"].items():
@@ -102,6 +123,8 @@ for name, path in jobs["paths"].items():
     q = lat(lambda: ev(0.5, 0.0, 1.0), jobs["calls"], jobs["budget"])
     s = lat(lambda: ev(phase, 2.5, 1.1), max(20, jobs["calls"] // 10), jobs["budget"])
     out[name] = {"query": q, "stride": s, "stride_values": ev(phase, 2.5, 1.1).tolist()}
+    for set_name, joints in (jobs.get("ekf") or {}).get("sets", {}).items():
+        out[name]["ekf_" + set_name] = ekf_step(ev, joints, jobs["ekf"], max(50, jobs["calls"] // 10), jobs["budget"])
     if "personal_subjects" in ev._spec_arrays:  # personalization from 5 strides, then a personalized query
         strides = ev(phase, 0.0, 1.0)[None] + 2.0 + np.random.default_rng(0).normal(0, 1, (5, 150, 3))
         made = lat(lambda: ev.personalized(strides, 1.0, 0.0), max(10, jobs["calls"] // 100), jobs["budget"])
@@ -112,8 +135,25 @@ print("RESULT " + json.dumps(out))
 """
 
 
-def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, threads: int | None = None) -> dict:
-    """{model: {'query': (median, p99), 'stride': (median, p99), 'stride_values': ...}} from a TF-free child."""
+def ekf_settings(params_dir: Path | None = None) -> dict:
+    """What the bench's EKF step takes from params/estimation.yaml (Q by its rule, R the IMU's noise, the initial
+    state, the rate range) and the measurement sets it times: the hip alone and all three joints."""
+    from gaitlib.common.config import PARAMS_DIR
+    from gaitlib.common.params_files import load_yaml
+
+    raw = load_yaml(Path(params_dir or PARAMS_DIR) / "estimation.yaml")
+    sets = raw["measurement_sets"]
+    return {"sets": {"hip": list(sets["hip"]), "all": list(sets["all"])}, "phase_q": raw["process_noise"]["phase"],
+            "cross_s": raw["process_noise"]["cross_s"], "phase_rate_hz": list(raw["phase_rate_hz"]),
+            "state": list(raw["initial"]["state"]), "sd": list(raw["initial"]["sd"]),
+            "divergence_trace": raw["divergence_trace"], "sample_rate_hz": raw["sample_rate_hz"],
+            "cutoff_hz": raw["velocity_filter"]["cutoff_hz"], "angle_noise_deg": raw["imu"]["angle_noise_deg"]}
+
+
+def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, threads: int | None = None,
+                         ekf: dict | None = None) -> dict:
+    """{model: {'query': (median, p99), 'stride': (median, p99), 'stride_values': ..., 'ekf_<set>': (median, p99)}}
+    from a TF-free child; the EKF's one step per measurement set of ``ekf`` (``ekf_settings()``), if given."""
     import json
     import subprocess
 
@@ -123,7 +163,8 @@ def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, th
             env[key] = str(threads)
     repo = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
-    args = json.dumps({"paths": {k: str(v) for k, v in paths.items()}, "calls": calls, "budget": budget_s})
+    args = json.dumps({"paths": {k: str(v) for k, v in paths.items()}, "calls": calls, "budget": budget_s,
+                       "ekf": ekf})
     done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, env=env, timeout=600,
                           check=False)
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
@@ -217,9 +258,11 @@ def bench_keras_latency(model, study, calls: int, budget_s: float, workdir: Path
 def add_controller_latencies(rows: dict, calls: int, budget_s: float) -> None:
     paths = {name: row.pop("_path") for name, row in rows.items()}
     default = controller_latencies(paths, calls, budget_s)
-    single = controller_latencies(paths, calls, budget_s, threads=1)
+    single = controller_latencies(paths, calls, budget_s, threads=1, ekf=ekf_settings())
     for name, row in rows.items():
         s, d = single[name], default[name]
+        for set_name in ("hip", "all"):  # the EKF's one step (B = 1), one BLAS thread, beside the query
+            row[f"ekf_step_{set_name}_us"], row[f"ekf_step_{set_name}_p99_us"] = s[f"ekf_{set_name}"]
         row.update(numpy_query_us=s["query"][0], numpy_query_p99_us=s["query"][1],
                    numpy_stride_us=s["stride"][0], numpy_stride_p99_us=s["stride"][1],
                    numpy_query_blas_threads_us=d["query"][0], numpy_query_blas_threads_p99_us=d["query"][1],

@@ -300,7 +300,8 @@ def budget_markdown(summary: pd.DataFrame, measured: str) -> str:
                   "failed | above floor | epochs | CPU s / seed | wall s / seed |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for row in group.sort_values("validation_rmse_median").itertuples():
-            name = f"**{row.candidate}** (reference)" if row.recipe == "converge" else row.candidate
+            reference = row.recipe == "converge" and not row.candidate.endswith("-he")  # today's recipe as it is
+            name = f"**{row.candidate}** (reference)" if reference else row.candidate
             lines.append(f"| {name} | {row.validation_rmse_median:.3f} ({row.validation_rmse_worst:.3f}) | "
                          f"{row.train_rmse_median:.3f} | {row.kept_losses} | {row.failed} | "
                          f"{row.above_floor} | {row.epochs} | {row.cpu_s_per_seed:.1f} | {row.wall_s_per_seed:.1f} |")

@@ -1,22 +1,26 @@
-"""The budgeted recipe against today's, on the seed pool: paired by seed, on one machine (docs/convergence.md).
+"""A candidate recipe against today's, on the seed pool: paired by seed, on one machine (docs/convergence.md).
 
-Each pool is ``python -m gaitlib.experiments.seed_pool --recipe R --case K --train-only --docs FOLDER``; this reads
-the pools' CSVs only. Per case and model: E_new / E_old on the seeds that trained under both recipes, with Fieller's
-95 % interval on the paired seeds (and on all seeds), the failed seeds of each recipe by rule, the median epochs and
-the CPU seconds per seed, and whether the new recipe wins by the rule below.
+Each pool is ``python -m gaitlib.experiments.seed_pool --recipe R [--kernel-initializer I] --case K --train-only
+--docs FOLDER``, in ``docs/recipe_proof/<name>_c<K>``; this reads the pools' CSVs only. Per case and model:
+E_new / E_old on the seeds that trained under both, with Fieller's 95 % interval on the paired seeds (and on all
+seeds), the failed seeds of each by rule, the median epochs and the CPU seconds per seed, and whether the candidate
+wins by the rule below. ``COMPARISONS``: ``budget`` (the budget recipe, pools ``budget_c*``) and ``he`` (the converge
+recipe with ``he_uniform`` kernels, pools ``converge-he_c*``), each against ``converge_c*``.
 
-    python -m gaitlib.experiments.recipe_proof --pools docs/recipe_proof            # the table
-    python -m gaitlib.experiments.recipe_proof --pools docs/recipe_proof --write-docs
+    python -m gaitlib.experiments.recipe_proof --comparison budget               # the table
+    python -m gaitlib.experiments.recipe_proof --comparison he --write-docs
 
-The new recipe wins when no model's E is worse (the upper end of the paired interval of E_new / E_old at most
+The candidate wins when no model's E is worse (the upper end of the paired interval of E_new / E_old at most
 ``WORSE_BOUND``), fewer of the Case 1 pool's seeds fail than under the old one and none of LSTM's in Case 2, and
-its CPU time per seed is at most ``CPU_BOUND`` x the old one's.
+its CPU time per seed is at most the comparison's ``cpu_bound`` x the old one's (the budget's point is its time:
+0.6; an initialiser's is its failures: no slower than 1.1).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +35,25 @@ OLD, NEW = "converge", "budget"
 WORSE_BOUND = 1.03
 CPU_BOUND = 0.6
 DOCS = Path(__file__).resolve().parents[2] / "docs"
-BEGIN, END = "<!-- recipe-proof:begin -->", "<!-- recipe-proof:end -->"
+
+
+@dataclass(frozen=True)
+class Comparison:
+    new: str            # the candidate's pools: <new>_c<case>
+    cpu_bound: float
+    what: str           # the candidate, in words
+    marker: str         # its block in docs/convergence.md
+    csv: str            # under docs/
+    figure: str         # under docs/images/
+    old: str = OLD
+
+
+COMPARISONS = {
+    "budget": Comparison(NEW, CPU_BOUND, "the budgeted recipe", "recipe-proof", "recipe_proof.csv",
+                         "recipe_proof_epochs.png"),
+    "he": Comparison("converge-he", 1.1, "he_uniform kernels", "recipe-proof-he", "recipe_proof_he.csv",
+                     "recipe_proof_he_epochs.png"),
+}
 
 
 def read_pool(folder: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
@@ -57,13 +79,13 @@ def _ratio(new: np.ndarray, old: np.ndarray) -> tuple[float, float, float]:
     return float(new.mean() / old.mean()), float(low), float(high)
 
 
-def comparison(found: dict) -> pd.DataFrame:
+def comparison(found: dict, old_name: str = OLD, new_name: str = NEW) -> pd.DataFrame:
     """One row per (case, model) that both recipes trained."""
     rows = []
-    for (recipe, case), (seeds_new, _, _) in sorted(found.items()):
-        if recipe != NEW or (OLD, case) not in found:
+    for (recipe, case), (seeds_new, _, _) in sorted(found.items(), key=lambda item: item[0]):
+        if recipe != new_name or (old_name, case) not in found:
             continue
-        seeds_old = found[OLD, case][0]
+        seeds_old = found[old_name, case][0]
         for model in seeds_new["model"].unique():
             new = seeds_new[seeds_new["model"] == model].set_index("seed")
             old = seeds_old[seeds_old["model"] == model].set_index("seed")
@@ -91,7 +113,7 @@ def comparison(found: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def verdict(table: pd.DataFrame) -> dict[str, object]:
+def verdict(table: pd.DataFrame, cpu_bound: float = CPU_BOUND) -> dict[str, object]:
     """Each criterion of the rule, and whether the new recipe wins."""
     case1, case2 = table[table["case"] == 1], table[(table["case"] == 2) & (table["model"] == "lstm")]
     not_worse = bool(len(table)) and bool((table["ratio_high"] <= WORSE_BOUND).all())
@@ -100,21 +122,22 @@ def verdict(table: pd.DataFrame) -> dict[str, object]:
     cpu = float(table["cpu_s_new"].mul(table["seeds"]).sum() / table["cpu_s_old"].mul(table["seeds"]).sum()) \
         if len(table) else np.nan
     return {"no model worse": not_worse, "fewer Case 1 failures": fewer, "no LSTM Case 2 failure": lstm_case2,
-            "cpu_ratio": cpu, "cpu within bound": bool(cpu <= CPU_BOUND),
-            "wins": not_worse and fewer and lstm_case2 and bool(cpu <= CPU_BOUND)}
+            "cpu_ratio": cpu, "cpu within bound": bool(cpu <= cpu_bound),
+            "wins": not_worse and fewer and lstm_case2 and bool(cpu <= cpu_bound)}
 
 
-def figure(found: dict, path: Path) -> Path:
+def figure(found: dict, path: Path, old: str = OLD, new: str = NEW) -> Path:
     """E against epochs, old and new, one panel per case and model: each seed, and the median of those trained."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(case, model) for (recipe, case), (seeds, _, _) in found.items() for model in seeds["model"]})
+    panels = sorted({(case, model) for (recipe, case), (seeds, _, _) in found.items() if recipe in (old, new)
+                     for model in seeds["model"]})
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), sharey=True, squeeze=False)
     for ax, (case, model) in zip(axes[0], panels):
-        for recipe, color in ((OLD, "tab:red"), (NEW, "tab:blue")):
+        for recipe, color in ((old, "tab:red"), (new, "tab:blue")):
             if (recipe, case) not in found:
                 continue
             seeds, curves, _ = found[recipe, case]
@@ -139,9 +162,10 @@ def figure(found: dict, path: Path) -> Path:
     return path
 
 
-def markdown(table: pd.DataFrame, found: dict) -> str:
-    decided = verdict(table)
-    record = next(iter(found.values()))[2] if found else {}
+def markdown(table: pd.DataFrame, found: dict, chosen: Comparison = COMPARISONS["budget"],
+             name: str = "budget") -> str:
+    decided = verdict(table, chosen.cpu_bound)
+    record = found.get((chosen.new, 1), next(iter(found.values())))[2] if found else {}
     shown = table.assign(model=[LABELS.get(m, m) for m in table["model"]])
     shown["E_new / E_old (trained in both)"] = [f"{r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}]"
                                                 for r in table.itertuples()]
@@ -150,34 +174,41 @@ def markdown(table: pd.DataFrame, found: dict) -> str:
     columns = ["case", "model", "seeds", "seeds_trained_both", "E_old", "E_new", "E_new / E_old (trained in both)",
                "on all seeds", "failed_seeds_old", "failed_seeds_new", "epochs_old", "epochs_new", "cpu_s_old",
                "cpu_s_new", "cpu_ratio"]
-    lines = [f"_Written by `python -m gaitlib.experiments.recipe_proof --write-docs` from the pools under "
-             f"`docs/recipe_proof/` (profile `{record.get('profile')}`, {record.get('jobs')} trainings side by side "
-             f"on {record.get('cpus')} cores of {record.get('cpu', 'an unrecorded CPU')}; E on the test tasks, "
-             "for analysis only; Fieller's 95 % interval on the paired seeds)._", "",
+    command = "--write-docs" if name == "budget" else f"--comparison {name} --write-docs"
+    lines = [f"_Written by `python -m gaitlib.experiments.recipe_proof {command}` from the pools "
+             f"`docs/recipe_proof/{chosen.old}_c*` (old) and `{chosen.new}_c*` (new) (profile "
+             f"`{record.get('profile')}`, {record.get('jobs')} trainings side by side on {record.get('cpus')} cores "
+             f"of {record.get('cpu', 'an unrecorded CPU')}; E on the test tasks, for analysis only; Fieller's 95 % "
+             "interval on the paired seeds)._", "",
              shown[columns].to_markdown(index=False, floatfmt=".3g"), "",
              f"The rule: no model worse (every upper bound <= {WORSE_BOUND}): {decided['no model worse']}; fewer "
              f"Case 1 failures: {decided['fewer Case 1 failures']}; no LSTM Case 2 failure: "
              f"{decided['no LSTM Case 2 failure']}; CPU per seed {decided['cpu_ratio']:.2f} x the old recipe's "
-             f"(bound {CPU_BOUND}): {decided['cpu within bound']}. "
-             + ("**The budgeted recipe wins.**" if decided["wins"] else
-                "**The budgeted recipe does not win: the quick profile keeps `converge`.**"), "",
-             "![E against epochs, old and new](images/recipe_proof_epochs.png)", ""]
+             f"(bound {chosen.cpu_bound}): {decided['cpu within bound']}. "
+             + (f"**{chosen.what[0].upper()}{chosen.what[1:]}: the candidate wins.**" if decided["wins"] else
+                f"**{chosen.what[0].upper()}{chosen.what[1:]}: the candidate does not win; the quick profile keeps "
+                f"`{chosen.old}` as it is.**"), "",
+             f"![E against epochs, old and new](images/{chosen.figure})", ""]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pools", default=str(DOCS / "recipe_proof"), help="folders <recipe>_c<case> of pools")
+    parser.add_argument("--pools", default=str(DOCS / "recipe_proof"), help="folders <name>_c<case> of pools")
+    parser.add_argument("--comparison", default="budget", choices=sorted(COMPARISONS),
+                        help="which candidate against converge (default: budget)")
     parser.add_argument("--write-docs", action="store_true", help="the table, figure and block in docs/")
     args = parser.parse_args(argv)
+    chosen = COMPARISONS[args.comparison]
     found = pools(Path(args.pools))
-    table = comparison(found)
-    text = markdown(table, found)
+    table = comparison(found, chosen.old, chosen.new)
+    text = markdown(table, found, chosen, args.comparison)
     print(text)
     if args.write_docs:
-        table.to_csv(DOCS / "recipe_proof.csv", index=False, float_format="%.5g")
-        figure(found, DOCS / "images" / "recipe_proof_epochs.png")
-        write_between(DOCS / "convergence.md", BEGIN, END, "\n" + text)
+        table.to_csv(DOCS / chosen.csv, index=False, float_format="%.5g")
+        figure(found, DOCS / "images" / chosen.figure, chosen.old, chosen.new)
+        write_between(DOCS / "convergence.md", f"<!-- {chosen.marker}:begin -->", f"<!-- {chosen.marker}:end -->",
+                      "\n" + text)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ class TestE:
 
 
 def train_one(output_dir: str, model: str, seed: int, profile: str = PROFILE, case: int = CASE,
-              recipe: str | None = None) -> dict:
+              recipe: str | None = None, kernel_initializer: str | None = None) -> dict:
     """One seed of the pool, in a worker process: its run folder, E, record and E against epochs."""
     from gaitlib.common.runs import read_params
     from gaitlib.evaluation.e_statistic import seed_errors
@@ -75,7 +75,7 @@ def train_one(output_dir: str, model: str, seed: int, profile: str = PROFILE, ca
     began, cpu_began = time.perf_counter(), time.process_time()  # the worker's own CPU: its training alone
     with watching(watch):
         run = train_run(output_dir=output_dir, case=case, model=model, loss=LOSS, profile=profile, seeds=[seed],
-                        overrides={"recipe": recipe} if recipe else None)
+                        overrides={"recipe": recipe, "kernel_initializer": kernel_initializer})
     wall_s, cpu_s = time.perf_counter() - began, time.process_time() - cpu_began
     trained = run.seeds[0]
     errors = trained.errors.assign(case=case, model=model, loss=LOSS, kind="model", seed=seed)
@@ -122,7 +122,8 @@ def worker_pool(jobs: int) -> ProcessPoolExecutor:
 
 def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: float = BUDGET_MIN,
                bigru_seeds: int | None = None, docs: Path = DOCS, models: tuple[str, ...] = MODELS,
-               profile: str = PROFILE, case: int = CASE, recipe: str | None = None) -> pd.DataFrame:
+               profile: str = PROFILE, case: int = CASE, recipe: str | None = None,
+               kernel_initializer: str | None = None) -> pd.DataFrame:
     """Train the pool (seed 1 of every model first, to measure its cost), write docs/seed_pool*.csv."""
     from gaitlib.evaluation.failures import seed_failures, seed_loss
     from gaitlib.study.preprocessing import preprocess
@@ -136,7 +137,7 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
     with worker_pool(jobs) as pool:
         def run(tasks: list[tuple[str, int]]) -> None:
             futures = [pool.submit(train_one, str(seed_output(output_dir, model, seed)), model, seed, profile, case,
-                                   recipe)
+                                   recipe, kernel_initializer)
                        for model, seed in tasks]
             for future in as_completed(futures):
                 done = future.result()
@@ -178,6 +179,7 @@ def train_pool(output_dir: Path, seeds: int = SEEDS, jobs: int = 2, budget_min: 
         "wall_min": round(wall_min, 1), "jobs": jobs, "seeds": planned, "first_seed_s": first,
         "reused_seeds": sum(bool(r["reused"]) for r in results), "machine": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(), "profile": profile, "case": case, "recipe": recipe or "the profile's",
+        "kernel_initializer": kernel_initializer or "the profile's",
         "cpu": cpu_description(), "watch_every": WATCH_EVERY}, indent=1))
     print(f"seed pool: {len(table)} seeds in {wall_min:.1f} min -> {docs / SEEDS_CSV}", flush=True)
     return table
@@ -194,6 +196,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--profile", default=PROFILE, help="the recipe's profile (quick; smoke for a trial)")
     parser.add_argument("--case", type=int, default=CASE, help="the case trained and scored (default: 1)")
     parser.add_argument("--recipe", default=None, help="a recipe instead of the profile's (e.g. budget)")
+    parser.add_argument("--kernel-initializer", default=None,
+                        help="the input kernels' initialiser instead of the profile's (e.g. he_uniform)")
     parser.add_argument("--docs", default=str(DOCS), help="where the CSVs, figures and page are")
     parser.add_argument("--analyse", action="store_true", help="only analyse the CSVs")
     parser.add_argument("--train-only", action="store_true", help="train, write the CSVs, analyse nothing")
@@ -201,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     docs = Path(args.docs)
     if not args.analyse:
         train_pool(Path(args.output_dir), args.seeds, args.jobs, args.budget_min, args.bigru_seeds, docs,
-                   tuple(args.models.split(",")), args.profile, args.case, args.recipe)
+                   tuple(args.models.split(",")), args.profile, args.case, args.recipe, args.kernel_initializer)
     if not args.train_only:
         write_docs(docs)
 

@@ -20,11 +20,13 @@ def check_model_name(name: str) -> str:
 
 
 def build_model(name: str, hidden: tuple[int, ...] = (128, 512, 16), n_inputs: int = 3,
-                n_outputs: int = 3, unroll: bool = False) -> keras.Model:
+                n_outputs: int = 3, unroll: bool = False, kernel_initializer: str = "glorot_uniform") -> keras.Model:
     """One trainable model: (batch, 3) normalised inputs -> (batch, 3) angles in degrees.
 
     Recurrent models reshape the input to (batch, 1, 3), one time step, as the paper does.
     ``unroll`` only changes how Keras executes that single step, not the model's maths.
+    ``kernel_initializer``: every layer's input kernel's (Keras' default, the paper's, is ``glorot_uniform``;
+    a profile's ``kernel_initializer`` setting); recurrent kernels stay orthogonal and biases zero.
     """
     check_model_name(name)
     if name in ENSEMBLES:
@@ -34,14 +36,15 @@ def build_model(name: str, hidden: tuple[int, ...] = (128, 512, 16), n_inputs: i
     x = inputs
     if name == "dnn":
         for units in hidden:
-            x = layers.Dense(units, activation="relu")(x)
+            x = layers.Dense(units, activation="relu", kernel_initializer=kernel_initializer)(x)
     else:
         x = layers.Reshape((1, n_inputs))(x)
         for k, units in enumerate(hidden):
             last = k == len(hidden) - 1
-            cell = RECURRENT[name](units, activation="relu", return_sequences=not last, unroll=unroll)
+            cell = RECURRENT[name](units, activation="relu", return_sequences=not last, unroll=unroll,
+                                   kernel_initializer=kernel_initializer)
             x = layers.Bidirectional(cell)(x) if name.startswith("bi") else cell(x)
-    outputs = layers.Dense(n_outputs, activation="linear", name="angles")(x)
+    outputs = layers.Dense(n_outputs, activation="linear", name="angles", kernel_initializer=kernel_initializer)(x)
     return keras.Model(inputs, outputs, name=name)
 
 

@@ -51,8 +51,10 @@ class GaitHyperModel(keras_tuner.HyperModel):
     """Builds one gait model; epochs and batch size are searched in ``fit``, not fixed."""
 
     def __init__(self, model_name: str, hidden: tuple[int, ...], loss: str, search: dict[str, Any], fast: bool,
-                 seed: int = 1, shuffle: str = "epoch", n_inputs: int = 3, recipe: Recipe = PAPER):
+                 seed: int = 1, shuffle: str = "epoch", n_inputs: int = 3, recipe: Recipe = PAPER,
+                 kernel_initializer: str = "glorot_uniform"):
         super().__init__(name=model_name)
+        self.kernel_initializer = kernel_initializer
         self.recipe = recipe  # every trial trains as the final fit will (docs/study.md 16); epochs is its cap
         self.model_name, self.hidden, self.loss, self.search, self.fast = model_name, hidden, loss, search, fast
         self.seed, self.shuffle = int(seed), shuffle
@@ -63,7 +65,8 @@ class GaitHyperModel(keras_tuner.HyperModel):
         return hp.Float("learning_rate", float(low), float(high), sampling="log")
 
     def build(self, hp):
-        model = build_model(self.model_name, self.hidden, n_inputs=self.n_inputs)
+        model = build_model(self.model_name, self.hidden, n_inputs=self.n_inputs,
+                            kernel_initializer=self.kernel_initializer)
         # Registered here so the oracle knows every value before the first trial's fit.
         self._learning_rate(hp)
         hp.Int("epochs", *map(int, self.search["epochs"]))
@@ -82,10 +85,12 @@ class GaitHyperModel(keras_tuner.HyperModel):
 
 
 def search_project(directory: Path | str, case: int, model: str, loss: str, search: dict, seed: int,
-                   *arrays: np.ndarray, recipe: Recipe = PAPER) -> Path:
-    """One tuner folder per model, loss and case, and per search set-up, recipe and data, so runs never
-    resume each other."""
+                   *arrays: np.ndarray, recipe: Recipe = PAPER, kernel_initializer: str = "glorot_uniform") -> Path:
+    """One tuner folder per model, loss and case, and per search set-up, recipe, initialiser and data, so runs
+    never resume each other."""
     setup = [search, seed] if not recipe.converges else [search, seed, recipe.record()]
+    if kernel_initializer != "glorot_uniform":  # the folders of searches made before it was a setting stay theirs
+        setup.append(kernel_initializer)
     digest = hashlib.sha1(json.dumps(setup, sort_keys=True).encode())
     for array in arrays:
         digest.update(np.ascontiguousarray(array).tobytes())
@@ -96,7 +101,8 @@ def search_project(directory: Path | str, case: int, model: str, loss: str, sear
 def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search: dict[str, Any],
                     fit_data: tuple[np.ndarray, np.ndarray], validation_data: tuple[np.ndarray, np.ndarray],
                     project: Path, seed: int, fast: bool = True, shuffle: str = "epoch", search_workers: int = 0,
-                    scheduler: str | None = None, recipe: Recipe = PAPER) -> dict[str, Any]:
+                    scheduler: str | None = None, recipe: Recipe = PAPER,
+                    kernel_initializer: str = "glorot_uniform") -> dict[str, Any]:
     """Run the search and return the best epochs, learning rate and batch size.
 
     ``search_workers`` > 0: KerasTuner's distributed mode with that many tuner processes (see the module
@@ -107,10 +113,11 @@ def bayesian_search(model_name: str, loss: str, hidden: tuple[int, ...], search:
         raise ValueError("seed=0: KerasTuner replaces seed 0 with a random seed; use a non-zero seed")
     if int(search_workers) > 0:
         return distributed_search(model_name, loss, hidden, search, fit_data, validation_data, Path(project), seed,
-                                  int(search_workers), fast, shuffle, scheduler, recipe=recipe)
+                                  int(search_workers), fast, shuffle, scheduler, recipe=recipe,
+                                  kernel_initializer=kernel_initializer)
     tuner = keras_tuner.BayesianOptimization(
         GaitHyperModel(model_name, hidden, loss, search, fast, seed, shuffle, n_inputs=fit_data[0].shape[1],
-                       recipe=recipe),
+                       recipe=recipe, kernel_initializer=kernel_initializer),
         objective=keras_tuner.Objective("val_loss", "min"),
         max_trials=int(search["max_trials"]), seed=int(seed), directory=str(project.parent),
         project_name=project.name, overwrite=False)
@@ -154,7 +161,8 @@ def _tuner(spec: dict[str, Any]) -> keras_tuner.BayesianOptimization:
     project = Path(spec["project"])
     hypermodel = GaitHyperModel(spec["model"], tuple(spec["hidden"]), spec["loss"], spec["search"], spec["fast"],
                                 spec["seed"], spec["shuffle"], n_inputs=spec["n_inputs"],
-                                recipe=Recipe(**spec.get("recipe", PAPER.record())))
+                                recipe=Recipe(**spec.get("recipe", PAPER.record())),
+                                kernel_initializer=spec.get("kernel_initializer", "glorot_uniform"))
     return RecordingBayesianOptimization(
         hypermodel, objective=keras_tuner.Objective("val_loss", "min"), max_trials=int(spec["search"]["max_trials"]),
         seed=int(spec["seed"]), directory=str(project.parent), project_name=project.name, overwrite=False)
@@ -243,7 +251,7 @@ def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], sear
                        fit_data: tuple[np.ndarray, np.ndarray], validation_data: tuple[np.ndarray, np.ndarray],
                        project: Path, seed: int, workers: int, fast: bool = True, shuffle: str = "epoch",
                        scheduler: str | None = None, threads: int | None = None,
-                       recipe: Recipe = PAPER) -> dict[str, Any]:
+                       recipe: Recipe = PAPER, kernel_initializer: str = "glorot_uniform") -> dict[str, Any]:
     """The search in KerasTuner's distributed mode: a chief and ``workers`` tuner processes (module docstring)."""
     if threads is None:
         from gaitlib.common.config import load_study
@@ -257,7 +265,8 @@ def distributed_search(model_name: str, loss: str, hidden: tuple[int, ...], sear
     spec_path.write_text(json.dumps({"project": str(project), "model": model_name, "loss": loss,
                                      "hidden": list(hidden), "search": search, "seed": int(seed), "fast": bool(fast),
                                      "shuffle": shuffle, "n_inputs": int(fit_data[0].shape[1]),
-                                     "threads": int(threads), "recipe": recipe.record()}, indent=1))
+                                     "threads": int(threads), "recipe": recipe.record(),
+                                     "kernel_initializer": kernel_initializer}, indent=1))
     host = _host_towards(scheduler)
     port = _free_port(host)
     address = f"{host}:{port}"

@@ -134,6 +134,15 @@ def write_beyond_figures(output_dir: Path | str, built: StudyTables, study: Stud
         fig = personal_figure(personal, title)
         written.append(write_figure(fig, output_dir / "figures" / "F8_personalization.png"))
         plt.close(fig)
+    trace = getattr(built, "estimation_trace", pd.DataFrame())
+    if len(trace):
+        from .estimation_figure import estimation_figure
+
+        title = synthetic_label("F9: online estimation over one walk: estimated (solid) and true (dashed) phase, "
+                                "speed and incline", synthetic)
+        fig = estimation_figure(trace, title)
+        written.append(write_figure(fig, output_dir / "figures" / "F9_estimation.png"))
+        plt.close(fig)
     return written
 
 

@@ -37,7 +37,7 @@ from gaitlib.evaluation.study_tables import StudyTables, build_tables, failed_te
 from . import figure_files
 from .results import write_results_summary
 
-NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "personal", "tables")
+NOTEBOOK_FOLDERS = ("data", "runs", "baselines", "loso", "personal", "estimation", "tables")
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 KEY_FIGURES = ("F2", "F3", "F4", "F5", "F6")
 EMBEDDED_FIGURES = ("F2", "F3", "F4")            # small: inside index.html
@@ -174,7 +174,9 @@ ALT_TEXT = {"E": "E per model with 95 % CIs over seeds, Case 1 and Case 2, basel
             "loso": "Leave one subject out: RMSE against the held-out subject per model and joint with 95 % CIs "
                     "over subjects, the floor as dashed lines, both settings",
             "F8": "F8: RMSE against the number of calibration strides per personalization method, one panel per "
-                  "population model, with the population level and the LOSO floor as lines"}
+                  "population model, with the population level and the LOSO floor as lines",
+            "F9": "F9: estimated against true phase, speed and incline over one walk, for the best learned model and "
+                  "the basis model"}
 
 
 def _settings_html(output_dir: Path, errors: pd.DataFrame, profiles: dict[str, list[str]]) -> str:
@@ -249,6 +251,20 @@ def _beyond_html(built: StudyTables, figures: Path) -> str:
         parts.append(_frame_html(personal[personal["k"].astype(str).isin(["1", "5"])],
                                  "T10 at k = 1 and 5 (every k: tables/T10_personalization.csv)", digits=3))
         figure = figures / "F8_personalization.png"
+        if figure.is_file():
+            parts.append(_image(figure, _alt(figure)))
+    t11 = getattr(built, "estimation", pd.DataFrame())
+    if len(t11):
+        from gaitlib.evaluation.estimation_tables import summary_line as estimation_line
+
+        parts.append("<h3>Online estimation: every model as the measurement model of an EKF</h3><p>Phase, speed and "
+                     "incline estimated online from the hip angle and its velocity (set hip) or all three joints "
+                     "(set all) along continuous walks; the basis model is the anchor. CIs over subjects. "
+                     f"{html.escape(estimation_line(t11, built.estimation_ranking, built.study or load_study()))}</p>")
+        parts.append(_frame_html(t11, "T11 (tables/T11_estimation.csv)", digits=3))
+        if len(built.estimation_ranking):
+            parts.append(_frame_html(built.estimation_ranking, "T11's ranking against the curve error", digits=3))
+        figure = figures / "F9_estimation.png"
         if figure.is_file():
             parts.append(_image(figure, _alt(figure)))
     t9 = built.continuity

@@ -75,7 +75,7 @@ def results_markdown(output_dir: Path | str, study: Study | None = None, built: 
     lines += ["", "Every check's r and CI: `tables/claims.md`; all comparisons: `tables/comparisons.csv`.", ""]
     lines += timing_section(record) + [SUMMARY_END, ""]
     lines += (_loso_markdown(built.loso, built.loso_budget)
-              + _personal_markdown(built) + _continuity_markdown(built.continuity))
+              + _personal_markdown(built) + _estimation_markdown(built) + _continuity_markdown(built.continuity))
     return "\n".join(lines)
 
 
@@ -84,12 +84,14 @@ def _part_of(job: str) -> str:
         return "loso"
     if job.startswith("personal "):
         return "personal"
+    if job.startswith("estimation "):
+        return "estimation"
     if job.startswith("train ") and job.endswith("-periodic"):
         return "continuity"
     return "report" if job == "report" else "main"
 
 
-PARTS = ("main", "continuity", "loso", "personal", "report")
+PARTS = ("main", "continuity", "loso", "personal", "estimation", "report")
 TIMING_BEGIN, TIMING_END = "<!-- timing:begin -->", "<!-- timing:end -->"
 
 
@@ -200,6 +202,29 @@ def _personal_markdown(built) -> list[str]:
                      + f" | {population:.2f} | {mine['floor_rmse_deg'].iloc[0]:.2f} |")
     return lines + ["", "Trained tasks: those the population model trained on (Case 1's training tasks); other "
                     "tasks: the rest. Every method, k and scope of tasks: `tables/T10_personalization.csv`.", ""]
+
+
+def _estimation_markdown(built) -> list[str]:
+    """T11 in short (docs/estimation.md): per part, model and measurement set, the RMSEs with their CIs over
+    subjects and kidnap recovery within 3 strides; the ranking against the curve error."""
+    from gaitlib.evaluation.estimation_tables import summary_line
+
+    t11 = getattr(built, "estimation", pd.DataFrame())
+    if t11.empty:
+        return []
+    ranking = getattr(built, "estimation_ranking", pd.DataFrame())
+    study = getattr(built, "study", None) or load_study()
+    lines = ["## Online estimation (T11)", "", summary_line(t11, ranking, study),
+             "", "| part | model | set | subjects | phase RMSE % [95 % CI] | speed RMSE m/s | incline RMSE deg "
+             "| phase / basis [95 % CI] | kidnap within 3 strides |", "|---|---|---|---|---|---|---|---|---|"]
+    for row in t11.itertuples():
+        kidnap = getattr(row, "kidnap_3", float("nan"))
+        lines.append(f"| {row.part} | {row.model} | {row.set} | {row.n_subjects} | {row.phase_rmse_pct:.1f} "
+                     f"[{row.phase_rmse_pct_ci_low:.1f}, {row.phase_rmse_pct_ci_high:.1f}] | {row.speed_rmse_mps:.2f} "
+                     f"| {row.incline_rmse_deg:.1f} | {row.phase_ratio:.2f} [{row.phase_ratio_ci_low:.2f}, "
+                     f"{row.phase_ratio_ci_high:.2f}] | {100 * kidnap:.0f} % |")
+    return lines + ["", "Every interval and k, and the ranking: `tables/T11_estimation.csv`, "
+                        "`tables/T11_ranking.csv`.", ""]
 
 
 def _ratio_at(t10: pd.DataFrame, model: str, k: str) -> str:

@@ -26,7 +26,7 @@ from gaitlib.common.profile import PARTS as PROFILE_PARTS
 from gaitlib.common.profile import Profile
 from gaitlib.common.runs import resolve_data_path, resolve_path, sweep_scratch
 
-from .job_plan import PARTS, Job, plan
+from .job_plan import DEFAULT_PARTS, PARTS, Job, plan
 from .runner import Runner, Stopped, StopSignals, summary
 
 
@@ -77,11 +77,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="seed of the synthetic data, not a training seed (default: study.yaml's)")
     parser.add_argument("--force", action="store_true", help="rerun jobs even if their outputs are complete")
     parser.add_argument("--kernel", default=os.environ.get("GAITLIB_KERNEL", "gaitlib"))
-    parser.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS), metavar="PART",
+    parser.add_argument("--only", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS), metavar="PART",
                         help="main: the paper's study (runs, baselines); continuity: the periodic phase-encoding "
                              "ablation (T9, F7); loso: leave one subject out; personal: personalization inside "
-                             "the LOSO folds, which it reads (T10, F8) (default: all four; preprocessing and the "
-                             "report always run)")
+                             "the LOSO folds, which it reads (T10, F8); estimation: phase, speed and incline "
+                             "estimated online by every model on continuous walks, from the LOSO folds and the "
+                             "main runs, which it reads (T11, F9; docs/estimation.md) (default: the first four; "
+                             "preprocessing and the report always run)")
     parser.add_argument("--loso-subjects", nargs="+", default=None, metavar="SUBJECT",
                         help="leave-one-subject-out: only these held-out subjects' folds (default: every subject)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",

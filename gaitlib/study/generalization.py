@@ -10,8 +10,9 @@ get. The one training serves both settings, which differ by the condition alone:
 * ``new-person-new-condition``: tested on Case 1's test tasks of s.
 
 A fold writes ``loso/<setting>/<model>/<subject>/errors.csv`` (and ``params.yaml``) for every
-model and setting, and the model's curves at every grid task (``curves.npz``, in the
-``new-person`` folder) for personalization; ``loso/<setting>/<model>/errors.csv`` gathers the
+model and setting, and, in the ``new-person`` folder, the model's curves at every grid task (``curves.npz``)
+for personalization and its controller file per seed (``fold_controller_name``) for the estimation part;
+``loso/<setting>/<model>/errors.csv`` gathers the
 folds present (rewritten under a lock after each fold, so folds can run as parallel jobs).
 """
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +47,16 @@ from gaitlib.common.runs import (
 from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
 from gaitlib.data import GaitData, load_study_gait
 from gaitlib.data.preprocess import Targets, compute_targets, subject_curves, training_arrays
+from gaitlib.deploy.controller_files import write_controller
 
 TRAINING_CASE = 1  # a fold trains on this case's training tasks; its test tasks are the new conditions
 PERSONAL_SETTING = "new-person"  # personalization reads the fold's curves from this setting's folder (docs/study.md 15)
+def fold_controller_name(seed: int | None) -> str:
+    """A fold model's controller file in its new-person folder: ``controller_seed<k>.npz`` per seed of a learned
+    model, ``controller.npz`` for a baseline (one deterministic fit)."""
+    return "controller.npz" if seed is None else f"controller_seed{int(seed)}.npz"
+
+
 CURVES = "curves.npz"  # a fold's population curves at every grid task (seeds, T, 150, J), degrees
 
 
@@ -119,12 +127,15 @@ def score_fold(fold: Fold, predictions: np.ndarray, tasks: list[Task], seed: int
 
 def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task],
                      part: StudyPart, study: Study, label: str,
-                     ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]]]:
+                     ) -> tuple[dict[tuple[str, int], np.ndarray], dict[str, float], dict[str, dict[int, dict]],
+                                dict[tuple[str, int], tuple[dict, dict]]]:
     """{(model, seed): (tasks, phase, joints)} for the learned models asked for: each single model trained
     once per seed, its curves from its controller (not Keras' predict), each ensemble the mean of its members'
-    curves; the seconds per model; each single model's convergence record per seed (docs/study.md 16)."""
+    curves; the seconds per model; each single model's convergence record per seed (docs/study.md 16); and
+    {(model, seed): (spec, arrays)}, each one's controller file (an ensemble's averages its members)."""
     from gaitlib.deploy.controller_files import controller_of
     from gaitlib.evaluation.run_outputs import predict_tasks
+    from gaitlib.models import ensemble_model
     from gaitlib.models.export import controller_content
     from gaitlib.models.training import configure_threads, set_seed
 
@@ -135,7 +146,7 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
     singles = sorted({m for name in names for m in study.ensembles.get(name, (name,))},
                      key=list(study.model_names).index)
     arrays = training_arrays(fold.targets, train_tasks, study)
-    predictions, seconds, convergence = {}, {}, {}
+    predictions, seconds, convergence, trained, contents = {}, {}, {}, {}, {}
     progress, total = job_progress(), len(singles) * len(part.seeds)
     for number, name in enumerate(singles):
         start = time.perf_counter()
@@ -145,28 +156,36 @@ def _predict_learned(names: list[str], fold: Fold, train_tasks: list[Task], task
             model, history = fit_model(name, "proposed", arrays, dict(part.training), seed, study,
                                        label=f"{label}{name} seed {seed} ", verbose=False)
             convergence.setdefault(name, {})[int(seed)] = history.attrs["convergence"]
-            controller = controller_of(*controller_content(model, study, train_tasks=train_tasks))
-            predictions[name, seed] = predict_tasks(controller, tasks, study)
+            trained[name, seed] = model
+            contents[name, seed] = controller_content(model, study, train_tasks=train_tasks)
+            predictions[name, seed] = predict_tasks(controller_of(*contents[name, seed]), tasks, study)
         seconds[name] = round(time.perf_counter() - start, 1)
     progress.finished(total)
     for name in names:
         if name in study.ensembles:
             for seed in part.seeds:
                 predictions[name, seed] = np.mean([predictions[m, seed] for m in study.ensembles[name]], axis=0)
+                members = [trained[m, seed] for m in study.ensembles[name]]
+                contents[name, seed] = controller_content(ensemble_model(name, members), study,
+                                                          train_tasks=train_tasks)
             convergence[name] = {int(seed): {m: convergence[m][int(seed)] for m in study.ensembles[name]}
                                  for seed in part.seeds}
-    return {key: value for key, value in predictions.items() if key[0] in names}, seconds, convergence
+    return ({key: value for key, value in predictions.items() if key[0] in names}, seconds, convergence,
+            {key: value for key, value in contents.items() if key[0] in names})
 
 
 def _predict_baseline(name: str, fold: Fold, train_tasks: list[Task], tasks: list[Task],
-                      study: Study) -> tuple[np.ndarray, dict[str, Any]]:
-    """A baseline's curves at the fold's tasks from the controller it exports, as a learned model's are."""
+                      study: Study) -> tuple[np.ndarray, dict[str, Any], tuple[dict, dict]]:
+    """A baseline's curves at the fold's tasks from the controller it exports, as a learned model's are; its
+    parameters; its controller file's (spec, arrays)."""
     from gaitlib.baselines import fit_baseline
-    from gaitlib.baselines.export import baseline_controller
+    from gaitlib.baselines.export import baseline_controller_content
+    from gaitlib.deploy.controller_files import controller_of
     from gaitlib.evaluation.run_outputs import predict_tasks
 
     model = fit_baseline(name, fold.targets, train_tasks, study)  # basis: orders by CV on these tasks
-    return predict_tasks(baseline_controller(model, study, train_tasks=train_tasks), tasks, study), model.get_params()
+    content = baseline_controller_content(model, study, train_tasks=train_tasks)
+    return predict_tasks(controller_of(*content), tasks, study), model.get_params(), content
 
 
 @dataclass
@@ -178,6 +197,7 @@ class FoldModel:
     curves: np.ndarray  # (seeds, tasks, 150, joints) degrees
     record: dict[str, Any]
     timing: dict[str, Any] | None = None  # wall seconds, kept apart in timing.yaml: a refit fold's record is unchanged
+    controllers: list[tuple[dict, dict]] = field(default_factory=list)  # per seed: its controller file's content
 
 
 def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: list[Task], profile: Profile,
@@ -186,19 +206,21 @@ def fold_models(models: list[str], fold: Fold, train_tasks: list[Task], tasks: l
     part), as a ``FoldModel``."""
     part = profile.loso
     learned = [m for m in models if m not in BASELINES]
-    predictions, seconds, convergence = (_predict_learned(learned, fold, train_tasks, tasks, part, study, label)
-                                         if learned else ({}, {}, {}))
+    predictions, seconds, convergence, contents = (
+        _predict_learned(learned, fold, train_tasks, tasks, part, study, label) if learned else ({}, {}, {}, {}))
     found = {}
     for name in models:
         if name in BASELINES:
-            pred, params = _predict_baseline(name, fold, train_tasks, tasks, study)
-            found[name] = FoldModel([None], np.asarray(pred)[None], {"baseline_params": params})
+            pred, params, content = _predict_baseline(name, fold, train_tasks, tasks, study)
+            found[name] = FoldModel([None], np.asarray(pred)[None], {"baseline_params": params},
+                                    controllers=[content])
         else:
             record, timing = _without_wall_times(convergence.get(name) or {})
             found[name] = FoldModel(list(part.seeds), np.stack([predictions[name, seed] for seed in part.seeds]),
                                     {"profile": profile.name, "seeds": list(part.seeds),
                                      "training": dict(part.training), "convergence": record},
-                                    {"seconds": seconds.get(name), "wall_s": timing})
+                                    {"seconds": seconds.get(name), "wall_s": timing},
+                                    controllers=[contents[name, seed] for seed in part.seeds])
     return found
 
 
@@ -248,6 +270,8 @@ def run_fold(output_dir: Path | str, gait: GaitData, subject: str, models: list[
                 np.savez(tmp / CURVES, tasks=np.array(tasks, dtype=float), curves=model.curves,
                          seeds=np.array([0 if seed is None else seed for seed in model.seeds]),
                          train_tasks=np.array(train_tasks, dtype=float))
+                for seed, content in zip(model.seeds, model.controllers):  # the estimation part's models
+                    write_controller(tmp / fold_controller_name(seed), *content)
             write_yaml({"setting": SETTINGS[setting], "model": name, "held_out": subject,
                         "train_subjects": [s for s in gait.subjects if s != subject],
                         "train_tasks": [list(t) for t in train_tasks], "test_tasks": [list(t) for t in test_tasks],

@@ -55,8 +55,11 @@ class Job:
         return self.name.replace(" ", "_").replace("/", "_")
 
 
-PARTS = ("main", "continuity", "loso", "personal")  # --only: the paper's study; the periodic ablation; leave one
-# subject out; personalization inside its folds (docs/study.md 15)
+PARTS = ("main", "continuity", "loso", "personal", "estimation")  # --only: the paper's study; the periodic ablation;
+# leave one subject out; personalization inside its folds (docs/study.md 15); online estimation (docs/estimation.md)
+# What a batch runs unless --only says otherwise: online estimation is asked for by name until its filter tracks the
+# stand-in's held-out subjects (docs/estimation.md, "Status").
+DEFAULT_PARTS = ("main", "continuity", "loso", "personal")
 
 
 def _train_job(out: Path, common: dict, study, case: int, model: str, loss: str, profile: str, part: StudyPart,
@@ -100,7 +103,8 @@ def loso_subjects(data_path: str, study) -> list[str]:
 
 
 def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], models: list[str],
-         data_seed: int | None = None, parts: tuple[str, ...] = PARTS, subjects: list[str] | None = None) -> list[Job]:
+         data_seed: int | None = None, parts: tuple[str, ...] = DEFAULT_PARTS,
+         subjects: list[str] | None = None) -> list[Job]:
     """The study's jobs: preprocessing; ``main``: every model x case x loss (all seeds in one job) and
     the baselines; ``continuity``: every learned model with the periodic phase encoding (the
     profile's ``periodic`` seeds); ``loso``: one job per held-out subject, both settings (notebook 05;
@@ -109,7 +113,7 @@ def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], m
     from gaitlib.common.runs import LOSO_BASELINES, fold_dir, loso_dir
     from gaitlib.common.runs import LOSO_SETTINGS as SETTINGS
     from gaitlib.evaluation.study_tables import table_files
-    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING, TRAINING_CASE
+    from gaitlib.study.generalization import CURVES, PERSONAL_SETTING, TRAINING_CASE, fold_controller_name
 
     from .schedule import JOB_START_S, SMALL_JOB_S, training_seconds
 
@@ -147,6 +151,8 @@ def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], m
             outputs = [fold_dir(out, setting, m, subject) / name for setting in SETTINGS for m in loso_models
                        for name in ("errors.csv", "params.yaml")]
             outputs += [fold_dir(out, PERSONAL_SETTING, m, subject) / CURVES for m in loso_models]
+            outputs += [fold_dir(out, PERSONAL_SETTING, m, subject) / fold_controller_name(seed)
+                        for m in loso_models for seed in ((None,) if m in LOSO_BASELINES else fold.seeds)]
             jobs.append(Job(f"loso {subject}", "05_generalization.ipynb",
                             {**common, "setting": "all", "model": loso_models, "profile": profile.name,
                              "seeds": list(fold.seeds), "subject": subject},
@@ -163,6 +169,8 @@ def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], m
                             {**common, "model": personal_models, "subject": subject},
                             out / "personal" / "folds" / f"{subject}.ipynb", outputs,
                             [targets, out / "data" / "source.json", *curves], wave=2, cost=SMALL_JOB_S["personal"]))
+    if "estimation" in parts:
+        jobs += _estimation_jobs(out, common, study, profile, cases, models, data_path, subjects)
     # The report reads every result file (and each run's params.yaml, for like with like); it writes every
     # table, and rebuilds the combined LOSO files from the folds: all of them watched, edited or deleted.
     results = [o for job in jobs[1:] for o in job.outputs if o.suffix in (".csv", ".yaml")]
@@ -172,4 +180,43 @@ def plan(output_dir: Path, profile: Profile, data_path: str, cases: list[int], m
     jobs.append(Job("report", "04_report.ipynb", {"output_dir": str(out)}, out / "tables" / "04_report.ipynb",
                     [*tables_written, *combined], [targets, out / "data" / "continuity.csv", *results], wave=3,
                     cost=SMALL_JOB_S["report"]))
+    return jobs
+
+
+def _estimation_jobs(out: Path, common: dict, study, profile: Profile, cases: list[int], models: list[str],
+                     data_path: str, subjects: list[str] | None) -> list[Job]:
+    """docs/estimation.md: one job per LOSO fold (the profile's first ``subjects`` of the folds), reading the
+    fold's controllers, and one per case, reading the main runs' seeds and the baselines; none trains anything.
+    Missing controllers fail the job, naming the file and what writes it (as a personalization fold does)."""
+    from gaitlib.common.runs import LOSO_BASELINES, baseline_dir, fold_dir
+    from gaitlib.evaluation.estimation import load_settings
+    from gaitlib.study.estimation import RESULT_FILES, estimation_dir
+    from gaitlib.study.generalization import PERSONAL_SETTING, fold_controller_name
+
+    from .schedule import SMALL_JOB_S
+
+    sizes = load_settings(study.params_dir).sizes(profile.name)
+    names = [*models, *LOSO_BASELINES]
+    base = [out / "data" / "targets.csv", out / "data" / "source.json"]
+    parameters = {**common, "model": names, "profile": profile.name}
+    jobs = []
+    folds = loso_subjects(data_path, study) if subjects is None else list(subjects)
+    for subject in folds[:sizes.subjects]:
+        outputs = [estimation_dir(out, "loso", m, subject) / name for m in names for name in RESULT_FILES]
+        controllers = [fold_dir(out, PERSONAL_SETTING, m, subject) / fold_controller_name(seed) for m in names
+                       for seed in ((None,) if m in LOSO_BASELINES else profile.loso.seeds[:sizes.seeds])]
+        jobs.append(Job(f"estimation {subject}", "08_estimation.ipynb",
+                        {**parameters, "part": "loso", "subject": subject},
+                        out / "estimation" / "folds" / f"{subject}.ipynb", outputs, [*base, *controllers], wave=2,
+                        cost=SMALL_JOB_S["estimation"]))
+    for case in cases:
+        outputs = [estimation_dir(out, f"case{case}", m) / name for m in names for name in RESULT_FILES]
+        controllers = [baseline_dir(out, case, m) / "controller.npz" for m in LOSO_BASELINES]
+        controllers += [run_dir(out, case, m, PROPOSED) / ERRORS_SEEDS for m in models]
+        controllers += [seed_dir(out, case, m, PROPOSED, s) / "controller.npz" for m in models
+                        for s in profile.main.seeds[:sizes.seeds]]
+        jobs.append(Job(f"estimation case{case}", "08_estimation.ipynb",
+                        {**parameters, "part": "main", "case": case},
+                        out / "estimation" / f"case{case}" / "08_estimation.ipynb", outputs,
+                        [*base, out / "data" / GRID_FILE, *controllers], wave=2, cost=SMALL_JOB_S["estimation"]))
     return jobs

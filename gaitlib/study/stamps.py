@@ -20,6 +20,9 @@ from .job_plan import Job
 
 NOTEBOOKS = REPO / "notebooks"
 LOCATIONS = ("output_dir", "data_path")  # where, not what: the data file's content is its own stamp entry
+# params/estimation.yaml: the estimation part's settings and the stand-in's walks (written by preprocessing); only
+# these notebooks read it, so editing it reruns no other job
+ESTIMATION_NOTEBOOKS = ("01_preprocess.ipynb", "08_estimation.ipynb")
 
 
 class Stamps:
@@ -49,7 +52,7 @@ class Stamps:
         """What the job's result depends on, part by part, so a rerun can say what changed. Paths are hashed
         relative to the repository or the output folder, so moving either reruns nothing."""
         notebook = NOTEBOOKS / job.notebook
-        return {"notebook": files_digest([notebook], root=REPO),
+        stamp = {"notebook": files_digest([notebook], root=REPO),
                 "parameters": json.dumps({k: v for k, v in job.parameters.items() if k not in LOCATIONS},
                                          sort_keys=True, default=str),
                 "params files": self.params_digest(job.parameters.get("profile")),
@@ -58,6 +61,16 @@ class Stamps:
                 "data file": (data_identity(job.data_file, self.data_cache)["sha256"]
                               if job.data_file and Path(job.data_file).is_file() else job.data_file),
                 "environment": self.environment}
+        if job.notebook in ESTIMATION_NOTEBOOKS:
+            stamp["estimation params"] = self.estimation_digest()
+        return stamp
+
+    def estimation_digest(self) -> str:
+        """params/estimation.yaml's digest (``ESTIMATION_NOTEBOOKS``)."""
+        from gaitlib.evaluation.estimation import PARAMS_FILE
+
+        folder = self.study.params_dir
+        return json.dumps(files_digest([folder / PARAMS_FILE], root=folder), sort_keys=True, default=str)
 
     def record_file(self, job: Job) -> Path:
         """Where the job's last success is recorded."""

@@ -242,14 +242,16 @@ def _fit_single(params, study, targets, train_tasks, output_dir):
         val_data = (x_val, pack_targets(y_val, se_val))
         recipe = study_recipe(settings, study)
         project = search_project(Path(output_dir) / "tuning", params["case"], params["model"], params["loss"],
-                                 settings["search"], params["seed"], *fit_data, *val_data, recipe=recipe)
+                                 settings["search"], params["seed"], *fit_data, *val_data, recipe=recipe,
+                                 kernel_initializer=settings.get("kernel_initializer", "glorot_uniform"))
         print(f"{label}Bayesian search, {settings['search']['max_trials']} trials, validation tasks "
               f"{[list(t) for t in held]}, tuner folder {project}", flush=True)
         best = bayesian_search(params["model"], params["loss"], study.hidden, settings["search"], fit_data,
                                val_data, project, params["seed"], fast=bool(settings.get("fast", True)),
                                shuffle=settings.get("shuffle", "epoch"),
                                search_workers=int(settings.get("search_workers", 0)),
-                               scheduler=os.environ.get("DASK_SCHEDULER_ADDRESS") or None, recipe=recipe)
+                               scheduler=os.environ.get("DASK_SCHEDULER_ADDRESS") or None, recipe=recipe,
+                               kernel_initializer=settings.get("kernel_initializer", "glorot_uniform"))
         best["validation_tasks"] = [list(t) for t in held]
         print(f"{label}best: {best}", flush=True)
         settings = {**settings, **{k: best[k] for k in ("epochs", "learning_rate", "batch_size")}}
@@ -281,7 +283,8 @@ def fit_model(model: str, loss: str, arrays: tuple[np.ndarray, np.ndarray, np.nd
     from gaitlib.models.training import fit
 
     x, y, se = arrays
-    keras_model = build_model(model, study.hidden, n_inputs=x.shape[1])
+    keras_model = build_model(model, study.hidden, n_inputs=x.shape[1],
+                              kernel_initializer=settings.get("kernel_initializer", "glorot_uniform"))
     history = fit(keras_model, x, pack_targets(y, se), fast=bool(settings.get("fast", True)), loss=loss,
                   learning_rate=float(settings["learning_rate"]), batch_size=int(settings["batch_size"]),
                   epochs=int(settings["epochs"]), label=label, shuffle=settings.get("shuffle", "epoch"),
