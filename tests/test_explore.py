@@ -186,6 +186,10 @@ def test_notebook_runs_headless(smoke_batch, tmp_path, child_processes):
     figures = sorted(p.name for p in (tmp_path / "explore").glob("*.png"))
     assert figures == ["explore-walk.png", "explore.png"]
     assert (tmp_path / "explore" / "explore.png").stat().st_size > 20_000
+    from PIL import Image
+
+    with Image.open(tmp_path / "explore" / "explore-walk.png") as walk:
+        assert walk.size[1] > 800, "the walk's figure lacks the estimate's rows (phase, its error, speed, incline)"
     assert not (out / "explore").exists(), "the shared smoke batch was written into"
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from gaitlib.common.params_files import load_yaml
 from gaitlib.common.validation import ParamsError
@@ -394,7 +395,8 @@ def run_filters(controller, joints: tuple[str, ...], walks: list, strides, setti
     start = 0
     for sample in [*at, n_max]:
         if sample > start:
-            states[start:sample] = ekf.run(z[start:sample], dt_s)
+            with threadpool_limits(limits=1, user_api="blas"):  # small products per step: more threads only wait
+                states[start:sample] = ekf.run(z[start:sample], dt_s)
         start = sample
         due = [k for k in kidnaps if k.sample == sample]
         if due:

@@ -3,8 +3,9 @@
 Takes in: a study's output folder (every run's ``controller.npz``, learned or baseline, through
 ``evaluation.run_models``; ``data/targets.csv``; the data's strides). Gives out: any run's hip, knee and ankle
 angles at any (speed, incline) in its trained range beside the data and the basis and interpolation baselines,
-a personalized controller from a few strides, a continuous walk, and the curves and controllers on screen as
-files; ``explorer_widget`` wires it to ipywidgets.
+a personalized controller from a few strides, a continuous walk with the online estimate of its phase, speed and
+incline by the chosen model (``estimate``), and the curves and controllers on screen as files; ``explorer_widget``
+wires it to ipywidgets.
 """
 
 from .app import Explorer, page_query, query_choice

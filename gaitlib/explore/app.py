@@ -1,5 +1,6 @@
 """The explorer: any trained run's joint angles at any (speed, incline) in its trained range, redrawn live, beside
-the data at the nearest grid task, the baselines and a personalized controller; and a continuous walk.
+the data at the nearest grid task, the baselines and a personalized controller; and a continuous walk, with the
+phase, speed and incline an EKF estimates from it online through the chosen controller, against the truth.
 
 ``Explorer`` holds the state and computes what is drawn (tested without a browser); ``Explorer.widget()`` wires it
 to ipywidgets for a notebook or Voilà (``make explore``)."""
@@ -15,15 +16,27 @@ import numpy as np
 
 from gaitlib.common.config import task_key
 from gaitlib.common.runs import GRID_FILE, data_dir
-from gaitlib.deploy.walking import continuous_walk, walk_inputs
+from gaitlib.deploy.walking import continuous_walk
 from gaitlib.evaluation.run_models import RunModel, find_run_models
 
-from .sources import SEED_MEAN, StudyData, chosen_controller, read_strides_csv
+from .estimate import (
+    Estimate,
+    EstimationSettings,
+    WalkTruth,
+    estimate_walk,
+    model_residuals,
+    read_settings,
+    recorded_walk,
+    study_residuals,
+    synthetic_walk,
+)
+from .sources import SEED_MEAN, SeedMean, StudyData, chosen_controller, read_strides_csv
 from .view import PHASE, Curves, PhaseFigure, png, walk_figure, y_limits
 
 PERSONAL_SOURCES = ("none", "held-out subject", "CSV file")
 OVERLAID_BASELINES = ("basis", "interp")  # drawn beside every run, from their controllers
 WALK_STRIDES = 12
+SYNTHETIC_WALK = "synthetic"  # the walk choice of the ramp walk through the chosen controller itself
 
 
 def _signed(value: float, unit: str, digits: int) -> str:
@@ -46,6 +59,10 @@ class Explorer:
         self.personal_note = ""
         self.personal_controller = None
         self.redraw_seconds: list[float] = []
+        self.walk_seconds: list[float] = []  # per walk drawn: the estimate, the figure and its PNG
+        self.walk_choice, self.measurement_set = SYNTHETIC_WALK, ""  # "": the first of params' measurement_sets
+        self._settings: EstimationSettings | None = None
+        self._residuals: dict[tuple, tuple[str, tuple[np.ndarray, np.ndarray]]] = {}  # per run and seed
         self._figures: dict[int, PhaseFigure] = {}
         self._overlays: dict[int, dict] = {}  # per case: the overlaid baselines' controllers
         self._limits = y_limits(self.data.targets.mean, self.data.targets.se, self.data.joints)
@@ -73,6 +90,7 @@ class Explorer:
         seed (a baseline) is that seed, whichever is asked."""
         self.run, self.seed = run, (run.seeds[0] if len(run.seeds) == 1 else seed)
         self.controller = chosen_controller(run, self.seed)
+        self._merged = None  # the seeds' mean as one Controller, made when the walk's estimate first needs it
         if run.case not in self._overlays:  # read once per case: switching runs only looks them up
             self._overlays[run.case] = {r.model: r.controller(clamp=True) for r in self.runs if r.kind == "baseline"
                                         and r.case == run.case and r.model in OVERLAID_BASELINES}
@@ -150,16 +168,104 @@ class Explorer:
         self.redraw_seconds.append(time.perf_counter() - start)
         return image, title
 
+    # ---- the walk and its online estimate --------------------------------------------------------------------
+    @property
+    def settings(self) -> EstimationSettings:
+        """params/estimation.yaml of the study's params folder, read when the walk is first drawn."""
+        if self._settings is None:
+            self._settings = read_settings(self.data.study.params_dir)
+        return self._settings
+
+    def measurement_sets(self) -> list[str]:
+        return list(self.settings.measurement_sets)
+
+    def walk_choices(self) -> list[tuple[str, str]]:
+        """(label, choice) of every walk the tab offers: the synthetic ramp walk, then each recorded walk of the
+        study's data file when it has any (``StudyData.recorded_walks``)."""
+        choices = [("synthetic ramp walk (through the model: exact truth)", SYNTHETIC_WALK)]
+        return choices + [(f"recorded: {label}", key) for key, label in self.data.recorded_walk_labels().items()]
+
+    def choose_walk(self, choice: str | None = None, measurement_set: str | None = None) -> None:
+        """The walk drawn from now on (a ``walk_choices`` choice) and what its filter measures (a key of
+        params/estimation.yaml ``measurement_sets``); ValueError naming the choice when it is not offered."""
+        if choice is not None and choice != self.walk_choice:
+            known = [key for _, key in self.walk_choices()]
+            if choice not in known:
+                raise ValueError(f"walk {choice!r}: not offered (walks: {', '.join(known)})")
+            self.walk_choice = choice
+        if measurement_set is not None:
+            if measurement_set not in self.settings.measurement_sets:
+                raise ValueError(f"{self.settings.source}: no measurement set {measurement_set!r} "
+                                 f"(measurement_sets: {', '.join(self.settings.measurement_sets)})")
+            self.measurement_set = measurement_set
+
+    def walk_truth(self) -> WalkTruth:
+        if self.walk_choice == SYNTHETIC_WALK:
+            return synthetic_walk(self.controller, WALK_STRIDES, self.settings.sample_rate_hz)
+        return recorded_walk(self.data.recorded_walk(self.walk_choice))
+
+    def residuals(self) -> tuple[str, tuple[np.ndarray, np.ndarray]]:
+        """The chosen controller's residuals for R, and where they came from: the study's rule on the data's
+        strides at its training tasks (``estimate.study_residuals``), else, when the strides cannot be read (the
+        data file moved), on the targets' mean there (``estimate.model_residuals``)."""
+        key = (self.run.name, self.run.case, self.run.encoding, self.seed)
+        if key not in self._residuals:
+            note = ""
+            try:
+                found = study_residuals(self._measuring(), self.data.gait(), self.data.study.params_dir)
+            except (OSError, ValueError, KeyError) as err:  # the strides are gone: the targets are still here
+                found, note = None, f" (strides unreadable: {err})"
+            source = "the training strides (the study's rule)"
+            if found is None:
+                found, source = model_residuals(self._measuring(), self.data.targets), f"the targets' means{note}"
+            self._residuals[key] = (source, found)
+        return self._residuals[key]
+
+    def estimate(self, walk: WalkTruth | None = None) -> Estimate:
+        """The EKF along the chosen walk with the chosen controller as measurement model; R: the IMU noise plus
+        the controller's residuals on its training tasks (``residuals``), Q by params' rule."""
+        source, residuals = self.residuals()
+        measurement_set = self.measurement_set or self.measurement_sets()[0]
+        return estimate_walk(self._measuring(), walk or self.walk_truth(), measurement_set, self.settings,
+                             residuals, source)
+
+    def _measuring(self):
+        """The chosen controller as one ``Controller`` (the seeds' mean merged into one), what the EKF measures by."""
+        if isinstance(self.controller, SeedMean):
+            if self._merged is None:
+                self._merged = self.controller.as_controller()
+            return self._merged
+        return self.controller
+
     def walk(self):
-        """The continuous walk (F7's ramps over the trained range) through the chosen controller, and the
-        personalized one when chosen: its figure."""
-        speeds, inclines = self.controller.trained_ranges["speed_mps"], self.controller.trained_ranges["incline_deg"]
-        inputs = walk_inputs(WALK_STRIDES, speed_mps=speeds, incline_deg=inclines)
-        walk = continuous_walk(self.controller, inputs)
-        personal = None if self.personal_controller is None else continuous_walk(self.personal_controller, inputs)
-        title = (f"{self.run.label}, {self.seed_label()}: a continuous walk, speed {speeds[0]:g}-{speeds[1]:g} m/s "
-                 f"and incline {inclines[0]:+g} to {inclines[1]:+g} deg and back, 1 stride/s")
-        return walk_figure(walk, self.data.joints, title, personal)
+        """The chosen walk with the online estimate beside its truth: its figure. The synthetic walk runs F7's
+        ramps over the trained range through the chosen controller (and the personalized one, when chosen)."""
+        truth = self.walk_truth()
+        estimate = self.estimate(truth)
+        label = f"{self.run.label}, {self.seed_label()}"
+        measuring = f"the EKF measuring {', '.join(self.settings.measurement_sets[estimate.measurement_set])}"
+        if truth.synthetic:
+            ranges = self.controller.trained_ranges
+            speeds, inclines = ranges["speed_mps"], ranges["incline_deg"]
+            inputs = truth.truth.rename(columns={"phase_rate_hz": "stride_rate_hz"}).assign(
+                stride=np.cumsum(np.isin(np.arange(len(truth.time_s)), truth.heel_strikes)))
+            walk = inputs.assign(**truth.angles_deg)
+            personal = (None if self.personal_controller is None
+                        else continuous_walk(self.personal_controller, inputs))
+            title = (f"{label}: a continuous walk, speed {speeds[0]:g}-{speeds[1]:g} m/s and incline "
+                     f"{inclines[0]:+g} to {inclines[1]:+g} deg and back, 1 stride/s; {measuring}")
+            return walk_figure(walk, self.data.joints, title, personal, estimate)
+        strides = np.cumsum(np.isin(np.arange(len(truth.time_s)), truth.heel_strikes))
+        walk = truth.truth.assign(stride=strides, **truth.angles_deg)
+        title = f"{label}: a recorded walk, {truth.label}; {measuring}"
+        return walk_figure(walk, self.data.joints, title, None, estimate, walk_label="recorded")
+
+    def walk_png(self) -> bytes:
+        """The walk tab's image; its time (the filter's run, the figure and the PNG) is kept in ``walk_seconds``."""
+        start = time.perf_counter()
+        image = png(self.walk())
+        self.walk_seconds.append(time.perf_counter() - start)
+        return image
 
     # ---- export ---------------------------------------------------------------------------------------------
     def _stem(self) -> str:
@@ -191,7 +297,7 @@ class Explorer:
         image, _ = self.draw()
         phase_file, walk_file = folder / "explore.png", folder / "explore-walk.png"
         phase_file.write_bytes(image)
-        walk_file.write_bytes(png(self.walk()))
+        walk_file.write_bytes(self.walk_png())
         return [phase_file, walk_file]
 
 

@@ -1,6 +1,7 @@
 """What the explorer draws, read from a study's output folder: a run's controller (each seed, or the seeds' mean;
 the runs themselves come from ``evaluation.run_models``, the baselines among them), the data's mean and SE at the
-nearest grid task, and a person's calibration strides (a held-out subject's, or a CSV's)."""
+nearest grid task, a person's calibration strides (a held-out subject's, or a CSV's), and the data file's continuous
+walks, when it has them (``gaitlib.data.continuous``)."""
 
 from __future__ import annotations
 
@@ -56,6 +57,32 @@ class SeedMean:
                      method: str = "recommended") -> "SeedMean":
         return SeedMean([m.personalized(strides_deg, speed_mps, incline_deg, method) for m in self.members])
 
+    def as_controller(self) -> Controller:
+        """One ``Controller`` whose members are every seed's members: the same mean (the seeds hold as many members
+        each), for what needs a ``Controller`` itself (the EKF's measurement model, with its analytic Jacobian)."""
+        first = self.members[0]
+        counts = {len(m.spec.get("members", ())) for m in self.members}
+        if any(m.kind != "keras" or m.personal is not None for m in self.members) or len(counts) != 1:
+            raise ValueError(f"{first.source}: only unpersonalized learned seeds of one architecture merge into one "
+                             "controller")
+        members, arrays = [], {k: v for k, v in first._spec_arrays.items()}
+        for number, seed in enumerate(self.members):
+            rename = {}
+            for member in seed.spec["members"]:
+                layers = []
+                for layer in member["layers"]:
+                    layer = dict(layer)
+                    for key in ("kernel", "bias"):
+                        if key in layer:
+                            layer[key] = rename.setdefault(layer[key], f"seed{number}_{layer[key]}")
+                    if "directions" in layer:
+                        layer["directions"] = [{name: rename.setdefault(ref, f"seed{number}_{ref}")
+                                                for name, ref in d.items()} for d in layer["directions"]]
+                    layers.append(layer)
+                members.append(dict(member, layers=layers))
+            arrays |= {new: seed._spec_arrays[old] for old, new in rename.items()}
+        return Controller(dict(first.spec, members=members), arrays, source=self.source, dtype=first.dtype)
+
 
 @dataclass(frozen=True)
 class NearestTask:
@@ -82,6 +109,8 @@ class StudyData:
                                 {"curves": self.targets.mean, "points": self._normalised(tasks), "tasks": tasks})
         self._gait = None
         self._subjects: list[str] | None = None
+        self._walks: dict | None = None
+        self.walks_note = ""  # why the data file offers no recorded walk, when it offers none
 
     def _normalised(self, tasks: np.ndarray) -> np.ndarray:
         """(N, 2) normalised (speed, incline): where task distances are measured."""
@@ -120,6 +149,45 @@ class StudyData:
                 listed = None
             self._subjects = [str(s) for s in listed] if isinstance(listed, list) else list(self.gait().subjects)
         return list(self._subjects)
+
+    def walks_file(self) -> Path | None:
+        """The data file the study was made from (data/source.json ``source``), where its walks are."""
+        try:
+            source = read_source(self.output_dir).get("source")
+        except (OSError, ValueError):
+            return None
+        return Path(source) if source else None
+
+    def recorded_walks(self) -> dict:
+        """``{"<subject>/<trial>": Walk}``: the data file's continuous walks (its ``Continuous`` group), read once
+        when first asked for; none when the file has no such group, or is gone (``walks_note`` says which)."""
+        if self._walks is None:
+            from gaitlib.data.continuous import has_walks, load_walks
+
+            path, self._walks = self.walks_file(), {}
+            try:
+                if path is None or not path.is_file():
+                    self.walks_note = f"{path or data_dir(self.output_dir) / 'source.json'}: no data file to read walks"
+                elif not has_walks(path):
+                    self.walks_note = f"{path}: no continuous walks (no Continuous group)"
+                else:
+                    side = str(read_source(self.output_dir).get("side") or "right")
+                    walks = load_walks(path, side=side, joints=self.joints)
+                    self._walks = {f"{walk.subject}/{walk.trial}": walk for walk in walks}
+            except (OSError, ValueError) as err:  # DataFileError is a ValueError: a malformed walk, named
+                self.walks_note = str(err)
+        return self._walks
+
+    def recorded_walk_labels(self) -> dict[str, str]:
+        from .estimate import walk_label
+
+        return {key: walk_label(walk) for key, walk in self.recorded_walks().items()}
+
+    def recorded_walk(self, key: str):
+        walks = self.recorded_walks()
+        if key not in walks:
+            raise ValueError(f"{self.walks_file()}: no recorded walk {key!r} (walks: {', '.join(walks) or 'none'})")
+        return walks[key]
 
     def calibration_task(self) -> Task:
         """Where the study's personalization records a person's calibration strides (params ``personalization``)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -15,6 +16,9 @@ from PIL import Image
 from gaitlib.evaluation.labels import label
 
 from .sources import NearestTask
+
+if TYPE_CHECKING:
+    from .estimate import Estimate
 
 PHASE = np.arange(150) / 149
 BASELINE_STYLE = {"basis": dict(color="0.45", lw=0.9, ls="-"), "interp": dict(color="0.45", lw=0.9, ls=":")}
@@ -137,27 +141,61 @@ def y_limits(mean: np.ndarray, se: np.ndarray, joints: tuple[str, ...], margin_d
 
 
 def walk_figure(walk: pd.DataFrame, joints: tuple[str, ...], title: str,
-                personal: pd.DataFrame | None = None) -> Figure:
-    """A continuous walk (``gaitlib.deploy.walking.continuous_walk``): speed and incline over time, then each
-    joint's angle, with the stride boundaries (heel strikes) marked."""
-    figure = Figure(figsize=(13.5, 5.2), dpi=DPI, layout="constrained")
-    axes = figure.subplots(len(joints) + 1, 1, sharex=True)
+                personal: pd.DataFrame | None = None, estimate: "Estimate | None" = None,
+                walk_label: str = "model") -> Figure:
+    """A continuous walk (``gaitlib.deploy.walking.continuous_walk``, or a recording in its columns): speed and
+    incline over time, then each joint's angle (``walk_label``), with the stride boundaries (heel strikes) marked.
+    With ``estimate`` (``explore.estimate.Estimate``): the angles the filter measured, then its phase, phase error,
+    speed and incline against the truth, its RMSEs in the caption below."""
+    rows = len(joints) + (4 if estimate is not None else 1)
+    # the estimate's taller figure has fixed margins: the constrained layout's solver would double its render time
+    figure = Figure(figsize=(13.5, 5.2 if estimate is None else 10.5), dpi=DPI,
+                    layout="constrained" if estimate is None else None)
+    axes = figure.subplots(rows, 1, sharex=True)
+    if estimate is not None:
+        figure.subplots_adjust(left=0.07, right=0.985, top=0.965, bottom=0.095, hspace=0.18)
     time_s = walk["time_s"].to_numpy()
     strikes = time_s[np.flatnonzero(np.diff(walk["stride"].to_numpy())) + 1]
-    axes[0].plot(time_s, walk["speed_mps"], color="C2")
-    axes[0].set_ylabel("speed (m/s)", color="C2")
-    twin = axes[0].twinx()
-    twin.plot(time_s, walk["incline_deg"], color="C4")
-    twin.set_ylabel("incline (deg)", color="C4")
-    for ax, joint in zip(axes[1:], joints):
-        ax.plot(time_s, walk[joint], color="C0", lw=1.2, label="model")
+    joint_axes = axes[1:] if estimate is None else axes[:len(joints)]
+    if estimate is None:
+        axes[0].plot(time_s, walk["speed_mps"], color="C2")
+        axes[0].set_ylabel("speed (m/s)", color="C2")
+        twin = axes[0].twinx()
+        twin.plot(time_s, walk["incline_deg"], color="C4")
+        twin.set_ylabel("incline (deg)", color="C4")
+    for ax, joint in zip(joint_axes, joints):
+        if estimate is not None and f"{joint}_deg" in estimate.measured:
+            ax.plot(time_s, estimate.measured[f"{joint}_deg"], color="0.55", lw=0.6, label="measured (IMU noise)")
+        ax.plot(time_s, walk[joint], color="C0", lw=1.2, label=walk_label)
         if personal is not None:
             ax.plot(time_s, personal[joint], color="C3", lw=1.0, ls="--", label="personalized")
         ax.set_ylabel(f"{joint} (deg)")
+    joint_axes[0].legend(loc="upper right", fontsize=7)
+    if estimate is not None:
+        _estimate_rows(axes[len(joints):], time_s, estimate)
     for ax in axes:
-        for strike in strikes:
-            ax.axvline(strike, color="0.8", lw=0.6, zorder=0)
-    axes[1].legend(loc="upper right", fontsize=7)
-    axes[-1].set_xlabel("time (s); grey lines: heel strikes (phase wraps from 1 to 0)")
+        ax.vlines(strikes, 0, 1, transform=ax.get_xaxis_transform(), color="0.8", lw=0.6, zorder=0)
+    axes[-1].set_xlabel("time (s); grey lines: heel strikes (phase wraps from 1 to 0)"
+                        + ("" if estimate is None else f"\n{estimate.caption()}"))
     figure.suptitle(title, fontsize=10)
     return figure
+
+
+def _estimate_rows(axes, time_s: np.ndarray, estimate: "Estimate") -> None:
+    """Phase, its error (% of the cycle), speed and incline: the filter's estimate (blue) on the truth (black)."""
+    truth, states = estimate.truth_states(), estimate.states
+    phase_ax, error_ax, speed_ax, incline_ax = axes
+    phase_ax.plot(time_s, truth[:, 0], color="k", lw=1.0, label="truth")
+    phase_ax.plot(time_s, states[:, 0], color="C0", lw=1.0, ls="--", label="estimate")
+    phase_ax.set(ylabel="phase (cycles)", ylim=(-0.05, 1.05))
+    phase_ax.legend(loc="upper right", fontsize=7, ncols=2)
+    error_ax.axhline(0.0, color="k", lw=0.6)
+    scored = time_s[estimate.scored]
+    if len(scored):  # what the RMSEs cover
+        error_ax.axvspan(scored[0], scored[-1], color="C3", alpha=0.07, lw=0)
+    error_ax.plot(time_s, 100.0 * estimate.phase_error, color="C3", lw=1.0)
+    error_ax.set_ylabel("phase error\n(% of cycle)")
+    for ax, k, name in ((speed_ax, 2, "speed (m/s)"), (incline_ax, 3, "incline (deg)")):
+        ax.plot(time_s, truth[:, k], color="k", lw=1.0)
+        ax.plot(time_s, states[:, k], color="C0", lw=1.0, ls="--")
+        ax.set_ylabel(name)

@@ -1,6 +1,7 @@
 """The explorer's controls (ipywidgets): run, seed, speed and incline, personalization and export, wired to an
-``Explorer``; every change redraws the view. The walk is drawn when its tab is shown (the first view needs only
-the live one), and nothing is written before a person presses Export."""
+``Explorer``; every change redraws the view. The walk, and its online estimate, is drawn when its tab is shown (the
+first view needs only the live one; the data file's walks are listed then), and nothing is written before a person
+presses Export."""
 
 from __future__ import annotations
 
@@ -8,14 +9,15 @@ import html
 
 import ipywidgets as w
 
+from gaitlib.common.validation import ParamsError
 from gaitlib.deploy.personal import CHOICES
 
-from .app import PERSONAL_SOURCES, Explorer, download_link
+from .app import PERSONAL_SOURCES, SYNTHETIC_WALK, Explorer, download_link
 from .sources import SEED_MEAN, STRIDES_COLUMNS
-from .view import png
 
 LAYOUT = w.Layout(width="420px")
 WALK_TAB = 1
+MEASUREMENT_LABELS = {"hip": "hip only", "all": "all joints"}  # params/estimation.yaml measurement_sets, named
 
 
 class ExplorerWidgets:
@@ -44,13 +46,20 @@ class ExplorerWidgets:
         self.image = w.Image(format="png")
         self.status = w.HTML()
         self.walk_image = w.Image(format="png")
+        self.walk_source = w.Dropdown(options=[("synthetic ramp walk", SYNTHETIC_WALK)], value=SYNTHETIC_WALK,
+                                      description="walk", style=style, layout=w.Layout(width="560px",
+                                                                                       display="none"))
+        self.measurement = w.ToggleButtons(description="measuring", style=style)
+        self.walk_status = w.HTML()
         self._build_personal(style)
         self.export_curve = w.Button(description="Export curve (CSV)", layout=w.Layout(width="200px"))
         self.export_npz = w.Button(description="Export personalized controller.npz",
                                    layout=w.Layout(width="300px"))
         self.exported = w.HTML()
         for control, name in ((self.model, "model"), (self.seed, "seed"), (self.speed, "speed"),
-                              (self.incline, "incline"), (self.image, "image"), (self.walk_image, "walk")):
+                              (self.incline, "incline"), (self.image, "image"), (self.walk_image, "walk"),
+                              (self.walk_source, "walk-source"), (self.measurement, "measurement"),
+                              (self.walk_status, "walk-status")):
             control.add_class(f"explore-{name}")  # stable handles for a browser test
         self._quiet = False  # True while the widgets are set from the explorer, not by a person
         self._refresh_models()
@@ -69,10 +78,14 @@ class ExplorerWidgets:
                                w.VBox([self.speed, self.incline, self.grid_note, self.query])]),
                        self.title, self.image, self.status,
                        w.HBox([self.export_curve, self.export_npz]), self.exported])
-        self.tabs = tabs = w.Tab([live, w.VBox([self.walk_image]), self.personal_box])
+        self.walk_source.observe(lambda _: self._on_walk_choice(), "value")
+        self.measurement.observe(lambda _: self._on_walk_choice(), "value")
+        walk_box = w.VBox([w.HBox([self.walk_source, self.measurement]), self.walk_status, self.walk_image])
+        self.tabs = tabs = w.Tab([live, walk_box, self.personal_box])
         for k, name in enumerate(("live view", "walk", "personalize")):
             tabs.set_title(k, name)
-        self._walk_drawn = False  # for the chosen run and personalization
+        self._walk_drawn = False  # for the chosen run, personalization, walk and measurement set
+        self._walks_listed = False  # the walk choices are read when the walk tab is first shown
         tabs.observe(lambda _: self._walk_if_shown(), "selected_index")
         self.box = w.VBox([tabs])
         self.redraw()
@@ -220,9 +233,46 @@ class ExplorerWidgets:
         note = self.explorer.personal_note
         self.status.value = html.escape(note) if note else ""
 
+    def _list_walks(self) -> None:
+        """The walk tab's choices, the first time it is shown: the recorded walks (offered only when the data file
+        has them) and params/estimation.yaml's measurement sets."""
+        self._walks_listed = True
+        e = self.explorer
+        try:
+            sets = e.measurement_sets()
+        except ParamsError as err:
+            self.walk_status.value = f"<span style='color:#b00'>{html.escape(str(err))}</span>"
+            return
+        choices = e.walk_choices()
+        self._quiet = True
+        self.measurement.options = [(MEASUREMENT_LABELS.get(name, name), name) for name in sets]
+        self.measurement.value = e.measurement_set or sets[0]
+        self.walk_source.options = choices
+        self.walk_source.value = e.walk_choice
+        self.walk_source.layout.display = None if len(choices) > 1 else "none"
+        self._quiet = False
+
+    def _on_walk_choice(self) -> None:
+        if self._quiet:
+            return
+        self.explorer.choose_walk(self.walk_source.value, self.measurement.value)
+        self._walk_stale()
+
     def redraw_walk(self) -> None:
-        self.walk_image.value = png(self.explorer.walk())
-        self._walk_drawn = True
+        if not self._walks_listed:
+            self._list_walks()
+        e = self.explorer
+        self.walk_status.value = "<small>estimating along the walk ...</small>"  # sent before the filter runs
+        try:
+            self.walk_image.value = e.walk_png()
+        except (OSError, ValueError) as err:  # ParamsError is a ValueError: the walk tab's params, named
+            self.walk_status.value = f"<span style='color:#b00'>{html.escape(str(err))}</span>"
+            return
+        finally:
+            self._walk_drawn = True
+        note = "" if len(self.walk_source.options) > 1 else e.data.walks_note
+        self.walk_status.value = (f"<small>drawn in {e.walk_seconds[-1]:.2f} s"
+                                  f"{'; ' + html.escape(note) if note else ''}</small>")
 
     def _walk_stale(self) -> None:
         """The run or personalization changed: redraw the walk now if it is on screen, else when it is shown."""
