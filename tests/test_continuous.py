@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -20,12 +21,12 @@ from gaitlib.data.synth_walks import load_walk_settings, walk_tasks
 
 # The digest of every Gaitcycle dataset (values, dtype, shape, attributes; the walks' `cycles` groups aside) of
 # write_synthetic(path, <params/study.yaml with synthetic.n_subjects = 3>, seed=7), as written by gaitlib/data/synth.py
-# of commit 8acb4ba, before the stand-in had walks: computed once by running that file (git show
-# 8acb4ba:gaitlib/data/synth.py, loaded as gaitlib.data.synth_head) through gaitcycle_digest below. The walks draw
+# of commit 8acb4ba, before the stand-in had walks, in a process with the study's CPU pins: computed once by
+# running that commit's tree so (a git worktree of 8acb4ba) through gaitcycle_digest below. The walks draw
 # from their own stream after every Gaitcycle draw, so the Gaitcycle arrays, and with them every stride
 # load_incline_experiment reads, stay those. A deliberate change of the stand-in's Gaitcycle part (or of
 # params/study.yaml's synthetic block or grid) changes it: recompute it then, the same way, from the new code.
-GAITCYCLE_DIGEST_BEFORE_WALKS = "cdebdeff802b10f18e9e3bf345772faef8e15b2db6a25e09b5b298927aec26d4"
+GAITCYCLE_DIGEST_BEFORE_WALKS = "641026beebf3e14a4b8f57806e77ea11c32e77512968ee1f026fe97973b261b2"  # with the CPU pins
 GRID = np.arange(150) / 149
 
 
@@ -67,11 +68,30 @@ def tiny(tmp_path_factory, study):
 
 # ------------------------------------------------------------------ the Gaitcycle part is untouched
 
-def test_gaitcycle_arrays_are_those_of_the_stand_in_without_walks(three):
-    path, small = three
+WRITE_THREE = """
+import dataclasses, sys
+from gaitlib.common.config import load_study
+from gaitlib.data.synth import write_synthetic
+study = load_study()
+write_synthetic(sys.argv[1], dataclasses.replace(study, synthetic={**study.synthetic, "n_subjects": 3}), seed=7)
+"""
+
+
+def test_gaitcycle_arrays_are_those_of_the_stand_in_without_walks(tmp_path, study):
+    # Written as a batch job writes it, in a process with the study's CPU pins: the stand-in's float bytes depend on
+    # NumPy's CPU dispatch (NPY_DISABLE_CPU_FEATURES), which a process fixes when it imports NumPy.
+    import os
+    import subprocess
+    import sys
+
+    from gaitlib.common.cpu_pins import with_cpu_pins
+
+    path = tmp_path / "three.mat"
+    subprocess.run([sys.executable, "-c", WRITE_THREE, str(path)], env=with_cpu_pins(dict(os.environ)), check=True,
+                   cwd=Path(__file__).resolve().parents[1], timeout=300)
     assert gaitcycle_digest(path) == GAITCYCLE_DIGEST_BEFORE_WALKS
-    gait = load_incline_experiment(path, joints=small.joints)  # the `cycles` groups beside its keys are harmless
-    assert gait.subjects == ["AB01", "AB02", "AB03"] and gait.tasks == small.tasks
+    gait = load_incline_experiment(path, joints=study.joints)  # the `cycles` groups beside its keys are harmless
+    assert gait.subjects == ["AB01", "AB02", "AB03"] and gait.tasks == study.tasks
 
 
 def test_same_seed_same_bytes_other_seed_other_walks(tiny, study, tmp_path):
