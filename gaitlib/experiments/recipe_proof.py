@@ -118,12 +118,12 @@ def verdict(table: pd.DataFrame, cpu_bound: float = CPU_BOUND) -> dict[str, obje
     case1, case2 = table[table["case"] == 1], table[(table["case"] == 2) & (table["model"] == "lstm")]
     not_worse = bool(len(table)) and bool((table["ratio_high"] <= WORSE_BOUND).all())
     fewer = bool(len(case1)) and case1["failed_new"].sum() < case1["failed_old"].sum()
-    lstm_case2 = bool(len(case2)) and int(case2["failed_new"].sum()) == 0
+    lstm_case2 = int(case2["failed_new"].sum()) == 0 if len(case2) else None  # None: no Case 2 pool yet
     cpu = float(table["cpu_s_new"].mul(table["seeds"]).sum() / table["cpu_s_old"].mul(table["seeds"]).sum()) \
         if len(table) else np.nan
     return {"no model worse": not_worse, "fewer Case 1 failures": fewer, "no LSTM Case 2 failure": lstm_case2,
             "cpu_ratio": cpu, "cpu within bound": bool(cpu <= cpu_bound),
-            "wins": not_worse and fewer and lstm_case2 and bool(cpu <= cpu_bound)}
+            "wins": not_worse and fewer and bool(lstm_case2) and bool(cpu <= cpu_bound)}
 
 
 def figure(found: dict, path: Path, old: str = OLD, new: str = NEW) -> Path:
@@ -165,6 +165,7 @@ def figure(found: dict, path: Path, old: str = OLD, new: str = NEW) -> Path:
 def markdown(table: pd.DataFrame, found: dict, chosen: Comparison = COMPARISONS["budget"],
              name: str = "budget") -> str:
     decided = verdict(table, chosen.cpu_bound)
+    lstm_case2 = decided["no LSTM Case 2 failure"]
     record = found.get((chosen.new, 1), next(iter(found.values())))[2] if found else {}
     shown = table.assign(model=[LABELS.get(m, m) for m in table["model"]])
     shown["E_new / E_old (trained in both)"] = [f"{r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}]"
@@ -183,8 +184,9 @@ def markdown(table: pd.DataFrame, found: dict, chosen: Comparison = COMPARISONS[
              shown[columns].to_markdown(index=False, floatfmt=".3g"), "",
              f"The rule: no model worse (every upper bound <= {WORSE_BOUND}): {decided['no model worse']}; fewer "
              f"Case 1 failures: {decided['fewer Case 1 failures']}; no LSTM Case 2 failure: "
-             f"{decided['no LSTM Case 2 failure']}; CPU per seed {decided['cpu_ratio']:.2f} x the old recipe's "
-             f"(bound {chosen.cpu_bound}): {decided['cpu within bound']}. "
+             f"{'not measured (no Case 2 pool)' if lstm_case2 is None else lstm_case2}; "
+             f"CPU per seed {decided['cpu_ratio']:.2f} x the old recipe's (bound {chosen.cpu_bound}): "
+             f"{decided['cpu within bound']}. "
              + (f"**{chosen.what[0].upper()}{chosen.what[1:]}: the candidate wins.**" if decided["wins"] else
                 f"**{chosen.what[0].upper()}{chosen.what[1:]}: the candidate does not win; the quick profile keeps "
                 f"`{chosen.old}` as it is.**"), "",
