@@ -10,13 +10,12 @@ import h5py
 import numpy as np
 import pytest
 
+from gaitlib.evaluation.estimation import load_settings, process_noise
 from gaitlib.explore.estimate import (
     TRUTH_COLUMNS,
     estimate_walk,
     measurement_r,
     model_residuals,
-    process_q,
-    read_settings,
     recorded_walk,
     synthetic_walk,
 )
@@ -64,7 +63,7 @@ def structured(tmp_path, study):
 
 def test_the_estimate_tracks_the_synthetic_walk(structured, study):
     controller, targets = structured
-    settings = read_settings(study.params_dir)
+    settings = load_settings(study.params_dir)
     walk = synthetic_walk(controller, 12, settings.sample_rate_hz)
     assert len(walk.time_s) == 1200 and np.diff(walk.time_s)[0] == pytest.approx(1 / settings.sample_rate_hz)
     estimate = estimate_walk(controller, walk, "hip", settings, model_residuals(controller, targets))
@@ -89,16 +88,18 @@ def test_q_and_r_follow_params(structured, study):
     from gaitlib.deploy.estimator import CausalVelocity
 
     controller, targets = structured
-    settings = read_settings(study.params_dir)
-    q = process_q(settings, {"speed_mps": (0.8, 1.2), "incline_deg": (-10.0, 10.0)})
-    low, high = settings.phase_rate_range_hz
+    settings = load_settings(study.params_dir)
+    ranges = controller.trained_ranges
+    assert (ranges["speed_mps"], ranges["incline_deg"]) == ((0.8, 1.2), (-10.0, 10.0))
+    q = process_noise(controller, settings)
+    low, high = settings.phase_rate_hz
     np.testing.assert_allclose(q, [settings.phase_q, (high - low) ** 2 / settings.cross_s["phase_rate_hz"],
                                    0.16 / settings.cross_s["speed_mps"], 400 / settings.cross_s["incline_deg"]])
     angle_rms, velocity_rms = model_residuals(controller, targets)
     assert angle_rms.shape == (3,) and np.all(angle_rms > 0)
     rows = ("hip_deg", "hip_velocity_deg_s", "ankle_deg")
     r = measurement_r(rows, settings, controller.joints, (angle_rms, velocity_rms))
-    gain = CausalVelocity(settings.sample_rate_hz, settings.velocity_cutoff_hz).noise_gain()
+    gain = CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz).noise_gain()
     noise = settings.angle_noise_deg ** 2
     np.testing.assert_allclose(r, [noise + angle_rms[0] ** 2, noise * gain + velocity_rms[0] ** 2,
                                    noise + angle_rms[2] ** 2])
@@ -110,7 +111,7 @@ def test_the_walk_figure_draws_the_estimate_beside_the_truth(structured, study):
     from gaitlib.explore.view import walk_figure
 
     controller, targets = structured
-    settings = read_settings(study.params_dir)
+    settings = load_settings(study.params_dir)
     walk = synthetic_walk(controller, 4, settings.sample_rate_hz)
     estimate = estimate_walk(controller, walk, "hip", settings, model_residuals(controller, targets))
     frame = walk.truth.assign(stride=np.floor(walk.time_s).astype(int), **walk.angles_deg)
@@ -149,7 +150,7 @@ def test_a_recorded_walk_is_offered_only_when_the_file_has_walks(outputs_copy, t
     assert key == f"{walk.subject}/{walk.trial}" and walk.subject in data.subjects()
     assert data.recorded_walk_labels()[key].startswith(f"{walk.subject} {walk.trial}")
     controller = _basis_controller(tmp_path, study, data.targets)
-    settings = read_settings(study.params_dir)
+    settings = load_settings(study.params_dir)
     truth = recorded_walk(walk)
     known = np.isfinite(truth.truth["phase"].to_numpy())
     assert known.sum() > 0.8 * len(known), "a recording's truth is known between its first and last heel strike"

@@ -17,15 +17,14 @@ import numpy as np
 from gaitlib.common.config import task_key
 from gaitlib.common.runs import GRID_FILE, data_dir
 from gaitlib.deploy.walking import continuous_walk
+from gaitlib.evaluation.estimation import Settings, load_settings
 from gaitlib.evaluation.run_models import RunModel, find_run_models
 
 from .estimate import (
     Estimate,
-    EstimationSettings,
     WalkTruth,
     estimate_walk,
     model_residuals,
-    read_settings,
     recorded_walk,
     study_residuals,
     synthetic_walk,
@@ -61,7 +60,7 @@ class Explorer:
         self.redraw_seconds: list[float] = []
         self.walk_seconds: list[float] = []  # per walk drawn: the estimate, the figure and its PNG
         self.walk_choice, self.measurement_set = SYNTHETIC_WALK, ""  # "": the first of params' measurement_sets
-        self._settings: EstimationSettings | None = None
+        self._settings: Settings | None = None
         self._residuals: dict[tuple, tuple[str, tuple[np.ndarray, np.ndarray]]] = {}  # per run and seed
         self._figures: dict[int, PhaseFigure] = {}
         self._overlays: dict[int, dict] = {}  # per case: the overlaid baselines' controllers
@@ -170,10 +169,10 @@ class Explorer:
 
     # ---- the walk and its online estimate --------------------------------------------------------------------
     @property
-    def settings(self) -> EstimationSettings:
+    def settings(self) -> Settings:
         """params/estimation.yaml of the study's params folder, read when the walk is first drawn."""
         if self._settings is None:
-            self._settings = read_settings(self.data.study.params_dir)
+            self._settings = load_settings(self.data.study.params_dir)
         return self._settings
 
     def measurement_sets(self) -> list[str]:
@@ -195,7 +194,7 @@ class Explorer:
             self.walk_choice = choice
         if measurement_set is not None:
             if measurement_set not in self.settings.measurement_sets:
-                raise ValueError(f"{self.settings.source}: no measurement set {measurement_set!r} "
+                raise ValueError(f"{self.settings.path}: no measurement set {measurement_set!r} "
                                  f"(measurement_sets: {', '.join(self.settings.measurement_sets)})")
             self.measurement_set = measurement_set
 

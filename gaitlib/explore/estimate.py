@@ -19,71 +19,11 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from gaitlib.common.params_files import load_yaml
-from gaitlib.common.validation import ParamsError
 from gaitlib.deploy import estimator
 from gaitlib.deploy.walking import continuous_walk, walk_inputs
+from gaitlib.evaluation.estimation import Settings, load_settings, process_noise, stride_residuals, training_strides
 
-SETTINGS_FILE = "estimation.yaml"
 TRUTH_COLUMNS = ("phase", "phase_rate_hz", "speed_mps", "incline_deg")  # the filter's state, in its order
-
-
-@dataclass(frozen=True)
-class EstimationSettings:
-    """What the walk tab's filter takes from params/estimation.yaml."""
-
-    source: Path
-    sample_rate_hz: float
-    measurement_sets: dict[str, tuple[str, ...]]
-    angle_noise_deg: float
-    noise_seed: int
-    velocity_cutoff_hz: float
-    phase_rate_range_hz: tuple[float, float]
-    phase_q: float                   # cycles^2 per second
-    cross_s: dict[str, float]        # per random-walk state: the seconds it takes to cross its range at one SD
-    initial_state: np.ndarray        # (4,)
-    initial_sd: np.ndarray           # (4,)
-    divergence_trace: float
-
-
-def read_settings(params_dir: Path | str) -> EstimationSettings:
-    """params/estimation.yaml's blocks the filter needs; ParamsError naming the file and the key at fault."""
-    path = Path(params_dir) / SETTINGS_FILE
-    raw = load_yaml(path)
-
-    def get(*keys: str):
-        value = raw
-        for depth, key in enumerate(keys):
-            if not isinstance(value, dict) or key not in value:
-                raise ParamsError(f"{path}: lacks {'.'.join(keys[:depth + 1])}")
-            value = value[key]
-        return value
-
-    try:
-        sets = {str(name): tuple(str(j) for j in joints) for name, joints in get("measurement_sets").items()}
-        settings = EstimationSettings(
-            path, float(get("sample_rate_hz")), sets, float(get("imu", "angle_noise_deg")), int(get("imu", "seed")),
-            float(get("velocity_filter", "cutoff_hz")), tuple(float(v) for v in get("phase_rate_hz")),
-            float(get("process_noise", "phase")),
-            {name: float(get("process_noise", "cross_s", name)) for name in TRUTH_COLUMNS[1:]},
-            np.array(get("initial", "state"), dtype=float), np.array(get("initial", "sd"), dtype=float),
-            float(get("divergence_trace")))
-    except (TypeError, ValueError, AttributeError) as err:
-        raise ParamsError(f"{path}: a value of the wrong type ({err})") from None
-    if settings.initial_state.shape != (4,) or settings.initial_sd.shape != (4,):
-        raise ParamsError(f"{path}: initial.state and initial.sd need 4 values each ({', '.join(TRUTH_COLUMNS)})")
-    if len(settings.phase_rate_range_hz) != 2 or not sets:
-        raise ParamsError(f"{path}: phase_rate_hz needs [low, high] and measurement_sets at least one set")
-    return settings
-
-
-def process_q(settings: EstimationSettings, trained_ranges: dict) -> np.ndarray:
-    """(4,) per-second variances, the rule of params/estimation.yaml ``process_noise``: phase its own; every
-    random-walk state q = range^2 / cross_s, its range the phase-rate clip or the model's trained range."""
-    ranges = {"phase_rate_hz": settings.phase_rate_range_hz, "speed_mps": trained_ranges["speed_mps"],
-              "incline_deg": trained_ranges["incline_deg"]}
-    return np.array([settings.phase_q] + [(ranges[name][1] - ranges[name][0]) ** 2 / settings.cross_s[name]
-                                          for name in TRUTH_COLUMNS[1:]])
 
 
 def model_residuals(controller, targets) -> tuple[np.ndarray, np.ndarray]:
@@ -104,12 +44,7 @@ def model_residuals(controller, targets) -> tuple[np.ndarray, np.ndarray]:
 def study_residuals(controller, gait, params_dir: Path | str) -> tuple[np.ndarray, np.ndarray] | None:
     """The study part's residuals (``gaitlib.evaluation.estimation.stride_residuals``: the controller against
     every subject's strides at its training tasks, the velocity as the causal filter measures it, its lag
-    included), as RMS per joint: angles (J,) in deg, velocities (J,) in deg/s; None when that module does not
-    offer them."""
-    try:
-        from gaitlib.evaluation.estimation import load_settings, stride_residuals, training_strides
-    except ImportError:
-        return None
+    included), as RMS per joint: angles (J,) in deg, velocities (J,) in deg/s."""
     settings = load_settings(params_dir)
     joints = tuple(controller.joints)
     strides = training_strides(gait, list(gait.subjects), list(controller.train_tasks), joints)
@@ -121,14 +56,14 @@ def study_residuals(controller, gait, params_dir: Path | str) -> tuple[np.ndarra
     return np.sqrt(angle_sq), np.sqrt(velocity_sq)
 
 
-def measurement_r(rows: tuple[str, ...], settings: EstimationSettings, joints: tuple[str, ...],
+def measurement_r(rows: tuple[str, ...], settings: Settings, joints: tuple[str, ...],
                   residuals: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """(m,) variances of ``rows`` (``MeasurementModel.rows``): the IMU's noise (through the causal velocity
     filter for a velocity) plus the model's own squared RMS residual on its training tasks (``study_residuals``,
     the study's rule, else ``model_residuals``)."""
     angle_rms, velocity_rms = residuals
     noise_sq = settings.angle_noise_deg ** 2
-    gain = estimator.CausalVelocity(settings.sample_rate_hz, settings.velocity_cutoff_hz).noise_gain()
+    gain = estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz).noise_gain()
     variances = []
     for row in rows:
         joint, _, kind = row.partition("_")
@@ -227,24 +162,24 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(finite ** 2))) if finite.size else float("nan")
 
 
-def estimate_walk(controller, walk: WalkTruth, measurement_set: str, settings: EstimationSettings,
+def estimate_walk(controller, walk: WalkTruth, measurement_set: str, settings: Settings,
                   residuals: tuple[np.ndarray, np.ndarray], r_source: str = "") -> Estimate:
     """Run the EKF along ``walk`` with ``controller`` as measurement model, measuring the joints of
     ``measurement_set`` (params/estimation.yaml ``measurement_sets``)."""
     if measurement_set not in settings.measurement_sets:
-        raise ValueError(f"{settings.source}: no measurement set {measurement_set!r} (measurement_sets: "
+        raise ValueError(f"{settings.path}: no measurement set {measurement_set!r} (measurement_sets: "
                          f"{', '.join(settings.measurement_sets)})")
     joints = tuple(controller.joints)
     measured_joints = settings.measurement_sets[measurement_set]
     missing = [j for j in measured_joints if j not in joints or j not in walk.angles_deg]
     if missing:
-        raise ValueError(f"{settings.source}: measurement set {measurement_set!r} measures {missing}, which the "
+        raise ValueError(f"{settings.path}: measurement set {measurement_set!r} measures {missing}, which the "
                          f"model ({', '.join(joints)}) or the walk ({', '.join(walk.angles_deg)}) lacks")
     n = len(walk.time_s)
     # one draw for every joint the model has, whatever is measured: the hip's noise is the same in either set
-    noise = np.random.default_rng(settings.noise_seed).normal(0.0, settings.angle_noise_deg, (n, len(joints)))
+    noise = np.random.default_rng(settings.imu_seed).normal(0.0, settings.angle_noise_deg, (n, len(joints)))
     angles = np.stack([walk.angles_deg[j] for j in joints], axis=1) + noise
-    velocities = estimator.CausalVelocity(settings.sample_rate_hz, settings.velocity_cutoff_hz)(angles)
+    velocities = estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)(angles)
     series = {f"{j}_deg": angles[:, k] for k, j in enumerate(joints)}
     series |= {f"{j}_velocity_deg_s": velocities[:, k] for k, j in enumerate(joints)}
     model = estimator.MeasurementModel(controller, joints=measured_joints)
@@ -256,9 +191,9 @@ def estimate_walk(controller, walk: WalkTruth, measurement_set: str, settings: E
     x0 = settings.initial_state.copy()
     x0[2] = np.clip(x0[2], *ranges["speed_mps"])
     x0[3] = np.clip(x0[3], *ranges["incline_deg"])
-    q = process_q(settings, ranges)
+    q = process_noise(controller, settings)
     r = measurement_r(model.rows, settings, joints, residuals)
-    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(settings.initial_sd ** 2), settings.phase_rate_range_hz,
+    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(settings.initial_sd ** 2), settings.phase_rate_hz,
                             settings.divergence_trace)
     dt_s = float(np.median(np.diff(walk.time_s))) if n > 1 else 1.0 / settings.sample_rate_hz
     start = time.perf_counter()
