@@ -12,6 +12,9 @@ import pytest
 
 os.environ.setdefault("GAITLIB_KERNEL", "gaitlib")
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+# No batch of the suites probes the machine for its first ETA (gaitlib.study.eta.machine_pace): nothing reads it
+# there, and the probes cost a fresh folder's batch about 13 s; tests/test_progress.py tests the probes themselves.
+os.environ.setdefault("GAITLIB_ETA_PROBES", "off")
 
 REPO = Path(__file__).resolve().parent.parent
 KERNEL = os.environ["GAITLIB_KERNEL"]

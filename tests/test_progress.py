@@ -38,6 +38,13 @@ class FakeJob:
         return self.name.replace(" ", "_")
 
 
+
+@pytest.fixture(autouse=True)
+def _probes_on(monkeypatch):
+    """The suite turns the ETA's probes off for its batches (conftest); these tests are the probes'."""
+    monkeypatch.delenv("GAITLIB_ETA_PROBES", raising=False)
+
+
 def test_the_plan_is_replayed_on_its_slots():
     seconds = {"a": 10.0, "b": 6.0, "c": 4.0, "d": 2.0}
     needs = {"d": {"a", "b"}}
@@ -132,9 +139,11 @@ def test_the_speed_probe_scales_the_first_eta_of_a_machine_with_nothing_measured
         assert f"x {speed:.2f} for this machine's training speed" in pace.where
         first[speed] = Forecast(jobs, needs, 2, pace).first
     assert first[2.0] == pytest.approx(2 * first[1.0]) and first[0.5] == pytest.approx(first[1.0] / 2)
-    # the quick plan on an idle machine: at the reference's speed the constants' 63.4 min; at the probe's seconds on
-    # this machine kind, that kind's whole quick study (41.3 min), to the plan's changes since
-    assert first[1.0] / 60 == pytest.approx(63.4, rel=0.05) and first[here] / 60 == pytest.approx(41.3, rel=0.05)
+    # the quick plan on an idle machine: at the reference's speed what the constants expect unscaled (the recorded
+    # study's plan: 3804 s); at the probe's seconds on this machine kind, that kind's whole quick study (2350.7 s, 39.2
+    # min), to the plan's changes since
+    assert first[1.0] == pytest.approx(eta.STUDY_EXPECTED_UNSCALED_S, rel=0.05)
+    assert first[here] == pytest.approx(eta.STUDY_MEASURED_S, rel=0.05)
     assert asked == [2, 2, 2, 2]  # as many copies side by side as the batch's slots ...
     machine_pace(out, "quick", slots=1)
     machine_pace(out, "quick", slots=8)
@@ -150,6 +159,10 @@ def test_the_speed_probe_runs_only_where_nothing_of_this_machine_paces_it(tmp_pa
     out = tmp_path / "outputs"
     assert machine_pace(out, "quick", slots=2, probe=False).cpu_per_estimate == pytest.approx(eta.ESTIMATE_SCALE)
     assert asked == []  # no probe (a cluster): neither the load's nor the speed's
+    monkeypatch.setenv("GAITLIB_ETA_PROBES", "off")  # as the test suites run their batches
+    off = machine_pace(out, "quick", slots=2)
+    assert asked == [] and off.cpu_per_estimate == pytest.approx(eta.ESTIMATE_SCALE) and "probe" not in off.where
+    monkeypatch.delenv("GAITLIB_ETA_PROBES")
     machine_pace(out, "quick", slots=2)
     assert len(asked) == 1
     (out / "bench").mkdir(parents=True)
@@ -179,8 +192,11 @@ def test_a_failed_speed_probe_leaves_the_constants_unscaled_and_says_why(tmp_pat
 def test_the_reference_probe_is_this_machine_kinds_calibrated_to_its_whole_study():
     from gaitlib.study import eta
 
-    assert eta.PROBE_HERE_S > 0  # measured, never a placeholder
-    assert eta.REFERENCE_PROBE_S == pytest.approx(eta.PROBE_HERE_S * 63.4 / 41.3)
+    low, high = eta.PROBE_HERE_RANGE_S
+    assert eta.PROBE_HERE_RUNS >= 10 and 0 < low <= eta.PROBE_HERE_S <= high  # measured, never a placeholder
+    assert high / low < 1.25  # the fastest epoch is the CPU's own speed: steady from one probe to the next
+    assert eta.REFERENCE_PROBE_S == pytest.approx(eta.PROBE_HERE_S * eta.STUDY_EXPECTED_UNSCALED_S
+                                                  / eta.STUDY_MEASURED_S)
 
 
 def test_the_budget_recipes_epochs_enter_the_cost(tmp_path, study):

@@ -5,7 +5,9 @@ Each pool is ``python -m gaitlib.experiments.seed_pool --recipe R [--kernel-init
 E_new / E_old on the seeds that trained under both, with Fieller's 95 % interval on the paired seeds (and on all
 seeds), the failed seeds of each by rule, the median epochs and the CPU seconds per seed, and whether the candidate
 wins by the rule below. ``COMPARISONS``: ``budget`` (the budget recipe, pools ``budget_c*``) and ``he`` (the converge
-recipe with ``he_uniform`` kernels, pools ``converge-he_c*``), each against ``converge_c*``.
+recipe with ``he_uniform`` kernels, pools ``converge-he_c*``) and ``budget-he`` (both: the budget of
+``recipe.budget.epochs`` in params/study.yaml with ``he_uniform`` kernels, pools ``budget-he_c*``), each against
+``converge_c*``.
 
     python -m gaitlib.experiments.recipe_proof --comparison budget               # the table
     python -m gaitlib.experiments.recipe_proof --comparison he --write-docs
@@ -53,6 +55,9 @@ COMPARISONS = {
                          "recipe_proof_epochs.png"),
     "he": Comparison("converge-he", 1.1, "he_uniform kernels", "recipe-proof-he", "recipe_proof_he.csv",
                      "recipe_proof_he_epochs.png"),
+    "budget-he": Comparison("budget-he", CPU_BOUND, "the budgeted recipe with he_uniform kernels",
+                            "recipe-proof-budget-he", "recipe_proof_budget_he.csv",
+                            "recipe_proof_budget_he_epochs.png"),
 }
 
 

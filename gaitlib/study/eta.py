@@ -36,22 +36,29 @@ ESTIMATE_SCALE = 119.1 / 160.0
 IDLE_WALL_PER_CPU = 125.7 / 119.1  # its jobs' wall against CPU minutes, two side by side on that idle machine
 PROBE_S = 1.0             # the load probe's seconds (``load_factor``)
 # The speed probe (``speed_probe``): a GRU of the study's hidden sizes on fixed random rows, trained on the fast path
-# (compiled epochs, batch 64) in a child process with a batch job's environment; its figure is the CPU seconds of the
-# fastest of SPEED_PROBE_EPOCHS compiled epochs after the one that compiles (the fastest: a passing neighbour's burst
-# left out), the mean over as many copies side by side as the batch runs jobs (at most the cores, SPEED_PROBE_COPIES).
-SPEED_PROBE_MODEL, SPEED_PROBE_ROWS, SPEED_PROBE_EPOCHS, SPEED_PROBE_COPIES = "gru", 8192, 2, 8
+# (compiled epochs, batch 64) in a child process with a batch job's environment, as many copies side by side as the
+# batch runs jobs (at most the cores, SPEED_PROBE_COPIES); its figure is the CPU seconds of the fastest of the
+# SPEED_PROBE_EPOCHS compiled epochs each copy times after the one that compiles, the fastest over the copies.
+# Why the fastest: on this project's machine kind (a KVM guest) an epoch's seconds follow the host's load on that
+# vCPU at that moment, for a second or more at a time (measured 2026-12-25: copies pinned to one core each and
+# swapped every 3 epochs read 0.14-0.26 s, the slow stretch following the core and the time, not the process), and
+# a short probe cannot average that over a study's 40 minutes; the fastest epoch is the uncontended speed, the
+# CPU's own (0.143-0.157 s from every copy in a quiet stretch), and the reference below carries the contention a
+# whole study met on this kind.
+SPEED_PROBE_MODEL, SPEED_PROBE_ROWS, SPEED_PROBE_EPOCHS, SPEED_PROBE_COPIES = "gru", 8192, 24, 8
 SPEED_PROBE_TIMEOUT_S = 60.0
-# Its seconds on this project's machine kind: measured 2026-12-25 02:14-02:19 UTC on the idle 2-core AMD EPYC with
-# AVX-512 (AVX2, FMA, AVX-512F, AVX-512 BF16, AVX-VNNI; a KVM guest; docs/reproducibility.md, "Across CPUs"), 2 copies
-# side by side as `--jobs 2` runs, 16 probes with nothing else running: median 0.184 s, mean 0.180 s, from 0.149 to
-# 0.221 s (one probe's spread on that machine: about +-20 %, steady within a probe, changing between probes).
-PROBE_HERE_S = 0.18
-# The calibration (the 2026-12-21 study above) predates the probe, and the code has changed since. A whole quick study
-# of a fresh clone on this kind (December 2026) took 41.3 min in the batch where the constants above gave a first ETA of
-# 63.4 min (printed `1 h 03 min`: this plan replayed at ESTIMATE_SCALE, an idle machine, 2 slots): the probe's
-# reference is the seconds that make the constants right here, so that a probe here gives that study's 41.3 min and
-# another machine's probe scales it by its speed against this kind's.
-REFERENCE_PROBE_S = PROBE_HERE_S * 63.4 / 41.3
+PROBES_VARIABLE = "GAITLIB_ETA_PROBES"  # 'off' or '0': no probe, the constants unscaled (the test suites set it)
+# Its seconds on this project's machine kind (the idle 2-core AMD EPYC with AVX-512: AVX2, FMA, AVX-512F, AVX-512
+# BF16, AVX-VNNI; docs/reproducibility.md, "Across CPUs"), 2 copies side by side as `--jobs 2` runs: the median of
+# PROBE_HERE_RUNS probes with nothing else running (measured by `python -m gaitlib.study.eta --probes N`).
+PROBE_HERE_S, PROBE_HERE_RUNS, PROBE_HERE_RANGE_S = 0.1346, 12, (0.1295, 0.1439)  # 2026-12-25 07:50 UTC
+# The whole quick study of a fresh clone of de75053 on that kind, idle, 2026-12-25 (its batch.json): 2350.7 s in the
+# batch, where this cost model with the constants above, unscaled (speed x 1), expects 3804 s for its plan (its
+# record's first ETA, 3163.8 s, at its probe's x 0.832). The reference is the probe's seconds that make the
+# constants right there: a probe here expects that study's 39.2 min, and another machine's probe scales it by its
+# speed against this kind's.
+STUDY_EXPECTED_UNSCALED_S, STUDY_MEASURED_S = 3804.0, 2350.7
+REFERENCE_PROBE_S = PROBE_HERE_S * STUDY_EXPECTED_UNSCALED_S / STUDY_MEASURED_S
 
 
 @dataclass(frozen=True)
@@ -145,9 +152,9 @@ def usable_cores() -> int:
 
 
 def speed_probe(copies: int = 1, timeout: float = SPEED_PROBE_TIMEOUT_S) -> float:
-    """This machine's training speed: the mean over ``copies`` child processes, started side by side with a batch
-    job's environment (``training_env.job_environment``, the study's training threads), of the CPU seconds each
-    spent on its fastest timed epoch (``SPEED_PROBE_*``; each starts them once every copy has compiled);
+    """This machine's training speed: the CPU seconds of the fastest timed epoch over ``copies`` child processes,
+    started side by side with a batch job's environment (``training_env.job_environment``, the study's training
+    threads; ``SPEED_PROBE_*``; each starts its timed epochs once every copy has compiled);
     RuntimeError when a copy fails or ``timeout`` passes. The batch's own process never imports TensorFlow."""
     from gaitlib.common.config import load_study
     from gaitlib.common.processes import with_parent
@@ -186,7 +193,7 @@ def speed_probe(copies: int = 1, timeout: float = SPEED_PROBE_TIMEOUT_S) -> floa
                     child.wait()
     if faults:
         raise RuntimeError(f"the speed probe failed: {faults[0]}")
-    return sum(seconds) / len(seconds)
+    return min(seconds)
 
 
 def _speed_probe_child() -> None:
@@ -233,8 +240,10 @@ def machine_pace(output_dir: Path, profile: str, bench_csv: Path | None = None, 
     constants as the last whole quick study measured them, scaled by this machine's training speed against the
     reference (``speed_probe`` with the copies the batch runs side by side, over ``REFERENCE_PROBE_S``); the last two
     with the machine's load as ``slots`` jobs would meet it now (``load_factor``). ``probe`` False: neither probe,
-    e.g. on a cluster, whose workers are other machines."""
+    e.g. on a cluster, whose workers are other machines, or with ``$GAITLIB_ETA_PROBES`` 'off' (the test suites:
+    their batches' first ETA is never read, and the probes' seconds would be most of a small batch's)."""
     output_dir = Path(output_dir)
+    probe = probe and os.environ.get(PROBES_VARIABLE, "").strip().lower() not in ("off", "0")
     own = _read_json(output_dir / "batch.json")
     pace = pace_of_record(own, str(output_dir / "batch.json")) if own else None
     if pace is not None:
@@ -362,3 +371,30 @@ def read_clock(text: str) -> float | None:
         return None
     hours, minutes, seconds = (int(g) if g else 0 for g in found.groups())
     return float(hours * 3600 + minutes * 60 + seconds)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m gaitlib.study.eta --probes N [--copies C]``: N speed probes in a row, each reading and their
+    median, as ``PROBE_HERE_S`` was measured (run it with nothing else on the machine)."""
+    import argparse
+    import statistics
+
+    parser = argparse.ArgumentParser(prog="python -m gaitlib.study.eta", description=main.__doc__)
+    parser.add_argument("--probes", type=int, default=10, help="how many probes in a row (default 10)")
+    parser.add_argument("--copies", type=int, default=min(2, usable_cores()),
+                        help="copies side by side, as --jobs runs (default: 2, at most the cores)")
+    args = parser.parse_args(argv)
+    if args.probes < 1 or args.copies < 1:
+        parser.error("--probes and --copies: expected integers >= 1")
+    readings = []
+    for k in range(args.probes):
+        readings.append(speed_probe(args.copies))
+        print(f"probe {k + 1}/{args.probes}: {readings[-1]:.4f} s", flush=True)
+    print(json.dumps({"copies": args.copies, "probes": args.probes, "median_s": round(statistics.median(readings), 4),
+                      "min_s": round(min(readings), 4), "max_s": round(max(readings), 4),
+                      "reference_s": round(REFERENCE_PROBE_S, 4)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -15,8 +15,8 @@ search:
   epochs: [50, 200]
   learning_rate: [0.0003, 0.01]
   batch_size: [10, 32, 64]
-# Beyond the paper (docs/study.md 14, 13), cut for 2 cores: the last whole quick study took 64.1 min in the batch,
-# 67.3 min from `make study` (README: Results, Time; outputs/batch.json)
+# Beyond the paper (docs/study.md 14, 13), cut for 2 cores: the last whole quick study took 39.2 min in the batch
+# (README: Results, Time; outputs/batch.json)
 periodic:               # the periodic phase-encoding ablation of every learned model, both cases
   seeds: [1, 2, 3, 4, 5]  # the linear runs' seeds: periodic vs linear is a paired comparison
 loso:                   # leave one subject out: a fold per subject (10 on the stand-in), each model trained once per
