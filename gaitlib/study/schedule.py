@@ -26,8 +26,10 @@ JOB_START_S = 15.0        # a papermill job before it computes: kernel start, Te
 COMPILE_S = 5.0           # the first epoch of a new trainer: XLA compiles it
 WRITE_S = 1.0             # a seed's predictions, surface, controller and files
 CONVERGED_EPOCHS = 170    # where the converge recipe stops on the quick profile (median of 120 seeds: 164)
+# estimation: a LOSO fold's job (9 models, one subject), 130-173 s measured on 2026-12-25 (docs/estimation.md,
+# "Status"); a main run's job, every seed on every subject, is many times that (not yet measured to its end).
 SMALL_JOB_S = {"preprocess": 20.0, "baselines": 40.0, "personal": 30.0, "report": 60.0, "ensemble": 25.0,
-               "estimation": 60.0}
+               "estimation": 150.0}
 
 
 class CostedJob(Protocol):
