@@ -18,6 +18,10 @@ process_noise:                    # Q = diag(q) x dt; rule (docs/estimation.md):
 initial:                          # every walk starts here (speed, incline clipped to the model's trained range)
   state: [0.0, 1.0, 1.0, 0.0]     # phase, phase rate (1/s), speed (m/s), incline (deg)
   sd: [0.3, 0.3, 0.2, 5.0]
+offsets: null                     # none; or {sd_deg: 5.0, limit_deg: 15.0, cross_s: 60.0}: an offset state per
+                                  # measured angle, the person's angle minus the model's (deg), at 0 with SD sd_deg at
+                                  # the start and after a kidnap, a random walk over +- sd_deg (q = (2 sd_deg)^2 /
+                                  # cross_s), clipped to +- limit_deg. Measured, not adopted (docs/estimation.md)
 divergence_trace: 1.0e+6          # a covariance whose trace exceeds this (or is not finite) resets to the initial one
 kidnap:                           # the anchor's robustness test
   stride: 3                       # the state is reset in the walk's third stride ...

@@ -70,6 +70,36 @@ def test_q_follows_the_rule(settings):
     assert np.allclose(q, expected)
 
 
+def test_offset_states_add_their_q_and_initial_state_only_when_set(settings, tmp_path):
+    import dataclasses
+    import shutil
+
+    import yaml
+
+    from gaitlib.common.validation import ParamsError
+
+    assert settings.offsets is None  # params/estimation.yaml: none (measured, not adopted)
+    plain_q, (plain_x0, plain_p0) = scores.process_noise(FakeController(), settings, ("hip", "knee")), \
+        scores.initial_state(FakeController.trained_ranges, settings, ("hip", "knee"))
+    assert plain_q.shape == (4,) and plain_x0.shape == (4,) and plain_p0.shape == (4, 4)
+    chosen = dataclasses.replace(settings, offsets=scores.Offsets(sd_deg=5.0, limit_deg=15.0, cross_s=60.0))
+    q = scores.process_noise(FakeController(), chosen, ("hip", "knee"))
+    np.testing.assert_allclose(q, [*plain_q, 10.0 ** 2 / 60.0, 10.0 ** 2 / 60.0])  # range +- sd: (2 sd)^2 / cross_s
+    x0, p0 = scores.initial_state(FakeController.trained_ranges, chosen, ("hip", "knee"))
+    np.testing.assert_array_equal(x0, [*plain_x0, 0.0, 0.0])
+    np.testing.assert_array_equal(np.diag(p0), [*np.diag(plain_p0), 25.0, 25.0])
+    folder = tmp_path / "params"
+    shutil.copytree(PARAMS, folder)
+    raw = yaml.safe_load((folder / "estimation.yaml").read_text())
+    raw["offsets"] = {"sd_deg": 5.0, "limit_deg": 15.0, "cross_s": 60.0}
+    (folder / "estimation.yaml").write_text(yaml.safe_dump(raw))
+    assert scores.load_settings(folder).offsets == chosen.offsets
+    raw["offsets"]["limit_deg"] = -1
+    (folder / "estimation.yaml").write_text(yaml.safe_dump(raw))
+    with pytest.raises(ParamsError, match=r"estimation.yaml: offsets.limit_deg=-1: expected a positive number"):
+        scores.load_settings(folder)
+
+
 def test_r_is_the_residual_mean_square_plus_the_imu_noise(settings):
     """A model that is exactly the strides minus 2 deg: R's angle row is 4 + the IMU's variance."""
     phase = np.linspace(0, 1, scores.N_PHASE)

@@ -389,3 +389,70 @@ def test_imports_nothing_but_numpy():
     names |= {node.module.split(".")[0] for node in ast.walk(tree)
               if isinstance(node, ast.ImportFrom) and node.module and node.level == 0}
     assert names <= {"numpy", "math", "warnings", "__future__"}, names
+
+
+def test_offset_states_enter_only_their_own_angle_row():
+    """With offsets, state k >= 4 is joint k - 4's offset: it adds to that angle row, nothing else (its Jacobian
+    column is exactly 1 there and 0 elsewhere); the rest is the model without offsets."""
+    gait = keras_controller(("gru",), "periodic", seed=5)
+    plain = estimator.MeasurementModel(gait, ("hip", "knee"))
+    model = estimator.MeasurementModel(gait, ("hip", "knee"), offsets=True)
+    assert model.state_names[4:] == ("hip_offset_deg", "knee_offset_deg") and model.n_state == 6
+    states = random_states(8)
+    offsets = np.random.default_rng(2).normal(0, 5, (8, 2))
+    with_offsets = np.concatenate([states, offsets], axis=1)
+    values, jac = model.jacobian(with_offsets)
+    plain_values, plain_jac = plain.jacobian(states)
+    np.testing.assert_allclose(values[:, ::2], plain_values[:, ::2] + offsets, rtol=1e-12)
+    np.testing.assert_allclose(values[:, 1::2], plain_values[:, 1::2], rtol=1e-12)
+    np.testing.assert_array_equal(jac[:, :, :4], plain_jac)
+    np.testing.assert_array_equal(jac[:, :, 4:], np.broadcast_to([[1, 0], [0, 0], [0, 1], [0, 0]], (8, 4, 2)))
+    with pytest.raises(ValueError, match=r"expected \(B, 6\)"):
+        model(states)
+
+
+def test_steps_with_offsets_equal_filterpy():
+    filterpy = pytest.importorskip("filterpy.kalman")
+    gait = keras_controller(("bigru",), "linear", seed=8)
+    model = estimator.MeasurementModel(gait, ("hip",), offsets=True)
+    truth, z = _walk(gait, ("hip",), n=12, rate_hz=1.0, speed=1.0, incline=0.0, start=0.1, seed=6)
+    z[:, 0] += 4.0                                               # the person's hip: 4 deg above the model's
+    q = np.array([*Q, 0.5])
+    p0 = np.diag([0.3, 0.3, 0.2, 5.0, 5.0]) ** 2
+    x0 = np.array([0.12, 1.02, 1.01, 0.5, 0.0])
+    ekf = estimator.GaitEKF(model, q, [1.0, 300.0], x0, p0, (0.4, 1.6), 1e6, offset_limit_deg=20.0)
+    theirs = filterpy.ExtendedKalmanFilter(dim_x=5, dim_z=2)
+    theirs.x, theirs.P, theirs.R = x0[:, None].copy(), p0.copy(), np.diag([1.0, 300.0])
+    dt = 0.01
+    theirs.F = np.eye(5)
+    theirs.F[0, 1] = dt
+    theirs.Q = ekf.process_noise(dt)[0]
+    for k in range(len(z)):
+        ekf.step(z[k], dt)
+        theirs.predict()
+        theirs.update(z[k][:, None], lambda x: model.jacobian(x[:, 0])[1][0], lambda x: model(x[:, 0])[0][:, None])
+        np.testing.assert_allclose(ekf.x[0], theirs.x[:, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ekf.P[0], theirs.P, rtol=1e-9, atol=1e-14)
+    assert ekf.x[0, 4] > 0.5  # the offset state took up part of the 4 deg
+
+
+def test_an_offset_state_keeps_phase_where_a_person_differs_by_a_constant():
+    """A walk the model generates, its hip 6 deg higher: with an offset state the phase is tracked and the offset
+    found; without one the filter must explain the 6 deg with the incline and phase, and the offset clip holds."""
+    gait = basis_controller(seed=1)
+    truth, z = _walk(gait, ("hip",), n=900, rate_hz=0.95, speed=1.05, incline=-4.0, seed=3)
+    z[:, 0] += 6.0
+    plain = _filter(estimator.MeasurementModel(gait, ("hip",)), [0.3, 1.0, 1.0, 0.0])
+    model = estimator.MeasurementModel(gait, ("hip",), offsets=True)
+    p0 = np.diag([0.3, 0.3, 0.2, 5.0, 5.0]) ** 2
+    offset = estimator.GaitEKF(model, [*Q, 0.4], [1.0, 400.0], [0.3, 1.0, 1.0, 0.0, 0.0], p0, (0.4, 1.6), 1e6,
+                               offset_limit_deg=10.0)
+    later = slice(300, None)
+    errors = {}
+    for name, ekf in (("plain", plain), ("offset", offset)):
+        states = ekf.run(z, 0.01)[:, 0]
+        error = estimator.wrap_phase_error(states[later, 0], truth[later, 0])
+        errors[name] = float(np.sqrt(np.mean(error ** 2)))
+        assert np.all(np.abs(states[:, 4:]) <= 10.0)
+    assert errors["offset"] < 0.03 and errors["offset"] < errors["plain"], errors
+    assert abs(states[later, 4].mean() - 6.0) < 2.0

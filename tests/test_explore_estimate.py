@@ -67,7 +67,8 @@ def test_the_estimate_tracks_the_synthetic_walk(structured, study):
     walk = synthetic_walk(controller, 12, settings.sample_rate_hz)
     assert len(walk.time_s) == 1200 and np.diff(walk.time_s)[0] == pytest.approx(1 / settings.sample_rate_hz)
     estimate = estimate_walk(controller, walk, "hip", settings, model_residuals(controller, targets))
-    assert estimate.rows == ("hip_deg", "hip_velocity_deg_s") and estimate.states.shape == (1200, 4)
+    offsets = 1 if settings.offsets is not None else 0  # the hip's offset state (params/estimation.yaml)
+    assert estimate.rows == ("hip_deg", "hip_velocity_deg_s") and estimate.states.shape == (1200, 4 + offsets)
     noise = estimate.measured["hip_deg"] - walk.angles_deg["hip"]
     assert np.std(noise) == pytest.approx(settings.angle_noise_deg, rel=0.1), "the filter must see the IMU's noise"
     assert estimate.scored == slice(100, 1101), "scored from the 2nd heel strike (1 s) to the last (11 s)"

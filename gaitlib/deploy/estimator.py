@@ -9,12 +9,15 @@ any exported gait model (a ``Controller``), NumPy only like the controller (docs
     states = ekf.run(measurements, dt_s=0.01)                       # (N, B, 4): phase, rate, speed, incline
 
 **State** ``STATE_NAMES``: phase (cycles, wrapped into [0, 1)), phase rate (strides per second), speed (m/s) and
-incline (deg). **Process model**: phase integrates its rate, the other three are random walks. ``process_q`` are
+incline (deg); with ``MeasurementModel(..., offsets=True)`` also one offset per measured joint (deg: the person's
+angle minus the model's, added to that joint's angle row; a person is not the average the model learned, and
+without it a steady offset is explained by the incline). **Process model**: phase integrates its rate, the other
+states are random walks. ``process_q`` are
 per-second variances (spectral densities) of white noise on the phase and on each state's derivative; ``Q`` is
 their exact discretisation over ``dt``: ``diag(q) dt`` plus, for the [phase, rate] pair, the rate noise
 integrated into the phase (``Q_pp = q_p dt + q_r dt^3 / 3``, ``Q_pr = q_r dt^2 / 2``). After every predict and
-update, speed and incline are clipped to the controller's trained range and the phase rate to
-``phase_rate_range_hz``.
+update, speed and incline are clipped to the controller's trained range, the phase rate to
+``phase_rate_range_hz`` and the offsets to ``offset_limit_deg``.
 
 **Measurements** (``MeasurementModel``): for each joint its angle, the controller at (phase, incline, speed) with
 speed and incline clamped to the trained range (``clamp=True, extrapolate=False``), and its velocity, phase rate x
@@ -232,7 +235,7 @@ class MeasurementModel:
     """
 
     def __init__(self, controller: Controller, joints=("hip",), *, phase_rate_range_hz=None,
-                 second_step_cycles: float = SECOND_STEP_CYCLES, dtype=None):
+                 second_step_cycles: float = SECOND_STEP_CYCLES, dtype=None, offsets: bool = False):
         where = controller.source or "controller"
         joints = (joints,) if isinstance(joints, str) else tuple(joints)
         unknown = [j for j in joints if j not in controller.joints]
@@ -242,6 +245,11 @@ class MeasurementModel:
             raise ValueError(f"second_step_cycles={second_step_cycles!r}: expected a positive step")
         self.controller, self.joints = controller, joints
         self.rows = tuple(row for joint in joints for row in (f"{joint}_deg", f"{joint}_velocity_deg_s"))
+        # with ``offsets``, one more state per joint: the person's angle minus the model's (deg), added to the
+        # angle row (not the velocity's: a constant offset has no velocity)
+        self.offsets = bool(offsets)
+        self.state_names = STATE_NAMES + (tuple(f"{joint}_offset_deg" for joint in joints) if self.offsets else ())
+        self.n_state = len(self.state_names)
         self.columns = [controller.joints.index(j) for j in joints]
         self.speed_range = tuple(map(float, controller.trained_ranges["speed_mps"]))
         self.incline_range = tuple(map(float, controller.trained_ranges["incline_deg"]))
@@ -271,7 +279,7 @@ class MeasurementModel:
     # -- inputs
 
     def _normalised(self, states) -> np.ndarray:
-        """(B, 3) normalised (phase, incline, speed) of (B, 4) states: phase wrapped, the others clamped."""
+        """(B, 3) normalised (phase, incline, speed) of (B, n) states: phase wrapped, the others clamped."""
         x = states[:, [0, 3, 2]]
         x[:, 0] = wrap_phase(x[:, 0])
         np.maximum(x[:, 1:], self._input_low, out=x[:, 1:])
@@ -284,8 +292,9 @@ class MeasurementModel:
         states = np.asarray(states, dtype=np.float64)
         if states.ndim == 1:
             states = states[None]
-        if states.ndim != 2 or states.shape[1] != 4:
-            raise ValueError(f"states: expected (B, 4) ({', '.join(STATE_NAMES)}), got shape {states.shape}")
+        if states.ndim != 2 or states.shape[1] != self.n_state:
+            raise ValueError(f"states: expected (B, {self.n_state}) ({', '.join(self.state_names)}), "
+                             f"got shape {states.shape}")
         if not np.isfinite(states).all():
             raise ValueError("states contain NaN or inf")
         return states
@@ -308,11 +317,11 @@ class MeasurementModel:
         return a[:n], (a[n:2 * n] - a[2 * n:]) / (2.0 * h)
 
     def __call__(self, states) -> np.ndarray:
-        """(B, m) predicted measurements at (B, 4) states."""
+        """(B, m) predicted measurements at (B, n_state) states."""
         states = self._states(states)
         angles, slope = self._angle_slope(self._normalised(states))
         out = np.empty((len(states), 2 * len(self.joints)))
-        out[:, 0::2] = angles
+        out[:, 0::2] = angles + states[:, 4:] if self.offsets else angles
         out[:, 1::2] = states[:, 1:2] * slope
         return out
 
@@ -355,8 +364,8 @@ class MeasurementModel:
         return a[0], first, second
 
     def jacobian(self, states) -> tuple[np.ndarray, np.ndarray]:
-        """(values (B, m), H (B, m, 4)): the predicted measurements and their derivatives by the state
-        (``STATE_NAMES`` order)."""
+        """(values (B, m), H (B, m, n_state)): the predicted measurements and their derivatives by the state
+        (``state_names`` order)."""
         return self._jacobian(self._states(states))
 
     def _jacobian(self, states):
@@ -366,14 +375,16 @@ class MeasurementModel:
         rate = states[:, 1:2]
         b, j = angles.shape
         values = np.empty((b, j, 2))
-        values[:, :, 0] = angles
+        values[:, :, 0] = angles + states[:, 4:] if self.offsets else angles
         np.multiply(rate, first[:, 0], out=values[:, :, 1])
-        jac = np.zeros((b, j, 2, 4))
+        jac = np.zeros((b, j, 2, self.n_state))
+        if self.offsets:
+            jac[:, np.arange(j), 0, 4 + np.arange(j)] = 1.0                # angle: d/d its own offset
         jac[:, :, 0, _PHYSICAL] = first.transpose(0, 2, 1)       # angle: d/d phase, incline, speed
         second *= rate[:, :, None]
         jac[:, :, 1, _PHYSICAL] = second.transpose(0, 2, 1)      # velocity: rate x d/d phase of those
         jac[:, :, 1, 1] = first[:, 0]                            # velocity: d/d rate
-        return values.reshape(b, 2 * j), jac.reshape(b, 2 * j, 4)
+        return values.reshape(b, 2 * j), jac.reshape(b, 2 * j, self.n_state)
 
     # -- the range of measurements the model explains
 
@@ -420,20 +431,24 @@ def _rate_range(phase_rate_range_hz) -> tuple[float, float]:
 
 
 class GaitEKF:
-    """B independent extended Kalman filters over ``STATE_NAMES``, stepped in lockstep (module docstring).
+    """B independent extended Kalman filters over the model's ``state_names`` (``STATE_NAMES``, then an offset per
+    joint when the model has them), stepped in lockstep (module docstring).
 
-    ``process_q`` (4,): per-second variances of each state's noise; ``measurement_r`` (m,): each row's variance;
-    ``x0`` (B, 4) or (4,) and ``p0`` (4, 4): the initial state and covariance (also what ``reset`` and a
-    diverged covariance go back to). Each ``step`` predicts by ``dt_s`` then updates with the measurements.
+    ``process_q`` (n,): per-second variances of each state's noise; ``measurement_r`` (m,): each row's variance;
+    ``x0`` (B, n) or (n,) and ``p0`` (n, n): the initial state and covariance (also what ``reset`` and a
+    diverged covariance go back to); ``offset_limit_deg``: the offsets are clipped to +- this. Each ``step``
+    predicts by ``dt_s`` then updates with the measurements.
     """
 
     def __init__(self, model: MeasurementModel, process_q, measurement_r, x0, p0, phase_rate_range_hz,
-                 divergence_trace: float):
+                 divergence_trace: float, offset_limit_deg: float = math.inf):
         self.model = model
-        m = len(model.rows)
+        m, d = len(model.rows), model.n_state
+        self.dim = d
+        names = ", ".join(model.state_names)
         self.q = np.asarray(process_q, dtype=float).ravel()
-        if self.q.shape != (4,) or not np.isfinite(self.q).all() or (self.q < 0).any():
-            raise ValueError(f"process_q: expected 4 non-negative variances per second ({', '.join(STATE_NAMES)}), "
+        if self.q.shape != (d,) or not np.isfinite(self.q).all() or (self.q < 0).any():
+            raise ValueError(f"process_q: expected {d} non-negative variances per second ({names}), "
                              f"got {process_q!r}")
         self.r = np.asarray(measurement_r, dtype=float).ravel()
         if self.r.shape != (m,) or not np.isfinite(self.r).all() or (self.r <= 0).any():
@@ -441,29 +456,33 @@ class GaitEKF:
                              f"got {measurement_r!r}")
         x0 = np.asarray(x0, dtype=float)
         x0 = x0[None] if x0.ndim == 1 else x0
-        if x0.ndim != 2 or x0.shape[1] != 4 or not np.isfinite(x0).all():
-            raise ValueError(f"x0: expected finite (B, 4) or (4,) states ({', '.join(STATE_NAMES)}), "
-                             f"got shape {x0.shape}")
+        if x0.ndim != 2 or x0.shape[1] != d or not np.isfinite(x0).all():
+            raise ValueError(f"x0: expected finite (B, {d}) or ({d},) states ({names}), got shape {x0.shape}")
         self.p0 = np.asarray(p0, dtype=float)
-        if self.p0.shape != (4, 4) or not np.isfinite(self.p0).all() or not np.allclose(self.p0, self.p0.T):
-            raise ValueError(f"p0: expected a finite symmetric (4, 4) covariance, got shape {self.p0.shape}")
+        if self.p0.shape != (d, d) or not np.isfinite(self.p0).all() or not np.allclose(self.p0, self.p0.T):
+            raise ValueError(f"p0: expected a finite symmetric ({d}, {d}) covariance, got shape {self.p0.shape}")
+        if not offset_limit_deg > 0:
+            raise ValueError(f"offset_limit_deg={offset_limit_deg!r}: expected a positive bound")
         self.phase_rate_range_hz = _rate_range(phase_rate_range_hz)
         self.divergence_trace = float(divergence_trace)
         if not self.divergence_trace > 0:
             raise ValueError(f"divergence_trace={divergence_trace!r}: expected a positive trace")
-        self._low = np.array([-np.inf, self.phase_rate_range_hz[0], model.speed_range[0], model.incline_range[0]])
-        self._high = np.array([np.inf, self.phase_rate_range_hz[1], model.speed_range[1], model.incline_range[1]])
+        offsets = d - len(STATE_NAMES)
+        self._low = np.array([-np.inf, self.phase_rate_range_hz[0], model.speed_range[0], model.incline_range[0],
+                              *[-offset_limit_deg] * offsets])
+        self._high = np.array([np.inf, self.phase_rate_range_hz[1], model.speed_range[1], model.incline_range[1],
+                               *[offset_limit_deg] * offsets])
         self.valid_range = model.valid_range_for(self.phase_rate_range_hz, noise_sd=np.sqrt(self.r))
         self._valid_low, self._valid_high = self.valid_range[:, 0].copy(), self.valid_range[:, 1].copy()
         self._last_dt = None
         self.n = len(x0)
         self.x0 = self._bounded(x0.copy())
         self.x = self.x0.copy()
-        self.P = np.broadcast_to(self.p0, (self.n, 4, 4)).copy()
+        self.P = np.broadcast_to(self.p0, (self.n, d, d)).copy()
         self.skipped = np.zeros((self.n, m), dtype=np.int64)
         self.resets = np.zeros(self.n, dtype=np.int64)
         self._r_diag = np.diag(self.r)
-        self._eye = np.eye(4)
+        self._eye = np.eye(d)
 
     def __repr__(self) -> str:
         return f"GaitEKF({self.model!r}, B={self.n})"
@@ -477,22 +496,23 @@ class GaitEKF:
         return x
 
     def process_noise(self, dt_s) -> np.ndarray:
-        """Q (B, 4, 4) over ``dt_s`` (scalar or (B,)): the exact discretisation of the white-noise model."""
+        """Q (B, n, n) over ``dt_s`` (scalar or (B,)): the exact discretisation of the white-noise model (every state
+        after the phase rate a random walk)."""
         dt = np.broadcast_to(np.asarray(dt_s, dtype=float), (self.n,))
-        q_phase, q_rate, q_speed, q_incline = self.q
-        out = np.zeros((self.n, 4, 4))
+        q_phase, q_rate = self.q[:2]
+        out = np.zeros((self.n, self.dim, self.dim))
         out[:, 0, 0] = q_phase * dt + q_rate * dt ** 3 / 3.0
         out[:, 0, 1] = out[:, 1, 0] = q_rate * dt ** 2 / 2.0
         out[:, 1, 1] = q_rate * dt
-        out[:, 2, 2] = q_speed * dt
-        out[:, 3, 3] = q_incline * dt
+        for k in range(2, self.dim):
+            out[:, k, k] = self.q[k] * dt
         return out
 
     # -- the steps (the public ones warn once per call that reset any covariance)
 
     def _guard(self) -> int:
         """Reset diverged covariances (and non-finite states); the number of filters reset."""
-        trace = self.P.reshape(self.n, 16)[:, ::5].sum(axis=1)
+        trace = np.trace(self.P, axis1=1, axis2=2)
         if np.isfinite(self.P.sum() + self.x.sum()) and trace.max() <= self.divergence_trace:
             return 0
         bad_x = ~np.isfinite(self.x).all(axis=1)
@@ -568,16 +588,16 @@ class GaitEKF:
         self._warn(self._update(z), "update")
 
     def step(self, z, dt_s) -> np.ndarray:
-        """Predict by ``dt_s``, update with ``z`` (B, m); the (B, 4) states after the update."""
+        """Predict by ``dt_s``, update with ``z`` (B, m); the (B, n) states after the update."""
         self._warn(self._predict(dt_s) + self._update(z), "step")
         return self.x.copy()
 
     def run(self, z, dt_s) -> np.ndarray:
-        """``step`` over (N, B, m) measurements ((N, m) for B = 1); the (N, B, 4) states after each update."""
+        """``step`` over (N, B, m) measurements ((N, m) for B = 1); the (N, B, n) states after each update."""
         z = np.asarray(z, dtype=float)
         if z.ndim == 2 and self.n == 1:
             z = z[:, None]
-        out = np.empty((len(z), self.n, 4))
+        out = np.empty((len(z), self.n, self.dim))
         reset = 0
         for k in range(len(z)):
             reset += self._predict(dt_s) + self._update(z[k])
@@ -586,8 +606,8 @@ class GaitEKF:
         return out
 
     def reset(self, mask, x=None, p=None) -> None:
-        """Set the filters of ``mask`` (B,) to state ``x`` ((4,), (B, 4) or one row per filter reset) and
-        covariance ``p`` ((4, 4), (B, 4, 4) or one per filter reset); None: x0 and p0. Counters are kept."""
+        """Set the filters of ``mask`` (B,) to state ``x`` ((n,), (B, n) or one row per filter reset) and
+        covariance ``p`` ((n, n), (B, n, n) or one per filter reset); None: x0 and p0. Counters are kept."""
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != (self.n,):
             raise ValueError(f"mask: expected ({self.n},) booleans, got shape {mask.shape}")
@@ -596,8 +616,8 @@ class GaitEKF:
         x = x[mask] if x.ndim == 2 and len(x) == self.n and chosen != self.n else x
         p = self.p0 if p is None else np.asarray(p, dtype=float)
         p = p[mask] if p.ndim == 3 and len(p) == self.n and chosen != self.n else p
-        self.x[mask] = np.broadcast_to(x, (chosen, 4))
-        self.P[mask] = np.broadcast_to(p, (chosen, 4, 4))
+        self.x[mask] = np.broadcast_to(x, (chosen, self.dim))
+        self.P[mask] = np.broadcast_to(p, (chosen, self.dim, self.dim))
         self._bounded(self.x)
 
 

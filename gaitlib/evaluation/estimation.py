@@ -9,6 +9,9 @@
   plus the IMU noise through the differentiator (``CausalVelocity.noise_gain``).
 * **Q**: a random-walk state crosses its range in ``cross_s`` seconds at one SD, q = range^2 / cross_s (the phase
   rate's range from ``phase_rate_hz``, speed's and incline's the model's trained range); phase has its own q.
+* **Offsets** (``offsets`` in params/estimation.yaml; absent: none): one more state per measured joint, the person's
+  angle minus the model's (deg), starting at 0 with SD ``sd_deg``, clipped to +- ``limit_deg``, a random walk
+  whose range is +- ``sd_deg`` (q = (2 sd_deg)^2 / ``cross_s``). A kidnap resets them to 0.
 * **Measurements**: each joint's angle plus white IMU noise (``imu``: the same draw for every model, so models are
   compared on the same measurements), and its velocity from ``CausalVelocity`` on that noisy angle.
 * **Metrics** over the samples from the walk's second heel strike to its last (the first stride is left out: the
@@ -57,6 +60,13 @@ class Kidnap:
 
 
 @dataclass(frozen=True)
+class Offsets:
+    sd_deg: float                     # the offsets' initial SD
+    limit_deg: float                  # clipped to +- this
+    cross_s: float                    # q = (2 sd_deg)^2 / cross_s
+
+
+@dataclass(frozen=True)
 class Sizes:
     """How much of the part a profile runs (``profiles`` in params/estimation.yaml); None: all."""
 
@@ -86,6 +96,7 @@ class Settings:
     divergence_trace: float
     kidnap: Kidnap
     profiles: dict[str, Sizes]
+    offsets: Offsets | None = None   # an offset state per measured angle; None: none
 
     def sizes(self, profile: str) -> Sizes:
         if profile not in self.profiles:
@@ -162,6 +173,11 @@ def load_settings(params_dir: Path | str) -> Settings:
                             _count_or_all({"samples": "all", **block}, "samples", at),
                             _count_or_all({"seeds": "all", **block}, "seeds", at))
     k_at = f"{where}: kidnap"
+    offsets = raw.get("offsets")
+    if offsets is not None:
+        o_at = f"{where}: offsets"
+        offsets = Offsets(_number(offsets, "sd_deg", o_at), _number(offsets, "limit_deg", o_at),
+                          _number(offsets, "cross_s", o_at))
     return Settings(
         path=path, sample_rate_hz=_number(raw, "sample_rate_hz", where),
         measurement_sets={name: tuple(joints) for name, joints in sets.items()},
@@ -177,7 +193,7 @@ def load_settings(params_dir: Path | str) -> Settings:
                       _pair(kidnap, "phase_rate_hz", k_at), tuple(recover),
                       _number(kidnap, "phase_tolerance", k_at), _number(kidnap, "incline_tolerance_deg", k_at),
                       _integer(kidnap, "seed", k_at)),
-        profiles=sizes)
+        profiles=sizes, offsets=offsets)
 
 
 # -- R and Q
@@ -189,11 +205,14 @@ def trained_bounds(controller) -> dict[str, tuple[float, float]]:
     return {name: (float(ranges[name][0]), float(ranges[name][1])) for name in ("speed_mps", "incline_deg")}
 
 
-def process_noise(controller, settings: Settings) -> np.ndarray:
-    """Q's per-second variances (4,) by the rule q = range^2 / cross_s; phase's own q (module docstring)."""
+def process_noise(controller, settings: Settings, joints: tuple[str, ...] = ()) -> np.ndarray:
+    """Q's per-second variances by the rule q = range^2 / cross_s, phase's own q (module docstring): (4,), then
+    one per joint of ``joints`` when the settings have offset states."""
     bounds = {"phase_rate_hz": settings.phase_rate_hz, **trained_bounds(controller)}
     q = [settings.phase_q] + [(bounds[key][1] - bounds[key][0]) ** 2 / settings.cross_s[key]
                               for key in ("phase_rate_hz", "speed_mps", "incline_deg")]
+    if settings.offsets is not None:
+        q += [(2.0 * settings.offsets.sd_deg) ** 2 / settings.offsets.cross_s] * len(joints)
     return np.asarray(q, dtype=float)
 
 
@@ -336,12 +355,41 @@ def _scale(unit: float, bounds: tuple[float, float]) -> float:
     return bounds[0] + unit * (bounds[1] - bounds[0])
 
 
-def initial_state(bounds: dict[str, tuple[float, float]], settings: Settings) -> tuple[np.ndarray, np.ndarray]:
-    """(x0, P0): params' initial state, its speed and incline clipped to the trained range, and diag(sd^2)."""
+def initial_state(bounds: dict[str, tuple[float, float]], settings: Settings,
+                  joints: tuple[str, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """(x0, P0): params' initial state, its speed and incline clipped to the trained range, and diag(sd^2); with
+    offset states, one per joint of ``joints``, at 0 with SD ``offsets.sd_deg``."""
     x0 = settings.initial_state.copy()
     x0[2] = np.clip(x0[2], *bounds["speed_mps"])
     x0[3] = np.clip(x0[3], *bounds["incline_deg"])
-    return x0, np.diag(settings.initial_sd ** 2)
+    sd = settings.initial_sd
+    if settings.offsets is not None and joints:
+        x0 = np.concatenate([x0, np.zeros(len(joints))])
+        sd = np.concatenate([sd, np.full(len(joints), settings.offsets.sd_deg)])
+    return x0, np.diag(sd ** 2)
+
+
+def measurement_model(controller, joints: tuple[str, ...], settings: Settings):
+    """``MeasurementModel`` of ``controller`` measuring ``joints``, with offset states when the settings have them."""
+    from gaitlib.deploy.estimator import MeasurementModel
+
+    return MeasurementModel(controller, joints=tuple(joints), offsets=settings.offsets is not None)
+
+
+def build_filter(controller, joints: tuple[str, ...], settings: Settings, measurement_r: np.ndarray, batch: int,
+                 model=None):
+    """B = ``batch`` filters (``GaitEKF``) with ``controller`` measuring ``joints`` (``model``: its
+    ``measurement_model``, if already built), Q by the rule, the initial state, R given."""
+    from gaitlib.deploy.estimator import GaitEKF
+
+    joints = tuple(joints)
+    offsets = settings.offsets
+    model = model or measurement_model(controller, joints, settings)
+    x0, p0 = initial_state(trained_bounds(controller), settings, joints)
+    return GaitEKF(model, process_q=process_noise(controller, settings, joints), measurement_r=measurement_r,
+                   x0=np.repeat(x0[None], batch, axis=0), p0=p0, phase_rate_range_hz=settings.phase_rate_hz,
+                   divergence_trace=settings.divergence_trace,
+                   offset_limit_deg=offsets.limit_deg if offsets is not None else float("inf"))
 
 
 @dataclass
@@ -352,12 +400,12 @@ class FilterRun:
     walks: list
     trials: list[KidnapTrial]
     per_walk: int                 # 1 + kidnap trials per walk (walks without a third stride: their slots unused)
-    states: np.ndarray            # (N_max, B, 4) after each sample's update
+    states: np.ndarray            # (N_max, B, n) after each sample's update (phase, rate, speed, incline, offsets)
     skipped: np.ndarray           # (B,) measurements skipped (NaN or outside the model's range), padding excluded
     resets: np.ndarray            # (B,) covariance resets
     rows: tuple[str, ...]
     measurement_r: np.ndarray     # (m,) R's variances, in ``rows``' order
-    process_q: np.ndarray         # (4,) Q's per-second variances
+    process_q: np.ndarray         # (n,) Q's per-second variances
 
     def filter_of(self, walk: int, trial: int = -1) -> int:
         return walk * self.per_walk + trial + 1
@@ -367,30 +415,26 @@ def run_filters(controller, joints: tuple[str, ...], walks: list, strides, setti
                 trials: int) -> FilterRun:
     """Every walk (and its kidnap trials) through one batch of filters with ``controller`` as the measurement
     model measuring ``joints``; R from ``strides`` (``training_strides``), Q by the rule."""
-    from gaitlib.deploy.estimator import CausalVelocity, GaitEKF, MeasurementModel
+    from gaitlib.deploy.estimator import CausalVelocity
 
     def velocity():
         return CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)
 
-    model = MeasurementModel(controller, joints=tuple(joints))
     r = measurement_noise(controller, tuple(joints), strides, settings, velocity)
     bounds = trained_bounds(controller)
-    x0, p0 = initial_state(bounds, settings)
     per_walk = 1 + trials
     n_max = max(len(walk.time_s) for walk in walks)
     batch = len(walks) * per_walk
+    ekf = build_filter(controller, tuple(joints), settings, r, batch)
+    model, p0 = ekf.model, ekf.p0
     z = np.full((n_max, batch, len(model.rows)), np.nan)
     kidnaps: list[KidnapTrial] = []
     for w, walk in enumerate(walks):
         mine = measurements(walk, tuple(joints), settings, velocity())
         z[:len(mine), w * per_walk:(w + 1) * per_walk] = mine[:, None, :]
         kidnaps += kidnap_trials(walk, w, trials, bounds, settings)
-    q = process_noise(controller, settings)
-    ekf = GaitEKF(model, process_q=q, measurement_r=r,
-                  x0=np.repeat(x0[None], batch, axis=0), p0=p0, phase_rate_range_hz=settings.phase_rate_hz,
-                  divergence_trace=settings.divergence_trace)
     dt_s = 1.0 / settings.sample_rate_hz
-    states = np.empty((n_max, batch, 4))
+    states = np.empty((n_max, batch, ekf.dim))
     at = sorted({k.sample for k in kidnaps})
     start = 0
     for sample in [*at, n_max]:
@@ -404,12 +448,13 @@ def run_filters(controller, joints: tuple[str, ...], walks: list, strides, setti
             x = np.array(ekf.x, dtype=float, copy=True)
             for k in due:
                 b = k.walk * per_walk + k.number + 1
-                mask[b], x[b] = True, k.state
+                mask[b], x[b] = True, 0.0
+                x[b, :len(k.state)] = k.state  # the offsets, if any, back to 0
             ekf.reset(mask, x, p0)
     padding = np.repeat([n_max - len(walk.time_s) for walk in walks], per_walk) * len(model.rows)
     skipped = np.asarray(ekf.skipped).sum(axis=1) - padding  # NaN padding past a short walk's end is skipped too
     return FilterRun(walks, kidnaps, per_walk, states, skipped, np.asarray(ekf.resets).copy(), tuple(model.rows), r,
-                     q)
+                     ekf.q.copy())
 
 
 # -- scores

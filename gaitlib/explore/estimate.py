@@ -21,7 +21,14 @@ from threadpoolctl import threadpool_limits
 
 from gaitlib.deploy import estimator
 from gaitlib.deploy.walking import continuous_walk, walk_inputs
-from gaitlib.evaluation.estimation import Settings, load_settings, process_noise, stride_residuals, training_strides
+from gaitlib.evaluation.estimation import (
+    Settings,
+    build_filter,
+    load_settings,
+    measurement_model,
+    stride_residuals,
+    training_strides,
+)
 
 TRUTH_COLUMNS = ("phase", "phase_rate_hz", "speed_mps", "incline_deg")  # the filter's state, in its order
 
@@ -122,7 +129,7 @@ class Estimate:
     measurement_set: str
     rows: tuple[str, ...]
     measured: dict[str, np.ndarray]      # row -> (N,) what the filter saw (angles with noise, causal velocities)
-    states: np.ndarray                   # (N, 4) after each update, in TRUTH_COLUMNS order
+    states: np.ndarray                   # (N, n) after each update: TRUTH_COLUMNS' order, then any offsets
     phase_error: np.ndarray              # (N,) cycles, wrapped; NaN where the truth is unknown
     scored: slice                        # the samples the RMSEs cover (``scored_samples``)
     rmse: dict[str, float]               # phase_pct (of the cycle), speed_mps, incline_deg
@@ -182,19 +189,14 @@ def estimate_walk(controller, walk: WalkTruth, measurement_set: str, settings: S
     velocities = estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)(angles)
     series = {f"{j}_deg": angles[:, k] for k, j in enumerate(joints)}
     series |= {f"{j}_velocity_deg_s": velocities[:, k] for k, j in enumerate(joints)}
-    model = estimator.MeasurementModel(controller, joints=measured_joints)
+    model = measurement_model(controller, measured_joints, settings)
     unknown = [row for row in model.rows if row not in series]
     if unknown:
         raise ValueError(f"MeasurementModel rows {unknown}: not <joint>_deg or <joint>_velocity_deg_s")
     z = np.stack([series[row] for row in model.rows], axis=1)[:, None, :]  # (N, 1, m): one filter
-    ranges = controller.trained_ranges
-    x0 = settings.initial_state.copy()
-    x0[2] = np.clip(x0[2], *ranges["speed_mps"])
-    x0[3] = np.clip(x0[3], *ranges["incline_deg"])
-    q = process_noise(controller, settings)
     r = measurement_r(model.rows, settings, joints, residuals)
-    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(settings.initial_sd ** 2), settings.phase_rate_hz,
-                            settings.divergence_trace)
+    ekf = build_filter(controller, measured_joints, settings, r, batch=1, model=model)
+    q = ekf.q
     dt_s = float(np.median(np.diff(walk.time_s))) if n > 1 else 1.0 / settings.sample_rate_hz
     start = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):  # one filter's small products: more BLAS threads only wait
