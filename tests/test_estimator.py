@@ -228,6 +228,22 @@ def test_filter_converges_on_a_synthetic_walk():
         assert ekf.resets.sum() == 0 and ekf.skipped.sum() == 0
 
 
+def _step_beside_filterpy(filterpy, ekf, z, dt=0.01) -> None:
+    """Every step of ``ekf`` (B = 1) against filterpy's ExtendedKalmanFilter from the same x0, P0, Q, R and model."""
+    model, d = ekf.model, ekf.dim
+    theirs = filterpy.ExtendedKalmanFilter(dim_x=d, dim_z=len(model.rows))
+    theirs.x, theirs.P, theirs.R = ekf.x[0][:, None].copy(), ekf.P[0].copy(), np.diag(ekf.r)
+    theirs.F = np.eye(d)
+    theirs.F[0, 1] = dt  # the phase integrates its rate
+    theirs.Q = ekf.process_noise(dt)[0]
+    for k in range(len(z)):
+        ekf.step(z[k], dt)
+        theirs.predict()
+        theirs.update(z[k][:, None], lambda x: model.jacobian(x[:, 0])[1][0], lambda x: model(x[:, 0])[0][:, None])
+        np.testing.assert_allclose(ekf.x[0], theirs.x[:, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ekf.P[0], theirs.P, rtol=1e-9, atol=1e-14)
+
+
 def test_steps_equal_filterpy():
     """B = 1, no clipping active: predict and Joseph-form update as filterpy's ExtendedKalmanFilter on the same
     model, Q, R and measurements."""
@@ -239,17 +255,7 @@ def test_steps_equal_filterpy():
     r = np.array([1.0, 300.0, 2.0, 500.0])
     x0 = np.array([0.12, 1.02, 1.01, 0.5])
     ekf = estimator.GaitEKF(model, Q, r, x0, P0, (0.4, 1.6), 1e6)
-    theirs = filterpy.ExtendedKalmanFilter(dim_x=4, dim_z=4)
-    theirs.x, theirs.P, theirs.R = x0[:, None].copy(), P0.copy(), np.diag(r)
-    dt = 0.01
-    theirs.F = np.eye(4) + dt * np.eye(4, k=1) * (np.arange(4) == 0)[:, None]
-    theirs.Q = ekf.process_noise(dt)[0]
-    for k in range(len(z)):
-        ekf.step(z[k], dt)
-        theirs.predict()
-        theirs.update(z[k][:, None], lambda x: model.jacobian(x[:, 0])[1][0], lambda x: model(x[:, 0])[0][:, None])
-        np.testing.assert_allclose(ekf.x[0], theirs.x[:, 0], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(ekf.P[0], theirs.P, rtol=1e-9, atol=1e-14)
+    _step_beside_filterpy(filterpy, ekf, z)
     assert 0.1 < ekf.x[0, 0] < 0.3  # no wrap, and inside every clip range (else the comparison proves less)
 
 
@@ -421,18 +427,7 @@ def test_steps_with_offsets_equal_filterpy():
     p0 = np.diag([0.3, 0.3, 0.2, 5.0, 5.0]) ** 2
     x0 = np.array([0.12, 1.02, 1.01, 0.5, 0.0])
     ekf = estimator.GaitEKF(model, q, [1.0, 300.0], x0, p0, (0.4, 1.6), 1e6, offset_limit_deg=20.0)
-    theirs = filterpy.ExtendedKalmanFilter(dim_x=5, dim_z=2)
-    theirs.x, theirs.P, theirs.R = x0[:, None].copy(), p0.copy(), np.diag([1.0, 300.0])
-    dt = 0.01
-    theirs.F = np.eye(5)
-    theirs.F[0, 1] = dt
-    theirs.Q = ekf.process_noise(dt)[0]
-    for k in range(len(z)):
-        ekf.step(z[k], dt)
-        theirs.predict()
-        theirs.update(z[k][:, None], lambda x: model.jacobian(x[:, 0])[1][0], lambda x: model(x[:, 0])[0][:, None])
-        np.testing.assert_allclose(ekf.x[0], theirs.x[:, 0], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(ekf.P[0], theirs.P, rtol=1e-9, atol=1e-14)
+    _step_beside_filterpy(filterpy, ekf, z)
     assert ekf.x[0, 4] > 0.5  # the offset state took up part of the 4 deg
 
 
