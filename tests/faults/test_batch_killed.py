@@ -44,6 +44,9 @@ def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
         seen[moment] = text_of(log)
         if moment.startswith("during a training"):
             seed1_files = {p.name: p.stat().st_mtime_ns for p in seed1.iterdir()}
+            # The kernel outlives the batch by up to a second: a seed 2 it finished in that second is whole (its
+            # checksums.json is written last) and is reused; one it did not finish is trained again.
+            seed2_whole = (seed1.parent / "seed2" / "checksums.json").is_file()
         if number:
             assert "took over the lock left by PID" in seen[moment], seen[moment][-3000:]
     last = run_batch(out)
@@ -51,7 +54,8 @@ def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
     assert "took over the lock left by PID" in last.stdout
     # Seed 1 finished before the fourth kill: never trained again (the fifth batch finished its job, reusing it).
     assert {p.name: p.stat().st_mtime_ns for p in seed1.iterdir()} == seed1_files
-    assert "(1 reused)" in (out / "runs" / "case1" / "gru-proposed" / "02_train.ipynb").read_text()
+    reused = 2 if seed2_whole else 1
+    assert f"({reused} reused)" in (out / "runs" / "case1" / "gru-proposed" / "02_train.ipynb").read_text()
     assert not [p for p in out.rglob(".*") if ".tmp-" in p.name or ".old-" in p.name]  # scratch swept
     same = differences(reference, out)
     assert same == [], same
@@ -59,6 +63,7 @@ def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
            "write, during a training after its seed 1, during the report",
            "its jobs die with it (SIGKILL on their parent's death, the kernels within a second); each next batch "
            "waits for them, takes the lock over, removes the scratch a killed write left, reruns the unfinished "
-           "jobs, reuses seed 1 and retrains seed 2",
+           "jobs, reuses seed 1 and retrains seed 2 (reuses it too where the dying kernel finished it: "
+           f"{'so this run' if seed2_whole else 'not this run'})",
            "`note: took over the lock left by PID ...`, `note: removed N scratch file(s) ...`; the last batch "
            "exits 0", True)
