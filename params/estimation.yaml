@@ -11,10 +11,13 @@ imu:
   seed: 7                         # of that noise (the same for every model: paired comparisons)
 velocity_filter:
   cutoff_hz: 8.0                  # the measured velocity: a causal low-pass of the angle's backward difference
+  lag_modelled: true              # the measurement model reads the velocity at phase - rate x the differentiator's
+                                  # lag (32.5 ms at 8 Hz), in R too; false: the lag left in R (docs/estimation.md)
 phase_rate_hz: [0.4, 1.6]         # the state's phase rate is clipped to this range (strides per second)
 process_noise:                    # Q = diag(q) x dt; rule (docs/estimation.md): a random-walk state crosses its
   phase: 1.0e-4                   # range in cross_s seconds at one SD, q = range^2 / cross_s; phase: timing jitter
-  cross_s: {phase_rate_hz: 10.0, speed_mps: 10.0, incline_deg: 10.0}   # (cycles^2 / s)
+  cross_s: {phase_rate_hz: 3000.0, speed_mps: 1000.0, incline_deg: 1000.0}   # (cycles^2 / s). Chosen on the LOSO
+                                  # folds of AB02 and AB05 only (docs/estimation.md); 10 s each before
 initial:                          # every walk starts here (speed, incline clipped to the model's trained range)
   state: [0.0, 1.0, 1.0, 0.0]     # phase, phase rate (1/s), speed (m/s), incline (deg)
   sd: [0.3, 0.3, 0.2, 5.0]
@@ -22,6 +25,17 @@ offsets: null                     # none; or {sd_deg: 5.0, limit_deg: 15.0, cros
                                   # measured angle, the person's angle minus the model's (deg), at 0 with SD sd_deg at
                                   # the start and after a kidnap, a random walk over +- sd_deg (q = (2 sd_deg)^2 /
                                   # cross_s), clipped to +- limit_deg. Measured, not adopted (docs/estimation.md)
+relock:                           # gaitlib.deploy.relock: a filter whose last window_s of measurements a grid
+  window_s: 1.0                   # state explains far better than its own is reset there (null: never)
+  every_s: 0.25                   # each filter scored this often
+  decimate: 4                     # every 4th sample of the window kept
+  min_cost: 3.0                   # searched when its own mean squared residual / R is above this ...
+  ratio: 0.5                      # ... reset when the grid's best costs under this x its own
+  phases: 128                     # the grid: phases x rates over phase_rate_hz x inclines x speeds over the
+  rates: 13                       # model's trained range
+  inclines: 5
+  speeds: 3
+  sd: [0.02, 0.1, 0.2, 2.5]       # the covariance after a relock: SDs of phase, rate (1/s), speed (m/s), incline
 divergence_trace: 1.0e+6          # a covariance whose trace exceeds this (or is not finite) resets to the initial one
 kidnap:                           # the anchor's robustness test
   stride: 3                       # the state is reset in the walk's third stride ...

@@ -125,7 +125,43 @@ def test_r_is_the_residual_mean_square_plus_the_imu_noise(settings):
     r = scores.measurement_noise(Model(), ("hip",), strides, settings, velocity)
     assert r[0] == pytest.approx(4.0 + settings.angle_noise_deg ** 2)
     gain = velocity().noise_gain()
-    assert r[1] > settings.angle_noise_deg ** 2 * gain  # the filter's lag is in it, not only the noise
+    imu = settings.angle_noise_deg ** 2 * gain
+    assert r[1] > imu  # the differentiator's smoothing is in it, not only the noise
+    # the lag: read where the measurement model reads the velocity (phase - rate x lag), little is left of it;
+    # read at the phase, it dominates the residual
+    import dataclasses
+
+    assert settings.velocity_lag_modelled and settings.velocity_lag_s == pytest.approx(velocity().lag_s)
+    unmodelled = dataclasses.replace(settings, velocity_lag_modelled=False)
+    r_unmodelled = scores.measurement_noise(Model(), ("hip",), strides, unmodelled, velocity)
+    assert r[1] - imu < 0.05 * (r_unmodelled[1] - imu), (r, r_unmodelled)
+
+
+def test_relock_settings_are_read_and_named_when_wrong(settings, tmp_path):
+    import shutil
+
+    import yaml
+
+    from gaitlib.common.validation import ParamsError
+    from gaitlib.deploy.relock import RelockSettings
+
+    assert isinstance(settings.relock, RelockSettings) and settings.relock.sd == (0.02, 0.1, 0.2, 2.5)
+    folder = tmp_path / "params"
+    shutil.copytree(PARAMS, folder)
+    path = folder / "estimation.yaml"
+    raw = yaml.safe_load(path.read_text())
+    for block, match in (({**raw["relock"], "ratio": 0}, r"relock: relock.ratio=0: expected a positive number"),
+                         ({**raw["relock"], "windows": 2}, r"relock: \['windows'\]: expected a mapping of"),
+                         (None, None)):
+        path.write_text(yaml.safe_dump({**raw, "relock": block}))
+        if match is None:
+            assert scores.load_settings(folder).relock is None  # null: no relocking
+        else:
+            with pytest.raises(ParamsError, match=match):
+                scores.load_settings(folder)
+    path.write_text(yaml.safe_dump({**raw, "velocity_filter": {"cutoff_hz": 8.0, "lag_modelled": "yes"}}))
+    with pytest.raises(ParamsError, match=r"velocity_filter.lag_modelled='yes': expected true or false"):
+        scores.load_settings(folder)
 
 
 def test_metrics_on_a_constructed_walk():
@@ -170,6 +206,7 @@ def _rows(settings, values: dict[str, list[float]]) -> pd.DataFrame:
             rows.append({"part": "loso", "model": model, "seed": 1.0 if model != "basis" else np.nan, "set": "hip",
                          "subject": f"AB0{number}", "phase_rmse_pct": value, "speed_rmse_mps": 0.1,
                          "incline_rmse_deg": 1.0, "skipped": 0, "resets": 0, "kidnap_resets": 0,
+                         "relocks": 0, "kidnap_relocks": 0,
                          **{c: 1 for k in settings.kidnap.recover_strides
                             for c in (f"kidnap_trials_{k}", f"recovered_{k}")}})
     return pd.DataFrame(rows)

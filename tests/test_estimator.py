@@ -113,6 +113,31 @@ def test_analytic_jacobian_matches_finite_differences(case):
     np.testing.assert_allclose(values[0, 1::2], gait.velocity(s[0], s[3], s[2], phase_rate=s[1]), rtol=1e-5)
 
 
+@pytest.mark.parametrize("kind", ["keras", "basis"])
+def test_lagged_velocity_rows_and_their_jacobian(kind):
+    """With a velocity lag the velocity rows are the model's at phase - rate x lag (the angle rows unchanged), and
+    the Jacobian, analytic or numeric, still matches finite differences (d/d rate now moves that phase too)."""
+    gait = keras_controller(("lstm", "gru"), "periodic", seed=9) if kind == "keras" else basis_controller(seed=3)
+    step = 2e-5 if kind == "keras" else 1e-4
+    plain = estimator.MeasurementModel(gait, JOINTS, second_step_cycles=step)
+    lagged = estimator.MeasurementModel(gait, JOINTS, second_step_cycles=step, velocity_lag_s=0.0325)
+    assert lagged.analytic == (kind == "keras") and "32.5 ms" in repr(lagged)
+    states = random_states(16, seed=6)
+    earlier = states.copy()
+    earlier[:, 0] = estimator.wrap_phase(states[:, 0] - states[:, 1] * 0.0325)
+    np.testing.assert_allclose(lagged(states)[:, ::2], plain(states)[:, ::2], rtol=1e-12)
+    np.testing.assert_allclose(lagged(states)[:, 1::2], plain(earlier)[:, 1::2], rtol=1e-10, atol=1e-10)
+    assert np.abs(lagged(states)[:, 1::2] - plain(states)[:, 1::2]).max() > 1.0  # deg/s: the lag matters
+    values, jac = lagged.jacobian(states)
+    fd_steps = (1e-6, 1e-6, 1e-6, 1e-5) if kind == "keras" else (1e-5, 1e-5, 1e-5, 1e-4)
+    expected = finite_difference_jacobian(lagged, states, steps=fd_steps)
+    np.testing.assert_allclose(values, lagged(states), rtol=1e-12, atol=1e-10)
+    scale = np.abs(expected).max(axis=(0, 2), keepdims=True)
+    np.testing.assert_allclose(jac / scale, expected / scale, atol=2e-6 if kind == "keras" else 1e-5)
+    with pytest.raises(ValueError, match="velocity_lag_s"):
+        estimator.MeasurementModel(gait, JOINTS, velocity_lag_s=-0.01)
+
+
 @pytest.mark.parametrize("kinds", [("dnn",), ("bilstm",), ("bigru",)])
 def test_relu_first_derivatives_are_exact(kinds):
     """The study's ReLU layers: wherever the model is smooth around the state (both one-sided differences agree),
@@ -380,6 +405,10 @@ def test_causal_velocity():
         noise = np.random.default_rng(order).normal(0, 1, 400_000)
         measured = np.var(estimator.CausalVelocity(fs, cutoff, order)(noise)[200:])
         assert differentiator.noise_gain() == pytest.approx(measured, rel=0.02)
+        # its lag: the velocity at 1 Hz is the derivative lag_s earlier, to 1 % of its amplitude (10 % without)
+        derivative = 60 * np.pi * np.cos(2 * np.pi * (t - differentiator.lag_s))
+        assert np.abs(velocity[500:] - derivative[500:]).max() < 0.01 * 60 * np.pi
+        assert np.abs(velocity[500:] - 60 * np.pi * np.cos(2 * np.pi * t[500:])).max() > 0.1 * 60 * np.pi
     assert estimator.CausalVelocity(fs, 4.0).noise_gain() < estimator.CausalVelocity(fs, 8.0).noise_gain()
     with pytest.raises(ValueError, match="cutoff_hz"):
         estimator.CausalVelocity(fs, 60.0)

@@ -21,7 +21,9 @@ update, speed and incline are clipped to the controller's trained range, the pha
 
 **Measurements** (``MeasurementModel``): for each joint its angle, the controller at (phase, incline, speed) with
 speed and incline clamped to the trained range (``clamp=True, extrapolate=False``), and its velocity, phase rate x
-d angle / d phase, in deg/s.
+d angle / d phase, in deg/s. With ``velocity_lag_s`` (the measured velocity's lag, ``CausalVelocity.lag_s``) the
+velocity rows are the model's at phase - rate x lag: the velocity the differentiator gives now is the one the
+leg had that long ago, and unmodelled that lag pulls the phase back by it.
 
 **Jacobians.** For a ``keras`` controller (dense, one-step LSTM and GRU layers, bidirectional, ensembles, the
 periodic phase encoding) the first derivatives are analytic: forward mode through the controller's own layers in
@@ -48,9 +50,13 @@ column is exactly zero and neither ``x`` nor ``P`` moves because of it; it is co
 that is not finite, or whose trace exceeds ``divergence_trace``, is reset to ``p0`` (and a non-finite state to
 ``x0``), counted in ``resets``, with one ``RuntimeWarning`` per call that reset any.
 
+**Relocking** (``GaitEKF(..., relock=RelockSettings(...))``, ``gaitlib.deploy.relock``): every ``every_s`` each
+filter's state is scored on its last second of measurements; one that a grid of states explains far better is
+reset to the best of them (``relocks`` counts them). ``step`` and ``run`` feed it; ``reset`` empties its window.
+
 ``CausalVelocity`` is the measured velocity: a causal Butterworth low-pass (first or second order, bilinear
 transform) of the backward difference times the sample rate, streaming; ``noise_gain()`` is what its output's
-variance is per unit variance of white noise on the angle (for R).
+variance is per unit variance of white noise on the angle (for R), ``lag_s`` its group delay at low frequencies.
 """
 
 from __future__ import annotations
@@ -61,6 +67,7 @@ import warnings
 import numpy as np
 
 from .controller import ACTIVATIONS, VELOCITY_STEP, Controller
+from .relock import Relock, RelockSettings
 
 STATE_NAMES = ("phase", "phase_rate_hz", "speed_mps", "incline_deg")
 SECOND_STEP_CYCLES = 2e-3  # half step of the second derivatives' central differences (normalised units for i, s)
@@ -235,7 +242,8 @@ class MeasurementModel:
     """
 
     def __init__(self, controller: Controller, joints=("hip",), *, phase_rate_range_hz=None,
-                 second_step_cycles: float = SECOND_STEP_CYCLES, dtype=None, offsets: bool = False):
+                 second_step_cycles: float = SECOND_STEP_CYCLES, dtype=None, offsets: bool = False,
+                 velocity_lag_s: float = 0.0):
         where = controller.source or "controller"
         joints = (joints,) if isinstance(joints, str) else tuple(joints)
         unknown = [j for j in joints if j not in controller.joints]
@@ -243,6 +251,9 @@ class MeasurementModel:
             raise ValueError(f"{where}: joints={joints!r}: expected one or more of {', '.join(controller.joints)}")
         if not second_step_cycles > 0:
             raise ValueError(f"second_step_cycles={second_step_cycles!r}: expected a positive step")
+        if not (math.isfinite(velocity_lag_s) and velocity_lag_s >= 0):
+            raise ValueError(f"velocity_lag_s={velocity_lag_s!r}: expected a lag of 0 s or more")
+        self.velocity_lag_s = float(velocity_lag_s)
         self.controller, self.joints = controller, joints
         self.rows = tuple(row for joint in joints for row in (f"{joint}_deg", f"{joint}_velocity_deg_s"))
         # with ``offsets``, one more state per joint: the person's angle minus the model's (deg), added to the
@@ -273,8 +284,9 @@ class MeasurementModel:
         self.valid_range = self.valid_range_for(phase_rate_range_hz)
 
     def __repr__(self) -> str:
+        lag = f", velocity lag {self.velocity_lag_s * 1e3:.1f} ms" if self.velocity_lag_s else ""
         return (f"MeasurementModel({self.controller.name!r}, rows={self.rows}, "
-                f"{'analytic' if self.analytic else 'numeric'} Jacobian)")
+                f"{'analytic' if self.analytic else 'numeric'} Jacobian{lag})")
 
     # -- inputs
 
@@ -302,7 +314,21 @@ class MeasurementModel:
     def _angles(self, x) -> np.ndarray:
         return self._twin.predict_normalised(x)[:, self.columns]
 
+    def _with_lagged(self, x, states) -> np.ndarray:
+        """(2B, 3) the normalised inputs ``x`` and, below them, the velocity rows' (phase - rate x lag)."""
+        lagged = x.copy()
+        lagged[:, 0] = wrap_phase(x[:, 0] - states[:, 1] * self.velocity_lag_s)
+        return np.concatenate([x, lagged])
+
     # -- evaluation
+
+    def curves(self, phase, incline_deg, speed_mps) -> tuple[np.ndarray, np.ndarray]:
+        """Angles (N, J) in deg and d angle / d phase (N, J) in deg per cycle of the measured joints at (N,)
+        physical inputs (speed and incline clamped to the trained range, as the rows are)."""
+        phase = np.asarray(phase, dtype=float).ravel()
+        states = np.zeros((len(phase), self.n_state))
+        states[:, 0], states[:, 2], states[:, 3] = phase, np.ravel(speed_mps), np.ravel(incline_deg)
+        return self._angle_slope(self._normalised(states))
 
     def _angle_slope(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Angles (N, J) and d angle / d phase (N, J) in deg per cycle at normalised inputs."""
@@ -319,26 +345,42 @@ class MeasurementModel:
     def __call__(self, states) -> np.ndarray:
         """(B, m) predicted measurements at (B, n_state) states."""
         states = self._states(states)
-        angles, slope = self._angle_slope(self._normalised(states))
+        x = self._normalised(states)
+        if self.velocity_lag_s:
+            n = len(x)
+            angles, slope = self._angle_slope(self._with_lagged(x, states))
+            angles, slope = angles[:n], slope[n:]
+        else:
+            angles, slope = self._angle_slope(x)
         out = np.empty((len(states), 2 * len(self.joints)))
         out[:, 0::2] = angles + states[:, 4:] if self.offsets else angles
         out[:, 1::2] = states[:, 1:2] * slope
         return out
 
-    def _derivatives(self, x):
+    def _derivatives(self, x, lagged=None):
         """Angles (B, J), first derivatives (B, 3, J) and d/d phase of those (B, 3, J), in normalised inputs
-        (phase, incline, speed)."""
+        (phase, incline, speed); with ``lagged`` (B, 3), the velocity rows' inputs, also the first derivatives there
+        (B, 3, J), and the d/d phase of those there instead of at ``x``."""
+        if lagged is not None and not self.analytic:
+            angles, first, second = self._derivatives(np.concatenate([x, lagged]))
+            n = len(x)
+            return angles[:n], first[:n], first[n:], second[n:]
         n, step = len(x), self.second_step
         if self.analytic:
-            points = np.concatenate([x, x, x])
+            # the angle rows need x's values and tangents; the velocity rows the tangents at their own point and
+            # at phase +- step about it: x, then that point's +- step, then the point itself when it differs
+            centre = x if lagged is None else lagged
+            points = np.concatenate([x, centre, centre] if lagged is None else [x, centre, centre, centre])
             points[n:2 * n, 0] += step
-            points[2 * n:, 0] -= step
+            points[2 * n:3 * n, 0] -= step
             values, tangents = self._network(points, np.eye(3))
             # the distance the rounded inputs are apart (a linear phase input is rounded to the pass's dtype)
             apart = 2.0 * step if self._network.periodic else (
-                points[n:2 * n, :1].astype(self.dtype).astype(np.float64) - points[2 * n:, :1].astype(self.dtype))
-            second = (tangents[n:2 * n] - tangents[2 * n:]) / np.reshape(apart, (-1, 1, 1))
-            return values[:n], tangents[:n], second
+                points[n:2 * n, :1].astype(self.dtype).astype(np.float64) - points[2 * n:3 * n, :1].astype(self.dtype))
+            second = (tangents[n:2 * n] - tangents[2 * n:3 * n]) / np.reshape(apart, (-1, 1, 1))
+            if lagged is None:
+                return values[:n], tangents[:n], second
+            return values[:n], tangents[:n], tangents[3 * n:], second
         # numeric: a(phase +- h) for d/d phase at the centre and at phase +- step, a(incline +- h), a(speed +- h)
         h = self.velocity_step
         offsets = [(0.0, 0.0, 0.0)]
@@ -369,21 +411,29 @@ class MeasurementModel:
         return self._jacobian(self._states(states))
 
     def _jacobian(self, states):
-        angles, first, second = self._derivatives(self._normalised(states))
+        x = self._normalised(states)
+        b = len(x)
+        if self.velocity_lag_s:  # the angle rows at x, the velocity rows at the lagged phase, in one pass
+            angles, first, lagged_first, second = self._derivatives(x, self._with_lagged(x, states)[b:])
+            lagged_first *= self._chain
+        else:
+            angles, first, second = self._derivatives(x)
+            lagged_first = first
         first *= self._chain          # d/d normalised (phase, incline, speed) -> d/d (phase, incline deg, speed m/s)
         second *= self._chain
         rate = states[:, 1:2]
-        b, j = angles.shape
+        j = angles.shape[1]
         values = np.empty((b, j, 2))
         values[:, :, 0] = angles + states[:, 4:] if self.offsets else angles
-        np.multiply(rate, first[:, 0], out=values[:, :, 1])
+        np.multiply(rate, lagged_first[:, 0], out=values[:, :, 1])
         jac = np.zeros((b, j, 2, self.n_state))
         if self.offsets:
             jac[:, np.arange(j), 0, 4 + np.arange(j)] = 1.0                # angle: d/d its own offset
         jac[:, :, 0, _PHYSICAL] = first.transpose(0, 2, 1)       # angle: d/d phase, incline, speed
+        # velocity: d/d rate, the lag moving the phase it is read at by -lag per unit rate
+        jac[:, :, 1, 1] = lagged_first[:, 0] - self.velocity_lag_s * rate * second[:, 0]
         second *= rate[:, :, None]
         jac[:, :, 1, _PHYSICAL] = second.transpose(0, 2, 1)      # velocity: rate x d/d phase of those
-        jac[:, :, 1, 1] = first[:, 0]                            # velocity: d/d rate
         return values.reshape(b, 2 * j), jac.reshape(b, 2 * j, self.n_state)
 
     # -- the range of measurements the model explains
@@ -441,7 +491,7 @@ class GaitEKF:
     """
 
     def __init__(self, model: MeasurementModel, process_q, measurement_r, x0, p0, phase_rate_range_hz,
-                 divergence_trace: float, offset_limit_deg: float = math.inf):
+                 divergence_trace: float, offset_limit_deg: float = math.inf, relock: RelockSettings | None = None):
         self.model = model
         m, d = len(model.rows), model.n_state
         self.dim = d
@@ -483,9 +533,33 @@ class GaitEKF:
         self.resets = np.zeros(self.n, dtype=np.int64)
         self._r_diag = np.diag(self.r)
         self._eye = np.eye(d)
+        # relocking (gaitlib.deploy.relock): a filter whose window a grid state explains far better goes there,
+        # with covariance p_relock (p0, its first four SDs relock's)
+        self.relock = None if relock is None else Relock(model, relock, self.r, self.phase_rate_range_hz, self.n)
+        self.p_relock = self.p0.copy()
+        if relock is not None:
+            self.p_relock[:4, :] = self.p_relock[:, :4] = 0.0
+            self.p_relock[:4, :4] = np.diag(np.square(relock.sd))
 
     def __repr__(self) -> str:
-        return f"GaitEKF({self.model!r}, B={self.n})"
+        return f"GaitEKF({self.model!r}, B={self.n}{', relocking' if self.relock else ''})"
+
+    @property
+    def relocks(self) -> np.ndarray:
+        """(B,) how many times each filter was relocked (zeros without ``relock``)."""
+        return self.relock.relocks if self.relock is not None else np.zeros(self.n, dtype=np.int64)
+
+    def _relock(self, z, dt_s) -> None:
+        """Hand the sample's measurements (out-of-range rows as NaN) to the relock; reset where it says."""
+        with np.errstate(invalid="ignore"):
+            kept = np.where((z >= self._valid_low) & (z <= self._valid_high), z, np.nan)
+        self.relock.observe(kept, dt_s)
+        if self.relock.due():
+            mask, new = self.relock.check(self.x)
+            if mask.any():
+                self.x[mask] = new[mask]
+                self.P[mask] = self.p_relock
+                self._bounded(self.x)
 
     def _bounded(self, x):
         phase = x[:, 0]
@@ -584,12 +658,19 @@ class GaitEKF:
         self._warn(self._predict(dt_s), "predict")
 
     def update(self, z) -> None:
-        """Correct every filter with its (m,) measurements, z (B, m); NaN or out-of-range rows are skipped."""
+        """Correct every filter with its (m,) measurements, z (B, m); NaN or out-of-range rows are skipped. (The
+        relock sees measurements through ``step`` and ``run``, which know the time between them.)"""
         self._warn(self._update(z), "update")
 
+    def _step(self, z, dt_s) -> int:
+        reset = self._predict(dt_s) + self._update(z)
+        if self.relock is not None:
+            self._relock(np.asarray(z, dtype=float).reshape(self.n, -1), float(np.ravel(dt_s)[0]))
+        return reset
+
     def step(self, z, dt_s) -> np.ndarray:
-        """Predict by ``dt_s``, update with ``z`` (B, m); the (B, n) states after the update."""
-        self._warn(self._predict(dt_s) + self._update(z), "step")
+        """Predict by ``dt_s``, update with ``z`` (B, m), relock where due; the (B, n) states after it."""
+        self._warn(self._step(z, dt_s), "step")
         return self.x.copy()
 
     def run(self, z, dt_s) -> np.ndarray:
@@ -600,7 +681,7 @@ class GaitEKF:
         out = np.empty((len(z), self.n, self.dim))
         reset = 0
         for k in range(len(z)):
-            reset += self._predict(dt_s) + self._update(z[k])
+            reset += self._step(z[k], dt_s)
             out[k] = self.x
         self._warn(reset, "run")
         return out
@@ -619,6 +700,8 @@ class GaitEKF:
         self.x[mask] = np.broadcast_to(x, (chosen, self.dim))
         self.P[mask] = np.broadcast_to(p, (chosen, self.dim, self.dim))
         self._bounded(self.x)
+        if self.relock is not None:
+            self.relock.forget(mask)
 
 
 class CausalVelocity:
@@ -686,6 +769,15 @@ class CausalVelocity:
         impulse[0] = 1.0
         twin = CausalVelocity(self.sample_rate_hz, self.cutoff_hz, self.order)
         return twin(np.concatenate([[0.0], impulse]))[1:]
+
+    @property
+    def lag_s(self) -> float:
+        """The differentiator's group delay at zero frequency (s): half a sample for the backward difference plus
+        the low-pass's, sum(k b_k) / sum(b_k) - sum(k a_k) / sum(a_k) samples. A gait's harmonics lie far below
+        the cutoff, where the delay is nearly this."""
+        k_b, k_a = np.arange(len(self.b)), np.arange(len(self.a))
+        samples = 0.5 + k_b @ self.b / self.b.sum() - k_a @ self.a / self.a.sum()
+        return float(samples / self.sample_rate_hz)
 
     def noise_gain(self) -> float:
         """Output variance per unit variance of white noise on the angle: the sum of the squared impulse

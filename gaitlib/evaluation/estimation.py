@@ -5,8 +5,10 @@
   their 150 phase points of stride angle minus the model's prediction at the stride's task (its variance about
   zero: a bias the model keeps on its own training data is error the filter must absorb as well), plus the IMU's
   angle noise variance; the velocity row the same on the strides' velocity at a nominal phase rate
-  (``initial.state``'s) as the causal differentiator measures it, against the model's phase rate x d angle / d phase,
-  plus the IMU noise through the differentiator (``CausalVelocity.noise_gain``).
+  (``initial.state``'s) as the causal differentiator measures it, against the model's phase rate x d angle / d phase
+  read where the measurement model reads it (at phase - rate x the differentiator's lag, ``CausalVelocity.lag_s``,
+  with ``velocity_filter.lag_modelled``; else at the phase, the lag left in R), plus the IMU noise through the
+  differentiator (``CausalVelocity.noise_gain``).
 * **Q**: a random-walk state crosses its range in ``cross_s`` seconds at one SD, q = range^2 / cross_s (the phase
   rate's range from ``phase_rate_hz``, speed's and incline's the model's trained range); phase has its own q.
 * **Offsets** (``offsets`` in params/estimation.yaml; absent: none): one more state per measured joint, the person's
@@ -97,6 +99,19 @@ class Settings:
     kidnap: Kidnap
     profiles: dict[str, Sizes]
     offsets: Offsets | None = None   # an offset state per measured angle; None: none
+    velocity_lag_modelled: bool = True  # the velocity rows read at phase - rate x the differentiator's lag
+    relock: Any = None                  # gaitlib.deploy.relock.RelockSettings; None: no relocking
+
+    def velocity_filter(self):
+        """A fresh ``CausalVelocity``: how the walks' velocities are measured."""
+        from gaitlib.deploy.estimator import CausalVelocity
+
+        return CausalVelocity(self.sample_rate_hz, self.cutoff_hz)
+
+    @property
+    def velocity_lag_s(self) -> float:
+        """The lag the measurement model gives the velocity rows: the differentiator's, or 0 when not modelled."""
+        return self.velocity_filter().lag_s if self.velocity_lag_modelled else 0.0
 
     def sizes(self, profile: str) -> Sizes:
         if profile not in self.profiles:
@@ -114,6 +129,13 @@ def _number(block: dict, key: str, where: str, positive: bool = True) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (positive and not value > 0):
         raise ParamsError(f"{where}.{key}={value!r}: expected a {'positive ' if positive else ''}number")
     return float(value)
+
+
+def _flag(block: dict, key: str, where: str) -> bool:
+    value = (block or {}).get(key)
+    if not isinstance(value, bool):
+        raise ParamsError(f"{where}.{key}={value!r}: expected true or false")
+    return value
 
 
 def _integer(block: dict, key: str, where: str, low: int = 0) -> int:
@@ -178,6 +200,9 @@ def load_settings(params_dir: Path | str) -> Settings:
         o_at = f"{where}: offsets"
         offsets = Offsets(_number(offsets, "sd_deg", o_at), _number(offsets, "limit_deg", o_at),
                           _number(offsets, "cross_s", o_at))
+    relock = raw.get("relock")
+    if relock is not None:
+        relock = _relock_settings(relock, f"{where}: relock")
     return Settings(
         path=path, sample_rate_hz=_number(raw, "sample_rate_hz", where),
         measurement_sets={name: tuple(joints) for name, joints in sets.items()},
@@ -193,7 +218,25 @@ def load_settings(params_dir: Path | str) -> Settings:
                       _pair(kidnap, "phase_rate_hz", k_at), tuple(recover),
                       _number(kidnap, "phase_tolerance", k_at), _number(kidnap, "incline_tolerance_deg", k_at),
                       _integer(kidnap, "seed", k_at)),
-        profiles=sizes, offsets=offsets)
+        profiles=sizes, offsets=offsets,
+        velocity_lag_modelled=_flag(velocity, "lag_modelled", f"{where}: velocity_filter"), relock=relock)
+
+
+def _relock_settings(block, where: str):
+    """params' ``relock`` block as ``RelockSettings``; ParamsError naming the key at fault."""
+    from dataclasses import fields
+
+    from gaitlib.deploy.relock import RelockSettings
+
+    known = {f.name for f in fields(RelockSettings)}
+    if not isinstance(block, dict) or set(block) - known:
+        unknown = sorted(set(block) - known) if isinstance(block, dict) else block
+        raise ParamsError(f"{where}: {unknown!r}: expected a mapping of {', '.join(sorted(known))}")
+    values = {**block, "sd": tuple(block["sd"])} if isinstance(block.get("sd"), list) else dict(block)
+    try:
+        return RelockSettings(**values)
+    except (TypeError, ValueError) as err:
+        raise ParamsError(f"{where}: {err}") from None
 
 
 # -- R and Q
@@ -250,7 +293,9 @@ def stride_residuals(controller, strides: dict[tuple[float, float], dict[str, np
     at_speed = np.repeat([t[0] for t in tasks], N_PHASE)
     at_incline = np.repeat([t[1] for t in tasks], N_PHASE)
     predicted_all = np.asarray(controller(at_phase, at_incline, at_speed, extrapolate=True), dtype=float)
-    slope_all = np.asarray(controller.velocity(at_phase, at_incline, at_speed, rate, extrapolate=True), dtype=float)
+    lagged_phase = np.mod(at_phase - rate * settings.velocity_lag_s, 1.0)  # as the measurement model reads it
+    slope_all = np.asarray(controller.velocity(lagged_phase, at_incline, at_speed, rate, extrapolate=True),
+                           dtype=float)
     for number, task in enumerate(tasks):
         angles = strides[task]
         rows = slice(number * N_PHASE, (number + 1) * N_PHASE)
@@ -373,7 +418,8 @@ def measurement_model(controller, joints: tuple[str, ...], settings: Settings):
     """``MeasurementModel`` of ``controller`` measuring ``joints``, with offset states when the settings have them."""
     from gaitlib.deploy.estimator import MeasurementModel
 
-    return MeasurementModel(controller, joints=tuple(joints), offsets=settings.offsets is not None)
+    return MeasurementModel(controller, joints=tuple(joints), offsets=settings.offsets is not None,
+                            velocity_lag_s=settings.velocity_lag_s)
 
 
 def build_filter(controller, joints: tuple[str, ...], settings: Settings, measurement_r: np.ndarray, batch: int,
@@ -389,7 +435,8 @@ def build_filter(controller, joints: tuple[str, ...], settings: Settings, measur
     return GaitEKF(model, process_q=process_noise(controller, settings, joints), measurement_r=measurement_r,
                    x0=np.repeat(x0[None], batch, axis=0), p0=p0, phase_rate_range_hz=settings.phase_rate_hz,
                    divergence_trace=settings.divergence_trace,
-                   offset_limit_deg=offsets.limit_deg if offsets is not None else float("inf"))
+                   offset_limit_deg=offsets.limit_deg if offsets is not None else float("inf"),
+                   relock=settings.relock)
 
 
 @dataclass
@@ -403,6 +450,7 @@ class FilterRun:
     states: np.ndarray            # (N_max, B, n) after each sample's update (phase, rate, speed, incline, offsets)
     skipped: np.ndarray           # (B,) measurements skipped (NaN or outside the model's range), padding excluded
     resets: np.ndarray            # (B,) covariance resets
+    relocks: np.ndarray           # (B,) relocks (gaitlib.deploy.relock; zeros without it)
     rows: tuple[str, ...]
     measurement_r: np.ndarray     # (m,) R's variances, in ``rows``' order
     process_q: np.ndarray         # (n,) Q's per-second variances
@@ -415,11 +463,7 @@ def run_filters(controller, joints: tuple[str, ...], walks: list, strides, setti
                 trials: int) -> FilterRun:
     """Every walk (and its kidnap trials) through one batch of filters with ``controller`` as the measurement
     model measuring ``joints``; R from ``strides`` (``training_strides``), Q by the rule."""
-    from gaitlib.deploy.estimator import CausalVelocity
-
-    def velocity():
-        return CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)
-
+    velocity = settings.velocity_filter
     r = measurement_noise(controller, tuple(joints), strides, settings, velocity)
     bounds = trained_bounds(controller)
     per_walk = 1 + trials
@@ -453,8 +497,8 @@ def run_filters(controller, joints: tuple[str, ...], walks: list, strides, setti
             ekf.reset(mask, x, p0)
     padding = np.repeat([n_max - len(walk.time_s) for walk in walks], per_walk) * len(model.rows)
     skipped = np.asarray(ekf.skipped).sum(axis=1) - padding  # NaN padding past a short walk's end is skipped too
-    return FilterRun(walks, kidnaps, per_walk, states, skipped, np.asarray(ekf.resets).copy(), tuple(model.rows), r,
-                     ekf.q.copy())
+    return FilterRun(walks, kidnaps, per_walk, states, skipped, np.asarray(ekf.resets).copy(),
+                     np.asarray(ekf.relocks).copy(), tuple(model.rows), r, ekf.q.copy())
 
 
 # -- scores
@@ -526,12 +570,12 @@ def recovery(walk, plain: np.ndarray, kidnapped: np.ndarray, trial: KidnapTrial,
 
 
 WALK_COLUMNS = ["subject", "trial", "ramped", "speed_mps", "incline_deg", "n_samples", *METRICS, "skipped",
-                "resets", "kidnap_resets"]
+                "resets", "kidnap_resets", "relocks", "kidnap_relocks"]
 
 
 def score_run(run: FilterRun, settings: Settings) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(walks, kidnap trials): a row per walk (its RMSEs, skipped measurements and covariance resets, of its run
-    without a reset and of its kidnap trials) and a row per kidnap trial."""
+    """(walks, kidnap trials): a row per walk (its RMSEs, skipped measurements, covariance resets and relocks, of its
+    run without a reset and of its kidnap trials) and a row per kidnap trial."""
     walks, kidnaps = [], []
     for w, walk in enumerate(run.walks):
         n = len(walk.time_s)
@@ -541,7 +585,9 @@ def score_run(run: FilterRun, settings: Settings) -> tuple[pd.DataFrame, pd.Data
                       "speed_mps": float(np.mean(walk.speed_mps)), "incline_deg": float(np.mean(walk.incline_deg)),
                       **walk_scores(walk, plain), "skipped": int(run.skipped[run.filter_of(w)]),
                       "resets": int(run.resets[run.filter_of(w)]),
-                      "kidnap_resets": int(sum(run.resets[run.filter_of(w, t.number)] for t in mine))})
+                      "kidnap_resets": int(sum(run.resets[run.filter_of(w, t.number)] for t in mine)),
+                      "relocks": int(run.relocks[run.filter_of(w)]),
+                      "kidnap_relocks": int(sum(run.relocks[run.filter_of(w, t.number)] for t in mine))})
         for trial in mine:
             kidnapped = run.states[:n, run.filter_of(w, trial.number)]
             kidnaps.append({"subject": walk.subject, "trial": walk.trial, "kidnap": trial.number,
@@ -571,7 +617,8 @@ def subject_scores(walks: pd.DataFrame, kidnaps: pd.DataFrame, settings: Setting
         row = {**dict(zip(by, key)), "walks": len(group), "n_samples": int(n),
                **{name: float(np.sqrt(group[f"_sse_{name}"].sum() / n)) if n else np.nan for name in METRICS},
                "skipped": int(group["skipped"].sum()), "resets": int(group["resets"].sum()),
-               "kidnap_resets": int(group["kidnap_resets"].sum())}
+               "kidnap_resets": int(group["kidnap_resets"].sum()), "relocks": int(group["relocks"].sum()),
+               "kidnap_relocks": int(group["kidnap_relocks"].sum())}
         mine = trials.get(key, pd.DataFrame(columns=kidnaps.columns))
         for k in settings.kidnap.recover_strides:
             done = pd.to_numeric(mine[f"recovered_{k}"]).dropna()
@@ -587,7 +634,8 @@ def _key(key) -> tuple:
 
 def subject_columns(settings: Settings, keys: list[str]) -> list[str]:
     ks = settings.kidnap.recover_strides
-    return [*keys, "subject", "walks", "n_samples", *METRICS, "skipped", "resets", "kidnap_resets",
+    return [*keys, "subject", "walks", "n_samples", *METRICS, "skipped", "resets", "kidnap_resets", "relocks",
+            "kidnap_relocks",
             *(c for k in ks for c in (f"kidnap_trials_{k}", f"recovered_{k}"))]
 
 

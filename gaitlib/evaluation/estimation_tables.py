@@ -30,7 +30,7 @@ BOOTSTRAP_SEED = 44
 WILSON_Z = 1.959963984540054  # the two-sided 95 % normal quantile
 T11_COLUMNS = ["part", "model", "set", "n_subjects", "n_seeds",
                *(c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high")),
-               "phase_ratio", "phase_ratio_ci_low", "phase_ratio_ci_high", "skipped", "resets"]
+               "phase_ratio", "phase_ratio_ci_low", "phase_ratio_ci_high", "skipped", "resets", "relocks"]
 RANKING_COLUMNS = ["part", "set", "curve_error", "n_models", "n_subjects", "rho", "rho_ci_low", "rho_ci_high",
                    "best_estimator", "best_curve_model", "verdict"]
 
@@ -90,7 +90,8 @@ def t11_table(output_dir: Path | str, study: Study | None = None, rows: pd.DataF
             low, high = fieller_interval(a, b)
             row |= {"phase_ratio": float(a.mean() / b.mean()), "phase_ratio_ci_low": float(low),
                     "phase_ratio_ci_high": float(high)}
-        row |= {"skipped": int(raw["skipped"].sum()), "resets": int(raw["resets"].sum() + raw["kidnap_resets"].sum())}
+        row |= {"skipped": int(raw["skipped"].sum()), "resets": int(raw["resets"].sum() + raw["kidnap_resets"].sum()),
+                "relocks": int(raw["relocks"].sum() + raw["kidnap_relocks"].sum())}
         for k in ks:
             share, low, high = wilson_interval(int(raw[f"recovered_{k}"].sum()), int(raw[f"kidnap_trials_{k}"].sum()))
             row |= {f"kidnap_{k}": share, f"kidnap_{k}_ci_low": low, f"kidnap_{k}_ci_high": high,

@@ -97,8 +97,9 @@ def lat(fn, calls, budget):
     return float(np.median(times) * 1e6), float(np.percentile(times, 99) * 1e6)
 def ekf_step(ev, joints, e, calls, budget):
     # one filter (B = 1) tracking a walk the model itself generates, at the middle of its trained range, with the
-    # IMU's noise: the time of one step (predict, Jacobian, update) of params/estimation.yaml's filter
-    model = estimator.MeasurementModel(ev, joints)
+    # IMU's noise: the time of one step (predict, Jacobian, update, the relock's window and its checks) of
+    # params/estimation.yaml's filter
+    model = estimator.MeasurementModel(ev, joints, velocity_lag_s=e["lag_s"])
     (s_lo, s_hi), (i_lo, i_hi) = ev.trained_ranges["speed_mps"], ev.trained_ranges["incline_deg"]
     rates, cross = e["phase_rate_hz"], e["cross_s"]
     q = [e["phase_q"], (rates[1] - rates[0]) ** 2 / cross["phase_rate_hz"], (s_hi - s_lo) ** 2 / cross["speed_mps"],
@@ -106,7 +107,9 @@ def ekf_step(ev, joints, e, calls, budget):
     gain = estimator.CausalVelocity(e["sample_rate_hz"], e["cutoff_hz"]).noise_gain()
     r = np.array([1.0, gain] * len(joints)) * e["angle_noise_deg"] ** 2
     x0 = np.clip(e["state"], [0.0, rates[0], s_lo, i_lo], [1.0, rates[1], s_hi, i_hi])
-    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(np.square(e["sd"])), rates, e["divergence_trace"])
+    relock = estimator.RelockSettings(**{**e["relock"], "sd": tuple(e["relock"]["sd"])}) if e["relock"] else None
+    ekf = estimator.GaitEKF(model, q, r, x0, np.diag(np.square(e["sd"])), rates, e["divergence_trace"],
+                            relock=relock)
     dt, n = 1.0 / e["sample_rate_hz"], 500
     truth = np.stack([np.arange(n) * dt % 1.0, np.ones(n), np.full(n, (s_lo + s_hi) / 2),
                       np.full(n, (i_lo + i_hi) / 2)], axis=1)
@@ -140,14 +143,17 @@ def ekf_settings(params_dir: Path | None = None) -> dict:
     state, the rate range) and the measurement sets it times: the hip alone and all three joints."""
     from gaitlib.common.config import PARAMS_DIR
     from gaitlib.common.params_files import load_yaml
+    from gaitlib.evaluation.estimation import load_settings
 
     raw = load_yaml(Path(params_dir or PARAMS_DIR) / "estimation.yaml")
+    settings = load_settings(Path(params_dir or PARAMS_DIR))
     sets = raw["measurement_sets"]
     return {"sets": {"hip": list(sets["hip"]), "all": list(sets["all"])}, "phase_q": raw["process_noise"]["phase"],
             "cross_s": raw["process_noise"]["cross_s"], "phase_rate_hz": list(raw["phase_rate_hz"]),
             "state": list(raw["initial"]["state"]), "sd": list(raw["initial"]["sd"]),
             "divergence_trace": raw["divergence_trace"], "sample_rate_hz": raw["sample_rate_hz"],
-            "cutoff_hz": raw["velocity_filter"]["cutoff_hz"], "angle_noise_deg": raw["imu"]["angle_noise_deg"]}
+            "cutoff_hz": raw["velocity_filter"]["cutoff_hz"], "angle_noise_deg": raw["imu"]["angle_noise_deg"],
+            "lag_s": settings.velocity_lag_s, "relock": raw.get("relock")}
 
 
 def controller_latencies(paths: dict[str, Path], calls: int, budget_s: float, threads: int | None = None,

@@ -55,11 +55,7 @@ def study_residuals(controller, gait, params_dir: Path | str) -> tuple[np.ndarra
     settings = load_settings(params_dir)
     joints = tuple(controller.joints)
     strides = training_strides(gait, list(gait.subjects), list(controller.train_tasks), joints)
-
-    def velocity_filter():
-        return estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)
-
-    angle_sq, velocity_sq = stride_residuals(controller, strides, joints, settings, velocity_filter)
+    angle_sq, velocity_sq = stride_residuals(controller, strides, joints, settings, settings.velocity_filter)
     return np.sqrt(angle_sq), np.sqrt(velocity_sq)
 
 
@@ -70,7 +66,7 @@ def measurement_r(rows: tuple[str, ...], settings: Settings, joints: tuple[str, 
     the study's rule, else ``model_residuals``)."""
     angle_rms, velocity_rms = residuals
     noise_sq = settings.angle_noise_deg ** 2
-    gain = estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz).noise_gain()
+    gain = settings.velocity_filter().noise_gain()
     variances = []
     for row in rows:
         joint, _, kind = row.partition("_")
@@ -186,7 +182,7 @@ def estimate_walk(controller, walk: WalkTruth, measurement_set: str, settings: S
     # one draw for every joint the model has, whatever is measured: the hip's noise is the same in either set
     noise = np.random.default_rng(settings.imu_seed).normal(0.0, settings.angle_noise_deg, (n, len(joints)))
     angles = np.stack([walk.angles_deg[j] for j in joints], axis=1) + noise
-    velocities = estimator.CausalVelocity(settings.sample_rate_hz, settings.cutoff_hz)(angles)
+    velocities = settings.velocity_filter()(angles)
     series = {f"{j}_deg": angles[:, k] for k, j in enumerate(joints)}
     series |= {f"{j}_velocity_deg_s": velocities[:, k] for k, j in enumerate(joints)}
     model = measurement_model(controller, measured_joints, settings)
