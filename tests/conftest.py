@@ -222,10 +222,11 @@ LOCOHUB_SUBJECT = "AB01"
 class LocoHubStudy:
     """The smoke study's every part through the batch on a 3 x 5 grid read from the LocoHub format (docs/study.md 17):
     the GRU's main runs on both cases, its periodic ablation (docs/study.md 14), one LOSO fold with both settings
-    (docs/study.md 13) and the personalization inside it (docs/study.md 15), then the report. One learned model (the DNN
-    would add its loss ablation) and one fold keep it a smoke test."""
+    (docs/study.md 13) and the personalization inside it (docs/study.md 15), the estimation part on the fold and on
+    both cases (docs/estimation.md: a file without continuous walks, so an explicit empty result), then the report.
+    One learned model (the DNN would add its loss ablation) and one fold keep it a smoke test."""
 
-    ARGS = ("--models", "gru", "--cases", "1", "2", "--only", "main", "continuity", "loso", "personal",
+    ARGS = ("--models", "gru", "--cases", "1", "2", "--only", "main", "continuity", "loso", "personal", "estimation",
             "--loso-subjects", LOCOHUB_SUBJECT)
 
     def __init__(self, folder: Path, study):

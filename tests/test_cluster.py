@@ -1,15 +1,17 @@
-"""The batch on a real Dask cluster on loopback, and the search in KerasTuner's distributed mode.
+"""A real Dask cluster on loopback: the batch's checks of its workers, and the search in KerasTuner's distributed
+mode.
 
 The module starts its own ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (no nanny: a
 killed worker stays dead, so its job must move to the other one) and stops them itself. dask.distributed
-is imported at the top on purpose: without it these tests fail, they do not skip.
+is imported at the top on purpose: without it these tests fail, they do not skip. The batch itself on this cluster,
+a worker killed under its training job and the results byte for byte those of the local batch, is the fault suite's
+(tests/faults/test_cluster_worker.py, ``make faults``), on the fault suite's reference batch.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -20,10 +22,9 @@ import distributed  # noqa: F401 - a missing dask.distributed must fail this mod
 import numpy as np
 import pytest
 
-from conftest import KERNEL, REPO
+from conftest import REPO
 
 DASK = Path(sys.executable).parent / "dask"
-BATCH_TIMEOUT = 600  # s; one smoke batch of 12 jobs on 2 idle cores takes about 2 minutes
 
 
 def _stop(process: subprocess.Popen) -> None:
@@ -91,65 +92,12 @@ def cluster(tmp_path_factory, child_processes):
         started.stop()
 
 
-def _only_main() -> list[str]:
-    """``--only main`` where the batch has it (the main study's jobs only)."""
-    help_text = subprocess.run([sys.executable, "-m", "gaitlib.batch", "--help"], cwd=REPO, capture_output=True,
-                               text=True, timeout=120).stdout
-    return ["--only", "main"] if "--only" in help_text else []
-
-
-def _errors(output_dir: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(output_dir)): p.read_bytes() for p in sorted((output_dir / "runs").rglob("errors.csv"))}
-
-
-def test_cluster_batch_matches_the_local_one_and_survives_a_killed_worker(cluster, smoke_batch, tmp_path):
-    # The local run to match is the shared smoke batch (same profile and seeds, --jobs 2): the GRU on Case 1, one
-    # training job, which the killed worker was running and the other one reruns.
-    local, _ = smoke_batch
-    args = ["--cases", "1", "--models", "gru", "--seeds", "1", "2", *_only_main()]
-
-    out = tmp_path / "cluster"
-    command = [sys.executable, "-m", "gaitlib.batch", "--profile", "smoke", "--output-dir", str(out), "--kernel",
-               KERNEL, *args, "--scheduler", cluster.address]
-    env = {k: v for k, v in os.environ.items() if k != "DASK_SCHEDULER_ADDRESS"}
-    with open(tmp_path / "cluster-batch.log", "w") as log:
-        batch = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
-    try:
-        with cluster.client() as client:
-            def training_worker():
-                for worker, keys in client.processing().items():
-                    if any(str(key).startswith("train_case") for key in keys):
-                        return worker, [str(k) for k in keys]
-                return None
-
-            victim, keys = _wait(training_worker, 180, "a training job on a worker", step=0.5)
-            time.sleep(3)  # well inside the job: its papermill process is running
-            pids = client.run(os.getpid)
-        ours = {p.pid for p in cluster.workers}
-        assert pids[victim] in ours, (pids, ours)
-        os.kill(pids[victim], signal.SIGKILL)
-        batch.wait(timeout=BATCH_TIMEOUT)
-    finally:
-        _stop(batch)
-    text = (tmp_path / "cluster-batch.log").read_text()
-    assert batch.returncode == 0, text[-4000:]
-    survivor = next(w for w in pids if w != victim)
-    job = keys[0].rsplit("-", 1)[0].replace("_", " ")  # the key is '<slug>-<attempt id>'
-    lines = [line for line in text.replace("\r", "\n").splitlines() if f"ok  {job} in" in line]
-    assert lines and lines[0].endswith(f"on {survivor}"), (job, lines)  # rescheduled on the other worker
-    assert " failed  " not in text and "FAILED" not in text  # the rerun is not counted as a failure
-
-    expected, found = _errors(local), _errors(out)
-    assert len(found) == 2  # gru x 2 seeds
-    assert found == {name: expected.get(name) for name in found}  # byte for byte
-
-
 def test_mismatched_and_unreachable_clusters_are_named(cluster, tmp_path):
     from gaitlib.study.cluster import ClusterError, ClusterMismatch, check_workers, connect, local_report, write_token
 
     with cluster.client() as client:
         expected = local_report(str(tmp_path), write_token(tmp_path))
-        workers = list(client.nthreads())  # the kill test above may have left one of the two
+        workers = list(client.nthreads())
         assert workers and set(check_workers(client, expected, tmp_path)) == set(workers)
         with pytest.raises(ClusterMismatch) as err:
             check_workers(client, {**expected, "gaitlib": "9.9.9", "repository": "/elsewhere"}, tmp_path)

@@ -4,8 +4,6 @@ empty result instead of a failed batch."""
 
 from __future__ import annotations
 
-import shutil
-
 import pandas as pd
 import pytest
 import yaml
@@ -18,9 +16,11 @@ SUBJECT = "AB01"
 
 
 @pytest.fixture(scope="module")
-def estimated(tmp_path_factory, child_processes):
-    """The GRU's main runs on Case 1, one LOSO fold (AB01 held out) and the estimation part on both."""
-    out = tmp_path_factory.mktemp("estimation") / "outputs"
+def estimated(smoke_batch, tmp_path_factory):
+    """The GRU's main runs on Case 1, one LOSO fold (AB01 held out) and the estimation part on both, on a copy of
+    conftest's ``smoke_batch``: its preprocessing, the GRU's Case 1 runs and the baselines are done there (the batch
+    skips them), so the LOSO fold, the estimation jobs and the report run."""
+    out = copy_outputs(smoke_batch[0], tmp_path_factory.mktemp("estimation") / "outputs")
     done = run_batch(out, "--models", "gru", "--only", "main", "loso", "estimation", "--loso-subjects", SUBJECT,
                      "--jobs", "2", timeout=1500)
     return out, done
@@ -49,13 +49,14 @@ def test_notebook_08_runs_in_the_batch_and_its_results_reach_the_report(estimate
     assert "T11" in (out / "reports" / "index.html").read_text()
 
 
-def test_a_file_without_continuous_walks_gives_an_empty_result(locohub_study, tmp_path):
-    out = copy_outputs(locohub_study.out, tmp_path / "outputs")  # its LOSO fold is done there: only estimation runs
-    done = run_batch(out, "--data-path", str(locohub_study.data), "--models", "gru", "--cases", "1", "2", "--only",
-                     "loso", "estimation", "--loso-subjects", LOCOHUB_SUBJECT, "--jobs", "2", timeout=900)
+def test_a_file_without_continuous_walks_gives_an_empty_result(locohub_study):
+    """conftest's ``locohub_study`` runs the estimation part too (``LocoHubStudy.ARGS``): on its LocoHub file, which
+    has no continuous walks, the fold's job and the cases' succeed with an empty result that says why."""
+    out, done = locohub_study.out, locohub_study.first
     assert done.returncode == 0, failed_logs(out, done)
+    for job in (f"estimation {LOCOHUB_SUBJECT}", "estimation case1", "estimation case2"):
+        assert f"ok  {job}" in done.stdout, done.stdout[-3000:]
     folder = out / "estimation" / "loso" / "gru" / LOCOHUB_SUBJECT
     params = yaml.safe_load((folder / "params.yaml").read_text())
     assert params["result"].startswith("no continuous walks in ")
     assert pd.read_csv(folder / "walks.csv").empty
-    shutil.rmtree(out)

@@ -40,6 +40,8 @@ def test_a_dask_worker_killed_mid_job(reference, copy_of, tmp_path):
                 victim = _wait(training_worker, 600, "the training job on a worker", step=0.2)
                 time.sleep(3)  # inside the job: its papermill process is running
                 pids = client.run(os.getpid)
+            ours = {p.pid for p in cluster.workers}
+            assert pids[victim] in ours, (pids, ours)  # one of this cluster's two workers
             os.kill(pids[victim], signal.SIGKILL)
             batch.wait(timeout=1200)
         finally:
@@ -50,7 +52,8 @@ def test_a_dask_worker_killed_mid_job(reference, copy_of, tmp_path):
     assert batch.returncode == 0, text[-4000:]
     survivor = next(w for w in pids if w != victim)
     line = [x for x in text.splitlines() if "ok  train case1 gru-proposed in" in x]
-    assert line and line[0].endswith(f"on {survivor}"), (line, survivor)
+    assert line and line[0].endswith(f"on {survivor}"), (line, survivor)  # rescheduled on the other worker
+    assert " failed  " not in text and "FAILED" not in text  # the rerun is not counted as a failure
     same = differences(reference, out)
     assert same == [], same
     record("a Dask worker killed (SIGKILL) mid-job on the loopback cluster, the training running on it",

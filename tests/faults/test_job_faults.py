@@ -99,11 +99,17 @@ def test_sigint_and_sigterm_stop_the_batch(signum, copy_of, reference, tmp_path)
 def test_a_hung_kernel_is_ended_by_the_job_time_limit(tmp_path, monkeypatch, child_processes):
     """A kernel that never answers (it stops itself: SIGSTOP) is ended with its papermill process when the job
     passes its time limit; the job beside it finishes."""
+    import threading
+
+    import psutil
+
     from gaitlib.common.processes import processes_with
     from gaitlib.study import runner
     from gaitlib.study.job_plan import Job
 
-    monkeypatch.setattr(runner, "START_TIMEOUT_S", 30)  # the limit's allowance for a kernel start, shortened
+    # The limit's allowance for a kernel start, shortened (the batch's is 180 s): the kernel must still start and
+    # stop itself inside it, which the watch below sees, or the test fails.
+    monkeypatch.setattr(runner, "START_TIMEOUT_S", 20)
     mark = uuid.uuid4().hex
     monkeypatch.setenv("GAITLIB_FAULT_MARK", mark)  # every process of these jobs carries it
     out = tmp_path / "out"
@@ -112,23 +118,43 @@ def test_a_hung_kernel_is_ended_by_the_job_time_limit(tmp_path, monkeypatch, chi
                           "import os, signal\nos.kill(os.getpid(), signal.SIGSTOP)")
     fine = write_notebook(tmp_path / "fine.ipynb", "target = ''",
                           "import time\ntime.sleep(2)\nopen(target, 'w').write('x')")
-    jobs = [Job("hung job", str(hung), {"target": ""}, out / "hung.ipynb", [out / "never.txt"], cost=5.0),
-            Job("other job", str(fine), {"target": str(done)}, out / "fine.ipynb", [done], cost=5.0)]
+    # The hung job is expected to cost 1 s (its limit: 1 x 1 s + 20 s); the other one 20 s (40 s: time to finish).
+    jobs = [Job("hung job", str(hung), {"target": ""}, out / "hung.ipynb", [out / "never.txt"], cost=1.0),
+            Job("other job", str(fine), {"target": str(done)}, out / "fine.ipynb", [done], cost=20.0)]
     run = runner.Runner(out, "gaitlib", 2, force=False, time_limit=1.0)
+    stopped, ran = [], threading.Event()  # when the watch saw the kernel stopped; whether the run is over
+
+    def watch():  # the hung job's kernel seen stopped (SIGSTOP) while the batch runs: it did hang, it was not slow
+        while not ran.is_set() and not stopped:
+            for process in processes_with("GAITLIB_FAULT_MARK", mark):
+                try:
+                    if process.status() == psutil.STATUS_STOPPED:
+                        stopped.append(time.monotonic())
+                except psutil.Error:
+                    pass
+            time.sleep(0.1)
+
+    watcher = threading.Thread(target=watch, daemon=True)
     start = time.monotonic()
-    run.run(jobs)
+    watcher.start()
+    try:
+        run.run(jobs)
+    finally:
+        ran.set()
+        watcher.join(timeout=10)
     took = time.monotonic() - start
     assert jobs[0].status == "failed" and jobs[1].status == "ok", [(j.status, j.reason) for j in jobs]
-    assert jobs[0].reason.startswith("ended after its time limit of 35 s (1 x its expected cost of 5 s"), jobs[0].reason
-    assert 35 <= took < 35 + 90
+    assert jobs[0].reason.startswith("ended after its time limit of 21 s (1 x its expected cost of 1 s"), jobs[0].reason
+    assert stopped, "the hung job's kernel was never seen stopped: it did not start inside the allowance"
+    assert 21 <= took < 21 + 90
     text = runner.summary(jobs)
-    assert "FAILED hung job: ended after its time limit of 35 s" in text
+    assert "FAILED hung job: ended after its time limit of 21 s" in text
     assert "ended after its time limit" in jobs[0].log.read_text()
     assert processes_with("GAITLIB_FAULT_MARK", mark) == []  # the stopped kernel too
     record("a hung job: its kernel stops itself (SIGSTOP) and never answers",
            "the per-job time limit (profile `job_time_limit`, default 10 x the job's expected cost, plus the "
            "kernel's start timeout) ends its papermill process and kernel; the job beside it finishes",
-           "`FAILED hung job: ended after its time limit of 35 s (1 x its expected cost of 5 s, plus 30 s for its "
+           "`FAILED hung job: ended after its time limit of 21 s (1 x its expected cost of 1 s, plus 20 s for its "
            "kernel to start; the profile's job_time_limit)`", "n/a (a made-up job)")
 
 
