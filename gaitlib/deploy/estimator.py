@@ -314,11 +314,11 @@ class MeasurementModel:
     def _angles(self, x) -> np.ndarray:
         return self._twin.predict_normalised(x)[:, self.columns]
 
-    def _with_lagged(self, x, states) -> np.ndarray:
-        """(2B, 3) the normalised inputs ``x`` and, below them, the velocity rows' (phase - rate x lag)."""
+    def _lagged(self, x, states) -> np.ndarray:
+        """(B, 3) the velocity rows' normalised inputs: ``x`` at phase - rate x lag."""
         lagged = x.copy()
         lagged[:, 0] = wrap_phase(x[:, 0] - states[:, 1] * self.velocity_lag_s)
-        return np.concatenate([x, lagged])
+        return lagged
 
     # -- evaluation
 
@@ -348,7 +348,7 @@ class MeasurementModel:
         x = self._normalised(states)
         if self.velocity_lag_s:
             n = len(x)
-            angles, slope = self._angle_slope(self._with_lagged(x, states))
+            angles, slope = self._angle_slope(np.concatenate([x, self._lagged(x, states)]))
             angles, slope = angles[:n], slope[n:]
         else:
             angles, slope = self._angle_slope(x)
@@ -414,7 +414,7 @@ class MeasurementModel:
         x = self._normalised(states)
         b = len(x)
         if self.velocity_lag_s:  # the angle rows at x, the velocity rows at the lagged phase, in one pass
-            angles, first, lagged_first, second = self._derivatives(x, self._with_lagged(x, states)[b:])
+            angles, first, lagged_first, second = self._derivatives(x, self._lagged(x, states))
             lagged_first *= self._chain
         else:
             angles, first, second = self._derivatives(x)

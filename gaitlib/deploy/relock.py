@@ -54,7 +54,7 @@ class RelockSettings:
 class Relock:
     """The window, the table and the search for ``GaitEKF``'s ``n`` filters (module docstring)."""
 
-    def __init__(self, model, settings: RelockSettings, r, rate_range_hz, n: int, dt_s: float | None = None):
+    def __init__(self, model, settings: RelockSettings, r, rate_range_hz, n: int):
         self.model, self.settings, self.n = model, settings, n
         self.r = np.asarray(r, dtype=float)
         s = settings
@@ -69,8 +69,7 @@ class Relock:
         self._angles = angles.reshape(shape).transpose(1, 2, 0, 3)
         self._slopes = slopes.reshape(shape).transpose(1, 2, 0, 3)
         self.relocks = np.zeros(n, dtype=np.int64)
-        self._dt = dt_s
-        self._clear(np.ones(n, dtype=bool))
+        self._dt = None  # the stream's sample interval: the window is sized at the first sample
         self._since = 0.0
         self._samples = 0
 
@@ -140,8 +139,7 @@ class Relock:
             cost = residual ** 2 / self.r
             count = np.sum(np.isfinite(cost), axis=axis)
             total = np.nansum(cost, axis=axis)
-        out = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-        return out
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
     def search(self, k: int, x) -> tuple[np.ndarray, float]:
         """Filter ``k``'s best grid state (state layout of ``x`` (n_state,)) and its cost."""
