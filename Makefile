@@ -60,10 +60,11 @@ test: setup
 test-fast: setup
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "not slow" --ignore=tests/faults
 
-# The fault-injection suite (docs/reliability.md): real batches on the smoke profile, one fault each, in one
-# process (the faults load both cores); it prints the table of what the batch survived and writes it there.
+# The fault-injection suite (docs/reliability.md): real batches on the smoke profile, one fault each, FAULT_JOBS
+# faults at a time (pytest-xdist; 1: one process); it prints the table of what the batch survived and writes it there.
+FAULT_JOBS ?= 2
 faults: setup
-	$(PY) -m pytest -q -p no:cacheprovider tests/faults --reliability-doc docs/reliability.md
+	$(PY) -m pytest -q -p no:cacheprovider -n $(FAULT_JOBS) --dist load tests/faults --reliability-doc docs/reliability.md
 
 lint: setup
 	$(VENV)/bin/ruff check gaitlib tests

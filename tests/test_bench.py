@@ -14,7 +14,9 @@ REQUIRED = ["model", "plain_s_per_epoch", "fast_s_per_epoch", "train_speedup", "
             "query_speedup", "fast_gflops", "peak_gflops", "study_s_per_epoch", "study_gflops", "study_peak_percent",
             "personal_query_us", "personal_query_ratio",
             "personalize_5_strides_ms"]
-MODELS = ["dnn", "gru", "bilstm_bigru"]
+# A feed-forward model, and a combined one whose members are the two recurrent kinds (the bidirectional ones
+# would add the most seconds and no other code path).
+MODELS = ["dnn", "lstm_gru"]
 
 
 def test_quick_bench_fills_every_column(tmp_path, child_processes):
@@ -32,7 +34,7 @@ def test_quick_bench_fills_every_column(tmp_path, child_processes):
     assert (frame[REQUIRED[1:]] > 0).all().all()
     assert (frame["controller_max_abs_diff_deg"] < 1e-4).all()
     summary = (tmp_path / "bench" / "bench.md").read_text()
-    assert "plain `model.fit`" in summary and "bilstm_bigru" in summary and "Training throughput" in summary
+    assert "plain `model.fit`" in summary and "lstm_gru" in summary and "Training throughput" in summary
     assert (frame["study_peak_percent"] < 150).all()  # a percentage of a peak measured at the same threads
     assert "Personalization in the NumPy controller" in summary and set(frame["personal_method"]) <= {
         "population", "offset", "deviation", "map"}

@@ -28,6 +28,7 @@ def test_a_page_without_its_block_is_refused_and_left_as_it_was(tmp_path, text):
 
 def test_temporary_folders_are_shown_as_tmp_and_file_names_kept():
     text = ("error: /tmp/pytest-of-root/pytest-24/test_a_truncated_mat0/InclineExperiment.mat: cannot list; "
-            "`/tmp/tmpab12/cycles.parquet` and /work/main/docs stay")
+            "`/tmp/tmpab12/cycles.parquet` and /work/main/docs stay; "
+            "/tmp/pytest-of-root/pytest-24/popen-gw1/test_a_params_file0/params/faulty.yaml under xdist")
     assert without_tmp_paths(text) == ("error: <tmp>/InclineExperiment.mat: cannot list; `<tmp>/cycles.parquet` "
-                                       "and /work/main/docs stay")
+                                       "and /work/main/docs stay; <tmp>/params/faulty.yaml under xdist")

@@ -7,9 +7,10 @@ from pathlib import Path
 
 from .runs import write_atomic
 
-# A temporary folder: pytest's (/tmp/pytest-of-<user>/pytest-<n>/<test>) or another one directly under /tmp; what
-# lies inside it (a file's name) is kept.
-TMP_PATH = re.compile(r"(?:/private)?/tmp(?:/pytest-of-[^/\s]+/pytest-\d+/[^/\s|`'\")]+|/[^/\s|`'\")]+)")
+# A temporary folder: pytest's (/tmp/pytest-of-<user>/pytest-<n>/<test>, under xdist .../pytest-<n>/popen-gw<k>/<test>)
+# or another one directly under /tmp; what lies inside it (a file's name) is kept.
+TMP_PATH = re.compile(r"(?:/private)?/tmp(?:/pytest-of-[^/\s]+/pytest-\d+(?:/popen-gw\d+)?/[^/\s|`'\")]+"
+                      r"|/[^/\s|`'\")]+)")
 
 
 def replace_between(text: str, begin: str, end: str, body: str, where: str = "the page") -> str:

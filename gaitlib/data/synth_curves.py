@@ -85,10 +85,17 @@ def curve_through(joint: str, speed: float, points: np.ndarray, phase: np.ndarra
 
 def smooth_noise(rng: np.random.Generator, phase: np.ndarray, sd: float, harmonics: int = 3) -> np.ndarray:
     """A random periodic curve of low harmonics with the given SD."""
-    coeffs = rng.normal(size=(harmonics, 2)) / np.arange(1, harmonics + 1)[:, None]
+    return periodic_waves(rng.normal(size=(harmonics, 2)), phase, sd)
+
+
+def periodic_waves(draws: np.ndarray, phase: np.ndarray, sd: float) -> np.ndarray:
+    """``smooth_noise``'s curves from its standard-normal draws ((..., harmonics, 2): cosine and sine per harmonic),
+    one curve per leading index."""
+    harmonics = draws.shape[-2]
+    coeffs = draws / np.arange(1, harmonics + 1)[:, None]
     k = np.arange(1, harmonics + 1)[:, None]
-    wave = (coeffs[:, :1] * np.cos(2 * np.pi * k * phase) + coeffs[:, 1:] * np.sin(2 * np.pi * k * phase)).sum(0)
-    return sd * wave / np.sqrt((coeffs ** 2).sum() / 2)
+    wave = (coeffs[..., :1] * np.cos(2 * np.pi * k * phase) + coeffs[..., 1:] * np.sin(2 * np.pi * k * phase)).sum(-2)
+    return sd * wave / np.sqrt((coeffs ** 2).sum(axis=(-2, -1)) / 2)[..., None]
 
 
 def draw_subject_traits(rng: np.random.Generator, joints: tuple[str, ...], phase: np.ndarray) -> dict:
@@ -103,16 +110,28 @@ def draw_subject_traits(rng: np.random.Generator, joints: tuple[str, ...], phase
 FINE_PHASE = np.arange(1500) / 1500
 
 
-def one_stride(rng, population_curve, trait, task_offset: float, phase) -> np.ndarray:
-    """One stride of a subject at a task, sampled at ``phase``; timing shifts vary most where the curve is steep.
+STRIDE_HARMONICS = 6  # a stride's own smooth noise
 
-    Periodic in phase (every term is), so a stride's value at phase 1 is its value at phase 0."""
+
+def draw_strides(rng, population_curve, trait, task_offset: float, phase, n_strides: int) -> np.ndarray:
+    """(n_strides, len(phase)) strides of a subject at a task; timing shifts vary most where the curve is steep.
+
+    Periodic in phase (every term is), so a stride's value at phase 1 is its value at phase 0. Each stride's draws
+    are taken in one block, in the order a stride-by-stride loop took them (its shift, its offset, its noise's
+    harmonics), so the file's bytes do not depend on drawing them at once."""
+    draws = rng.standard_normal((n_strides, 2 + 2 * STRIDE_HARMONICS))
     centre = population_curve.mean()
-    shift = trait["shift"] + rng.normal(0, 0.006)
+    shift = trait["shift"] + 0.006 * draws[:, :1]
     base = np.interp(phase + shift, FINE_PHASE, population_curve, period=1.0)
-    stride = centre + trait["gain"] * (base - centre) + trait["offset"] + task_offset + trait["shape"]
-    stride += rng.normal(0, 0.8) + smooth_noise(rng, phase, 0.6, harmonics=6)
-    return stride
+    strides = centre + trait["gain"] * (base - centre) + trait["offset"] + task_offset + trait["shape"]
+    noise = draws[:, 2:].reshape(n_strides, STRIDE_HARMONICS, 2)
+    strides += 0.8 * draws[:, 1:2] + periodic_waves(noise, phase, 0.6)
+    return strides
+
+
+def one_stride(rng, population_curve, trait, task_offset: float, phase) -> np.ndarray:
+    """One stride of ``draw_strides`` (the continuous walks draw theirs one by one, each at its own task)."""
+    return draw_strides(rng, population_curve, trait, task_offset, phase, 1)[0]
 
 
 def draw_subject_strides(rng, population_curve, trait, n_strides, phase,
@@ -122,7 +141,7 @@ def draw_subject_strides(rng, population_curve, trait, n_strides, phase,
     task_offset = rng.normal(0, 1.0)  # a subject does not adapt identically to every task
     if task_offsets is not None:
         task_offsets.append(task_offset)
-    return np.array([one_stride(rng, population_curve, trait, task_offset, phase) for _ in range(n_strides)])
+    return draw_strides(rng, population_curve, trait, task_offset, phase, n_strides)
 
 
 def with_outlier(rng: np.random.Generator, stride: np.ndarray, phase: np.ndarray) -> np.ndarray:

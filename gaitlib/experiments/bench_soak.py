@@ -1,10 +1,12 @@
 """The explorer's soak: many slider moves through its Python API (``Explorer.set_query`` then ``draw``, as the
 notebook's sliders do), the process's memory before and after, and whether the redraws slow down: the median of
-the last 100 redraws against the first 100's. A leak or a growing figure shows as memory or as that ratio."""
+the last 100 redraws against the first 100's, in wall and in CPU time (the CPU time's ratio holds when other work
+starts or stops beside the soak). A leak or a growing figure shows as memory or as those ratios."""
 
 from __future__ import annotations
 
 import gc
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,8 @@ def _rss_mb() -> float:
 def measure(output_dir: Path | str, moves: int = MOVES) -> pd.DataFrame:
     """One row: the run, ``moves`` slider moves (speed and incline over the trained range), the resident memory
     after the first redraw and after the last (MB, after a garbage collection), the redraws that answered (a PNG),
-    and the median redraw of the last ``WINDOW`` over the first ``WINDOW``'s. Empty without a trained run."""
+    and the median redraw of the last ``WINDOW`` over the first ``WINDOW``'s, wall and CPU seconds. Empty without a
+    trained run."""
     from gaitlib.evaluation.run_models import find_run_models
     from gaitlib.explore import Explorer
 
@@ -38,22 +41,28 @@ def measure(output_dir: Path | str, moves: int = MOVES) -> pd.DataFrame:
     gc.collect()
     before = _rss_mb()
     start = len(explorer.redraw_seconds)
-    answered = 0
+    answered, cpu_seconds = 0, []
     for k in range(1, moves + 1):
         speed = low_s + (high_s - low_s) * ((k * GOLDEN) % 1.0)
         incline = low_i + (high_i - low_i) * ((k * GOLDEN * GOLDEN) % 1.0)
         explorer.set_query(speed, incline)
+        began = time.process_time()
         image, _ = explorer.draw()
+        cpu_seconds.append(time.process_time() - began)
         answered += bool(image)
     gc.collect()
     after = _rss_mb()
     seconds = np.array(explorer.redraw_seconds[start:]) * 1e3
     window = min(WINDOW, len(seconds) // 2)
+    cpu_ms = np.array(cpu_seconds) * 1e3
     return pd.DataFrame([{
         "run": run.label, "moves": moves, "answered": answered, "rss_before_mb": before, "rss_after_mb": after,
         "rss_growth_mb": after - before, "first_median_ms": float(np.median(seconds[:window])),
         "last_median_ms": float(np.median(seconds[-window:])),
-        "last_to_first": float(np.median(seconds[-window:]) / np.median(seconds[:window]))}])
+        "last_to_first": float(np.median(seconds[-window:]) / np.median(seconds[:window])),
+        "first_median_cpu_ms": float(np.median(cpu_ms[:window])),
+        "last_median_cpu_ms": float(np.median(cpu_ms[-window:])),
+        "last_to_first_cpu": float(np.median(cpu_ms[-window:]) / np.median(cpu_ms[:window]))}])
 
 
 def section(frame: pd.DataFrame) -> list[str]:
@@ -66,4 +75,5 @@ def section(frame: pd.DataFrame) -> list[str]:
             f"{int(row.answered)} redraws answered; resident memory {row.rss_before_mb:.1f} MB after the first "
             f"redraw, {row.rss_after_mb:.1f} MB after the last ({row.rss_growth_mb:+.1f} MB); the median of the "
             f"last {WINDOW} redraws {row.last_median_ms:.1f} ms against the first {WINDOW}'s "
-            f"{row.first_median_ms:.1f} ms ({row.last_to_first:.2f}x).", ""]
+            f"{row.first_median_ms:.1f} ms ({row.last_to_first:.2f}x); in CPU time {row.last_median_cpu_ms:.1f} ms "
+            f"against {row.first_median_cpu_ms:.1f} ms ({row.last_to_first_cpu:.2f}x).", ""]

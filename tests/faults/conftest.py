@@ -3,11 +3,16 @@ each fault did (printed at the end; ``--reliability-doc docs/reliability.md`` wr
 
 Every fault test works on a copy of the reference (``copy_outputs``) or on a folder of its own, so the reference
 stays as the uninterrupted batch left it, and each test's final files are compared with it byte for byte.
+
+``make faults`` runs two tests at a time (pytest-xdist): the reference is made once, by the first worker that needs
+it, and the other waits for it (a file lock); each row of the table travels to the controller in its test's report.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -98,8 +103,6 @@ def result_files(folder: Path, places: tuple[Path, ...] = ()) -> dict[str, str]:
 
 def _without_provenance(content: bytes) -> bytes:
     """A record (YAML or JSON) without its ``PROVENANCE`` keys, at any depth, as canonical JSON."""
-    import json
-
     import yaml
 
     def strip(value):
@@ -126,8 +129,6 @@ def tree_state(folder: Path) -> dict[str, tuple[int, int]]:
 
 def token_processes(out: Path) -> list:
     """Processes still running with a batch's lock token of ``out`` (its jobs, their kernels)."""
-    import json
-
     from gaitlib.common.locks import TOKEN_VARIABLE
     from gaitlib.common.processes import processes_with
 
@@ -140,9 +141,33 @@ def token_processes(out: Path) -> list:
 
 def record(fault: str, did: str, sees: str, same: bool | str) -> None:
     """One row of the table: the fault, what the batch did, what the user sees, and whether the final run files
-    equal the uninterrupted batch's byte for byte (yes, no, or why the question does not apply)."""
-    ROWS.append({"fault": fault, "did": did, "sees": sees,
-                 "same": same if isinstance(same, str) else ("yes" if same else "no")})
+    equal the uninterrupted batch's byte for byte (yes, no, or why the question does not apply). It rides on the
+    running test's report (``pytest_runtest_logreport`` collects it, in the controller when xdist runs the tests)."""
+    same = same if isinstance(same, str) else ("yes" if same else "no")
+    row = {"fault": fault, "did": did, "sees": sees, "same": same}
+    RUNNING[-1].user_properties.append((ROW_PROPERTY, row))
+
+
+def said(message: str, characters: int) -> str:
+    """The first ``characters`` of what the user saw, its temporary folders shown as ``<tmp>`` first: the excerpt
+    does not depend on how deep pytest's folder is (one level more under xdist)."""
+    return without_tmp_paths(message)[:characters]
+
+
+ROW_PROPERTY = "fault_row"
+RUNNING: list[pytest.Item] = []  # the test running in this process
+
+
+@pytest.fixture(autouse=True)
+def _running_test(request):
+    RUNNING.append(request.node)
+    yield
+    RUNNING.pop()
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call":
+        ROWS.extend(value for name, value in report.user_properties if name == ROW_PROPERTY)
 
 
 def table(rows: list[dict[str, str]] | None = None) -> str:
@@ -160,7 +185,7 @@ def pytest_addoption(parser):
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    if not ROWS:
+    if not ROWS or hasattr(config, "workerinput"):  # an xdist worker: the controller writes the table
         return
     terminalreporter.section("faults: what the batch survived")
     terminalreporter.write_line(table())
@@ -198,19 +223,31 @@ START = time.monotonic()
 
 
 @pytest.fixture(scope="session")
-def reference(tmp_path_factory, child_processes) -> Path:
+def reference(tmp_path_factory, request, child_processes) -> Path:
     """The uninterrupted batch every fault's final files are compared with, made once per session
     (``GAITLIB_FAULTS_REFERENCE``: a copy of that folder instead, one made so by this code, to rerun some faults)."""
-    out = tmp_path_factory.mktemp("reference") / "outputs"
     given = os.environ.get("GAITLIB_FAULTS_REFERENCE")
     if given:
-        from conftest import copy_outputs
-
         GIVEN.append(Path(given))  # the copy's records name it where they name their own folder
-        return copy_outputs(Path(given), out)
-    done = run_batch(out)
-    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-3000:]
-    assert "5 ok of 5 jobs" in done.stdout, done.stdout[-2000:]
+    # Under xdist each worker has its own basetemp below one shared folder: the reference goes there, made once.
+    shared = tmp_path_factory.getbasetemp()
+    if hasattr(request.config, "workerinput"):
+        shared = shared.parent
+    folder = shared / "reference"
+    folder.mkdir(exist_ok=True)
+    out, made = folder / "outputs", folder / "made.json"
+    with open(folder / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+        if not made.is_file():
+            if given:
+                from conftest import copy_outputs
+
+                copy_outputs(Path(given), out)
+            else:
+                done = run_batch(out)
+                assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-3000:]
+                assert "5 ok of 5 jobs" in done.stdout, done.stdout[-2000:]
+            made.write_text(json.dumps({"by": os.getpid(), "given": given or None}))
     return out
 
 

@@ -18,8 +18,8 @@ def _scratch(out):
     return [p for p in out.glob("**/.*.tmp-*") if ".batch" not in p.parts]
 
 
-def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
-    out = tmp_path / "outputs"
+def test_sigkill_of_the_batch_at_five_moments(request, tmp_path, child_processes):
+    out = tmp_path / "outputs"  # a folder of its own: it needs the reference only at its end, to compare
     seed1 = out.joinpath(*SEED1)
     moments = {
         "during the first job (preprocessing)": lambda: kernel_of(out, "preprocess"),
@@ -57,7 +57,7 @@ def test_sigkill_of_the_batch_at_five_moments(reference, tmp_path):
     reused = 2 if seed2_whole else 1
     assert f"({reused} reused)" in (out / "runs" / "case1" / "gru-proposed" / "02_train.ipynb").read_text()
     assert not [p for p in out.rglob(".*") if ".tmp-" in p.name or ".old-" in p.name]  # scratch swept
-    same = differences(reference, out)
+    same = differences(request.getfixturevalue("reference"), out)
     assert same == [], same
     record("SIGKILL of the batch, at five moments: during the first job, between jobs, during a run folder's "
            "write, during a training after its seed 1, during the report",

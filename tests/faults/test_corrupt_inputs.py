@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from .conftest import differences, record, tree_state
+from .conftest import differences, record, said, tree_state
 from conftest import KERNEL, REPO
 
 ARGS = ("--profile", "smoke", "--cases", "1", "--models", "gru", "--only", "main", "--kernel", KERNEL)
@@ -60,7 +60,7 @@ def test_a_truncated_mat(standin, copy_of, tmp_path):
     done = _batch(out, "--data-path", str(bad))
     _refused_before_any_job(done, out, before, str(bad), "truncated file")
     record("a truncated .mat (half of it)", "refuses before any job runs (exit 2); the output folder is untouched",
-           f"`error: {done.stderr.strip().splitlines()[-1][len('error: '):][:160]}...`", "yes (untouched)")
+           f"`error: {said(done.stderr.strip().splitlines()[-1][len('error: '):], 160)}...`", "yes (untouched)")
 
 
 def test_a_mat_whose_strides_hold_nan(standin, reference, copy_of, tmp_path):
@@ -89,7 +89,7 @@ def test_a_mat_whose_strides_hold_nan(standin, reference, copy_of, tmp_path):
     record("a .mat whose strides hold NaN (one stride of AB01's knee)",
            "its preprocessing job fails (the NaN are found reading the strides, which no check before the jobs "
            "does); nothing after it runs; the targets and every run folder stay as they were",
-           f"`{failed[0][:200]}...`", "yes (untouched)")
+           f"`{said(failed[0], 200)}...`", "yes (untouched)")
 
 
 def _zeroed_inside_a_page(source, bad):
@@ -124,7 +124,7 @@ def test_a_damaged_parquet(damage, standin, copy_of, tmp_path):
     _refused_before_any_job(done, out, before, str(bad), "not a readable parquet file")
     record(f"a parquet with damaged bytes: {damage}",
            "refuses before any job runs (exit 2); the output folder is untouched",
-           f"`error: {done.stderr.strip().splitlines()[-1][len('error: '):][:200]}`", "yes (untouched)")
+           f"`error: {said(done.stderr.strip().splitlines()[-1][len('error: '):], 200)}`", "yes (untouched)")
 
 
 def test_a_parquet_with_a_cycle_of_149_samples(standin, copy_of, tmp_path):
@@ -140,7 +140,7 @@ def test_a_parquet_with_a_cycle_of_149_samples(standin, copy_of, tmp_path):
     _refused_before_any_job(done, out, before, str(bad), "149")
     record("a parquet with a cycle of 149 samples",
            "refuses before any job runs (exit 2); the output folder is untouched",
-           f"`error: {done.stderr.strip().splitlines()[-1][len('error: '):][:200]}`", "yes (untouched)")
+           f"`error: {said(done.stderr.strip().splitlines()[-1][len('error: '):], 200)}`", "yes (untouched)")
 
 
 PATCHED_BATCH = textwrap.dedent("""
@@ -172,7 +172,7 @@ def test_a_params_file_with_a_wrong_type_or_an_unknown_key(line, named, copy_of,
     _refused_before_any_job(done, out, before, named, str(faulty))
     record(f"a params file with {'a wrong type' if 'two' in line else 'an unknown key'} (`{line}` in a profile)",
            "refuses before any job runs (exit 2); the output folder is untouched",
-           f"`{done.stderr.strip().splitlines()[-1][:220]}`", "yes (untouched)")
+           f"`{said(done.stderr.strip().splitlines()[-1], 220)}`", "yes (untouched)")
 
 
 def _newer(source, target):
@@ -209,4 +209,4 @@ def test_a_bad_controller_file_read_by_the_controller_and_the_explorer(fault, re
     record(f"a controller.npz {'truncated (half)' if fault == 'truncated' else 'of a newer format version (99)'}, "
            "read by gaitlib.deploy.controller.load and by the explorer",
            "both refuse it with ValueError; nothing is written",
-           f"`{str(by_controller.value)[:200]}`", "yes (untouched)")
+           f"`{said(str(by_controller.value), 200)}`", "yes (untouched)")
