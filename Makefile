@@ -26,7 +26,10 @@ $(VENV)/.installed: $(REQUIREMENTS) pyproject.toml
 	$(PY) -m ipykernel install --sys-prefix --name gaitlib --display-name "Python (gaitlib)"
 	touch $@
 
+# gaitlib byte-compiled (only what changed): with PYTHONDONTWRITEBYTECODE set, as on this project's machines, every
+# kernel and job would otherwise compile the modules it imports again (about 0.3 s each).
 setup: $(VENV)/.installed
+	@env -u PYTHONDONTWRITEBYTECODE $(PY) -m compileall -q gaitlib
 
 # JOBS empty: one papermill job per core. The numbers do not depend on it (fixed threads per training).
 # On the synthetic data in outputs/, the measured summary is copied to docs/ (its timing section refreshed from
@@ -51,8 +54,9 @@ explore: setup
 		$(VENV)/bin/voila notebooks/07_explore.ipynb --no-browser \
 		--port=$(EXPLORE_PORT) --Voila.ip=127.0.0.1 --show_tracebacks=True
 
-# One worker per logical CPU (pytest-xdist; TEST_JOBS=1: one process); tests sharing a batch share a worker.
-TEST_JOBS ?= logical
+# One worker more than the logical CPUs (pytest-xdist; TEST_JOBS=1: one process): part of each worker's time is
+# spent waiting on its children (kernels starting, a batch's one-job stretches); tests sharing a batch share a worker.
+TEST_JOBS ?= $(shell echo $$(( $$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1) + 1 )))
 test: setup
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup --ignore=tests/faults
 
