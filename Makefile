@@ -28,8 +28,13 @@ $(VENV)/.installed: $(REQUIREMENTS) pyproject.toml
 
 # gaitlib byte-compiled (only what changed): with PYTHONDONTWRITEBYTECODE set, as on this project's machines, every
 # kernel and job would otherwise compile the modules it imports again (about 0.3 s each).
+# rfc3987-syntax (jupyter-events asks for jsonschema's format-nongpl extra) builds a Lark grammar whenever jsonschema
+# is imported: 2.1 s of the 2.9 s that `import papermill` took here, in every job's papermill process. Nothing of the
+# study validates an IRI format, so it is removed (jsonschema then leaves that format unchecked; pip check is clean).
 setup: $(VENV)/.installed
 	@env -u PYTHONDONTWRITEBYTECODE $(PY) -m compileall -q gaitlib
+	@if $(PY) -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('rfc3987_syntax') is None)"; then \
+		$(PY) -m pip uninstall --quiet -y rfc3987-syntax; fi
 
 # JOBS empty: one papermill job per core. The numbers do not depend on it (fixed threads per training).
 # On the synthetic data in outputs/, the measured summary is copied to docs/ (its timing section refreshed from
